@@ -1,0 +1,481 @@
+"""The parameterized cutting action (paper III.B): find the end by contact, lift, advance ``d``, cut, lift.
+
+One call of ``CuttingController.cut`` is one environment step. The knife is moved in the cutting
+arm's joint space:
+
+1. *reach*: from the home pose to a point beyond the believed free end, at the vegetable's axis height;
+2. *approach*: straight toward the held end until the blade's touch sensor fires (the end of the
+   vegetable; the controller knows nothing else about where the vegetable is);
+3. *lift* above the vegetable and *advance* the commanded thickness ``d`` (plus tracking noise);
+4. *cut*: the cutting stroke down to the board and back up, one DMP per joint fitted to
+   demonstrations (``fit_cutting_dmp``), and a *retract* to home.
+
+The slice is cut where the blade really is: the world x at which the blade's mid-plane meets the
+vegetable's axis when its edge passes the axis height. A mounted-askew knife (yaw about the
+vertical, pitch about the edge: drawn per episode by the env) touches a cut face first with a
+corner, so the controller's contact point, and with it every slice, is off by a persistent,
+thickness-independent amount; the advance carries per-cut tracking noise.
+
+Two fidelities share every geometric step and differ only in how the arm gets there:
+``"full"`` runs the joint trajectories under physics with the Jaco's velocity servos and stops the
+approach on the MuJoCo touch sensor; ``"fast"`` places the arm kinematically and finds the contact
+by conservative advancement of the blade geometry (``mj_geomDistance``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from slice_env import scene
+from slice_env.dmp import DMPConfig, JointDMP
+from slice_env.physics import CUTTING_ARM_SEED, HOLDING_ARM_SEED, SliceGeometry, SlicePhysics
+from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
+from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M
+
+DMP_ASSET = "cutting_dmp.json"
+
+HOME_OFFSET_X = 0.03  # between cuts the knife waits this far beyond the end it last cut ...
+HOME_RAISE_M = 0.03  # ... and this far above its lift height
+TONGS_GRIP_POS = np.array([scene.HELD_END_X + scene.JAW_HALF_SIZE[0], 0.0, scene.BOARD_TOP_Z + scene.JAW_HALF_SIZE[2] + 0.003])
+APPROACH_MARGIN_M = 0.015  # start the approach this far beyond the believed end
+FIRST_APPROACH_X = scene.HELD_END_X + CUCUMBER_LENGTH_RANGE_M[1] + 0.01  # beyond any vegetable
+LIFT_CLEARANCE_M = 0.012
+STROKE_BOTTOM_Z = scene.BOARD_TOP_Z + 0.0015  # the edge stops just above the board
+KERF_M = 0.002  # a new slice starts this far out from the cut face (the blade's wedge)
+# The blade's push on a new slice (linear xyz, angular xyz in m/s, rad/s): the knife's draw sweeps
+# it toward the camera, away from the held piece, and tips thin slices outward onto their face.
+SLICE_PUSH = np.array([0.15, -0.7, 0.0, 0.0, 5.0, 0.0])
+MIN_SLICE_M = 0.0005  # thinner than this, the blade only scrapes the face
+
+# Full fidelity: servo gain, speeds and the shortest segment durations (s); a segment is slowed
+# down until every joint stays under SPEED_FRACTION of the Jaco's velocity limit.
+SERVO_GAIN = 40.0
+SPEED_FRACTION = 0.8
+APPROACH_SPEED = 0.08  # m/s; the contact overshoots by at most one step, 0.3 mm
+TOUCH_THRESHOLD_N = 1e-3
+DURATIONS = {"reach": 0.3, "lift": 0.1, "advance": 0.15, "stroke": 0.45, "retract": 0.3}
+DWELL_S = 0.06
+FAST_SETTLE_S = 0.1  # physics time the fast fidelity gives a new slice to fall
+
+
+@dataclass(frozen=True)
+class CutOutcome:
+    """What one parameterized cutting action did.
+
+    Attributes:
+        commanded_thickness_m: the action.
+        executed_advance_m: how far the arm advanced after the contact (command + tracking noise).
+        contact_tool_x: world x of the tool site when the touch sensor fired.
+        cut_u: axial coordinate where the blade crossed the axis (nan for STOP).
+        actual_thickness_m: thickness of the slice made (nan without one).
+        slice_created: whether a new slice body exists.
+        stop: the command was not executable (the blade would reach the tongs): no cut was made.
+        physics_error: a MuJoCo warning or non-finite state seen during the action, else ``None``.
+    """
+
+    commanded_thickness_m: float
+    executed_advance_m: float
+    contact_tool_x: float
+    cut_u: float
+    actual_thickness_m: float
+    slice_created: bool
+    stop: bool
+    physics_error: str | None = None
+
+
+def load_cutting_dmp(path: str | Path | None = None) -> JointDMP:
+    """The fitted cutting-stroke DMP shipped with the package (or one saved at ``path``)."""
+    if path is not None:
+        return JointDMP.load(path)
+    with resources.as_file(resources.files("slice_env") / "assets" / DMP_ASSET) as p:
+        return JointDMP.load(p)
+
+
+def _min_jerk(s: np.ndarray) -> np.ndarray:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def generate_demonstrations(
+    physics: SlicePhysics, rng: np.random.Generator, n_demos: int = 10, dt: float = scene.TIMESTEP_S
+) -> list[np.ndarray]:
+    """Demonstrations of the cutting stroke, as a person guiding the arm might give them.
+
+    Each is a downward cut from above a vegetable to the board at a random place along the cutting
+    zone, with human variation: duration, a time warp of the speed profile, a slicing draw along
+    the edge and a small forward wobble. Joint trajectories come from inverse kinematics of the
+    nominal tool site along the path, warm-started sample to sample.
+    """
+    demos = []
+    q = physics.solve_ik(physics.cutting_arm, np.array([0.0, 0.0, 0.12]), CUTTING_ARM_SEED)
+    for _ in range(n_demos):
+        x = rng.uniform(scene.HELD_END_X + 0.04, scene.HELD_END_X + 0.23)
+        top = rng.uniform(0.05, 0.1)
+        duration = rng.uniform(0.4, 0.55)
+        warp = rng.uniform(0.8, 1.25)
+        draw = rng.uniform(0.005, 0.015)
+        wobble = rng.uniform(-0.001, 0.001)
+        n = int(round(duration / dt)) + 1
+        s = np.linspace(0.0, 1.0, n) ** warp
+        z = top + (STROKE_BOTTOM_Z - top) * _min_jerk(s)
+        bump = np.sin(np.pi * s)
+        traj = np.empty((n, 6))
+        for k in range(n):
+            target = np.array([x + wobble * bump[k], draw * bump[k], z[k]])
+            q = physics.solve_ik(physics.cutting_arm, target, q)
+            traj[k] = q
+        demos.append(traj)
+    return demos
+
+
+def fit_cutting_dmp(seed: int = 0, out: str | Path | None = None) -> JointDMP:
+    """Generates the demonstrations and fits the cutting DMP by ridge regression (issue #2).
+
+    ``python -m slice_env.cutting`` writes the package asset with ``seed=0``.
+    """
+    model, names = scene.compile_scene()
+    physics = SlicePhysics(model, names)
+    demos = generate_demonstrations(physics, np.random.default_rng(seed))
+    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False))
+    if out is not None:
+        dmp.save(out)
+    return dmp
+
+
+class CuttingController:
+    """Runs the parameterized cutting action on a ``SlicePhysics`` at one of two fidelities.
+
+    Args:
+        physics: the scene.
+        dmp: the cutting-stroke DMP.
+        fidelity: ``"full"`` (physics) or ``"fast"`` (kinematic).
+    """
+
+    def __init__(self, physics: SlicePhysics, dmp: JointDMP, fidelity: str) -> None:
+        if fidelity not in ("full", "fast"):
+            raise ValueError(f"fidelity must be 'full' or 'fast', got {fidelity!r}")
+        self.physics = physics
+        self.dmp = dmp
+        self.fidelity = fidelity
+        ph = physics
+        self.q_hold = ph.solve_ik(ph.holding_arm, TONGS_GRIP_POS, HOLDING_ARM_SEED)
+        self.max_joint_speed = ph.model.actuator_ctrlrange[ph.cutting_arm.actuators, 1].copy()
+        # Acceleration the servo can give each joint with half its torque limit, given the
+        # rotor armature that dominates the Jaco's joint inertia.
+        armature = ph.model.dof_armature[ph.cutting_arm.dof]
+        self.max_joint_accel = 0.5 * ph.model.actuator_forcerange[ph.cutting_arm.actuators, 1] / (armature + 0.5)
+        self.believed_end_x: float | None = None
+        self.q_home = np.array(CUTTING_ARM_SEED)
+
+    # ------------------------------------------------------------------ episode
+    def reset(self) -> None:
+        """Arms to their start poses (knife raised beyond any vegetable's end, tongs holding), at rest."""
+        ph = self.physics
+        d = ph.data
+        self.q_home = ph.solve_ik(ph.cutting_arm, self._home_pos(FIRST_APPROACH_X), CUTTING_ARM_SEED)
+        d.qpos[ph.cutting_arm.qpos] = self.q_home
+        d.qpos[ph.holding_arm.qpos] = self.q_hold
+        d.qvel[ph.cutting_arm.dof] = 0.0
+        d.qvel[ph.holding_arm.dof] = 0.0
+        d.ctrl[:] = 0.0
+        self.believed_end_x = None
+        ph.set_blade_collisions(True)
+
+    def min_cut_u(self) -> float:
+        """Smallest axial coordinate the blade may cut at without reaching the tongs."""
+        veg = self.physics.vegetable
+        assert veg is not None
+        return GRIP_LENGTH_M[veg.kind] + TONG_CLEARANCE_M
+
+    # ------------------------------------------------------------------ geometry shared by both fidelities
+    def _ik(self, pos: np.ndarray, q_init: np.ndarray) -> np.ndarray:
+        return self.physics.solve_ik(self.physics.cutting_arm, pos, q_init)
+
+    def _home_pos(self, end_x: float) -> np.ndarray:
+        return np.array([end_x + HOME_OFFSET_X, 0.0, self._above_height() + HOME_RAISE_M])
+
+    def _above_height(self) -> float:
+        veg = self.physics.vegetable
+        assert veg is not None
+        return self.physics.axis_z + veg.radius_m + LIFT_CLEARANCE_M
+
+    def _duration(self, dq: np.ndarray, minimum: float) -> float:
+        """Shortest min-jerk duration (quantised to 50 ms) within every joint's speed and acceleration limits.
+
+        A min-jerk move of ``dq`` in time ``T`` peaks at speed ``1.875 dq / T`` and acceleration
+        ``5.77 dq / T^2``.
+        """
+        dq = np.abs(dq)
+        by_speed = float(np.max(1.875 * dq / (SPEED_FRACTION * self.max_joint_speed)))
+        by_accel = float(np.sqrt(np.max(5.77 * dq / self.max_joint_accel)))
+        return float(np.ceil(max(minimum, by_speed, by_accel) / 0.05) * 0.05)
+
+    def _stroke(self, q_start: np.ndarray, q_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The DMP stroke between two poses, slowed down until it is within the joint speed and
+        acceleration limits (velocities scale with 1/T and accelerations with 1/T^2)."""
+        nominal = DURATIONS["stroke"]
+        steps = int(round(nominal / scene.TIMESTEP_S)) + 1
+        _, qd = self.dmp.rollout(q_start, q_goal, steps, nominal)
+        qdd = np.diff(qd, axis=0) / scene.TIMESTEP_S
+        by_speed = float(np.max(np.abs(qd) / (SPEED_FRACTION * self.max_joint_speed)))
+        by_accel = float(np.sqrt(np.max(np.abs(qdd) / self.max_joint_accel)))
+        duration = float(np.ceil(nominal * max(1.0, by_speed, by_accel) / 0.05) * 0.05)
+        return self.dmp.rollout(q_start, q_goal, int(round(duration / scene.TIMESTEP_S)) + 1, duration)
+
+    def _crossing_x(self, q_traj: np.ndarray) -> float:
+        """World x of the blade plane on the vegetable's axis when the edge passes the axis height.
+
+        The edge descends monotonically during the stroke, so the crossing is found by bisection
+        over the trajectory samples (a handful of forward-kinematics calls) and interpolated.
+        """
+        ph = self.physics
+        arm = ph.cutting_arm
+
+        def edge_z_and_x(k: int) -> tuple[float, float]:
+            d = ph.forward_sites(arm, q_traj[k])
+            return ph.edge_z(d), ph.blade_plane_axis_x(d)
+
+        lo, hi = 0, len(q_traj) - 1
+        z_lo, x_lo = edge_z_and_x(lo)
+        z_hi, x_hi = edge_z_and_x(hi)
+        target = ph.axis_z
+        if not (z_lo >= target >= z_hi):
+            raise RuntimeError("the cutting stroke does not pass the vegetable's axis height")
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            z_mid, x_mid = edge_z_and_x(mid)
+            if z_mid >= target:
+                lo, z_lo, x_lo = mid, z_mid, x_mid
+            else:
+                hi, z_hi, x_hi = mid, z_mid, x_mid
+        w = (z_lo - target) / max(z_lo - z_hi, 1e-12)
+        return float(x_lo + w * (x_hi - x_lo))
+
+    def _contact_by_geometry(self, q_pre: np.ndarray) -> float:
+        """Tool x at which the blade, translated toward -x from the ``q_pre`` pose, first touches the held piece.
+
+        Conservative advancement: moving by the current blade-to-vegetable distance can never
+        overshoot, and the gap shrinks geometrically because the motion is nearly along the normal.
+        """
+        ph = self.physics
+        d = ph.forward_sites(ph.cutting_arm, q_pre)
+        tool_x = float(d.site_xpos[ph.cutting_arm.site][0])
+        shift = 0.0
+        for _ in range(60):
+            dist = ph.blade_distance_to_held(d, distmax=0.3)
+            if dist < 2e-6:
+                break
+            if dist >= 0.3:
+                raise RuntimeError("the knife found no vegetable along its approach")
+            shift += dist
+            d.geom_xpos[ph.blade_geom][0] -= dist
+        return tool_x - shift
+
+    # ------------------------------------------------------------------ the action
+    def cut(self, thickness_m: float, tracking_noise_m: float) -> CutOutcome:
+        """Executes one cutting action for the commanded thickness; see the module docstring."""
+        ph = self.physics
+        start_x = FIRST_APPROACH_X if self.believed_end_x is None else self.believed_end_x + APPROACH_MARGIN_M
+        pre_pos = np.array([start_x, 0.0, ph.axis_z])
+        q_pre = self._ik(pre_pos, self.q_home)
+        if self.fidelity == "fast":
+            contact_x = self._contact_by_geometry(q_pre)
+        else:
+            contact_x, error = self._full_reach_and_approach(q_pre, pre_pos)
+            if error is not None:
+                nan = float("nan")
+                return CutOutcome(thickness_m, nan, nan, nan, nan, False, False, error)
+        advance = thickness_m + tracking_noise_m
+        cut_tool_x = contact_x - advance
+        q_above = self._ik(np.array([cut_tool_x, 0.0, self._above_height()]), q_pre)
+        q_bottom = self._ik(np.array([cut_tool_x, 0.0, STROKE_BOTTOM_Z]), q_above)
+        q_down, qd_down = self._stroke(q_above, q_bottom)
+        cut_u = ph.world_x_to_u(self._crossing_x(q_down))
+        self.believed_end_x = cut_tool_x
+        self.q_home = self._ik(self._home_pos(cut_tool_x), q_above)
+        error = None
+        if cut_u < self.min_cut_u():
+            # STOP: the blade would come down on the tongs. The arm goes home without cutting.
+            if self.fidelity == "full":
+                q_now = ph.data.qpos[ph.cutting_arm.qpos].copy()
+                error = self._full_follow(self._joint_path(q_now, self.q_home, DURATIONS["retract"]))
+            else:
+                self._place_arm(self.q_home)
+            nan = float("nan")
+            return CutOutcome(thickness_m, advance, contact_x, nan, nan, False, True, error)
+        thickness = ph.held_end_u - cut_u
+        created = thickness >= MIN_SLICE_M
+        if self.fidelity == "full":
+            cut_u, error = self._full_cut(contact_x, q_above, q_bottom, q_down, qd_down, created, cut_u)
+        else:
+            if created:
+                self._spawn(cut_u)
+            self._place_arm(self.q_home)
+            error = self._settle(FAST_SETTLE_S)
+        if created:
+            thickness = ph.slices[-1].thickness_m
+        return CutOutcome(
+            commanded_thickness_m=thickness_m,
+            executed_advance_m=advance,
+            contact_tool_x=contact_x,
+            cut_u=cut_u,
+            actual_thickness_m=thickness if created else float("nan"),
+            slice_created=created,
+            stop=False,
+            physics_error=error,
+        )
+
+    def _spawn(self, cut_u: float) -> None:
+        ph = self.physics
+        veg = ph.vegetable
+        assert veg is not None
+        end = ph.held_end_u
+        ph.spawn_slice(SliceGeometry(cut_u, end, outer_is_cut=end < veg.length_m - 1e-9), KERF_M, SLICE_PUSH)
+
+    # ------------------------------------------------------------------ fast fidelity
+    def _place_arm(self, q: np.ndarray) -> None:
+        d = self.physics.data
+        d.qpos[self.physics.cutting_arm.qpos] = q
+        d.qvel[self.physics.cutting_arm.dof] = 0.0
+
+    def _settle(self, seconds: float) -> str | None:
+        """Steps physics with both arms holding still; returns a physics error, if any."""
+        ph = self.physics
+        m, d = ph.model, ph.data
+        d.ctrl[:] = 0.0
+        for _ in range(int(round(seconds / m.opt.timestep))):
+            mujoco.mj_step(m, d)
+        return physics_error(d)
+
+    # ------------------------------------------------------------------ full fidelity
+    def _servo_step(self, q_ref: np.ndarray, qd_ref: np.ndarray) -> None:
+        """One physics step of both arms' joint servos: feed-forward velocity plus position feedback."""
+        ph = self.physics
+        d = ph.data
+        cut, hold = ph.cutting_arm, ph.holding_arm
+        d.ctrl[cut.actuators] = qd_ref + SERVO_GAIN * (q_ref - d.qpos[cut.qpos])
+        d.ctrl[hold.actuators] = SERVO_GAIN * (self.q_hold - d.qpos[hold.qpos])
+        mujoco.mj_step(ph.model, d)
+
+    def _full_follow(self, path: tuple[np.ndarray, np.ndarray]) -> str | None:
+        for q_ref, qd_ref in zip(*path, strict=True):
+            self._servo_step(q_ref, qd_ref)
+        return physics_error(self.physics.data)
+
+    def _joint_path(self, q0: np.ndarray, q1: np.ndarray, min_duration: float) -> tuple[np.ndarray, np.ndarray]:
+        """Min-jerk joint-space path, as slow as the joint speed limits require."""
+        duration = self._duration(q1 - q0, min_duration)
+        n = max(int(round(duration / scene.TIMESTEP_S)), 2)
+        s = np.linspace(0.0, 1.0, n)
+        shape = _min_jerk(s)
+        dshape = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+        return q0 + np.outer(shape, q1 - q0), np.outer(dshape, q1 - q0)
+
+    @staticmethod
+    def _dwell(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hold ``q`` for ``DWELL_S``: lets the servo settle before a motion whose start matters."""
+        n = int(round(DWELL_S / scene.TIMESTEP_S))
+        return np.tile(q, (n, 1)), np.zeros((n, len(q)))
+
+    def _full_reach_and_approach(self, q_pre: np.ndarray, pre_pos: np.ndarray) -> tuple[float, str | None]:
+        ph = self.physics
+        d = ph.data
+        q_now = d.qpos[ph.cutting_arm.qpos].copy()
+        # Over the end at lift height first, then straight down, so the blade never sweeps the vegetable.
+        over = pre_pos.copy()
+        over[2] = self._above_height()
+        q_over = self._ik(over, q_pre)
+        err = self._full_follow(self._joint_path(q_now, q_over, DURATIONS["reach"]))
+        if err is None:
+            err = self._full_follow(self._joint_path(q_over, q_pre, DURATIONS["lift"]))
+        if err is None:
+            err = self._full_follow(self._dwell(q_pre))
+        if err is not None:
+            return float("nan"), err
+        # Guarded approach at constant speed along -x, IK waypoints every 5 mm.
+        search = pre_pos[0] - (scene.HELD_END_X - 0.01)
+        steps_per_way = max(int(round(0.005 / APPROACH_SPEED / scene.TIMESTEP_S)), 1)
+        q0 = q_pre
+        for k in range(1, int(np.ceil(search / 0.005)) + 1):
+            q1 = self._ik(pre_pos - np.array([0.005 * k, 0.0, 0.0]), q0)
+            qd = (q1 - q0) / (steps_per_way * scene.TIMESTEP_S)
+            for j in range(1, steps_per_way + 1):
+                self._servo_step(q0 + (q1 - q0) * j / steps_per_way, qd)
+                if ph.blade_touch() > TOUCH_THRESHOLD_N:
+                    # site_xpos was computed in this step's forward pass: the pose the sensor saw.
+                    return float(d.site_xpos[ph.cutting_arm.site][0]), physics_error(d)
+            q0 = q1
+        return float("nan"), "the knife found no vegetable along its approach"
+
+    def _full_cut(
+        self,
+        contact_x: float,
+        q_above: np.ndarray,
+        q_bottom: np.ndarray,
+        q_down: np.ndarray,
+        qd_down: np.ndarray,
+        create: bool,
+        planned_u: float,
+    ) -> tuple[float, str | None]:
+        """Lift, advance, stroke down (cutting where the simulated edge crosses the axis), up and home.
+
+        Returns:
+            The measured cut coordinate and a physics error, if any.
+        """
+        ph = self.physics
+        d = ph.data
+        q_now = d.qpos[ph.cutting_arm.qpos].copy()
+        q_lift = self._ik(np.array([contact_x, 0.0, self._above_height()]), q_now)
+        err = self._full_follow(self._joint_path(q_now, q_lift, DURATIONS["lift"]))
+        if err is None:
+            err = self._full_follow(self._joint_path(q_lift, q_above, DURATIONS["advance"]))
+        if err is None:
+            err = self._full_follow(self._dwell(q_above))
+        if err is not None:
+            return planned_u, err
+        ph.set_blade_collisions(False)  # the blade passes through what it cuts
+        crossing_x = None
+        prev_z, prev_x = ph.edge_z(d), ph.blade_plane_axis_x(d)
+        for q_ref, qd_ref in zip(q_down, qd_down, strict=True):
+            self._servo_step(q_ref, qd_ref)
+            # Kinematics in ``d`` are those of the state just stepped from: the real arm.
+            z, x = ph.edge_z(d), ph.blade_plane_axis_x(d)
+            if crossing_x is None and prev_z >= ph.axis_z > z:
+                w = (prev_z - ph.axis_z) / max(prev_z - z, 1e-12)
+                crossing_x = prev_x + w * (x - prev_x)
+            prev_z, prev_x = z, x
+        cut_u = ph.world_x_to_u(crossing_x) if crossing_x is not None else planned_u
+        if create:
+            self._spawn(cut_u)
+        # Lift back out along the same path, played backwards.
+        err = self._full_follow((q_down[::-1], -qd_down[::-1]))
+        ph.set_blade_collisions(True)
+        if err is None:
+            err = self._full_follow(self._joint_path(q_above, self.q_home, DURATIONS["retract"]))
+        return cut_u, err
+
+
+def physics_error(data: mujoco.MjData) -> str | None:
+    """A description of any MuJoCo warning raised or non-finite state, else ``None``."""
+    for i, w in enumerate(data.warning):
+        if w.number > 0:
+            return f"MuJoCo warning {mujoco.mjtWarning(i).name} (x{w.number})"
+    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        return "non-finite simulation state"
+    return None
+
+
+def _main() -> None:
+    out = Path(__file__).parent / "assets" / DMP_ASSET
+    out.parent.mkdir(exist_ok=True)
+    dmp = fit_cutting_dmp(seed=0, out=out)
+    print(json.dumps({"written": str(out), "n_joints": dmp.n_joints, "duration_s": dmp.duration_s}))
+
+
+if __name__ == "__main__":
+    _main()

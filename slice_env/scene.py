@@ -1,0 +1,309 @@
+"""Scene composition with dm_control's PyMJCF: table, board, two Kinova Jaco arms, knife, tongs,
+the held vegetable, a pool of slice bodies and the cameras. Builds and compiles; never steps.
+
+World frame: z up, the board's top at ``BOARD_TOP_Z``. The vegetable lies along +x with its held
+end at ``HELD_END_X`` (inside the tongs of the holding arm, on the -x side) and its free end toward
++x, where the cutting arm's knife works. The side camera looks from -y.
+
+Geometry that changes during an episode (the held piece shrinking, slices appearing) is made of
+primitives sized at run time (``physics.py``): meshes cannot be resized in MuJoCo.
+
+Collision groups (``contype``/``conaffinity`` bits): 1 = static scene (board, table, held piece,
+tongs), 2 = slices, 4 = knife blade. Slices touch the scene and each other; the blade touches only
+the held piece (its touch sensor finds the end) -- it passes through fallen slices, which a real
+knife would push aside. The arms do not collide: they move on planned paths away from everything.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+with warnings.catch_warnings():
+    # dm_control imports glfw, which warns when there is no display; we never use glfw.
+    warnings.simplefilter("ignore")
+    from dm_control import mjcf
+    from dm_control.entities.manipulators import kinova
+
+TIMESTEP_S = 0.004
+BOARD_TOP_Z = 0.02
+BOARD_HALF_SIZE = (0.24, 0.13, 0.01)
+BOARD_CENTER_X = 0.02
+HELD_END_X = -0.17
+NUM_HELD_SEGMENTS = 40
+NUM_SLICE_POOL = 24  # = the episode's step limit; each parked free body costs ~1.5 us per mj_step
+SLICE_SKIN_SEGMENTS = 3
+CUT_FACE_THICKNESS_M = 0.001  # flesh-coloured disc that shows a cut face
+
+CUTTING_ARM_BASE = (0.30, 0.36, 0.0)
+HOLDING_ARM_BASE = (-0.30, 0.36, 0.0)
+
+# Knife, in the wrist-site frame (+z points out of the wrist, down when the knife hangs).
+KNIFE_EDGE_OFFSET_M = 0.16  # wrist site to the middle of the cutting edge
+BLADE_HALF_SIZE = (0.0008, 0.055, 0.03)  # (thickness, edge length, height) / 2
+# Tongs, in the wrist-site frame.
+TONGS_GRIP_OFFSET_M = 0.15  # wrist site to the middle of the jaws
+JAW_HALF_SIZE = (0.015, 0.002, 0.035)
+
+GROUP_SCENE = 0
+GROUP_ARM_MESH = 1
+GROUP_ARM_PRIMITIVE = 2
+GROUP_SITES = 4
+GROUP_HIDDEN = 5
+
+SKIN_SLAB_QUAT = (np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0)  # cylinder axis (local z) -> world x
+PARK_Z = -1.0  # slice bodies wait below the table, spread out so they never touch
+
+
+def slice_park_position(index: int) -> tuple[float, float, float]:
+    """Where pool body ``index`` waits while unused."""
+    return (-0.8 + 0.05 * index, 0.0, PARK_Z)
+
+
+@dataclass(frozen=True)
+class SceneNames:
+    """Names of the elements ``physics.py`` looks up (after PyMJCF's ``model/`` prefixes)."""
+
+    cutting_joints: tuple[str, ...]
+    holding_joints: tuple[str, ...]
+    cutting_actuators: tuple[str, ...]
+    holding_actuators: tuple[str, ...]
+    knife_mount_body: str = "cutting_arm/knife/blade_mount"
+    blade_geom: str = "cutting_arm/knife/blade"
+    tool_site: str = "cutting_arm/knife/tool"
+    edge_site: str = "cutting_arm/knife/edge"
+    touch_sensor: str = "cutting_arm/knife/blade_touch"
+    tongs_body: str = "holding_arm/tongs/tongs"
+    tongs_grip_site: str = "holding_arm/tongs/grip"
+    jaw_geoms: tuple[str, str] = ("holding_arm/tongs/jaw_left", "holding_arm/tongs/jaw_right")
+    held_body: str = "held_piece"
+    held_cut_face_geom: str = "held_cut_face"
+    side_camera: str = "side"
+    cutting_camera: str = "cutting_arm/knife/wrist_camera"
+    holding_camera: str = "holding_arm/tongs/wrist_camera"
+
+
+def held_segment_name(i: int) -> str:
+    return f"held_skin_{i}"
+
+
+def slice_body_name(i: int) -> str:
+    return f"slice_{i}"
+
+
+def slice_geom_names(i: int) -> tuple[str, ...]:
+    """Skin segments, then the two cut faces (toward the held end, toward the free end)."""
+    skins = tuple(f"slice_{i}_skin_{k}" for k in range(SLICE_SKIN_SEGMENTS))
+    return skins + (f"slice_{i}_face_inner", f"slice_{i}_face_outer")
+
+
+def _build_knife() -> mjcf.RootElement:
+    knife = mjcf.RootElement(model="knife")
+    # The controller's belief of where the edge is: fixed to the wrist, never moved by mount errors.
+    knife.worldbody.add("site", name="tool", pos=[0, 0, KNIFE_EDGE_OFFSET_M], size=[0.004], group=GROUP_SITES)
+    knife.worldbody.add(
+        "camera", name="wrist_camera", pos=[0.06, 0.0, 0.02], xyaxes=[0, 1, 0, 0.94, 0, -0.34], fovy=70
+    )
+    mount = knife.worldbody.add("body", name="blade_mount", gravcomp=1)
+    blade_center_z = KNIFE_EDGE_OFFSET_M - BLADE_HALF_SIZE[2]
+    mount.add(
+        "geom", name="holder", type="box", size=[0.012, 0.015, 0.045], pos=[0, 0.045, 0.055],
+        rgba=[0.15, 0.15, 0.18, 1], contype=0, conaffinity=0, mass=0.2, group=GROUP_SCENE,
+    )
+    mount.add(
+        "geom", name="handle", type="box", size=[0.008, 0.012, 0.01], pos=[0, 0.045, blade_center_z - 0.02],
+        rgba=[0.25, 0.15, 0.08, 1], contype=0, conaffinity=0, mass=0.05, group=GROUP_SCENE,
+    )
+    mount.add(
+        "geom", name="blade", type="box", size=list(BLADE_HALF_SIZE), pos=[0, 0, blade_center_z],
+        rgba=[0.78, 0.8, 0.84, 1], contype=4, conaffinity=0, mass=0.1, group=GROUP_SCENE,
+        solref=[0.004, 1], solimp=[0.95, 0.99, 0.001],
+    )
+    touch = mount.add(
+        "site", name="blade_touch", type="box",
+        size=[BLADE_HALF_SIZE[0] + 0.002, BLADE_HALF_SIZE[1] + 0.002, BLADE_HALF_SIZE[2] + 0.002],
+        pos=[0, 0, blade_center_z], group=GROUP_SITES, rgba=[1, 0, 0, 0.2],
+    )
+    mount.add("site", name="edge", pos=[0, 0, KNIFE_EDGE_OFFSET_M], size=[0.003], group=GROUP_SITES)
+    knife.sensor.add("touch", name="blade_touch", site=touch)
+    return knife
+
+
+def _build_tongs() -> mjcf.RootElement:
+    tongs = mjcf.RootElement(model="tongs")
+    body = tongs.worldbody.add("body", name="tongs", gravcomp=1)
+    body.add("site", name="grip", pos=[0, 0, TONGS_GRIP_OFFSET_M], size=[0.004], group=GROUP_SITES)
+    body.add(
+        "camera", name="wrist_camera", pos=[-0.06, 0.0, 0.02], xyaxes=[0, -1, 0, 0.94, 0, 0.34], fovy=70
+    )
+    metal = [0.55, 0.56, 0.6, 1]
+    body.add(
+        "geom", name="bridge", type="box", size=[0.012, 0.04, 0.008], pos=[0, 0, 0.06], rgba=metal,
+        contype=0, conaffinity=0, mass=0.05, group=GROUP_SCENE,
+    )
+    for side, name in ((1.0, "jaw_left"), (-1.0, "jaw_right")):
+        # y position and x size are set per episode to the vegetable's width (physics.py).
+        body.add(
+            "geom", name=name, type="box", size=list(JAW_HALF_SIZE),
+            pos=[0, side * 0.03, TONGS_GRIP_OFFSET_M], rgba=metal, contype=1, conaffinity=2,
+            mass=0.02, group=GROUP_SCENE,
+        )
+        body.add(
+            "geom", name=f"{name}_arm", type="capsule", fromto=[0, side * 0.03, 0.06, 0, side * 0.03, 0.12],
+            size=[0.003], rgba=metal, contype=0, conaffinity=0, mass=0.01, group=GROUP_SCENE,
+        )
+    return tongs
+
+
+@functools.lru_cache(maxsize=1)
+def _arm_mesh_boxes() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """For each Jaco mesh geom: (pos, quat, half-size) of its bounding box in its body frame."""
+    arm = kinova.JacoArm()
+    model = mujoco.MjModel.from_xml_string(arm.mjcf_model.to_xml_string(), arm.mjcf_model.get_assets())
+    boxes = {}
+    for g in range(model.ngeom):
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        center = model.geom_pos[g] + rot.reshape(3, 3) @ model.geom_aabb[g, :3]
+        boxes[name] = (center, model.geom_quat[g].copy(), model.geom_aabb[g, 3:].copy())
+    return boxes
+
+
+def _add_primitive_arm_visuals(arm: kinova.JacoArm) -> None:
+    """Adds capsule/box stand-ins for each mesh, in the same poses, visual only.
+
+    Software GL spends most of a small frame on the Jaco meshes; these primitives give the same
+    silhouette for a fraction of the cost (``arm_visual="primitive"``).
+    """
+    boxes = _arm_mesh_boxes()
+    for geom in arm.mjcf_model.find_all("geom"):
+        if geom.mesh is None:
+            continue
+        center, quat, half = boxes[geom.name]
+        axis = int(np.argmax(half))
+        common = dict(
+            pos=center, contype=0, conaffinity=0, mass=0, group=GROUP_ARM_PRIMITIVE,
+            rgba=[0.12, 0.12, 0.13, 1], name=f"{geom.name}_primitive",
+        )
+        others = [half[i] for i in range(3) if i != axis]
+        if half[axis] > 1.5 * max(others):
+            # Capsule along the box's longest axis: rotate local z onto that axis.
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, quat)
+            rot = rot.reshape(3, 3)
+            direction = rot[:, axis] * (half[axis] - float(np.mean(others)))
+            geom.parent.add(
+                "geom", type="capsule", size=[float(np.mean(others))],
+                fromto=np.concatenate([center - direction, center + direction]), **{k: v for k, v in common.items() if k != "pos"},
+            )
+        else:
+            geom.parent.add("geom", type="box", size=half, quat=quat, **common)
+
+
+def _prepare_arm(name: str) -> kinova.JacoArm:
+    arm = kinova.JacoArm(name=name)
+    _add_primitive_arm_visuals(arm)
+    for geom in arm.mjcf_model.find_all("geom"):
+        geom.contype = 0
+        geom.conaffinity = 0
+        if geom.mesh is not None:
+            geom.group = GROUP_ARM_MESH
+        elif geom.group is None:
+            geom.group = GROUP_ARM_PRIMITIVE if geom.name.endswith("_primitive") else GROUP_ARM_MESH
+    for body in arm.mjcf_model.find_all("body"):
+        body.gravcomp = 1  # the real Jaco's firmware compensates gravity; our servo does not have to
+    return arm
+
+
+def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
+    """Composes the slicing scene as a PyMJCF model.
+
+    Returns:
+        The root element and the names of the elements the physics layer needs.
+    """
+    root = mjcf.RootElement(model="slice_vegetable")
+    root.compiler.angle = "radian"
+    root.option.timestep = TIMESTEP_S
+    root.option.integrator = "implicitfast"
+    root.option.cone = "elliptic"
+    root.option.flag.multiccd = "enable"  # several contacts between touching slices, not one
+    # Software GL (llvmpipe) cost, measured at 64 px: shadows ~50 ms, 4x multisampling ~15 ms and
+    # MuJoCo's default 28x16 cylinder/sphere tessellation ~4 ms per frame; this keeps a frame ~2 ms.
+    root.visual.quality.shadowsize = 0
+    root.visual.quality.offsamples = 0
+    root.visual.quality.numslices = 20
+    root.visual.quality.numstacks = 4
+    root.visual.map.znear = 0.01
+    getattr(root.visual, "global").offwidth = 512
+    getattr(root.visual, "global").offheight = 512
+    root.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    root.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+
+    root.asset.add("texture", name="wood", type="2d", builtin="flat", rgb1=[0.72, 0.55, 0.36], width=8, height=8)
+    root.asset.add("material", name="board", texture="wood", rgba=[0.85, 0.66, 0.45, 1])
+    root.asset.add("material", name="table", rgba=[0.82, 0.82, 0.8, 1])
+
+    wb = root.worldbody
+    wb.add("light", name="top", pos=[0, -0.2, 1.2], dir=[0, 0.15, -1], directional=True, castshadow=False,
+           diffuse=[0.55, 0.55, 0.55])
+    wb.add("geom", name="table", type="box", size=[0.7, 0.55, 0.02], pos=[0, 0.15, -0.02], material="table",
+           contype=0, conaffinity=0, group=GROUP_SCENE)
+    wb.add("geom", name="board", type="box", size=list(BOARD_HALF_SIZE), pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z - BOARD_HALF_SIZE[2]],
+           material="board", contype=0, conaffinity=0, group=GROUP_SCENE)
+    # The board's top as a collision plane: MuJoCo's plane-cylinder contact is analytic and gives
+    # several points, so slices rest flat instead of rocking on one general-convex contact.
+    wb.add("geom", name="board_surface", type="plane", size=[BOARD_HALF_SIZE[0], BOARD_HALF_SIZE[1], 0.01],
+           pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z], contype=1, conaffinity=2, friction=[0.8, 0.01, 0.001],
+           group=GROUP_HIDDEN, rgba=[0, 0, 0, 0])
+    wb.add("camera", name="side", pos=[-0.04, -0.40, 0.24], xyaxes=[1, 0, 0, 0, 0.5, 0.866], fovy=42)
+
+    held = wb.add("body", name="held_piece", pos=[HELD_END_X, 0, BOARD_TOP_Z + 0.02])
+    for i in range(NUM_HELD_SEGMENTS):
+        held.add("geom", name=held_segment_name(i), type="cylinder", size=[0.01, 0.002], quat=SKIN_SLAB_QUAT,
+                 contype=1, conaffinity=6, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
+    held.add("geom", name="held_cut_face", type="cylinder", size=[0.01, CUT_FACE_THICKNESS_M / 2], quat=SKIN_SLAB_QUAT,
+             contype=1, conaffinity=6, group=GROUP_SCENE, rgba=[0.8, 0.9, 0.6, 0])
+
+    for i in range(NUM_SLICE_POOL):
+        body = wb.add("body", name=slice_body_name(i), pos=slice_park_position(i), gravcomp=1)
+        body.add("freejoint", name=f"slice_{i}_free")  # damping is set per slice (physics.spawn_slice)
+        for gname in slice_geom_names(i):
+            body.add("geom", name=gname, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT, contype=2,
+                     conaffinity=3, condim=3, friction=[0.6, 0.005, 0.0001], mass=0.001, group=GROUP_SCENE,
+                     rgba=[0.2, 0.4, 0.1, 1])
+
+    cutting_arm = _prepare_arm("cutting_arm")
+    cutting_arm.wrist_site.attach(_build_knife())
+    root.worldbody.add("site", name="cutting_arm_base", pos=CUTTING_ARM_BASE, group=GROUP_SITES).attach(
+        cutting_arm.mjcf_model
+    )
+    holding_arm = _prepare_arm("holding_arm")
+    holding_arm.wrist_site.attach(_build_tongs())
+    root.worldbody.add("site", name="holding_arm_base", pos=HOLDING_ARM_BASE, group=GROUP_SITES).attach(
+        holding_arm.mjcf_model
+    )
+    names = SceneNames(
+        cutting_joints=tuple(f"cutting_arm/{j.name}" for j in cutting_arm.joints),
+        holding_joints=tuple(f"holding_arm/{j.name}" for j in holding_arm.joints),
+        cutting_actuators=tuple(f"cutting_arm/{a.name}" for a in cutting_arm.actuators),
+        holding_actuators=tuple(f"holding_arm/{a.name}" for a in holding_arm.actuators),
+    )
+    return root, names
+
+
+def compile_scene() -> tuple[mujoco.MjModel, SceneNames]:
+    """Builds the PyMJCF scene and compiles it to an ``MjModel``."""
+    root, names = build_mjcf()
+    model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+    # dm_control's Jaco files switch MuJoCo's native convex collider off (libccd instead), and
+    # PyMJCF refuses a conflicting value at merge time. libccd's box-cylinder distances are off by
+    # millimetres, which the knife's contact search cannot afford: switch the native one back on.
+    model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
+    return model, names
