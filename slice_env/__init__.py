@@ -1,0 +1,33 @@
+"""slice_env: a MuJoCo benchmark environment for robotic vegetable slicing.
+
+``import slice_env`` registers three Gymnasium environments:
+
+* ``SliceVegetable-v0``: cucumber or tomato, drawn per episode;
+* ``SliceCucumber-v0`` and ``SliceTomato-v0``: one vegetable only.
+
+Each has a time limit of 24 cuts. ``gymnasium.make("slice_env:SliceVegetable-v0")`` imports this
+module first, so it works without the explicit import.
+"""
+
+from slice_env.rendering import select_gl_backend
+
+# Before anything imports mujoco: MuJoCo reads MUJOCO_GL once, at import.
+select_gl_backend()
+
+from gymnasium.envs.registration import register, registry  # noqa: E402
+
+from slice_env.env import ENV_VERSION, ExecutionErrorConfig, SliceVegetableEnv  # noqa: E402
+from slice_env.scene import NUM_SLICE_POOL  # noqa: E402
+
+__all__ = ["ENV_VERSION", "ExecutionErrorConfig", "SliceVegetableEnv", "__version__"]
+__version__ = ENV_VERSION
+
+_ENVS = {"SliceVegetable-v0": "mixed", "SliceCucumber-v0": "cucumber", "SliceTomato-v0": "tomato"}
+for _env_id, _vegetable in _ENVS.items():
+    if _env_id not in registry:
+        register(
+            id=_env_id,
+            entry_point="slice_env.env:SliceVegetableEnv",
+            max_episode_steps=NUM_SLICE_POOL,
+            kwargs={"vegetable": _vegetable},
+        )

@@ -1,0 +1,39 @@
+"""``slice-bench``: the benchmark's command line.
+
+Each subcommand lives in its own module of this package, which provides
+``add_arguments(parser: argparse.ArgumentParser) -> None`` and ``run(args) -> int``; modules are
+imported only when their subcommand runs, so ``slice-bench --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand -> (module in this package, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("benchmarks.demo", "cut a vegetable with a scripted policy; write frames (PNG) and a JSON summary"),
+    "perf": ("benchmarks.perf", "speed benchmarks (steps/s, against the bare-MuJoCo ceiling and a Gymnasium peer)"),
+    "collect": ("benchmarks.collect", "collect the slicing dataset (images before/after each cut, labels)"),
+    "train-embedding": ("benchmarks.train_embedding", "train the thickness embedding network"),
+    "eval-embedding": ("benchmarks.eval_embedding", "evaluate detector and embeddings (paper Fig. 5-6)"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="slice-bench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = argv[0] if argv else None
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module)
+        if name == chosen:
+            importlib.import_module(module).add_arguments(p)
+    args = parser.parse_args(argv)
+    return int(importlib.import_module(args._module).run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,454 @@
+"""``SliceVegetable-v0``: the Gymnasium face of the slicing simulation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from slice_env import scene
+from slice_env.cutting import CuttingController, CutOutcome, load_cutting_dmp, physics_error
+from slice_env.physics import SlicePhysics
+from slice_env.rendering import SceneRenderer, label_boxes
+from slice_env.task import (
+    ACTION_HIGH_M,
+    ACTION_LOW_M,
+    NUM_SLICE_CLASSES,
+    TARGET_CLASSES,
+    RewardConfig,
+    nominal_thickness_m,
+    remaining_class_of,
+    slice_class_of,
+    slice_reward,
+)
+from slice_env.vegetables import VEGETABLE_NAMES, VegetableType, sample_vegetable
+
+ENV_VERSION = "0.1.0"
+VEGETABLE_CHOICES = ("mixed", "cucumber", "tomato")
+BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
+PRIVILEGED_STATE_FIELDS = (
+    "is_tomato",
+    "length_m",
+    "radius_m",
+    "remaining_length_m",
+    "knife_yaw_rad",
+    "knife_pitch_rad",
+    "knife_offset_x_m",
+    "knife_offset_y_m",
+    "num_slices",
+)
+# Labels of the segmentation boxes: 0 background, then these, then one per slice.
+_LABEL_HELD, _LABEL_KNIFE, _LABEL_TONGS, _FIRST_SLICE_LABEL = 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class ExecutionErrorConfig:
+    """The set-up's execution error: why the actual thickness differs from the command.
+
+    Attributes:
+        knife_yaw_max_deg: the knife is mounted turned about the vertical by ``U(-max, max)``
+            degrees, drawn per episode. Its blade then meets a flat cut face with a corner first,
+            so every slice comes out thinner by about ``r tan|yaw|`` (r: the face's radius).
+        knife_pitch_max_deg: mount lean about the edge, ``U(-max, max)`` per episode; a blade
+            leaning with its top toward the vegetable touches the face's upper rim first.
+        knife_offset_max_m: mount offset along x and y, ``U(-max, max)`` per episode. Along x it
+            is cancelled by the contact search; it moves the knife in the image.
+        tracking_noise_std_m: per-cut noise of the arm's advance, normal, clipped at 3 std.
+    """
+
+    knife_yaw_max_deg: float = 2.5
+    knife_pitch_max_deg: float = 2.0
+    knife_offset_max_m: float = 0.002
+    tracking_noise_std_m: float = 0.0005
+
+    @classmethod
+    def off(cls) -> ExecutionErrorConfig:
+        """No mount error and no noise: the knife does what the controller believes."""
+        return cls(0.0, 0.0, 0.0, 0.0)
+
+
+class SliceVegetableEnv(gym.Env):
+    """A robot slices a cucumber or a tomato into slices of a requested thickness class.
+
+    A bimanual Kinova Jaco set-up (dm_control's arms, composed with PyMJCF in MuJoCo): the holding
+    arm's tongs hold the vegetable's far end on a cutting board; the cutting arm's knife performs
+    the paper's parameterized cutting action (Sharma, Zhang, Kroemer 2019, III.B) once per step:
+    find the free end by the blade's touch sensor, lift, advance the commanded thickness, cut
+    down with a DMP-generated stroke, lift. Each cut creates a new rigid body -- the slice --
+    shaped by the vegetable's profile at that place; it falls onto the board and the held piece
+    shrinks.
+
+    ## Action space
+    ``Box(low=0.004, high=0.08, shape=(1,), float32)``: the commanded slice thickness ``d`` in
+    metres (paper: 0.4-8 cm). Values outside the box are clipped to it; NaN/inf, a shape other
+    than ``(1,)`` or ``()``, or a non-float dtype raise ``ValueError``. Learning code may wrap the
+    env in ``gymnasium.wrappers.RescaleAction(env, -1, 1)``.
+
+    ## Observation space
+    ``Dict``:
+
+    ============  =======================================  ================================
+    key           space                                    meaning
+    ============  =======================================  ================================
+    ``pixels``    ``Box(0, 255, (H, W, 3), uint8)``        side-camera RGB, ``H = W = image_size``
+    ``target``    ``Box(0, 1, (5,), float32)``             one-hot of the requested slice class
+    ``state``     ``Box(-inf, inf, (9,), float32)``        only with ``privileged_state=True``:
+                                                           ``PRIVILEGED_STATE_FIELDS``
+    ============  =======================================  ================================
+
+    The vegetable type, its size and the knife's bias are seen only through the image.
+
+    ## Rewards
+    ``reward = reward_slice + reward_stop``, both in ``info``:
+
+    * ``reward_slice``: for a new slice, ``clip(1 - |actual - target| / target, -1, 1)`` with
+      ``target`` the requested class's nominal thickness; 0 when no slice was made.
+    * ``reward_stop``: ``RewardConfig.stop_penalty`` (-1) when the command could not be executed.
+
+    ## Starting state
+    Per episode, from ``np_random``: the vegetable (for ``vegetable="mixed"``), its length,
+    radius, taper and colours, the target class (among ``task.TARGET_CLASSES`` of that
+    vegetable), and the knife mount error (``ExecutionErrorConfig``). ``reset(options=...)``
+    accepts ``{"vegetable": "cucumber"|"tomato", "target_class": k}`` to fix either.
+
+    ## Episode end
+    * terminated, STOP: the blade would come down on the tongs (the command exceeds the cuttable
+      length); no slice is made. The paper's STOP outcome.
+    * terminated: the held piece has no room left for a slice of the minimum thickness (0.4 cm).
+    * truncated: the time limit (``max_episode_steps=24``, set at registration), a MuJoCo warning
+      or non-finite state (``info["physics_error"]``), or the pool of slice bodies running out.
+
+    ## Info
+    ==========================  =====================================================================
+    key                         meaning
+    ==========================  =====================================================================
+    ``commanded_thickness_m``   the action after clipping
+    ``actual_thickness_m``      thickness of the slice made (where the blade really cut), NaN if none
+    ``slice_created``           whether a new slice body exists
+    ``stop``                    the STOP outcome (no slice, episode over)
+    ``slice_class``             class (0..4) of the new slice, -1 without one
+    ``remaining_class``         held-piece class (0..3 = thin, thick, very thick, full)
+    ``remaining_length_m``      length of the held piece, tongs' grip included
+    ``vegetable``               ``"cucumber"`` or ``"tomato"``
+    ``target_class``            requested slice class (0..4)
+    ``target_thickness_m``      its nominal thickness for this vegetable
+    ``num_slices``              slices cut so far
+    ``reward_slice``            reward term (see Rewards)
+    ``reward_stop``             reward term (see Rewards)
+    ``boxes``                   pixel boxes ``(x0, y0, x1, y1)``, int32, exclusive ``x1, y1``, from
+                                MuJoCo's segmentation render of the observation camera;
+                                ``[-1, -1, -1, -1]`` when not visible: ``held_piece``, ``new_slice``
+                                (this step's slice), ``knife``, ``tongs`` (each ``(4,)``), and
+                                ``slices`` (``(num_slices, 4)``, in cutting order)
+    ``physics_error``           present only when the step hit a MuJoCo warning or non-finite state
+    ``segmentation``            with ``render_segmentation=True``: int16 ``(H, W)`` labels,
+                                0 background, 1 held piece, 2 knife, 3 tongs, 4 + i slice i
+    ``depth``                   with ``render_segmentation=True``: float32 ``(H, W)`` metres
+    ==========================  =====================================================================
+
+    ## Arguments
+    ``vegetable`` ("mixed", "cucumber", "tomato"), ``fidelity`` ("fast": kinematic arm, or
+    "full": the DMP runs on the simulated arm), ``image_size`` (64), ``render_mode``
+    ("rgb_array" or "human"), ``arm_visual`` ("mesh" or "primitive": capsule/box stand-ins for the
+    Jaco meshes, same poses, cheaper on software GL), ``camera`` ("side", or the arm cameras
+    "cutting_wrist" / "holding_wrist"), ``privileged_state`` (False), ``render_segmentation``
+    (False), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
+
+    ## Version history
+    * v0: first release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+
+    def __init__(
+        self,
+        vegetable: str = "mixed",
+        fidelity: str = "fast",
+        image_size: int = 64,
+        render_mode: str | None = None,
+        arm_visual: str = "mesh",
+        camera: str = "side",
+        privileged_state: bool = False,
+        render_segmentation: bool = False,
+        execution_error: ExecutionErrorConfig | None = None,
+        reward: RewardConfig | None = None,
+    ) -> None:
+        if vegetable not in VEGETABLE_CHOICES:
+            raise ValueError(f"vegetable must be one of {VEGETABLE_CHOICES}, got {vegetable!r}")
+        if fidelity not in ("fast", "full"):
+            raise ValueError(f"fidelity must be 'fast' or 'full', got {fidelity!r}")
+        if not isinstance(image_size, (int, np.integer)) or not 16 <= image_size <= 512:
+            raise ValueError(f"image_size must be an int in [16, 512], got {image_size!r}")
+        if arm_visual not in ("mesh", "primitive"):
+            raise ValueError(f"arm_visual must be 'mesh' or 'primitive', got {arm_visual!r}")
+        cameras = {"side": "side_camera", "cutting_wrist": "cutting_camera", "holding_wrist": "holding_camera"}
+        if camera not in cameras:
+            raise ValueError(f"camera must be one of {tuple(cameras)}, got {camera!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise RuntimeError(
+                "render_mode='human' needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set; "
+                "use render_mode='rgb_array' and save or stream the frames instead"
+            )
+        self.vegetable = vegetable
+        self.fidelity = fidelity
+        self.image_size = int(image_size)
+        self.render_mode = render_mode
+        self.arm_visual = arm_visual
+        self.privileged_state = privileged_state
+        self.render_segmentation = render_segmentation
+        self.execution_error = execution_error or ExecutionErrorConfig()
+        self.reward_config = reward or RewardConfig()
+
+        model, names = scene.compile_scene()
+        self._physics = SlicePhysics(model, names)
+        self._controller = CuttingController(self._physics, load_cutting_dmp(), fidelity)
+        self._camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, getattr(names, cameras[camera]))
+        arm_group = scene.GROUP_ARM_MESH if arm_visual == "mesh" else scene.GROUP_ARM_PRIMITIVE
+        self._renderer = SceneRenderer(model, self.image_size, self.image_size, (scene.GROUP_SCENE, arm_group))
+        self._labels = self._label_table()
+        self._human_figure = None
+
+        self.action_space = spaces.Box(low=ACTION_LOW_M, high=ACTION_HIGH_M, shape=(1,), dtype=np.float32)
+        obs_spaces: dict[str, spaces.Space] = {
+            "pixels": spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8),
+            "target": spaces.Box(0.0, 1.0, (NUM_SLICE_CLASSES,), np.float32),
+        }
+        if privileged_state:
+            obs_spaces["state"] = spaces.Box(-np.inf, np.inf, (len(PRIVILEGED_STATE_FIELDS),), np.float32)
+        self.observation_space = spaces.Dict(obs_spaces)
+
+        self._needs_reset = True
+        self._episode_over = False
+        self._kind = VegetableType.CUCUMBER
+        self._target_class = 0
+        self._mount = np.zeros(4)  # yaw, pitch, offset x, offset y
+        self._last_pixels: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _label_table(self) -> np.ndarray:
+        ph = self._physics
+        lut = np.zeros(ph.model.ngeom + 1, dtype=np.int16)  # index -1 (no geom) maps to the last entry, 0
+        lut[ph.held_segments] = _LABEL_HELD
+        lut[ph.held_cut_face] = _LABEL_HELD
+        lut[ph.knife_geoms] = _LABEL_KNIFE
+        lut[ph.tongs_geoms] = _LABEL_TONGS
+        for i in range(scene.NUM_SLICE_POOL):
+            lut[ph.slice_geoms[i]] = _FIRST_SLICE_LABEL + i
+        return lut
+
+    def _validate_action(self, action: Any) -> float:
+        arr = np.asarray(action)
+        if arr.dtype == object or not np.issubdtype(arr.dtype, np.floating):
+            raise ValueError(
+                f"action must be a float array of shape (1,) holding the thickness in metres, got dtype {arr.dtype}"
+            )
+        if arr.shape not in ((1,), ()):
+            raise ValueError(f"action must have shape (1,) (or be a scalar), got shape {arr.shape}")
+        value = float(arr.reshape(-1)[0])
+        if not math.isfinite(value):
+            raise ValueError(f"action must be finite, got {value}")
+        # Out-of-range commands are clipped to the action space (documented in the class docstring).
+        return float(np.clip(value, ACTION_LOW_M, ACTION_HIGH_M))
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        ph = self._physics
+        pixels = self._renderer.rgb(ph.data, self._camera)
+        self._last_pixels = pixels
+        target = np.zeros(NUM_SLICE_CLASSES, dtype=np.float32)
+        target[self._target_class] = 1.0
+        obs = {"pixels": pixels, "target": target}
+        if self.privileged_state:
+            obs["state"] = self._privileged_vector()
+        return obs
+
+    def _privileged_vector(self) -> np.ndarray:
+        ph = self._physics
+        veg = ph.vegetable
+        assert veg is not None
+        return np.array(
+            [
+                float(veg.kind == VegetableType.TOMATO),
+                veg.length_m,
+                veg.radius_m,
+                ph.held_end_u,
+                *self._mount,
+                ph.num_active_slices,
+            ],
+            dtype=np.float32,
+        )
+
+    def _segmentation_info(self) -> dict[str, Any]:
+        ph = self._physics
+        geom_ids = self._renderer.segmentation(ph.data, self._camera)
+        labels = self._labels[geom_ids]
+        boxes = label_boxes(labels, _FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL)
+        n = ph.num_active_slices
+        slices = boxes[_FIRST_SLICE_LABEL : _FIRST_SLICE_LABEL + n].copy()
+        info: dict[str, Any] = {
+            "boxes": {
+                "held_piece": boxes[_LABEL_HELD].copy(),
+                "new_slice": np.full(4, -1, dtype=np.int32),
+                "knife": boxes[_LABEL_KNIFE].copy(),
+                "tongs": boxes[_LABEL_TONGS].copy(),
+                "slices": slices,
+            }
+        }
+        if self.render_segmentation:
+            info["segmentation"] = labels
+            info["depth"] = self._renderer.depth(ph.data, self._camera)
+        return info
+
+    def _info(self, outcome: CutOutcome | None, reward_slice: float, reward_stop: float) -> dict[str, Any]:
+        ph = self._physics
+        veg = ph.vegetable
+        assert veg is not None
+        created = outcome is not None and outcome.slice_created
+        info = self._segmentation_info()
+        if created:
+            info["boxes"]["new_slice"] = info["boxes"]["slices"][-1].copy()
+        actual = outcome.actual_thickness_m if outcome is not None else float("nan")
+        info.update(
+            commanded_thickness_m=outcome.commanded_thickness_m if outcome is not None else float("nan"),
+            actual_thickness_m=actual,
+            slice_created=created,
+            stop=bool(outcome is not None and outcome.stop),
+            slice_class=slice_class_of(veg.kind, actual) if created else -1,
+            remaining_class=remaining_class_of(veg.kind, ph.held_end_u),
+            remaining_length_m=ph.held_end_u,
+            vegetable=VEGETABLE_NAMES[veg.kind],
+            target_class=self._target_class,
+            target_thickness_m=nominal_thickness_m(veg.kind, self._target_class),
+            num_slices=ph.num_active_slices,
+            reward_slice=reward_slice,
+            reward_stop=reward_stop,
+        )
+        if outcome is not None and outcome.physics_error is not None:
+            info["physics_error"] = outcome.physics_error
+        return info
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"vegetable", "target_class"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; known: 'vegetable', 'target_class'")
+        rng = self.np_random
+        if "vegetable" in options:
+            if options["vegetable"] not in ("cucumber", "tomato"):
+                raise ValueError(f"options['vegetable'] must be 'cucumber' or 'tomato', got {options['vegetable']!r}")
+            kind = VegetableType.CUCUMBER if options["vegetable"] == "cucumber" else VegetableType.TOMATO
+        elif self.vegetable == "mixed":
+            kind = VegetableType(int(rng.integers(2)))
+        else:
+            kind = VegetableType.CUCUMBER if self.vegetable == "cucumber" else VegetableType.TOMATO
+        shape = sample_vegetable(rng, kind)
+        targets = TARGET_CLASSES[kind]
+        if "target_class" in options:
+            if options["target_class"] not in targets:
+                raise ValueError(
+                    f"target_class {options['target_class']!r} is not a task class for {VEGETABLE_NAMES[kind]}; choose from {targets}"
+                )
+            self._target_class = int(options["target_class"])
+        else:
+            self._target_class = int(targets[int(rng.integers(len(targets)))])
+        err = self.execution_error
+        yaw = np.deg2rad(rng.uniform(-1.0, 1.0) * err.knife_yaw_max_deg)
+        pitch = np.deg2rad(rng.uniform(-1.0, 1.0) * err.knife_pitch_max_deg)
+        offset = rng.uniform(-1.0, 1.0, size=2) * err.knife_offset_max_m
+        self._mount = np.array([yaw, pitch, offset[0], offset[1]])
+        self._kind = kind
+
+        ph = self._physics
+        mujoco.mj_resetData(ph.model, ph.data)
+        ph.set_vegetable(shape)
+        ph.set_knife_mount(np.array([offset[0], offset[1], 0.0]), float(yaw), float(pitch))
+        self._controller.reset()
+        mujoco.mj_forward(ph.model, ph.data)
+        self._needs_reset = False
+        self._episode_over = False
+        obs = self._observation()
+        info = self._info(None, 0.0, 0.0)
+        return obs, info
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("step() called before reset(): call env.reset() first")
+        if self._episode_over:
+            raise RuntimeError("the episode has ended (terminated or truncated); call env.reset()")
+        thickness = self._validate_action(action)
+        ph = self._physics
+        terminated = truncated = False
+        std = self.execution_error.tracking_noise_std_m
+        noise = float(np.clip(self.np_random.normal(0.0, std), -3 * std, 3 * std)) if std > 0 else 0.0
+        outcome = self._controller.cut(thickness, noise)
+        veg = ph.vegetable
+        assert veg is not None
+        reward_slice = 0.0
+        reward_stop = 0.0
+        if outcome.stop:
+            reward_stop = self.reward_config.stop_penalty
+            terminated = True
+        elif outcome.slice_created:
+            target = nominal_thickness_m(veg.kind, self._target_class)
+            reward_slice = slice_reward(outcome.actual_thickness_m, target)
+        error = outcome.physics_error or physics_error(ph.data)
+        if error is not None:
+            outcome = dataclasses.replace(outcome, physics_error=error)
+            truncated = True
+        elif ph.held_end_u - self._controller.min_cut_u() < ACTION_LOW_M:
+            terminated = True  # no slice of the minimum thickness fits any more
+        elif ph.num_active_slices >= scene.NUM_SLICE_POOL:
+            truncated = True
+        obs = self._observation()
+        info = self._info(outcome, reward_slice, reward_stop)
+        self._episode_over = terminated or truncated
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward_slice + reward_stop, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gymnasium.make")
+            return None
+        if self._needs_reset:
+            raise RuntimeError("render() called before reset(): call env.reset() first")
+        frame = self._last_pixels.copy() if self._last_pixels is not None else self._renderer.rgb(self._physics.data, self._camera)
+        if self.render_mode == "rgb_array":
+            return frame
+        import matplotlib.pyplot as plt
+
+        if self._human_figure is None:
+            plt.ion()
+            self._human_figure = plt.imshow(frame)
+        else:
+            self._human_figure.set_data(frame)
+        plt.pause(1.0 / self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        self._renderer.close()
+        self._human_figure = None
+
+    # ------------------------------------------------------------------ for tests and tools
+    @property
+    def physics(self) -> SlicePhysics:
+        """The simulation (read it; changing it mid-episode voids the determinism guarantees)."""
+        return self._physics
+
+    def get_state(self) -> np.ndarray:
+        """Full MuJoCo physics state (``mj_getState``, ``mjSTATE_FULLPHYSICS``)."""
+        m, d = self._physics.model, self._physics.data
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        state = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        return state
