@@ -42,9 +42,8 @@ DMP_ASSET = "cutting_dmp.json"
 
 HOME_OFFSET_X = 0.03  # between cuts the knife waits this far beyond the end it last cut ...
 HOME_RAISE_M = 0.03  # ... and this far above its lift height
-TONGS_GRIP_POS = np.array([scene.HELD_END_X + scene.JAW_HALF_SIZE[0], 0.0, scene.BOARD_TOP_Z + scene.JAW_HALF_SIZE[2] + 0.003])
 APPROACH_MARGIN_M = 0.015  # start the approach this far beyond the believed end
-FIRST_APPROACH_X = scene.HELD_END_X + CUCUMBER_LENGTH_RANGE_M[1] + 0.01  # beyond any vegetable
+FIRST_APPROACH_X = scene.FREE_END_X + 0.01  # just beyond every uncut vegetable's free end
 LIFT_CLEARANCE_M = 0.012
 STROKE_BOTTOM_Z = scene.BOARD_TOP_Z + 0.0015  # the edge stops just above the board
 KERF_M = 0.002  # a new slice starts this far out from the cut face (the blade's wedge)
@@ -114,7 +113,7 @@ def generate_demonstrations(
     demos = []
     q = physics.solve_ik(physics.cutting_arm, np.array([0.0, 0.0, 0.12]), CUTTING_ARM_SEED)
     for _ in range(n_demos):
-        x = rng.uniform(scene.HELD_END_X + 0.04, scene.HELD_END_X + 0.23)
+        x = rng.uniform(scene.FREE_END_X - CUCUMBER_LENGTH_RANGE_M[1] + 0.03, scene.FREE_END_X)
         top = rng.uniform(0.05, 0.1)
         duration = rng.uniform(0.4, 0.55)
         warp = rng.uniform(0.8, 1.25)
@@ -163,7 +162,18 @@ class CuttingController:
         self.dmp = dmp
         self.fidelity = fidelity
         ph = physics
-        self.q_hold = ph.solve_ik(ph.holding_arm, TONGS_GRIP_POS, HOLDING_ARM_SEED)
+        # Holding-arm IK solutions along the range of held-end positions, by continuation from
+        # the seed: a reset warm-starts from the nearest one, which keeps IK on one branch.
+        self._hold_grid_x = np.arange(-0.26, 0.005, 0.01)
+        grip = ph.tongs_grip_position()
+        seed_index = int(np.argmin(np.abs(self._hold_grid_x - (scene.FREE_END_X - 0.2 + scene.JAW_HALF_SIZE[0]))))
+        self._hold_grid_q = np.zeros((len(self._hold_grid_x), 6))
+        for order in (range(seed_index, len(self._hold_grid_x)), range(seed_index, -1, -1)):
+            q = np.array(HOLDING_ARM_SEED)
+            for k in order:
+                q = ph.solve_ik(ph.holding_arm, np.array([self._hold_grid_x[k], 0.0, grip[2]]), q)
+                self._hold_grid_q[k] = q
+        self.q_hold = self._hold_grid_q[seed_index]
         self.max_joint_speed = ph.model.actuator_ctrlrange[ph.cutting_arm.actuators, 1].copy()
         # Acceleration the servo can give each joint with half its torque limit, given the
         # rotor armature that dominates the Jaco's joint inertia.
@@ -177,6 +187,9 @@ class CuttingController:
         """Arms to their start poses (knife raised beyond any vegetable's end, tongs holding), at rest."""
         ph = self.physics
         d = ph.data
+        grip = ph.tongs_grip_position()
+        nearest = self._hold_grid_q[int(np.argmin(np.abs(self._hold_grid_x - grip[0])))]
+        self.q_hold = ph.solve_ik(ph.holding_arm, grip, nearest)
         self.q_home = ph.solve_ik(ph.cutting_arm, self._home_pos(FIRST_APPROACH_X), CUTTING_ARM_SEED)
         d.qpos[ph.cutting_arm.qpos] = self.q_home
         d.qpos[ph.holding_arm.qpos] = self.q_hold
@@ -398,7 +411,7 @@ class CuttingController:
         if err is not None:
             return float("nan"), err
         # Guarded approach at constant speed along -x, IK waypoints every 5 mm.
-        search = pre_pos[0] - (scene.HELD_END_X - 0.01)
+        search = pre_pos[0] - (ph.held_end_x - 0.01)
         steps_per_way = max(int(round(0.005 / APPROACH_SPEED / scene.TIMESTEP_S)), 1)
         q0 = q_pre
         for k in range(1, int(np.ceil(search / 0.005)) + 1):

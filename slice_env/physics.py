@@ -23,7 +23,7 @@ TOOL_DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
 
 # IK seeds: an elbow-up configuration for each arm, found once by a search from random starts.
 CUTTING_ARM_SEED = np.array([-1.11, 4.03, 1.33, -0.12, 0.5, 0.33])
-HOLDING_ARM_SEED = np.array([1.11, 4.03, 1.33, 0.12, -0.5, -0.33])
+HOLDING_ARM_SEED = np.array([-2.12, 4.02, 1.13, -0.07, 0.28, -0.62])
 
 ROLL_DAMPING_RATE = 40.0  # 1/s, angular velocity decay of a slice on the board
 HIDDEN_GROUP = scene.GROUP_HIDDEN  # never rendered (the renderer shows groups 0-2)
@@ -121,6 +121,7 @@ class SlicePhysics:
         self.blade_contype = int(m.geom_contype[self.blade_geom])
         self.vegetable: VegetableShape | None = None
         self.axis_z = scene.BOARD_TOP_Z
+        self.held_end_x = scene.FREE_END_X - 0.2
         self.num_active_slices = 0
         self.slices: list[SliceGeometry] = []
         self._jac_pos = np.zeros((3, m.nv))
@@ -152,7 +153,7 @@ class SlicePhysics:
         q_init: np.ndarray,
         target_quat: np.ndarray = TOOL_DOWN_QUAT,
         tol: float = 1e-7,
-        max_iters: int = 100,
+        max_iters: int = 200,
     ) -> np.ndarray:
         """Joint angles that put ``arm``'s site at ``target_pos`` with orientation ``target_quat``.
 
@@ -228,7 +229,8 @@ class SlicePhysics:
         """Shapes the held piece as the whole, uncut ``shape`` and parks every slice body."""
         self.vegetable = shape
         self.axis_z = scene.BOARD_TOP_Z + shape.radius_m
-        self.model.body_pos[self.held_body] = [scene.HELD_END_X, 0.0, self.axis_z]
+        self.held_end_x = scene.FREE_END_X - shape.length_m
+        self.model.body_pos[self.held_body] = [self.held_end_x, 0.0, self.axis_z]
         self.slices = []
         self.num_active_slices = 0
         for i in range(scene.NUM_SLICE_POOL):
@@ -310,11 +312,15 @@ class SlicePhysics:
             geoms.append(self.held_cut_face)
         return np.array(geoms, dtype=np.int64)
 
+    def tongs_grip_position(self) -> np.ndarray:
+        """Where the holding arm's grip site goes: over the held end, jaws just above the board."""
+        return np.array([self.held_end_x + scene.JAW_HALF_SIZE[0], 0.0, scene.BOARD_TOP_Z + scene.JAW_HALF_SIZE[2] + 0.003])
+
     def u_to_world_x(self, u: float) -> float:
-        return scene.HELD_END_X + u
+        return self.held_end_x + u
 
     def world_x_to_u(self, x: float) -> float:
-        return x - scene.HELD_END_X
+        return x - self.held_end_x
 
     # ------------------------------------------------------------------ slices
     def _park_slice(self, i: int) -> None:

@@ -2,8 +2,10 @@
 the held vegetable, a pool of slice bodies and the cameras. Builds and compiles; never steps.
 
 World frame: z up, the board's top at ``BOARD_TOP_Z``. The vegetable lies along +x with its held
-end at ``HELD_END_X`` (inside the tongs of the holding arm, on the -x side) and its free end toward
-+x, where the cutting arm's knife works. The side camera looks from -y.
+end inside the tongs of the holding arm (on the -x side) and its free end, where the cutting arm's
+knife works, at ``FREE_END_X`` for every uncut vegetable (the holding arm places it there; its
+pose is solved per episode), so cuts and slices always happen in the same part of the image. The
+side camera looks from the front (-y), three-quarters from the cutting side.
 
 Geometry that changes during an episode (the held piece shrinking, slices appearing) is made of
 primitives sized at run time (``physics.py``): meshes cannot be resized in MuJoCo.
@@ -33,7 +35,7 @@ TIMESTEP_S = 0.004
 BOARD_TOP_Z = 0.02
 BOARD_HALF_SIZE = (0.24, 0.13, 0.01)
 BOARD_CENTER_X = 0.02
-HELD_END_X = -0.17
+FREE_END_X = 0.02
 NUM_HELD_SEGMENTS = 40
 NUM_SLICE_POOL = 24  # = the episode's step limit; each parked free body costs ~1.5 us per mj_step
 SLICE_SKIN_SEGMENTS = 3
@@ -57,6 +59,20 @@ GROUP_HIDDEN = 5
 
 SKIN_SLAB_QUAT = (np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0)  # cylinder axis (local z) -> world x
 PARK_Z = -1.0  # slice bodies wait below the table, spread out so they never touch
+
+
+SIDE_CAMERA_POS = (0.14, -0.36, 0.24)
+SIDE_CAMERA_TARGET = (-0.05, 0.0, 0.03)
+
+
+def _look_at(pos: tuple[float, float, float], target: tuple[float, float, float]) -> list[float]:
+    """MJCF ``xyaxes`` of a camera at ``pos`` looking at ``target`` with the world's z up."""
+    forward = np.asarray(target, dtype=float) - np.asarray(pos, dtype=float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    return [*right, *up]
 
 
 def slice_park_position(index: int) -> tuple[float, float, float]:
@@ -262,9 +278,9 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     wb.add("geom", name="board_surface", type="plane", size=[BOARD_HALF_SIZE[0], BOARD_HALF_SIZE[1], 0.01],
            pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z], contype=1, conaffinity=2, friction=[0.8, 0.01, 0.001],
            group=GROUP_HIDDEN, rgba=[0, 0, 0, 0])
-    wb.add("camera", name="side", pos=[-0.04, -0.40, 0.24], xyaxes=[1, 0, 0, 0, 0.5, 0.866], fovy=42)
+    wb.add("camera", name="side", pos=SIDE_CAMERA_POS, xyaxes=_look_at(SIDE_CAMERA_POS, SIDE_CAMERA_TARGET), fovy=40)
 
-    held = wb.add("body", name="held_piece", pos=[HELD_END_X, 0, BOARD_TOP_Z + 0.02])
+    held = wb.add("body", name="held_piece", pos=[FREE_END_X - 0.2, 0, BOARD_TOP_Z + 0.02])
     for i in range(NUM_HELD_SEGMENTS):
         held.add("geom", name=held_segment_name(i), type="cylinder", size=[0.01, 0.002], quat=SKIN_SLAB_QUAT,
                  contype=1, conaffinity=6, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
