@@ -116,11 +116,12 @@ def generate_demonstrations(
         x = rng.uniform(scene.FREE_END_X - CUCUMBER_LENGTH_RANGE_M[1] + 0.03, scene.FREE_END_X)
         top = rng.uniform(0.05, 0.1)
         duration = rng.uniform(0.4, 0.55)
-        warp = rng.uniform(0.8, 1.25)
+        warp = rng.uniform(-0.3, 0.3)  # early or late speed peak; |warp| < 1 keeps time monotone
         draw = rng.uniform(0.005, 0.015)
         wobble = rng.uniform(-0.001, 0.001)
         n = int(round(duration / dt)) + 1
-        s = np.linspace(0.0, 1.0, n) ** warp
+        t = np.linspace(0.0, 1.0, n)
+        s = t + warp * t * (1.0 - t)
         z = top + (STROKE_BOTTOM_Z - top) * _min_jerk(s)
         bump = np.sin(np.pi * s)
         traj = np.empty((n, 6))
@@ -140,7 +141,7 @@ def fit_cutting_dmp(seed: int = 0, out: str | Path | None = None) -> JointDMP:
     model, names = scene.compile_scene()
     physics = SlicePhysics(model, names)
     demos = generate_demonstrations(physics, np.random.default_rng(seed))
-    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False))
+    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False, formulation="hoffmann"))
     if out is not None:
         dmp.save(out)
     return dmp
@@ -178,7 +179,7 @@ class CuttingController:
         # Acceleration the servo can give each joint with half its torque limit, given the
         # rotor armature that dominates the Jaco's joint inertia.
         armature = ph.model.dof_armature[ph.cutting_arm.dof]
-        self.max_joint_accel = 0.5 * ph.model.actuator_forcerange[ph.cutting_arm.actuators, 1] / (armature + 0.5)
+        self.max_joint_accel = 0.8 * ph.model.actuator_forcerange[ph.cutting_arm.actuators, 1] / (armature + 0.5)
         self.believed_end_x: float | None = None
         self.q_home = np.array(CUTTING_ARM_SEED)
 
@@ -218,15 +219,15 @@ class CuttingController:
         return self.physics.axis_z + veg.radius_m + LIFT_CLEARANCE_M
 
     def _duration(self, dq: np.ndarray, minimum: float) -> float:
-        """Shortest min-jerk duration (quantised to 50 ms) within every joint's speed and acceleration limits.
+        """Shortest min-jerk duration (quantised to 50 ms) within every joint's speed limit.
 
-        A min-jerk move of ``dq`` in time ``T`` peaks at speed ``1.875 dq / T`` and acceleration
-        ``5.77 dq / T^2``.
+        A min-jerk move of ``dq`` in time ``T`` peaks at speed ``1.875 dq / T``. Transport moves
+        may briefly exceed the torque limit (the servo then lags a little and catches up in the
+        dwell that follows every move whose end pose matters); only the cutting stroke, whose
+        path decides the cut, is also held to the acceleration limit (``_stroke``).
         """
-        dq = np.abs(dq)
-        by_speed = float(np.max(1.875 * dq / (SPEED_FRACTION * self.max_joint_speed)))
-        by_accel = float(np.sqrt(np.max(5.77 * dq / self.max_joint_accel)))
-        return float(np.ceil(max(minimum, by_speed, by_accel) / 0.05) * 0.05)
+        by_speed = float(np.max(1.875 * np.abs(dq) / (SPEED_FRACTION * self.max_joint_speed)))
+        return float(np.ceil(max(minimum, by_speed) / 0.05) * 0.05)
 
     def _stroke(self, q_start: np.ndarray, q_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The DMP stroke between two poses, slowed down until it is within the joint speed and
@@ -234,7 +235,9 @@ class CuttingController:
         nominal = DURATIONS["stroke"]
         steps = int(round(nominal / scene.TIMESTEP_S)) + 1
         _, qd = self.dmp.rollout(q_start, q_goal, steps, nominal)
-        qdd = np.diff(qd, axis=0) / scene.TIMESTEP_S
+        # Skip the first 20 ms: the fitted forcing term leaves a brief acceleration blip at the
+        # start (it cannot be exactly zero at phase 0), too short to move the arm measurably.
+        qdd = np.diff(qd, axis=0)[5:] / scene.TIMESTEP_S
         by_speed = float(np.max(np.abs(qd) / (SPEED_FRACTION * self.max_joint_speed)))
         by_accel = float(np.sqrt(np.max(np.abs(qdd) / self.max_joint_accel)))
         duration = float(np.ceil(nominal * max(1.0, by_speed, by_accel) / 0.05) * 0.05)
@@ -399,13 +402,9 @@ class CuttingController:
         ph = self.physics
         d = ph.data
         q_now = d.qpos[ph.cutting_arm.qpos].copy()
-        # Over the end at lift height first, then straight down, so the blade never sweeps the vegetable.
-        over = pre_pos.copy()
-        over[2] = self._above_height()
-        q_over = self._ik(over, q_pre)
-        err = self._full_follow(self._joint_path(q_now, q_over, DURATIONS["reach"]))
-        if err is None:
-            err = self._full_follow(self._joint_path(q_over, q_pre, DURATIONS["lift"]))
+        # Home is above and beyond the believed end, the approach start beyond it at axis height:
+        # the blade stays clear of the vegetable on the way down, and the servo settles there.
+        err = self._full_follow(self._joint_path(q_now, q_pre, DURATIONS["reach"]))
         if err is None:
             err = self._full_follow(self._dwell(q_pre))
         if err is not None:

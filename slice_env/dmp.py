@@ -100,6 +100,11 @@ class DMPConfig:
             whose joints all travel well away from their start). ``False`` keeps it in absolute
             units for every joint: the right choice when some joints barely move, or move by
             amounts whose sign differs between demos, as in a vertical cut across a workspace.
+        formulation: ``"ijspeert"`` (the classic transformation system above) or ``"hoffmann"``
+            (Hoffmann, Pastor, Park, Schaal 2009): the spring's pull toward the goal is faded in
+            with the phase, ``alpha_z beta_z ((g - y) - (g - y0) x)``, so a rollout to a new goal
+            starts without the acceleration jump of the classic form; its forcing term is in
+            absolute units (``amplitude_scaling`` must be ``False``).
 
     Raises:
         TypeError: If ``n_basis`` is not an int.
@@ -112,8 +117,13 @@ class DMPConfig:
     alpha_x: float = 4.0
     ridge: float = 1e-6
     amplitude_scaling: bool = True
+    formulation: str = "ijspeert"
 
     def __post_init__(self) -> None:
+        if self.formulation not in ("ijspeert", "hoffmann"):
+            raise ValueError(f"DMPConfig.formulation must be 'ijspeert' or 'hoffmann', got {self.formulation!r}")
+        if self.formulation == "hoffmann" and self.amplitude_scaling:
+            raise ValueError("DMPConfig: the 'hoffmann' formulation needs amplitude_scaling=False")
         if isinstance(self.n_basis, bool) or not isinstance(self.n_basis, (int, np.integer)):
             raise TypeError(f"DMPConfig.n_basis must be an int, got {self.n_basis!r}")
         if self.n_basis < 2:
@@ -207,6 +217,9 @@ class JointDMP:
             ydd = np.gradient(yd, dt, axis=0, edge_order=2)
             goal = y[-1]
             target = tau**2 * ydd - config.alpha_z * (config.beta_z * (goal - y) - tau * yd)
+            if config.formulation == "hoffmann":
+                phase = np.exp(-config.alpha_x * s)[:, None]
+                target = target + config.alpha_z * config.beta_z * (goal - y[0]) * phase
             target = target / _amplitude_scale(goal - y[0], config.amplitude_scaling)
             phi = _features(s, config.alpha_x, centers, widths)
             gram += phi.T @ phi
@@ -260,8 +273,7 @@ class JointDMP:
             "format": _FORMAT,
             "version": _VERSION,
             # Plain Python numbers: a config built from numpy scalars must still serialise.
-            "config": {k: int(v) if k == "n_basis" else bool(v) if k == "amplitude_scaling" else float(v)
-                       for k, v in asdict(self.config).items()},
+            "config": {k: _plain(k, v) for k, v in asdict(self.config).items()},
             "duration_s": self.duration_s,
             "weights": self._weights.tolist(),
         }
@@ -398,6 +410,8 @@ class JointDMP:
 
         u = np.empty((2 * n_fine + 1, self.n_joints + 1))
         u[:, 0] = cfg.alpha_z * cfg.beta_z
+        if cfg.formulation == "hoffmann":
+            u[:, 0] *= 1.0 - np.exp(-cfg.alpha_x * np.linspace(0.0, 1.0, 2 * n_fine + 1))
         u[:, 1:] = self._unit_forcing(np.linspace(0.0, 1.0, 2 * n_fine + 1))
         drive = (
             b0[None, :, None] * u[0:-1:2, None, :]
@@ -471,6 +485,17 @@ def _features(
     x = np.exp(-alpha_x * s)[:, None]
     psi = np.exp(-widths * (x - centers) ** 2)
     return psi * (x / psi.sum(axis=1, keepdims=True))
+
+
+def _plain(key: str, value: object) -> object:
+    """A config value as a plain JSON type."""
+    if key == "n_basis":
+        return int(value)  # type: ignore[arg-type]
+    if key == "amplitude_scaling":
+        return bool(value)
+    if key == "formulation":
+        return str(value)
+    return float(value)  # type: ignore[arg-type]
 
 
 def _amplitude_scale(amplitude: np.ndarray, enabled: bool = True) -> np.ndarray:

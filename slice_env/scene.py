@@ -122,7 +122,8 @@ def _build_knife() -> mjcf.RootElement:
     # The controller's belief of where the edge is: fixed to the wrist, never moved by mount errors.
     knife.worldbody.add("site", name="tool", pos=[0, 0, KNIFE_EDGE_OFFSET_M], size=[0.004], group=GROUP_SITES)
     knife.worldbody.add(
-        "camera", name="wrist_camera", pos=[0.06, 0.0, 0.02], xyaxes=[0, 1, 0, 0.94, 0, -0.34], fovy=70
+        # Looks down past the blade toward -x (the vegetable); axes in this hanging frame.
+        "camera", name="wrist_camera", pos=[0.06, 0.0, 0.02], xyaxes=[0, -1, 0, -0.894, 0, -0.447], fovy=70
     )
     mount = knife.worldbody.add("body", name="blade_mount", gravcomp=1)
     blade_center_z = KNIFE_EDGE_OFFSET_M - BLADE_HALF_SIZE[2]
@@ -154,7 +155,8 @@ def _build_tongs() -> mjcf.RootElement:
     body = tongs.worldbody.add("body", name="tongs", gravcomp=1)
     body.add("site", name="grip", pos=[0, 0, TONGS_GRIP_OFFSET_M], size=[0.004], group=GROUP_SITES)
     body.add(
-        "camera", name="wrist_camera", pos=[-0.06, 0.0, 0.02], xyaxes=[0, -1, 0, 0.94, 0, 0.34], fovy=70
+        # Looks down past the jaws toward +x (the cutting zone).
+        "camera", name="wrist_camera", pos=[-0.06, 0.0, 0.02], xyaxes=[0, 1, 0, 0.857, 0, -0.514], fovy=70
     )
     metal = [0.55, 0.56, 0.6, 1]
     body.add(

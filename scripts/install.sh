@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Installs everything slice-bench needs into ./.venv, system GL libraries included.
+# Idempotent: a second run only checks. Usage: bash scripts/install.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# Headless OpenGL for MuJoCo's renderer: Mesa's EGL (software llvmpipe) and OSMesa as fallback.
+GL_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+missing=""
+for pkg in $GL_PACKAGES; do
+  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
+done
+if [ -n "$missing" ]; then
+  if [ "$(id -u)" = "0" ]; then
+    echo "installing system packages:$missing"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing
+  else
+    echo "missing system packages:$missing -- run as root: apt-get install -y$missing" >&2
+    exit 1
+  fi
+fi
+
+PYTHON="${PYTHON:-python3}"
+[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+# torch first, pinned: this machine kind has the CPU build of 2.13.0 on disk; an open range
+# would make the resolver fetch a multi-GB CUDA build.
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q "torch==2.13.0"
+.venv/bin/python -m pip install -q -e ".[dev]"
