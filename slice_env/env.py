@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from slice_env import scene
-from slice_env.cutting import CuttingController, CutOutcome, load_cutting_dmp, physics_error
+from slice_env.cutting import CutOutcome, CuttingController, load_cutting_dmp, physics_error
 from slice_env.physics import SlicePhysics
 from slice_env.rendering import SceneRenderer, label_boxes
 from slice_env.task import (

@@ -37,6 +37,27 @@ def _cylinder_bounds(radius: float, half_length: float) -> tuple[np.ndarray, flo
     return np.array([0.0, 0.0, 0.0, radius, radius, half_length]), float(np.hypot(radius, half_length))
 
 
+@dataclass(frozen=True)
+class _BVHLayout:
+    """Index arrays to refresh one body's BVH: leaves, then inner nodes grouped by depth (deepest first)."""
+
+    leaf_nodes: np.ndarray
+    leaf_geoms: np.ndarray
+    inner_levels: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+
+    @classmethod
+    def of(cls, m: mujoco.MjModel, body: int) -> _BVHLayout:
+        adr, num = int(m.body_bvhadr[body]), int(m.body_bvhnum[body])
+        nodes = np.arange(adr, adr + num)
+        is_leaf = m.bvh_nodeid[nodes] >= 0
+        levels = []
+        inner = nodes[~is_leaf]
+        for depth in sorted(set(m.bvh_depth[inner].tolist()), reverse=True):
+            level = inner[m.bvh_depth[inner] == depth]
+            levels.append((level, adr + m.bvh_child[level, 0], adr + m.bvh_child[level, 1]))
+        return cls(nodes[is_leaf], m.bvh_nodeid[nodes[is_leaf]].astype(np.int64), tuple(levels))
+
+
 @dataclass
 class ArmIds:
     """Address arrays of one arm."""
@@ -124,6 +145,7 @@ class SlicePhysics:
         self.held_end_x = scene.FREE_END_X - 0.2
         self.num_active_slices = 0
         self.slices: list[SliceGeometry] = []
+        self._bvh_layout: dict[int, _BVHLayout] = {}
         self._jac_pos = np.zeros((3, m.nv))
         self._jac_rot = np.zeros((3, m.nv))
 
@@ -202,27 +224,29 @@ class SlicePhysics:
     def refresh_bvh(self, body: int) -> None:
         """Recomputes ``body``'s collision bounding-volume hierarchy after its geoms moved or resized.
 
-        MuJoCo's midphase culls geom pairs with a per-body BVH built at compile time; it is not
-        refreshed by ``mj_forward``, so resized geoms outside their compiled boxes would never
-        collide. Nodes are stored parent before children, so a reverse pass sees children first.
+        MuJoCo's midphase culls geom pairs with a per-body BVH (boxes in the body frame) built at
+        compile time; ``mj_forward`` does not refresh it, so resized geoms outside their compiled
+        boxes would never collide. Leaves are recomputed from the geoms, then inner nodes level by
+        level from the deepest up, each the union of its two children.
         """
         m = self.model
-        adr, num = int(m.body_bvhadr[body]), int(m.body_bvhnum[body])
-        rot = np.zeros(9)
-        for k in range(adr + num - 1, adr - 1, -1):
-            geom = int(m.bvh_nodeid[k])
-            if geom >= 0:
-                mujoco.mju_quat2Mat(rot, m.geom_quat[geom])
-                r = rot.reshape(3, 3)
-                center = m.geom_pos[geom] + r @ m.geom_aabb[geom, :3]
-                half = np.abs(r) @ m.geom_aabb[geom, 3:]
-            else:
-                a, b = (adr + int(c) for c in m.bvh_child[k])
-                lo = np.minimum(m.bvh_aabb[a, :3] - m.bvh_aabb[a, 3:], m.bvh_aabb[b, :3] - m.bvh_aabb[b, 3:])
-                hi = np.maximum(m.bvh_aabb[a, :3] + m.bvh_aabb[a, 3:], m.bvh_aabb[b, :3] + m.bvh_aabb[b, 3:])
-                center, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-            m.bvh_aabb[k, :3] = center
-            m.bvh_aabb[k, 3:] = half
+        layout = self._bvh_layout.get(body)
+        if layout is None:
+            layout = self._bvh_layout[body] = _BVHLayout.of(m, body)
+        geoms = layout.leaf_geoms
+        rot = np.empty((len(geoms), 9))
+        for k, g in enumerate(geoms):
+            mujoco.mju_quat2Mat(rot[k], m.geom_quat[g])
+        r = rot.reshape(-1, 3, 3)
+        aabb = m.geom_aabb[geoms]
+        m.bvh_aabb[layout.leaf_nodes, :3] = m.geom_pos[geoms] + np.einsum("nij,nj->ni", r, aabb[:, :3])
+        m.bvh_aabb[layout.leaf_nodes, 3:] = np.einsum("nij,nj->ni", np.abs(r), aabb[:, 3:])
+        for nodes, left, right in layout.inner_levels:
+            a, b = m.bvh_aabb[left], m.bvh_aabb[right]
+            lo = np.minimum(a[:, :3] - a[:, 3:], b[:, :3] - b[:, 3:])
+            hi = np.maximum(a[:, :3] + a[:, 3:], b[:, :3] + b[:, 3:])
+            m.bvh_aabb[nodes, :3] = 0.5 * (lo + hi)
+            m.bvh_aabb[nodes, 3:] = 0.5 * (hi - lo)
 
     # ------------------------------------------------------------------ vegetable
     def set_vegetable(self, shape: VegetableShape) -> None:
@@ -288,14 +312,16 @@ class SlicePhysics:
         face = min(scene.CUT_FACE_THICKNESS_M, 0.25 * u_end) if is_cut else 0.0
         skin_end = u_end - face
         seg_len = shape.length_m / scene.NUM_HELD_SEGMENTS
+        starts = np.arange(scene.NUM_HELD_SEGMENTS) * seg_len
+        ends = np.minimum(starts + seg_len, skin_end)
+        radii = shape.radius_at(0.5 * (starts + ends))
         for i, g in enumerate(self.held_segments):
-            a, b = i * seg_len, min((i + 1) * seg_len, skin_end)
+            a, b = float(starts[i]), float(ends[i])
             if b - a <= 1e-6:
                 self._hide_geom(g)
                 continue
             self._show_geom(g, 1, 6)
-            radius = float(shape.radius_at(0.5 * (a + b)))
-            self._set_cylinder(g, radius, 0.5 * (b - a), a + 0.5 * (b - a), shape.skin_rgba)
+            self._set_cylinder(g, float(radii[i]), 0.5 * (b - a), a + 0.5 * (b - a), shape.skin_rgba)
         if is_cut:
             self._show_geom(self.held_cut_face, 1, 6)
             self._set_cylinder(self.held_cut_face, float(shape.radius_at(u_end)), 0.5 * face, u_end - 0.5 * face,
@@ -334,7 +360,7 @@ class SlicePhysics:
         d.qpos[qa : qa + 3] = scene.slice_park_position(i)
         d.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
         d.qvel[da : da + 6] = 0.0
-        self.refresh_bvh(body)
+        # No BVH refresh: hidden geoms keep their positions and shrink, so stale boxes still contain them.
 
     def spawn_slice(self, geometry: SliceGeometry, kerf_m: float, push_velocity: np.ndarray) -> int:
         """Turns the span ``geometry`` of the vegetable into the next pool body and shrinks the held piece.

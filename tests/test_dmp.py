@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -67,10 +66,18 @@ def _reference_rollout(
     cfg = dmp.config
     amplitude = goal - y0
     scale = np.where(np.abs(amplitude) < AMPLITUDE_EPS, 1.0, amplitude)
+    if not cfg.amplitude_scaling:
+        scale = np.ones_like(amplitude)
+    hoffmann = cfg.formulation == "hoffmann"
     tau = duration_s
     n_fine = (n_steps - 1) * substeps
     h = tau / n_fine
     forcing = dmp._unit_forcing(np.linspace(0.0, 1.0, 2 * n_fine + 1)) * scale
+
+    # Hoffmann et al. 2009: the spring's pull is faded in with the canonical phase x(s).
+    phase = np.exp(-cfg.alpha_x * np.linspace(0.0, 1.0, 2 * n_fine + 1))
+    onset = -(cfg.alpha_z * cfg.beta_z) * np.outer(phase, amplitude) if hoffmann else np.zeros((2 * n_fine + 1, len(y0)))
+    drive = forcing + onset
 
     def deriv(y: np.ndarray, z: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return z / tau, (cfg.alpha_z * (cfg.beta_z * (goal - y) - z) + f) / tau
@@ -79,10 +86,10 @@ def _reference_rollout(
     z = np.zeros_like(y0)
     positions, velocities = [y.copy()], [z / tau]
     for i in range(n_fine):
-        k1 = deriv(y, z, forcing[2 * i])
-        k2 = deriv(y + h / 2 * k1[0], z + h / 2 * k1[1], forcing[2 * i + 1])
-        k3 = deriv(y + h / 2 * k2[0], z + h / 2 * k2[1], forcing[2 * i + 1])
-        k4 = deriv(y + h * k3[0], z + h * k3[1], forcing[2 * i + 2])
+        k1 = deriv(y, z, drive[2 * i])
+        k2 = deriv(y + h / 2 * k1[0], z + h / 2 * k1[1], drive[2 * i + 1])
+        k3 = deriv(y + h / 2 * k2[0], z + h / 2 * k2[1], drive[2 * i + 1])
+        k4 = deriv(y + h * k3[0], z + h * k3[1], drive[2 * i + 2])
         y = y + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
         z = z + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
         if (i + 1) % substeps == 0:
@@ -264,13 +271,37 @@ def test_rollout_rejects_bad_input(dmp: JointDMP) -> None:
         DMPConfig(n_basis=1)
 
 
-def test_rollout_is_cheap(dmp: JointDMP) -> None:
-    # Called once per cut inside an environment step; measured ~18 us, bound is generous.
+HOFFMANN = DMPConfig(amplitude_scaling=False, formulation="hoffmann")
+
+
+def test_hoffmann_cached_rollout_matches_direct_integration(demos: list[np.ndarray]) -> None:
+    dmp = JointDMP.fit(demos, DT, HOFFMANN)
+    rng = np.random.default_rng(5)
+    y0 = rng.uniform(-1.0, 1.0, N_JOINTS)
+    goal = y0 + rng.uniform(-1.0, 1.0, N_JOINTS)
+    positions, velocities = dmp.rollout(y0, goal, 101, 0.9)
+    ref_positions, ref_velocities = _reference_rollout(dmp, y0, goal, 101, 0.9)
+    np.testing.assert_allclose(positions, ref_positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(velocities, ref_velocities, rtol=0, atol=1e-9)
+
+
+def test_hoffmann_reproduces_demos_and_starts_smoothly(demos: list[np.ndarray]) -> None:
+    classic = JointDMP.fit(demos, DT, DMPConfig(amplitude_scaling=False))
+    hoffmann = JointDMP.fit(demos, DT, HOFFMANN)
+    assert fit_error(hoffmann, demos, DT) < 0.013
+    # A goal far from every demo: the classic form's spring jumps to full strength at t=0 while the
+    # absolute forcing no longer cancels it; Hoffmann's fades the spring in.
     y0 = np.zeros(N_JOINTS)
-    goal = np.full(N_JOINTS, 0.5)
-    dmp.rollout(y0, goal, 100)
-    n = 200
-    start = time.perf_counter()
-    for _ in range(n):
-        dmp.rollout(y0, goal, 100)
-    assert (time.perf_counter() - start) / n < 1e-3
+    goal = np.full(N_JOINTS, -1.5)
+    accel = {}
+    for name, dmp in (("classic", classic), ("hoffmann", hoffmann)):
+        _, vel = dmp.rollout(y0, goal, 201, 1.0)
+        accel[name] = float(np.max(np.abs(np.diff(vel[:6], axis=0)))) / (1.0 / 200)
+    assert accel["hoffmann"] < 0.2 * accel["classic"]
+
+
+def test_hoffmann_needs_absolute_forcing() -> None:
+    with pytest.raises(ValueError, match="amplitude_scaling"):
+        DMPConfig(formulation="hoffmann")
+    with pytest.raises(ValueError, match="formulation"):
+        DMPConfig(formulation="other")

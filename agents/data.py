@@ -1,0 +1,1061 @@
+"""The slicing dataset (Sharma, Zhang, Kroemer 2019, III.C): images before and after every cut.
+
+Collection protocol, per demonstration ``i`` (cucumbers first, then tomatoes):
+
+1. ``SeedSequence(config.seed, spawn_key=(i,))`` gives the demonstration its environment seed
+   (``reset(seed=...)``: vegetable size, colours, knife mount error, tracking noise) and, through a
+   child sequence, the generator that draws the number of slices (uniform over the configured
+   inclusive range) and each slice's commanded thickness (uniform over the vegetable's range).
+   The global RNGs are never used, so demonstration ``i`` is the same whichever demonstrations
+   were collected before it, in this process or another (which makes resuming exact).
+2. Each cut is one row: the observation before (``I_t``) and after (``I_t+1``), the segmentation
+   labels and object boxes before and after, the commanded and actual thickness, the slice and
+   remaining-piece classes and what happened (slice made, STOP).
+3. A thickness that cannot be executed (the blade would reach the tongs) gives the env's STOP
+   outcome: that row is kept (``stop=True, slice_created=False``; the forward model needs STOP
+   examples) and the demonstration ends. So does an episode that terminates because no slice of the
+   minimum thickness fits any more, or one that is truncated (physics error, time limit).
+
+On disk (``DIR``)::
+
+    DIR/manifest.json         format, versions, config, counts, splits, per-demo records, sha256
+    DIR/data/                 tensordict memmap (``TensorDict.memmap_``) of all rows
+    DIR/collection_log.json   wall time and cuts/s of the collection (not hashed; the only
+                              file whose bytes depend on the machine or the clock)
+
+While collecting, everything goes to ``DIR.partial/`` (one shard per finished demonstration in
+``DIR.partial/shards/demo_00012/``, each written to a temporary name and renamed); the shards are
+consolidated into ``DIR.partial/data``, the manifest is written, and ``DIR.partial`` is renamed to
+``DIR`` last. A killed collection therefore leaves only ``DIR.partial``, which
+``collect_dataset(..., resume=True)`` continues; it never leaves a ``DIR`` that loads.
+
+Same configuration -> the same bytes in every file of ``DIR`` except ``collection_log.json``.
+
+Typical use::
+
+    from agents.data import CollectConfig, collect_dataset, load_dataset
+
+    path = collect_dataset("data/slicing", CollectConfig())
+    ds = load_dataset(path)
+    train = ds.split("train")                  # TensorDict of the training demos' rows
+    rb = ds.to_replay_buffer("train", batch_size=64)
+    batch = rb.sample()
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+FORMAT_NAME = "slice-bench/slicing-dataset"
+FORMAT_VERSION = 1
+VEGETABLES = ("cucumber", "tomato")
+SPLITS = ("train", "validation", "test")
+BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
+LABEL_IDS = {"background": 0, "held_piece": 1, "knife": 2, "tongs": 3, "first_slice": 4}
+MANIFEST_NAME = "manifest.json"
+DATA_DIR_NAME = "data"
+LOG_NAME = "collection_log.json"
+PARTIAL_SUFFIX = ".partial"
+_SHARDS = "shards"
+_PARTIAL_META = "partial.json"
+_SHARD_META = "shard.json"
+_SHARD_DATA = "rows"
+_SPLIT_TAG = 0x5B1175  # entropy word that separates the split draw from the demonstrations' seeds
+_ACTION_LOW_M, _ACTION_HIGH_M = 0.004, 0.08  # slice_env.task.ACTION_LOW_M / ACTION_HIGH_M
+
+
+class DatasetError(ValueError):
+    """A dataset directory cannot be used (missing, incomplete, foreign, corrupt, wrong version) or written."""
+
+
+class IncompleteDatasetError(DatasetError):
+    """The collection was interrupted: only ``DIR.partial`` (shards, no manifest) exists."""
+
+
+class NotADatasetError(DatasetError):
+    """The directory holds no slicing dataset (no manifest, or a manifest of another format)."""
+
+
+class CorruptDatasetError(DatasetError):
+    """The data files do not match the manifest's content hash."""
+
+
+class DatasetVersionError(DatasetError):
+    """The dataset was written by another format version or environment version."""
+
+
+# ---------------------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class CollectConfig:
+    """How the slicing dataset is collected (defaults: the paper's dataset, III.C)."""
+
+    n_cucumber_demos: int = 50
+    """Number of cucumber demonstrations (paper: 50)."""
+    n_tomato_demos: int = 25
+    """Number of tomato demonstrations (paper: 25)."""
+    cucumber_slices: tuple[int, int] = (3, 7)
+    """Inclusive range of the number of cuts planned per cucumber demonstration, drawn uniformly
+    (mean 5, as in the paper); a STOP or an exhausted vegetable can end a demonstration sooner."""
+    tomato_slices: tuple[int, int] = (2, 4)
+    """Inclusive range of the number of cuts planned per tomato demonstration (mean 3, as in the paper)."""
+    cucumber_thickness_m: tuple[float, float] = (0.004, 0.08)
+    """Range of the commanded thickness of each cucumber slice, drawn uniformly (paper: 0.4-8 cm)."""
+    tomato_thickness_m: tuple[float, float] = (0.004, 0.03)
+    """Range of the commanded thickness of each tomato slice, drawn uniformly (paper: 0.4-3 cm)."""
+    image_size: int = 128
+    """Side of the square side-camera images (pixels), 16-512."""
+    seed: int = 0
+    """Root seed (non-negative): every demonstration's seed and the split draw derive from it."""
+    fidelity: str = "fast"
+    """Env fidelity: "fast" (kinematic arm) or "full" (the DMP runs on the simulated arm)."""
+    arm_visual: str = "mesh"
+    """How the arms are drawn: "mesh" (the Jaco meshes) or "primitive" (cheaper stand-ins)."""
+    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    """Fractions of each vegetable's demonstrations in train / validation / test (sum 1)."""
+
+    def __post_init__(self) -> None:
+        # Accept lists (e.g. from JSON) for the tuple fields; store tuples so the config stays hashable.
+        for name in (
+            "cucumber_slices",
+            "tomato_slices",
+            "cucumber_thickness_m",
+            "tomato_thickness_m",
+            "split_fractions",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, (list, np.ndarray)):
+                object.__setattr__(self, name, tuple(value.tolist() if isinstance(value, np.ndarray) else value))
+        for name in ("n_cucumber_demos", "n_tomato_demos"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 0:
+                raise ValueError(f"{name} must be a non-negative int, got {value!r}")
+        if self.n_cucumber_demos + self.n_tomato_demos == 0:
+            raise ValueError("at least one demonstration is needed: n_cucumber_demos + n_tomato_demos is 0")
+        for name in ("cucumber_slices", "tomato_slices"):
+            value = getattr(self, name)
+            if (
+                not isinstance(value, tuple)
+                or len(value) != 2
+                or not all(_is_int(v) for v in value)
+                or not 1 <= value[0] <= value[1]
+            ):
+                raise ValueError(f"{name} must be a pair (low, high) of ints with 1 <= low <= high, got {value!r}")
+        for name in ("cucumber_thickness_m", "tomato_thickness_m"):
+            value = getattr(self, name)
+            if (
+                not isinstance(value, tuple)
+                or len(value) != 2
+                or not all(_is_real(v) for v in value)
+                or not _ACTION_LOW_M <= value[0] <= value[1] <= _ACTION_HIGH_M
+            ):
+                raise ValueError(
+                    f"{name} must be a pair (low, high) of metres with {_ACTION_LOW_M} <= low <= high <= "
+                    f"{_ACTION_HIGH_M} (the env's action range), got {value!r}"
+                )
+        if not _is_int(self.image_size) or not 16 <= self.image_size <= 512:
+            raise ValueError(f"image_size must be an int in [16, 512], got {self.image_size!r}")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
+        if self.fidelity not in ("fast", "full"):
+            raise ValueError(f"fidelity must be 'fast' or 'full', got {self.fidelity!r}")
+        if self.arm_visual not in ("mesh", "primitive"):
+            raise ValueError(f"arm_visual must be 'mesh' or 'primitive', got {self.arm_visual!r}")
+        fr = self.split_fractions
+        if (
+            not isinstance(fr, tuple)
+            or len(fr) != 3
+            or not all(_is_real(v) and v >= 0 for v in fr)
+            or abs(sum(fr) - 1.0) > 1e-6
+        ):
+            raise ValueError(
+                f"split_fractions must be three non-negative numbers (train, validation, test) summing to 1, got {fr!r}"
+            )
+
+    @property
+    def n_demos(self) -> int:
+        return self.n_cucumber_demos + self.n_tomato_demos
+
+    def vegetable_of(self, demo: int) -> str:
+        """Vegetable of demonstration ``demo`` (cucumbers come first)."""
+        if not 0 <= demo < self.n_demos:
+            raise IndexError(f"demo {demo} out of range [0, {self.n_demos})")
+        return "cucumber" if demo < self.n_cucumber_demos else "tomato"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists); ``from_dict`` inverts it."""
+        return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CollectConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown CollectConfig fields {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+    def fingerprint(self) -> str:
+        """sha256 of the canonical JSON of the config (identifies shards of the same collection)."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_real(v: Any) -> bool:
+    return (
+        isinstance(v, (int, float, np.integer, np.floating))
+        and not isinstance(v, (bool, np.bool_))
+        and math.isfinite(v)
+    )
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+# ---------------------------------------------------------------------------------------- seeding
+def demo_seed_sequence(config: CollectConfig, demo: int) -> np.random.SeedSequence:
+    """The SeedSequence of demonstration ``demo``: ``SeedSequence(config.seed, spawn_key=(demo,))``."""
+    return np.random.SeedSequence(config.seed, spawn_key=(demo,))
+
+
+def demo_seeds(config: CollectConfig, demo: int) -> tuple[int, np.random.Generator]:
+    """The env seed of demonstration ``demo`` and the generator of its slice count and thicknesses."""
+    ss = demo_seed_sequence(config, demo)
+    env_seed = int(ss.generate_state(1, dtype=np.uint64)[0])
+    rng = np.random.default_rng(ss.spawn(1)[0])
+    return env_seed, rng
+
+
+def make_splits(config: CollectConfig) -> dict[str, list[int]]:
+    """Demonstration ids of each split, stratified per vegetable, drawn from the config seed.
+
+    For each vegetable its demonstrations are permuted and cut into train / validation / test by
+    ``config.split_fractions`` (largest-remainder rounding). Splits are by demonstration, so all
+    slices of one vegetable stay in one split.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SPLIT_TAG]))
+    splits: dict[str, list[int]] = {name: [] for name in SPLITS}
+    groups = (
+        list(range(config.n_cucumber_demos)),
+        list(range(config.n_cucumber_demos, config.n_demos)),
+    )
+    for ids in groups:
+        n = len(ids)
+        exact = [f * n for f in config.split_fractions]
+        counts = [math.floor(x) for x in exact]
+        order = sorted(range(3), key=lambda k: (-(exact[k] - counts[k]), k))
+        for k in order[: n - sum(counts)]:
+            counts[k] += 1
+        perm = rng.permutation(n) if n else np.zeros(0, dtype=np.int64)
+        start = 0
+        for name, c in zip(SPLITS, counts, strict=True):
+            splits[name].extend(ids[int(j)] for j in perm[start : start + c])
+            start += c
+    return {name: sorted(v) for name, v in splits.items()}
+
+
+# ---------------------------------------------------------------------------------------- env
+def make_env(config: CollectConfig):
+    """The collection's env: ``SliceVegetable-v0`` with segmentation labels."""
+    import gymnasium
+
+    import slice_env  # noqa: F401  (registers the envs)
+
+    return gymnasium.make(
+        "SliceVegetable-v0",
+        image_size=config.image_size,
+        fidelity=config.fidelity,
+        arm_visual=config.arm_visual,
+        render_segmentation=True,
+    )
+
+
+def _boxes(info: dict[str, Any], *, blank_new_slice: bool = False) -> dict[str, np.ndarray]:
+    out = {}
+    for key in BOX_KEYS:
+        box = np.asarray(info["boxes"][key], dtype=np.int32).reshape(4)
+        if key == "new_slice" and blank_new_slice:
+            box = np.full(4, -1, dtype=np.int32)
+        out[key] = box
+    return out
+
+
+def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[TensorDict, dict[str, Any]]:
+    """Runs demonstration ``demo`` on ``env`` and returns its rows and a JSON-ready record.
+
+    Args:
+        env: an env from ``make_env(config)`` (reused across demonstrations; ``reset`` seeds it).
+        config: the collection's configuration.
+        demo: demonstration index in ``[0, config.n_demos)``.
+
+    Returns:
+        ``(rows, record)``: a TensorDict with one row per cut (keys as in ``load_dataset``), and
+        ``{"demo", "vegetable", "seed", "planned_slices", "rows", "slices", "stops", "end", "length_m", "radius_m"}``
+        where ``end`` is "planned" (all planned cuts done), "stop", "no_room" or "truncated".
+    """
+    vegetable = config.vegetable_of(demo)
+    env_seed, rng = demo_seeds(config, demo)
+    lo_n, hi_n = config.cucumber_slices if vegetable == "cucumber" else config.tomato_slices
+    lo_t, hi_t = config.cucumber_thickness_m if vegetable == "cucumber" else config.tomato_thickness_m
+    planned = int(rng.integers(lo_n, hi_n + 1))
+    thicknesses = rng.uniform(lo_t, hi_t, size=planned)
+
+    obs, info = env.reset(seed=env_seed, options={"vegetable": vegetable})
+    shape_obj = env.unwrapped.physics.vegetable
+    shape = np.array([shape_obj.length_m, shape_obj.radius_m], dtype=np.float32)
+    veg_id = VEGETABLES.index(vegetable)
+
+    cols: dict[str, list[Any]] = {k: [] for k in _ROW_KEYS}
+    boxes_before: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
+    boxes_after: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
+    end = "planned"
+    extra: dict[str, Any] = {}
+    for step, thickness in enumerate(thicknesses):
+        action = np.array([thickness], dtype=np.float32)
+        next_obs, _reward, terminated, truncated, next_info = env.step(action)
+        created = bool(next_info["slice_created"])
+        n_slices = int(next_info["num_slices"])
+        cols["pixels_before"].append(np.asarray(obs["pixels"], dtype=np.uint8))
+        cols["pixels_after"].append(np.asarray(next_obs["pixels"], dtype=np.uint8))
+        cols["labels_before"].append(np.asarray(info["segmentation"], dtype=np.int16))
+        cols["labels_after"].append(np.asarray(next_info["segmentation"], dtype=np.int16))
+        cols["commanded_thickness_m"].append(next_info["commanded_thickness_m"])
+        cols["actual_thickness_m"].append(next_info["actual_thickness_m"] if created else math.nan)
+        cols["slice_created"].append(created)
+        cols["stop"].append(bool(next_info["stop"]))
+        cols["slice_class"].append(int(next_info["slice_class"]) if created else -1)
+        cols["remaining_class_before"].append(int(info["remaining_class"]))
+        cols["remaining_class_after"].append(int(next_info["remaining_class"]))
+        cols["vegetable"].append(veg_id)
+        cols["demo"].append(demo)
+        cols["step"].append(step)
+        cols["new_slice_label"].append(LABEL_IDS["first_slice"] + n_slices - 1 if created else -1)
+        cols["remaining_length_before_m"].append(info["remaining_length_m"])
+        cols["remaining_length_after_m"].append(next_info["remaining_length_m"])
+        cols["shape"].append(shape)
+        for key, box in _boxes(info, blank_new_slice=True).items():
+            boxes_before[key].append(box)
+        for key, box in _boxes(next_info).items():
+            boxes_after[key].append(box)
+        obs, info = next_obs, next_info
+        if next_info["stop"]:
+            end = "stop"
+            break
+        if truncated:
+            end = "truncated"
+            if "physics_error" in next_info:
+                extra["physics_error"] = str(next_info["physics_error"])
+            break
+        if terminated:
+            end = "no_room"
+            break
+
+    rows = _rows_to_tensordict(cols, boxes_before, boxes_after)
+    record = {
+        "demo": demo,
+        "vegetable": vegetable,
+        "seed": env_seed,
+        "planned_slices": planned,
+        "rows": int(rows.batch_size[0]),
+        "slices": int(rows["slice_created"].sum()),
+        "stops": int(rows["stop"].sum()),
+        "end": end,
+        "length_m": float(shape_obj.length_m),
+        "radius_m": float(shape_obj.radius_m),
+        **extra,
+    }
+    return rows, record
+
+
+# key -> (dtype, per-row shape given the image side); boxes are nested, see _BOX_SCHEMA
+_ROW_KEYS = (
+    "pixels_before",
+    "pixels_after",
+    "labels_before",
+    "labels_after",
+    "commanded_thickness_m",
+    "actual_thickness_m",
+    "slice_created",
+    "stop",
+    "slice_class",
+    "remaining_class_before",
+    "remaining_class_after",
+    "vegetable",
+    "demo",
+    "step",
+    "new_slice_label",
+    "remaining_length_before_m",
+    "remaining_length_after_m",
+    "shape",
+)
+_DTYPES: dict[str, torch.dtype] = {
+    "pixels_before": torch.uint8,
+    "pixels_after": torch.uint8,
+    "labels_before": torch.int16,
+    "labels_after": torch.int16,
+    "commanded_thickness_m": torch.float32,
+    "actual_thickness_m": torch.float32,
+    "slice_created": torch.bool,
+    "stop": torch.bool,
+    "slice_class": torch.int64,
+    "remaining_class_before": torch.int64,
+    "remaining_class_after": torch.int64,
+    "vegetable": torch.int64,
+    "demo": torch.int64,
+    "step": torch.int64,
+    "new_slice_label": torch.int64,
+    "remaining_length_before_m": torch.float32,
+    "remaining_length_after_m": torch.float32,
+    "shape": torch.float32,
+}
+_ALL_KEYS: set = (
+    set(_ROW_KEYS)
+    | {"boxes_before", "boxes_after"}
+    | {(name, k) for name in ("boxes_before", "boxes_after") for k in BOX_KEYS}
+)
+_NP_DTYPES = {
+    torch.uint8: np.uint8,
+    torch.int16: np.int16,
+    torch.int32: np.int32,
+    torch.int64: np.int64,
+    torch.float32: np.float32,
+    torch.bool: np.bool_,
+}
+
+
+def _rows_to_tensordict(cols, boxes_before, boxes_after) -> TensorDict:
+    n = len(cols["demo"])
+    td = {}
+    for key in _ROW_KEYS:
+        arr = np.asarray(np.stack([np.asarray(v) for v in cols[key]]), dtype=_NP_DTYPES[_DTYPES[key]])
+        td[key] = torch.from_numpy(np.ascontiguousarray(arr))
+    for name, boxes in (("boxes_before", boxes_before), ("boxes_after", boxes_after)):
+        td[name] = TensorDict(
+            {k: torch.from_numpy(np.stack(boxes[k]).astype(np.int32)) for k in BOX_KEYS}, batch_size=[n]
+        )
+    return TensorDict(td, batch_size=[n])
+
+
+def row_schema(image_size: int) -> dict[str, dict[str, Any]]:
+    """Per-row shape and dtype of every key (nested keys joined with '/')."""
+    h = w = image_size
+    shapes = {
+        "pixels_before": [h, w, 3],
+        "pixels_after": [h, w, 3],
+        "labels_before": [h, w],
+        "labels_after": [h, w],
+        "shape": [2],
+    }
+    schema = {k: {"dtype": str(_DTYPES[k]).replace("torch.", ""), "shape": shapes.get(k, [])} for k in _ROW_KEYS}
+    for name in ("boxes_before", "boxes_after"):
+        for k in BOX_KEYS:
+            schema[f"{name}/{k}"] = {"dtype": "int32", "shape": [4]}
+    return schema
+
+
+# ---------------------------------------------------------------------------------------- files
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(obj, f, indent=2)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _read_json(path: Path) -> Any:
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def content_hash(data_dir: Path) -> dict[str, Any]:
+    """sha256 of every file under ``data_dir`` and one digest over (relative path, file digest) pairs."""
+    files = {}
+    for p in sorted(data_dir.rglob("*"), key=lambda q: q.relative_to(data_dir).as_posix()):
+        if p.is_file():
+            files[p.relative_to(data_dir).as_posix()] = {"sha256": _file_sha256(p), "bytes": p.stat().st_size}
+    total = hashlib.sha256()
+    for rel, entry in files.items():
+        total.update(f"{rel}\0{entry['sha256']}\n".encode())
+    return {"algorithm": "sha256", "value": total.hexdigest(), "files": files}
+
+
+# tensordict 0.14.3 writes each directory's batch shape, device and type into meta.json under the
+# keys "shape", "device" and "_type", in the same dict as the entries: a row key named "shape"
+# is overwritten there and silently dropped by ``load_memmap``. On disk it is stored under this
+# alias, and ``_from_disk`` renames it back.
+DISK_KEY_ALIASES = {"shape": "vegetable_shape"}
+
+
+def _to_disk(td: TensorDict) -> TensorDict:
+    out = td.copy()  # shallow: the caller's td keeps its keys
+    for key, alias in DISK_KEY_ALIASES.items():
+        if key in out:
+            out.rename_key_(key, alias)
+    return out
+
+
+def _from_disk(td: TensorDict) -> TensorDict:
+    if td.is_locked:
+        td.unlock_()
+    for key, alias in DISK_KEY_ALIASES.items():
+        if alias in td:
+            td.rename_key_(alias, key)
+    return td
+
+
+def _save_memmap(td: TensorDict, prefix: Path) -> None:
+    _to_disk(td).memmap_(prefix=str(prefix), num_threads=0)
+
+
+def _load_memmap(prefix: Path) -> TensorDict:
+    return _from_disk(TensorDict.load_memmap(str(prefix)))
+
+
+def _write_memmap(td: TensorDict, dest: Path) -> None:
+    """Writes ``td`` as a tensordict memmap to ``dest`` via a temporary sibling and a rename."""
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    _save_memmap(td, tmp)
+    if dest.exists():
+        shutil.rmtree(dest)
+    os.replace(tmp, dest)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in ("torch", "tensordict", "torchrl", "gymnasium", "mujoco", "numpy"):
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def partial_path(out_dir: str | Path) -> Path:
+    """``DIR.partial``: where ``DIR`` is built."""
+    out_dir = Path(out_dir)
+    return out_dir.with_name(out_dir.name + PARTIAL_SUFFIX)
+
+
+def _shard_dir(partial: Path, demo: int) -> Path:
+    return partial / _SHARDS / f"demo_{demo:05d}"
+
+
+def _is_our_manifest(path: Path) -> bool:
+    try:
+        return _read_json(path / MANIFEST_NAME).get("format") == FORMAT_NAME
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _looks_partial(path: Path) -> bool:
+    return (path / _SHARDS).is_dir() or (path / _PARTIAL_META).is_file()
+
+
+# ---------------------------------------------------------------------------------------- collect
+def _load_shard(shard: Path, config: CollectConfig, demo: int) -> tuple[TensorDict, dict[str, Any]] | None:
+    """A complete shard's rows and record, or ``None`` if it is missing or unusable."""
+    try:
+        meta = _read_json(shard / _SHARD_META)
+        if (
+            meta.get("format") != FORMAT_NAME
+            or meta.get("format_version") != FORMAT_VERSION
+            or meta.get("config_fingerprint") != config.fingerprint()
+            or meta.get("demo") != demo
+        ):
+            return None
+        rows = _load_memmap(shard / _SHARD_DATA)
+        if set(rows.keys(include_nested=True)) != _ALL_KEYS:
+            return None
+        if rows.batch_size[0] != meta["record"]["rows"]:
+            return None
+        return rows, meta["record"]
+    except (OSError, ValueError, KeyError, RuntimeError, TypeError):
+        return None
+
+
+def _check_partial_config(partial: Path, config: CollectConfig) -> None:
+    meta_path = partial / _PARTIAL_META
+    if not meta_path.is_file():
+        if _looks_partial(partial) or not any(partial.iterdir()):
+            return
+        raise DatasetError(
+            f"{partial} exists but is not a slicing-dataset build directory; remove it or choose another --out"
+        )
+    try:
+        meta = _read_json(meta_path)
+        theirs = CollectConfig.from_dict(meta["config"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise DatasetError(f"{meta_path} is unreadable ({err}); rerun with --overwrite to start again") from err
+    if theirs != config:
+        diff = {
+            f.name: (getattr(theirs, f.name), getattr(config, f.name))
+            for f in dataclasses.fields(CollectConfig)
+            if getattr(theirs, f.name) != getattr(config, f.name)
+        }
+        described = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in diff.items())
+        raise DatasetError(
+            f"cannot resume {partial}: it was started with another configuration ({described}); "
+            "resume with the same options, or pass --overwrite to discard it"
+        )
+    if meta.get("env_version") != _env_version():
+        raise DatasetVersionError(
+            f"cannot resume {partial}: its shards were collected with env version {meta.get('env_version')}, "
+            f"this is {_env_version()}; pass --overwrite to start again"
+        )
+
+
+def _env_version() -> str:
+    import slice_env
+
+    return slice_env.ENV_VERSION
+
+
+def collect_dataset(
+    out_dir: str | Path,
+    config: CollectConfig | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Collects the slicing dataset into ``out_dir`` (atomically; see the module docstring).
+
+    Args:
+        out_dir: the dataset directory ``DIR`` to create.
+        config: what to collect (default ``CollectConfig()``: the paper's 50 + 25 demonstrations).
+        resume: continue an interrupted collection from the complete shards in ``DIR.partial``
+            (which must have been started with the same config). If ``DIR`` is already complete
+            with the same config, nothing is done.
+        overwrite: replace an existing complete ``DIR`` (only once the new one is complete), and
+            without ``resume``, discard an existing ``DIR.partial``.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        The path of the complete dataset.
+
+    Raises:
+        DatasetError: ``DIR`` exists (without ``overwrite``), ``DIR.partial`` exists (without
+            ``resume`` or ``overwrite``), or it belongs to another configuration.
+    """
+    config = config or CollectConfig()
+    out_dir = Path(out_dir)
+    if out_dir.name.endswith(PARTIAL_SUFFIX):
+        raise DatasetError(
+            f"the output directory may not end in {PARTIAL_SUFFIX!r} (that name is used while building): {out_dir}"
+        )
+    partial = partial_path(out_dir)
+    t_start = time.perf_counter()
+    started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise DatasetError(f"{out_dir} exists and is not a directory; choose another --out")
+        ours = _is_our_manifest(out_dir)
+        if not ours and any(out_dir.iterdir()):
+            raise DatasetError(
+                f"{out_dir} exists and is not a slicing dataset; it will not be deleted: choose another --out or remove it"
+            )
+        if ours and not overwrite:
+            if resume:
+                existing = CollectConfig.from_dict(_read_json(out_dir / MANIFEST_NAME)["config"])
+                if existing == config:
+                    return out_dir
+            raise DatasetError(
+                f"a dataset already exists at {out_dir}; pass --overwrite (overwrite=True) to replace it, "
+                "or choose another --out"
+            )
+
+    if partial.exists():
+        if not partial.is_dir():
+            raise DatasetError(f"{partial} exists and is not a directory; remove it")
+        if resume and (partial / MANIFEST_NAME).is_file() and not (partial / _SHARDS).exists():
+            # Killed after consolidation, before the final rename: publish it if it is intact.
+            try:
+                built = load_dataset(partial, _allow_partial=True)
+            except DatasetError as err:
+                raise DatasetError(f"cannot resume {partial}: {err}; pass --overwrite to start again") from err
+            if built.config != config:
+                raise DatasetError(
+                    f"cannot resume {partial}: it was built with another configuration; "
+                    "resume with the same options, or pass --overwrite to discard it"
+                )
+            del built
+            _publish(partial, out_dir)
+            return out_dir
+        if resume:
+            _check_partial_config(partial, config)
+        elif overwrite:
+            if not (_looks_partial(partial) or _is_our_manifest(partial) or not any(partial.iterdir())):
+                raise DatasetError(
+                    f"{partial} is not a slicing-dataset build directory; it will not be deleted: remove it"
+                )
+            shutil.rmtree(partial)
+        else:
+            raise IncompleteDatasetError(
+                f"an interrupted collection exists at {partial}; pass --resume (resume=True) to continue it, "
+                "or --overwrite (overwrite=True) to discard it and start again"
+            )
+    partial.mkdir(parents=True, exist_ok=True)
+    (partial / _SHARDS).mkdir(exist_ok=True)
+    if not (partial / _PARTIAL_META).is_file():
+        _write_json_atomic(
+            partial / _PARTIAL_META,
+            {
+                "format": FORMAT_NAME,
+                "format_version": FORMAT_VERSION,
+                "env_version": _env_version(),
+                "config": config.to_dict(),
+            },
+        )
+    for stale in (partial / _SHARDS).glob(".*.tmp"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+    done: dict[int, tuple[TensorDict, dict[str, Any]]] = {}
+    shard_times: dict[int, float] = {}
+    for demo in range(config.n_demos):
+        shard = _shard_dir(partial, demo)
+        if shard.exists():
+            loaded = _load_shard(shard, config, demo)
+            if loaded is None:
+                shutil.rmtree(shard)
+            else:
+                done[demo] = loaded
+                shard_times[demo] = float(_read_json(shard / _SHARD_META).get("wall_time_s", 0.0))
+    resumed = sorted(done)
+
+    from tqdm.auto import tqdm
+
+    env = None
+    n_new_rows = 0
+    t_collect = time.perf_counter()
+    bar = tqdm(total=config.n_demos, initial=len(done), desc="collect", unit="demo", disable=not progress)
+    try:
+        for demo in range(config.n_demos):
+            if demo in done:
+                continue
+            if env is None:
+                env = make_env(config)
+            t0 = time.perf_counter()
+            rows, record = collect_demonstration(env, config, demo)  # a module global: tests may wrap it
+            wall = time.perf_counter() - t0
+            _write_shard(partial, config, demo, rows, record, wall)
+            done[demo] = (rows, record)
+            shard_times[demo] = wall
+            n_new_rows += record["rows"]
+            bar.update(1)
+            bar.set_postfix(rows=sum(r["rows"] for _, r in done.values()))
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
+    collect_wall = time.perf_counter() - t_collect
+
+    _consolidate(partial, config, [done[d] for d in range(config.n_demos)])
+
+    _publish(partial, out_dir)
+
+    total_rows = sum(r["rows"] for _, r in done.values())
+    _write_json_atomic(
+        out_dir / LOG_NAME,
+        {
+            "note": "timing of the collection; not part of the dataset's content hash",
+            "started_utc": started_utc,
+            "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "wall_time_s": round(time.perf_counter() - t_start, 3),
+            "collect_time_s": round(collect_wall, 3),
+            "demos_collected": config.n_demos - len(resumed),
+            "demos_resumed": len(resumed),
+            "rows_collected": n_new_rows,
+            "cuts_per_s": round(n_new_rows / collect_wall, 3) if collect_wall > 0 and n_new_rows else None,
+            "per_demo_wall_time_s_total": round(sum(shard_times.values()), 3),
+            "rows_total": total_rows,
+            "cpu_count": os.cpu_count(),
+        },
+    )
+    return out_dir
+
+
+def _publish(partial: Path, out_dir: Path) -> None:
+    """Renames the complete ``partial`` to ``out_dir``; an old ``out_dir`` is moved aside only now."""
+    trash = None
+    if out_dir.exists():
+        trash = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+        if trash.exists():
+            shutil.rmtree(trash)
+        os.replace(out_dir, trash)
+    os.replace(partial, out_dir)
+    _fsync_dir(out_dir.parent)
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def _write_shard(partial: Path, config: CollectConfig, demo: int, rows: TensorDict, record: dict, wall: float) -> None:
+    shard = _shard_dir(partial, demo)
+    tmp = shard.with_name(f".{shard.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    _save_memmap(rows, tmp / _SHARD_DATA)
+    _write_json_atomic(
+        tmp / _SHARD_META,
+        {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "env_version": _env_version(),
+            "demo": demo,
+            "config_fingerprint": config.fingerprint(),
+            "record": record,
+            "wall_time_s": wall,
+        },
+    )
+    if shard.exists():
+        shutil.rmtree(shard)
+    os.replace(tmp, shard)
+
+
+def _count(records: list[dict[str, Any]]) -> dict[str, int]:
+    return {
+        "demos": len(records),
+        "rows": sum(r["rows"] for r in records),
+        "slices": sum(r["slices"] for r in records),
+        "stops": sum(r["stops"] for r in records),
+    }
+
+
+def _consolidate(partial: Path, config: CollectConfig, shards: list[tuple[TensorDict, dict[str, Any]]]) -> None:
+    data = torch.cat([rows for rows, _ in shards], dim=0)
+    _write_memmap(data, partial / DATA_DIR_NAME)
+    records = [rec for _, rec in shards]
+    splits = make_splits(config)
+    counts = {
+        "total": _count(records),
+        "per_vegetable": {veg: _count([r for r in records if r["vegetable"] == veg]) for veg in VEGETABLES},
+        "per_split": {name: _count([records[d] for d in ids]) for name, ids in splits.items()},
+        "end_reasons": {
+            reason: sum(r["end"] == reason for r in records) for reason in ("planned", "stop", "no_room", "truncated")
+        },
+    }
+    manifest = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "complete": True,
+        "env_version": _env_version(),
+        "env_id": "SliceVegetable-v0",
+        "config": config.to_dict(),
+        "counts": counts,
+        "splits": splits,
+        "package_versions": package_versions(),
+        "vegetables": list(VEGETABLES),
+        "label_ids": LABEL_IDS,
+        "box_format": "(x0, y0, x1, y1) pixels, exclusive x1/y1, -1 where absent",
+        "keys": row_schema(config.image_size),
+        "disk_key_aliases": DISK_KEY_ALIASES,
+        "demos": records,
+        "data_dir": DATA_DIR_NAME,
+        "content_hash": content_hash(partial / DATA_DIR_NAME),
+    }
+    _write_json_atomic(partial / MANIFEST_NAME, manifest)
+    shutil.rmtree(partial / _SHARDS)
+    (partial / _PARTIAL_META).unlink()
+    _fsync_dir(partial)
+
+
+# ---------------------------------------------------------------------------------------- load
+@dataclass
+class SlicingDataset:
+    """A loaded slicing dataset.
+
+    Attributes:
+        path: the dataset directory.
+        data: TensorDict of all rows, memory-mapped (read-shared with the files: writing into its
+            tensors changes the files and breaks the content hash; ``.clone()`` first).
+        manifest: the parsed ``manifest.json``.
+    """
+
+    path: Path
+    data: TensorDict
+    manifest: dict[str, Any]
+
+    def __len__(self) -> int:
+        return int(self.data.batch_size[0])
+
+    @property
+    def config(self) -> CollectConfig:
+        return CollectConfig.from_dict(self.manifest["config"])
+
+    @property
+    def splits(self) -> dict[str, list[int]]:
+        return self.manifest["splits"]
+
+    def split_demos(self, name: str) -> list[int]:
+        if name not in self.manifest["splits"]:
+            raise KeyError(f"unknown split {name!r}; splits: {sorted(self.manifest['splits'])}")
+        return list(self.manifest["splits"][name])
+
+    def split_mask(self, name: str) -> torch.Tensor:
+        ids = torch.tensor(self.split_demos(name), dtype=torch.int64)
+        return torch.isin(self.data["demo"], ids)
+
+    def split(self, name: str) -> TensorDict:
+        """Rows of the demonstrations in split ``name`` ("train", "validation", "test"), in memory."""
+        return self.data[self.split_mask(name)]
+
+    def to_replay_buffer(self, split: str | None = None, batch_size: int = 32, sampler=None):
+        """A torchrl ``TensorDictReplayBuffer`` (``LazyTensorStorage``) holding the rows of ``split`` (all if None)."""
+        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+        rows = self.data if split is None else self.split(split)
+        n = int(rows.batch_size[0])
+        if n == 0:
+            raise DatasetError(f"split {split!r} of {self.path} has no rows; collect more demonstrations")
+        kwargs = {"sampler": sampler} if sampler is not None else {}
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(max_size=n), batch_size=batch_size, **kwargs)
+        rb.extend(rows.to_tensordict() if hasattr(rows, "to_tensordict") else rows)
+        return rb
+
+
+def load_dataset(
+    path: str | Path, verify: bool = True, check_env_version: bool = True, *, _allow_partial: bool = False
+) -> SlicingDataset:
+    """Loads a dataset written by ``collect_dataset``, memory-mapped.
+
+    Args:
+        path: the dataset directory ``DIR``.
+        verify: check the data files against the manifest's sha256 (reads every file once).
+        check_env_version: refuse a dataset collected with another ``slice_env.ENV_VERSION``.
+
+    Raises:
+        DatasetError (or a subclass): missing directory, interrupted collection, not a slicing
+        dataset, another format/env version, or data that does not match its hash.
+    """
+    path = Path(path)
+    cmd_hint = f"`slice-bench collect --out {_out_of(path)}`"
+    if path.name.endswith(PARTIAL_SUFFIX) and not _allow_partial:
+        raise IncompleteDatasetError(
+            f"{path} is an incomplete (interrupted) collection, not a dataset: rerun collect with --resume "
+            f"({cmd_hint} --resume) and load {_out_of(path)}"
+        )
+    if not path.exists():
+        partial = partial_path(path)
+        if partial.exists():
+            raise IncompleteDatasetError(
+                f"no dataset at {path}, but an incomplete collection at {partial}: rerun collect with --resume "
+                f"({cmd_hint} --resume)"
+            )
+        raise DatasetError(f"no dataset at {path} (the directory does not exist): collect one with {cmd_hint}")
+    if not path.is_dir():
+        raise NotADatasetError(f"{path} is not a directory, so not a slicing dataset; give the dataset directory")
+    manifest_path = path / MANIFEST_NAME
+    if not manifest_path.is_file():
+        if _looks_partial(path):
+            raise IncompleteDatasetError(
+                f"{path} is incomplete (shards but no manifest): rerun collect with --resume ({cmd_hint} --resume)"
+            )
+        raise NotADatasetError(f"{path} has no {MANIFEST_NAME}: not a slicing dataset; collect one with {cmd_hint}")
+    try:
+        manifest = _read_json(manifest_path)
+    except (OSError, ValueError) as err:
+        raise CorruptDatasetError(
+            f"{manifest_path} is unreadable ({err}): corrupt; recollect with {cmd_hint} --overwrite"
+        ) from err
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+        raise NotADatasetError(f"{manifest_path} is not a slicing dataset (format {found!r}, expected {FORMAT_NAME!r})")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise DatasetVersionError(
+            f"{path}: format version mismatch (dataset {manifest.get('format_version')!r}, this code reads "
+            f"{FORMAT_VERSION}); recollect with {cmd_hint} --overwrite"
+        )
+    if manifest.get("complete") is not True:
+        raise IncompleteDatasetError(f"{path} is marked incomplete: rerun collect with --resume ({cmd_hint} --resume)")
+    if check_env_version and manifest.get("env_version") != _env_version():
+        raise DatasetVersionError(
+            f"{path}: env version mismatch (collected with slice_env {manifest.get('env_version')!r}, installed "
+            f"{_env_version()!r}); recollect with {cmd_hint} --overwrite, or load with check_env_version=False"
+        )
+    data_dir = path / manifest.get("data_dir", DATA_DIR_NAME)
+    if not data_dir.is_dir():
+        raise CorruptDatasetError(
+            f"{path}: corrupt, the data directory {data_dir} is missing; recollect with {cmd_hint} --overwrite"
+        )
+    if verify:
+        expected = manifest.get("content_hash", {})
+        actual = content_hash(data_dir)
+        if actual["value"] != expected.get("value"):
+            want, got = expected.get("files", {}), actual["files"]
+            bad = sorted(
+                rel for rel in set(want) | set(got) if want.get(rel, {}).get("sha256") != got.get(rel, {}).get("sha256")
+            )
+            raise CorruptDatasetError(
+                f"{path}: corrupt, the data files do not match the manifest's sha256 (differing: {', '.join(bad) or 'none listed'}); "
+                f"recollect with {cmd_hint} --overwrite"
+            )
+    try:
+        data = _load_memmap(data_dir)
+    except Exception as err:  # noqa: BLE001 - tensordict raises many kinds
+        raise CorruptDatasetError(
+            f"{path}: corrupt, cannot load {data_dir} ({err}); recollect with {cmd_hint} --overwrite"
+        ) from err
+    n_rows = manifest.get("counts", {}).get("total", {}).get("rows")
+    missing = _ALL_KEYS - set(data.keys(include_nested=True))
+    if missing:
+        raise CorruptDatasetError(f"{path}: corrupt, keys missing from {data_dir}: {sorted(map(str, missing))}")
+    if int(data.batch_size[0]) != n_rows:
+        raise CorruptDatasetError(
+            f"{path}: corrupt, {data.batch_size[0]} rows on disk but the manifest counts {n_rows}"
+        )
+    data.lock_()
+    return SlicingDataset(path=path, data=data, manifest=manifest)
+
+
+def _out_of(path: Path) -> Path:
+    name = path.name
+    return path.with_name(name[: -len(PARTIAL_SUFFIX)]) if name.endswith(PARTIAL_SUFFIX) else path

@@ -1,0 +1,82 @@
+"""``slice-bench collect``: collect the slicing dataset (paper III.C) into a directory.
+
+Writes ``OUT/manifest.json`` and ``OUT/data/`` (see ``agents.data``), atomically: an interrupted
+run leaves only ``OUT.partial/``, which ``--resume`` continues.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from agents.data import CollectConfig
+
+    d = CollectConfig()
+    parser.add_argument("--out", default="data/slicing", help="dataset directory to create (default: %(default)s)")
+    parser.add_argument(
+        "--cucumber-demos", type=int, default=d.n_cucumber_demos, help="cucumber demonstrations (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--tomato-demos", type=int, default=d.n_tomato_demos, help="tomato demonstrations (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--image-size", type=int, default=d.image_size, help="image side in pixels (default: %(default)s)"
+    )
+    parser.add_argument("--seed", type=int, default=d.seed, help="root seed (default: %(default)s)")
+    parser.add_argument(
+        "--fidelity", choices=("fast", "full"), default=d.fidelity, help="env fidelity (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--arm-visual",
+        choices=("mesh", "primitive"),
+        default=d.arm_visual,
+        help="how the arms are drawn (default: %(default)s)",
+    )
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted collection in OUT.partial")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing dataset at OUT (and discard OUT.partial)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from agents.data import CollectConfig, DatasetError, collect_dataset, load_dataset, partial_path
+
+    try:
+        config = CollectConfig(
+            n_cucumber_demos=args.cucumber_demos,
+            n_tomato_demos=args.tomato_demos,
+            image_size=args.image_size,
+            seed=args.seed,
+            fidelity=args.fidelity,
+            arm_visual=args.arm_visual,
+        )
+    except ValueError as err:
+        print(f"slice-bench collect: invalid option: {err}", file=sys.stderr)
+        return 2
+    try:
+        path = collect_dataset(
+            args.out, config, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
+        )
+        ds = load_dataset(path)
+    except DatasetError as err:
+        print(f"slice-bench collect: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"slice-bench collect: interrupted; finished demonstrations are kept in {partial_path(args.out)}: "
+            "rerun with --resume to continue",
+            file=sys.stderr,
+        )
+        return 130
+    counts = ds.manifest["counts"]
+    print(f"dataset: {path}")
+    for group, c in [("total", counts["total"])] + list(counts["per_vegetable"].items()):
+        print(
+            f"  {group:<10} demos {c['demos']:4d}  rows {c['rows']:5d}  slices {c['slices']:5d}  stops {c['stops']:4d}"
+        )
+    for name, c in counts["per_split"].items():
+        print(f"  split {name:<10} demos {c['demos']:4d}  rows {c['rows']:5d}")
+    return 0

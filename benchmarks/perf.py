@@ -1,0 +1,857 @@
+"""``slice-bench perf TARGET``: speed benchmarks, written as JSON (atomically) and printed as a table.
+
+Targets (``PERF_TARGETS``; a new one, e.g. ``planner``, is one more entry there):
+
+* ``env``: ``SliceVegetable-v0`` steps/s per fidelity x image size x arm visual, single process
+  and as a 2-process async vector env; the bare-MuJoCo ceiling of each configuration; the
+  Gymnasium peer ``Reacher-v5``; the agreement of the execution error between the fidelities;
+  and a profile of one fast step.
+
+How the ceiling is counted: a probe episode per fidelity counts the ``mujoco.mj_step`` calls one
+env step makes (the module attribute is wrapped by a counter for the probe only; the advance of
+``data.time`` over ``model.opt.timestep`` is recorded as a cross-check). The ceiling of a
+configuration is then a loop of exactly that many ``mj_step`` calls plus one RGB render of the
+same size, camera and geom groups, on a copy of the env's compiled scene (``scene.compile_scene``)
+as the probe left it after a few cuts -- vegetable and slices on the board -- with no env logic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import cProfile
+import dataclasses
+import functools
+import math
+import pstats
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.common import provenance, write_json_atomic
+
+SCHEMA = "slice-bench/perf-env/1"
+ENV_ID = "SliceVegetable-v0"
+PEER_ENV_ID = "Reacher-v5"
+FIDELITIES = ("fast", "full")
+IMAGE_SIZES = (64, 128)
+ARM_VISUALS = ("mesh", "primitive")
+VECTOR_CONFIGS = (("fast", 64, "mesh"), ("fast", 64, "primitive"))
+VECTOR_NUM_ENVS = 2
+# The speed policy cycles thin and thick cuts, so episodes end now and then and resets get timed.
+POLICY_THICKNESSES_M = (0.01, 0.02, 0.005, 0.03)
+PROFILE_CONFIG = ("fast", 64, "primitive")
+SNAPSHOT_AFTER_CUTS = 3
+PROFILE_TOP = 15
+# Acceptance of the execution-error agreement between the fidelities (the issue's).
+AGREEMENT_MAX_MEAN_DIFF_MM = 0.5
+AGREEMENT_MAX_STD_REL_DIFF = 0.30
+# Speed targets; only measured and reported here, never enforced.
+SPEED_TARGETS: tuple[tuple[str, tuple[str, int, str], str, float], ...] = (
+    ("fast+primitive 64 px steps/s", ("fast", 64, "primitive"), "steps_per_s", 200.0),
+    ("fast+primitive 64 px fraction of ceiling", ("fast", 64, "primitive"), "fraction_of_ceiling", 0.5),
+    ("fast+mesh 64 px steps/s", ("fast", 64, "mesh"), "steps_per_s", 50.0),
+    ("full+primitive 64 px steps/s", ("full", 64, "primitive"), "steps_per_s", 15.0),
+    ("full+mesh 64 px steps/s", ("full", 64, "mesh"), "steps_per_s", 15.0),
+)
+
+
+# ---------------------------------------------------------------------- parser and dispatch
+@dataclass(frozen=True)
+class PerfTarget:
+    """One ``slice-bench perf`` target: its help line, its options and its runner."""
+
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("perf_env.json"), help="result file (default: perf_env.json)")
+    parser.add_argument(
+        "--steps", type=_positive_int, default=200,
+        help="timed env steps per fast configuration, and iterations of its ceiling loop (default: 200)",
+    )
+    parser.add_argument(
+        "--full-steps", type=_positive_int, default=None,
+        help="timed env steps per full-fidelity configuration, which costs ~10x a fast step (default: steps/4)",
+    )
+    parser.add_argument(
+        "--episodes", type=_positive_int, default=10,
+        help="episodes per vegetable and fidelity for the execution-error agreement (default: 10)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="first reset seed (default: 0)")
+    parser.add_argument("--quick", action="store_true", help="a few steps of everything (for tests; numbers are noise)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``slice-bench perf``: one sub-command per target."""
+    parser.set_defaults(_perf_parser=parser, target=None)
+    sub = parser.add_subparsers(dest="target", metavar="TARGET", title="targets")
+    for name, target in PERF_TARGETS.items():
+        target.add_arguments(sub.add_parser(name, help=target.help, description=target.help))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs the chosen target; with none, exits with an error that lists the targets."""
+    if args.target not in PERF_TARGETS:
+        listing = "; ".join(f"{name}: {t.help}" for name, t in PERF_TARGETS.items())
+        args._perf_parser.error(f"choose a target ({listing})")
+    return PERF_TARGETS[args.target].run(args)
+
+
+# ---------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class EnvPerfSettings:
+    """How much of everything ``perf env`` runs."""
+
+    steps: int
+    full_steps: int
+    warmup_steps: int
+    probe_steps: int
+    vector_calls: int
+    peer_steps: int
+    episodes: int
+    max_steps_per_episode: int | None
+    profile_steps: int
+    seed: int
+    quick: bool
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> EnvPerfSettings:
+        if args.quick:
+            return cls(steps=3, full_steps=2, warmup_steps=1, probe_steps=2, vector_calls=3, peer_steps=5,
+                       episodes=1, max_steps_per_episode=3, profile_steps=3, seed=args.seed, quick=True)
+        full = args.full_steps if args.full_steps is not None else max(2, args.steps // 4)
+        return cls(steps=args.steps, full_steps=full, warmup_steps=5, probe_steps=12, vector_calls=args.steps,
+                   peer_steps=max(args.steps, 500), episodes=args.episodes, max_steps_per_episode=None,
+                   profile_steps=args.steps, seed=args.seed, quick=False)
+
+    def steps_for(self, fidelity: str) -> int:
+        return self.full_steps if fidelity == "full" else self.steps
+
+
+# ---------------------------------------------------------------------- helpers
+def _config_name(fidelity: str, size: int, arm_visual: str) -> str:
+    return f"{fidelity}-{size}-{arm_visual}"
+
+
+def _make_env(fidelity: str, size: int, arm_visual: str) -> Any:
+    import gymnasium as gym
+
+    import slice_env  # noqa: F401  (registers the env and picks the GL backend)
+
+    return gym.make(ENV_ID, fidelity=fidelity, image_size=size, arm_visual=arm_visual)
+
+
+def _action(i: int) -> np.ndarray:
+    return np.array([POLICY_THICKNESSES_M[i % len(POLICY_THICKNESSES_M)]], dtype=np.float32)
+
+
+def _ms_stats(seconds: list[float]) -> dict[str, float | None]:
+    if not seconds:
+        return {"mean": None, "p50": None, "p90": None, "max": None}
+    arr = np.asarray(seconds) * 1000.0
+    return {"mean": float(arr.mean()), "p50": float(np.percentile(arr, 50)),
+            "p90": float(np.percentile(arr, 90)), "max": float(arr.max())}
+
+
+def _rate(count: int, seconds: float) -> float | None:
+    return count / seconds if seconds > 0 else None
+
+
+@contextlib.contextmanager
+def count_mj_steps() -> Iterator[list[int]]:
+    """Counts ``mujoco.mj_step`` calls made through the module attribute while active.
+
+    The env's cutting controller calls ``mujoco.mj_step(m, d)``, looked up at call time, so
+    wrapping the attribute counts every physics step it takes. Restored on exit.
+
+    Yields:
+        A one-element list holding the running count.
+    """
+    import mujoco
+
+    original = mujoco.mj_step
+    counter = [0]
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        counter[0] += 1
+        return original(*args, **kwargs)
+
+    mujoco.mj_step = counted
+    try:
+        yield counter
+    finally:
+        mujoco.mj_step = original
+
+
+# ---------------------------------------------------------------------- measurements
+def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str, Any], tuple[Any, np.ndarray]]:
+    """Physics steps per env step of ``fidelity``, and a scene snapshot for the ceiling.
+
+    Args:
+        fidelity: ``"fast"`` or ``"full"``.
+        steps: env steps to count over (at least ``SNAPSHOT_AFTER_CUTS`` are taken).
+        seed: reset seed.
+
+    Returns:
+        The counts, and ``(model copy, full physics state)`` after ``SNAPSHOT_AFTER_CUTS`` steps
+        of the first episode (or its end, if sooner).
+    """
+    env = _make_env(fidelity, 64, "primitive")
+    try:
+        env.reset(seed=seed)
+        physics = env.unwrapped.physics
+        model, data = physics.model, physics.data
+        counts: list[int] = []
+        by_time: list[float] = []
+        snapshot = None
+        episode_steps = 0
+        for i in range(max(steps, SNAPSHOT_AFTER_CUTS)):
+            t_before = data.time
+            with count_mj_steps() as counter:
+                _, _, terminated, truncated, _ = env.step(_action(i))
+            counts.append(counter[0])
+            by_time.append((data.time - t_before) / model.opt.timestep)
+            episode_steps += 1
+            done = terminated or truncated
+            if snapshot is None and (episode_steps >= SNAPSHOT_AFTER_CUTS or done):
+                snapshot = (copy.deepcopy(model), env.unwrapped.get_state())
+            if done:
+                env.reset()
+                episode_steps = 0
+    finally:
+        env.close()
+    assert snapshot is not None
+    arr = np.asarray(counts, dtype=float)
+    result = {
+        "fidelity": fidelity,
+        "probe_env_steps": len(counts),
+        "mean": float(arr.mean()),
+        "min": int(arr.min()),
+        "max": int(arr.max()),
+        "used_for_ceiling": int(round(arr.mean())),
+        "by_sim_time_mean": float(np.mean(by_time)),
+        "timestep_s": float(model.opt.timestep),
+        "method": "mujoco.mj_step calls counted by a wrapper during env.step (resets excluded); "
+        "by_sim_time_mean = data.time advance / model.opt.timestep",
+    }
+    return result, snapshot
+
+
+def measure_single(fidelity: str, size: int, arm_visual: str, steps: int, warmup: int, seed: int) -> dict[str, Any]:
+    """Single-process env steps/s for one configuration (resets timed separately)."""
+    t0 = time.perf_counter()
+    env = _make_env(fidelity, size, arm_visual)
+    try:
+        env.reset(seed=seed)  # the first observation creates the renderer
+        make_s = time.perf_counter() - t0
+        # Warm-up: the first steps pay for GL shader compilation and first-call caches.
+        for i in range(warmup):
+            _, _, terminated, truncated, _ = env.step(_action(i))
+            if terminated or truncated:
+                env.reset()
+        env.reset(seed=seed + 1)
+        step_s: list[float] = []
+        reset_s: list[float] = []
+        for i in range(steps):
+            a = _action(i)
+            t = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(a)
+            step_s.append(time.perf_counter() - t)
+            if terminated or truncated:
+                t = time.perf_counter()
+                env.reset()
+                reset_s.append(time.perf_counter() - t)
+    finally:
+        env.close()
+    total_step, total_reset = float(np.sum(step_s)), float(np.sum(reset_s))
+    return {
+        "name": _config_name(fidelity, size, arm_visual),
+        "fidelity": fidelity,
+        "image_size": size,
+        "arm_visual": arm_visual,
+        "steps": steps,
+        "warmup_steps": warmup,
+        "resets": len(reset_s),
+        "step_time_s": total_step,
+        "reset_time_s": total_reset,
+        "steps_per_s": _rate(steps, total_step),
+        "steps_per_s_incl_resets": _rate(steps, total_step + total_reset),
+        "step_ms": _ms_stats(step_s),
+        "reset_ms": _ms_stats(reset_s),
+        "make_and_first_reset_s": make_s,
+    }
+
+
+def measure_ceiling(
+    snapshot: tuple[Any, np.ndarray], size: int, arm_visual: str, physics_steps: int, iterations: int
+) -> dict[str, Any]:
+    """Bare MuJoCo: ``physics_steps`` x ``mj_step`` plus one RGB render per iteration, no env logic.
+
+    Args:
+        snapshot: a model copy of the env's compiled scene and its full physics state.
+        size: render size (square).
+        arm_visual: which arm geom group to draw.
+        physics_steps: ``mj_step`` calls per iteration (one env step's worth).
+        iterations: timed iterations.
+    """
+    import mujoco
+
+    from slice_env import scene
+    from slice_env.rendering import SceneRenderer
+
+    model = copy.deepcopy(snapshot[0])
+    data = mujoco.MjData(model)
+    mujoco.mj_setState(model, data, snapshot[1], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    data.ctrl[:] = 0.0  # the arms' velocity servos hold still
+    mujoco.mj_forward(model, data)
+    camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "side")
+    arm_group = scene.GROUP_ARM_MESH if arm_visual == "mesh" else scene.GROUP_ARM_PRIMITIVE
+    renderer = SceneRenderer(model, size, size, (scene.GROUP_SCENE, arm_group))
+    try:
+        renderer.rgb(data, camera)  # warm-up: context and shaders
+        for _ in range(min(physics_steps, 50)):
+            mujoco.mj_step(model, data)
+        physics_s = render_s = 0.0
+        for _ in range(iterations):
+            t0 = time.perf_counter()
+            for _ in range(physics_steps):
+                mujoco.mj_step(model, data)
+            t1 = time.perf_counter()
+            renderer.rgb(data, camera)
+            t2 = time.perf_counter()
+            physics_s += t1 - t0
+            render_s += t2 - t1
+    finally:
+        renderer.close()
+    return {
+        "iterations": iterations,
+        "physics_steps_per_iteration": physics_steps,
+        "physics_ms_per_iteration": 1000.0 * physics_s / iterations,
+        "mj_step_us": 1e6 * physics_s / (iterations * physics_steps) if physics_steps else None,
+        "render_ms": 1000.0 * render_s / iterations,
+        "steps_per_s": _rate(iterations, physics_s + render_s),
+    }
+
+
+def measure_vector(
+    fidelity: str, size: int, arm_visual: str, calls: int, warmup: int, seed: int, num_envs: int = VECTOR_NUM_ENVS
+) -> dict[str, Any]:
+    """Total env steps/s of an async vector env (one process per env).
+
+    Autoreset is ``SAME_STEP``, so every call steps every sub-env for real and a finished
+    episode's reset happens inside the same call; the wall time therefore includes resets.
+    Workers are started with ``spawn``: forking a process that already holds GL contexts (the
+    single-process measurements) is unsafe, and rendering contexts are per process anyway.
+    """
+    import gymnasium as gym
+
+    import slice_env  # noqa: F401
+
+    t0 = time.perf_counter()
+    envs = gym.make_vec(
+        ENV_ID,
+        num_envs=num_envs,
+        vectorization_mode="async",
+        vector_kwargs={"context": "spawn", "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+        fidelity=fidelity,
+        image_size=size,
+        arm_visual=arm_visual,
+    )
+    try:
+        envs.reset(seed=seed)
+        make_s = time.perf_counter() - t0
+        for i in range(warmup):
+            envs.step(np.stack([_action(i + k) for k in range(num_envs)]))
+        resets = 0
+        t = time.perf_counter()
+        for i in range(calls):
+            _, _, terminated, truncated, _ = envs.step(np.stack([_action(i + k) for k in range(num_envs)]))
+            resets += int(np.sum(np.logical_or(terminated, truncated)))
+        wall = time.perf_counter() - t
+    finally:
+        envs.close()
+    return {
+        "name": _config_name(fidelity, size, arm_visual),
+        "fidelity": fidelity,
+        "image_size": size,
+        "arm_visual": arm_visual,
+        "num_envs": num_envs,
+        "vectorization_mode": "async",
+        "start_method": "spawn",
+        "autoreset_mode": "same_step",
+        "calls": calls,
+        "env_steps": calls * num_envs,
+        "resets": resets,
+        "wall_s": wall,
+        "env_steps_per_s": _rate(calls * num_envs, wall),
+        "make_and_first_reset_s": make_s,
+    }
+
+
+def measure_peer(size: int, steps: int, warmup: int, seed: int) -> dict[str, Any]:
+    """Gymnasium's ``Reacher-v5``: ``env.step`` + ``env.render()`` per step at ``size`` pixels."""
+    import gymnasium as gym
+
+    env = gym.make(PEER_ENV_ID, render_mode="rgb_array", width=size, height=size)
+    try:
+        env.reset(seed=seed)
+        frame = env.render()
+        if frame is None or tuple(frame.shape) != (size, size, 3):
+            raise RuntimeError(f"{PEER_ENV_ID} rendered {None if frame is None else frame.shape}, not ({size}, {size}, 3)")
+
+        def action(i: int) -> np.ndarray:
+            # A fixed, smooth torque pattern: comparable across runs, unlike sampling.
+            return np.array([0.5 * math.sin(0.1 * i), 0.5 * math.cos(0.13 * i)], dtype=np.float32)
+
+        for i in range(warmup):
+            env.step(action(i))
+            env.render()
+        env.reset(seed=seed + 1)
+        step_s = 0.0
+        reset_s = 0.0
+        resets = 0
+        for i in range(steps):
+            a = action(i)
+            t = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(a)
+            env.render()
+            step_s += time.perf_counter() - t
+            if terminated or truncated:
+                t = time.perf_counter()
+                env.reset()
+                reset_s += time.perf_counter() - t
+                resets += 1
+    finally:
+        env.close()
+    return {
+        "image_size": size,
+        "steps": steps,
+        "resets": resets,
+        "step_time_s": step_s,
+        "steps_per_s": _rate(steps, step_s),
+        "steps_per_s_incl_resets": _rate(steps, step_s + reset_s),
+    }
+
+
+def measure_peers(sizes: tuple[int, ...], steps: int, warmup: int, seed: int) -> dict[str, Any]:
+    """The peer at each size; a peer that cannot be made is reported, not raised."""
+    out: dict[str, Any] = {"env_id": PEER_ENV_ID, "available": True, "error": None,
+                           "per_step": "env.step + env.render()", "results": []}
+    for size in sizes:
+        try:
+            out["results"].append(measure_peer(size, steps, warmup, seed))
+        except Exception as err:  # missing extras (imageio), no GL, ...: the report says which
+            out["available"] = False
+            out["error"] = f"{type(err).__name__}: {err}"
+            if isinstance(err, ImportError):
+                out["error"] += " (Gymnasium's MuJoCo envs need its 'mujoco' extra: pip install 'gymnasium[mujoco]')"
+            out["results"] = []
+            break
+    return out
+
+
+def _error_stats(errors_mm: list[float]) -> dict[str, float | int | None]:
+    arr = np.asarray(errors_mm, dtype=float)
+    return {
+        "n": int(arr.size),
+        "mean_mm": float(arr.mean()) if arr.size else None,
+        "std_mm": float(arr.std(ddof=1)) if arr.size >= 2 else None,
+    }
+
+
+def _agreement(fast: dict[str, Any], full: dict[str, Any]) -> dict[str, Any]:
+    mean_diff = std_ratio = None
+    if fast["mean_mm"] is not None and full["mean_mm"] is not None:
+        mean_diff = full["mean_mm"] - fast["mean_mm"]
+    if fast["std_mm"] and full["std_mm"] is not None:
+        std_ratio = full["std_mm"] / fast["std_mm"]
+    return {
+        "mean_diff_mm": mean_diff,
+        "std_ratio_full_over_fast": std_ratio,
+        "std_rel_diff": abs(std_ratio - 1.0) if std_ratio is not None else None,
+        "means_within_0_5_mm": abs(mean_diff) <= AGREEMENT_MAX_MEAN_DIFF_MM if mean_diff is not None else None,
+        "stds_within_30_pct": abs(std_ratio - 1.0) <= AGREEMENT_MAX_STD_REL_DIFF if std_ratio is not None else None,
+    }
+
+
+def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> dict[str, Any]:
+    """Execution error (actual - commanded thickness) of both fidelities on the same episodes.
+
+    Each episode is fixed by its seed and vegetable (shape, target, knife mount error and the
+    per-cut noise draws), and both fidelities get the same command sequence: the vegetable's
+    target-class nominal thicknesses, cycled. Samples are the steps that made a slice.
+    """
+    from slice_env.task import TARGET_CLASSES, nominal_thickness_m
+    from slice_env.vegetables import VegetableType
+
+    commands = {
+        name: tuple(nominal_thickness_m(kind, k) for k in TARGET_CLASSES[kind])
+        for name, kind in (("cucumber", VegetableType.CUCUMBER), ("tomato", VegetableType.TOMATO))
+    }
+    samples: dict[str, dict[tuple[int, str, int], float]] = {}
+    episode_ends: dict[str, int] = {}
+    for fidelity in FIDELITIES:
+        env = _make_env(fidelity, 64, "primitive")
+        got: dict[tuple[int, str, int], float] = {}
+        ends = 0
+        try:
+            for ep in range(episodes):
+                for vegetable, cycle in commands.items():
+                    env.reset(seed=seed + ep, options={"vegetable": vegetable})
+                    step = 0
+                    done = False
+                    while not done and (max_steps is None or step < max_steps):
+                        cmd = np.array([cycle[step % len(cycle)]], dtype=np.float32)
+                        _, _, terminated, truncated, info = env.step(cmd)
+                        done = terminated or truncated
+                        if info["slice_created"]:
+                            err_mm = 1000.0 * (info["actual_thickness_m"] - info["commanded_thickness_m"])
+                            got[(seed + ep, vegetable, step)] = float(err_mm)
+                        step += 1
+                    ends += int(done)
+        finally:
+            env.close()
+        samples[fidelity] = got
+        episode_ends[fidelity] = ends
+
+    per_fidelity: dict[str, Any] = {}
+    for fidelity, got in samples.items():
+        entry = _error_stats(list(got.values()))
+        entry["episodes_finished"] = episode_ends[fidelity]
+        entry["by_vegetable"] = {
+            veg: _error_stats([e for (_, v, _), e in got.items() if v == veg]) for veg in commands
+        }
+        per_fidelity[fidelity] = entry
+    common = sorted(set(samples["fast"]) & set(samples["full"]))
+    paired = _error_stats([samples["full"][k] - samples["fast"][k] for k in common])
+    by_vegetable = {
+        veg: _agreement(per_fidelity["fast"]["by_vegetable"][veg], per_fidelity["full"]["by_vegetable"][veg])
+        for veg in commands
+    }
+    return {
+        "episodes_per_vegetable": episodes,
+        "seeds": list(range(seed, seed + episodes)),
+        "max_steps_per_episode": max_steps,
+        "commands_m": {veg: list(c) for veg, c in commands.items()},
+        "per_fidelity": per_fidelity,
+        "agreement": {
+            **_agreement(per_fidelity["fast"], per_fidelity["full"]),
+            "acceptance": {"max_mean_diff_mm": AGREEMENT_MAX_MEAN_DIFF_MM, "max_std_rel_diff": AGREEMENT_MAX_STD_REL_DIFF},
+            "by_vegetable": by_vegetable,
+        },
+        "paired_full_minus_fast": {**paired, "note": "same seed, vegetable and step, both made a slice"},
+    }
+
+
+class _StepBreakdown:
+    """Wall time per part of an env step, by wrapping the functions that do each part.
+
+    Only the outermost wrapped call is timed (a wrapped function called inside another is part
+    of the outer one), and only while ``active``, i.e. inside ``env.step``, so parts never
+    overlap and resets are not counted.
+    """
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self.active = False
+        self._depth = 0
+        self._restore: list[tuple[Any, str, Any]] = []
+
+    def wrap(self, owner: Any, attr: str, part: str) -> None:
+        original = getattr(owner, attr)
+        self.seconds.setdefault(part, 0.0)
+        self.calls.setdefault(part, 0)
+
+        @functools.wraps(original)
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            if not self.active or self._depth:
+                return original(*args, **kwargs)
+            self._depth += 1
+            t = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                self.seconds[part] += time.perf_counter() - t
+                self.calls[part] += 1
+                self._depth -= 1
+
+        setattr(owner, attr, timed)
+        self._restore.append((owner, attr, original))
+
+    def restore(self) -> None:
+        for owner, attr, original in reversed(self._restore):
+            setattr(owner, attr, original)
+        self._restore.clear()
+
+
+def _short_path(filename: str) -> str:
+    for marker in ("site-packages/", "/slice_env/", "/benchmarks/"):
+        if marker in filename:
+            head = "" if marker == "site-packages/" else marker.strip("/") + "/"
+            return head + filename.split(marker, 1)[1]
+    return filename
+
+
+def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
+    """Where a fast + primitive 64 px step's time goes: a manual breakdown and cProfile's top functions."""
+    from slice_env import cutting, physics, rendering
+    from slice_env import env as env_module
+
+    fidelity, size, arm_visual = PROFILE_CONFIG
+    parts = (
+        (physics.SlicePhysics, "solve_ik", "ik"),
+        (cutting.CuttingController, "_contact_by_geometry", "contact_search"),
+        (cutting.CuttingController, "_stroke", "dmp_stroke"),
+        (cutting.CuttingController, "_crossing_x", "cut_crossing"),
+        (physics.SlicePhysics, "spawn_slice", "spawn_slice"),
+        (cutting.CuttingController, "_settle", "physics_settle"),
+        (rendering.SceneRenderer, "rgb", "render_rgb"),
+        (rendering.SceneRenderer, "segmentation", "render_segmentation"),
+        (env_module, "label_boxes", "label_boxes"),
+    )
+
+    def run_steps(env: Any, on_step: Callable[[Callable[[], Any]], Any]) -> float:
+        env.reset(seed=seed)
+        for i in range(warmup):
+            _, _, terminated, truncated, _ = env.step(_action(i))
+            if terminated or truncated:
+                env.reset()
+        env.reset(seed=seed + 1)
+        total = 0.0
+        for i in range(steps):
+            a = _action(i)
+            t = time.perf_counter()
+            _, _, terminated, truncated, _ = on_step(functools.partial(env.step, a))
+            total += time.perf_counter() - t
+            if terminated or truncated:
+                env.reset()
+        return total
+
+    # Manual breakdown.
+    breakdown = _StepBreakdown()
+    env = _make_env(fidelity, size, arm_visual)
+    try:
+        for owner, attr, part in parts:
+            breakdown.wrap(owner, attr, part)
+
+        def timed_step(step: Callable[[], Any]) -> Any:
+            breakdown.active = True
+            try:
+                return step()
+            finally:
+                breakdown.active = False
+
+        total = run_steps(env, timed_step)
+    finally:
+        breakdown.restore()
+        env.close()
+    per_step_ms = {part: 1000.0 * s / steps for part, s in breakdown.seconds.items()}
+    accounted = sum(breakdown.seconds.values())
+    per_step_ms["other"] = 1000.0 * (total - accounted) / steps
+    manual = {
+        "steps": steps,
+        "step_ms": 1000.0 * total / steps,
+        "parts_ms_per_step": per_step_ms,
+        "parts_fraction": {part: (ms / (1000.0 * total / steps)) if total > 0 else None for part, ms in per_step_ms.items()},
+        "calls_per_step": {part: n / steps for part, n in breakdown.calls.items()},
+        "wrapped": {part: f"{getattr(owner, '__name__', owner)}.{attr}" for owner, attr, part in parts},
+        "note": "other = env.step minus the parts: action checks, IK-free cut logic, arm placement, "
+        "observation/info assembly, TimeLimit and checker wrappers",
+    }
+
+    # cProfile (its overhead inflates many-call Python functions; the ranking is what matters).
+    profiler = cProfile.Profile()
+    env = _make_env(fidelity, size, arm_visual)
+    try:
+
+        def profiled_step(step: Callable[[], Any]) -> Any:
+            profiler.enable()
+            try:
+                return step()
+            finally:
+                profiler.disable()
+
+        profiled_total = run_steps(env, profiled_step)
+    finally:
+        env.close()
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
+
+    def top(key_index: int) -> list[dict[str, Any]]:
+        rows = sorted(stats.items(), key=lambda kv: kv[1][key_index], reverse=True)[:PROFILE_TOP]
+        return [
+            {
+                "function": f"{_short_path(fn)}:{line}({name})",
+                "ncalls_per_step": nc / steps,
+                "tottime_ms_per_step": 1000.0 * tt / steps,
+                "cumtime_ms_per_step": 1000.0 * ct / steps,
+            }
+            for (fn, line, name), (_cc, nc, tt, ct, _callers) in rows
+        ]
+
+    return {
+        "config": _config_name(fidelity, size, arm_visual),
+        "manual_breakdown": manual,
+        "cprofile": {"steps": steps, "step_ms_under_profiler": 1000.0 * profiled_total / steps,
+                     "top_by_tottime": top(2), "top_by_cumtime": top(3)},
+    }
+
+
+# ---------------------------------------------------------------------- the env target
+def _speed_targets(single: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    by_name = {r["name"]: r for r in single}
+    out = []
+    for label, config, metric, threshold in SPEED_TARGETS:
+        record = by_name.get(_config_name(*config))
+        value = record.get(metric) if record else None
+        out.append({"target": label, "config": _config_name(*config), "metric": metric, "threshold": threshold,
+                    "value": value, "met": (value >= threshold) if value is not None else None})
+    return out
+
+
+def _fmt(value: float | None, spec: str = ".1f") -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The human-readable summary of a ``perf env`` result."""
+    lines = [f"slice-bench perf env ({'QUICK: numbers are noise' if result['settings']['quick'] else 'full run'})"]
+    lines.append(f"{'mode':8s} {'config':20s} {'steps':>6s} {'steps/s':>9s} {'+resets':>9s} {'ceiling':>9s} {'fraction':>8s}")
+    for r in result["single_process"]:
+        lines.append(
+            f"{'single':8s} {r['name']:20s} {r['steps']:6d} {_fmt(r['steps_per_s']):>9s} "
+            f"{_fmt(r['steps_per_s_incl_resets']):>9s} {_fmt(r['ceiling']['steps_per_s']):>9s} "
+            f"{_fmt(r['fraction_of_ceiling'], '.2f'):>8s}"
+        )
+    for r in result["vector_async"]:
+        lines.append(
+            f"{'async x' + str(r['num_envs']):8s} {r['name']:20s} {r['env_steps']:6d} {'':>9s} "
+            f"{_fmt(r['env_steps_per_s']):>9s} {'':>9s} {'':>8s}  (speed-up {_fmt(r.get('speedup_vs_single'), '.2f')})"
+        )
+    peer = result["peer"]
+    if peer["available"]:
+        for r in peer["results"]:
+            lines.append(
+                f"{'peer':8s} {peer['env_id'] + ' ' + str(r['image_size']) + 'px':20s} {r['steps']:6d} "
+                f"{_fmt(r['steps_per_s']):>9s} {_fmt(r['steps_per_s_incl_resets']):>9s}"
+            )
+    else:
+        lines.append(f"peer {peer['env_id']}: unavailable: {peer['error']}")
+    ps = result["physics_steps_per_env_step"]
+    lines.append("physics steps per env step: " + ", ".join(f"{f} {ps[f]['mean']:.0f}" for f in ps))
+    ee = result["execution_error"]
+    pf, ag = ee["per_fidelity"], ee["agreement"]
+    lines.append(
+        "execution error (actual - commanded): "
+        + ", ".join(f"{f} {_fmt(pf[f]['mean_mm'], '+.2f')} +- {_fmt(pf[f]['std_mm'], '.2f')} mm (n={pf[f]['n']})" for f in pf)
+        + f"; mean diff {_fmt(ag['mean_diff_mm'], '+.2f')} mm (ok: {ag['means_within_0_5_mm']}),"
+        f" std ratio {_fmt(ag['std_ratio_full_over_fast'], '.2f')} (ok: {ag['stds_within_30_pct']})"
+    )
+    mb = result["profile"]["manual_breakdown"]
+    parts = sorted(mb["parts_ms_per_step"].items(), key=lambda kv: -kv[1])
+    lines.append(
+        f"profile {result['profile']['config']} ({mb['step_ms']:.1f} ms/step): "
+        + ", ".join(f"{p} {ms:.2f}" for p, ms in parts)
+    )
+    for t in result["speed_targets"]:
+        lines.append(f"target {t['target']} >= {t['threshold']:g}: {_fmt(t['value'], '.2f')} -> "
+                     f"{'met' if t['met'] else 'NOT met' if t['met'] is not None else 'n/a'}")
+    return "\n".join(lines)
+
+
+def run_env(args: argparse.Namespace) -> int:
+    """``slice-bench perf env``; see the module docstring."""
+    import slice_env
+
+    settings = EnvPerfSettings.from_args(args)
+    wall0 = time.perf_counter()
+    # Provenance first: its GL probe creates (and frees) a context before any measurement.
+    header = provenance()
+
+    physics_steps: dict[str, Any] = {}
+    snapshots: dict[str, tuple[Any, np.ndarray]] = {}
+    for fidelity in FIDELITIES:
+        physics_steps[fidelity], snapshots[fidelity] = probe_physics_steps(fidelity, settings.probe_steps, settings.seed)
+
+    single = []
+    for fidelity in FIDELITIES:
+        n = settings.steps_for(fidelity)
+        for size in IMAGE_SIZES:
+            for arm_visual in ARM_VISUALS:
+                record = measure_single(fidelity, size, arm_visual, n, settings.warmup_steps, settings.seed)
+                record["ceiling"] = measure_ceiling(
+                    snapshots[fidelity], size, arm_visual, physics_steps[fidelity]["used_for_ceiling"], n
+                )
+                env_rate, ceiling = record["steps_per_s"], record["ceiling"]["steps_per_s"]
+                record["fraction_of_ceiling"] = env_rate / ceiling if env_rate and ceiling else None
+                single.append(record)
+
+    singles = {r["name"]: r for r in single}
+    vector = []
+    for fidelity, size, arm_visual in VECTOR_CONFIGS:
+        record = measure_vector(fidelity, size, arm_visual, settings.vector_calls, settings.warmup_steps, settings.seed)
+        base = singles[_config_name(fidelity, size, arm_visual)]["steps_per_s_incl_resets"]
+        record["speedup_vs_single"] = record["env_steps_per_s"] / base if record["env_steps_per_s"] and base else None
+        vector.append(record)
+
+    peer = measure_peers(IMAGE_SIZES, settings.peer_steps, settings.warmup_steps, settings.seed)
+    execution_error = measure_execution_error(settings.episodes, settings.seed, settings.max_steps_per_episode)
+    profile = measure_profile(settings.profile_steps, settings.warmup_steps, settings.seed)
+
+    result: dict[str, Any] = {
+        "schema": SCHEMA,
+        "target": "env",
+        "env_id": ENV_ID,
+        "env_version": slice_env.ENV_VERSION,
+        **header,
+        "settings": {
+            **dataclasses.asdict(settings),
+            "fidelities": FIDELITIES,
+            "image_sizes": IMAGE_SIZES,
+            "arm_visuals": ARM_VISUALS,
+            "policy_thicknesses_m": POLICY_THICKNESSES_M,
+            "vector_configs": [_config_name(*c) for c in VECTOR_CONFIGS],
+            "vector_num_envs": VECTOR_NUM_ENVS,
+            "peer_env_id": PEER_ENV_ID,
+            "ceiling_method": __doc__.split("How the ceiling is counted: ", 1)[1].strip().replace("\n", " "),
+        },
+        "physics_steps_per_env_step": physics_steps,
+        "single_process": single,
+        "vector_async": vector,
+        "peer": peer,
+        "execution_error": execution_error,
+        "profile": profile,
+        "speed_targets": _speed_targets(single),
+    }
+    result["wall_time_s"] = time.perf_counter() - wall0
+    path = write_json_atomic(args.out, result)
+    print(format_table(result))
+    print(f"written: {path}")
+    sys.stdout.flush()
+    return 0
+
+
+PERF_TARGETS: dict[str, PerfTarget] = {
+    "env": PerfTarget(
+        help="SliceVegetable-v0 steps/s (single and async vector), bare-MuJoCo ceiling, Reacher-v5 peer, "
+        "fidelity agreement, step profile",
+        add_arguments=_add_env_arguments,
+        run=run_env,
+    ),
+}
