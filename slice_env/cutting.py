@@ -324,23 +324,21 @@ class CuttingController:
                 self._place_arm(self.q_home)
             nan = float("nan")
             return CutOutcome(thickness_m, advance, contact_x, nan, nan, False, True, error)
-        thickness = ph.held_end_u - cut_u
-        created = thickness >= MIN_SLICE_M
         if self.fidelity == "full":
-            cut_u, error = self._full_cut(contact_x, q_above, q_bottom, q_down, qd_down, created, cut_u)
+            cut_u, created, error = self._full_cut(contact_x, q_above, q_down, qd_down, cut_u)
         else:
+            created = ph.held_end_u - cut_u >= MIN_SLICE_M
             if created:
                 self._spawn(cut_u)
             self._place_arm(self.q_home)
             error = self._settle(FAST_SETTLE_S)
-        if created:
-            thickness = ph.slices[-1].thickness_m
+        thickness = ph.slices[-1].thickness_m if created else float("nan")
         return CutOutcome(
             commanded_thickness_m=thickness_m,
             executed_advance_m=advance,
             contact_tool_x=contact_x,
             cut_u=cut_u,
-            actual_thickness_m=thickness if created else float("nan"),
+            actual_thickness_m=thickness,
             slice_created=created,
             stop=False,
             physics_error=error,
@@ -428,16 +426,14 @@ class CuttingController:
         self,
         contact_x: float,
         q_above: np.ndarray,
-        q_bottom: np.ndarray,
         q_down: np.ndarray,
         qd_down: np.ndarray,
-        create: bool,
         planned_u: float,
-    ) -> tuple[float, str | None]:
+    ) -> tuple[float, bool, str | None]:
         """Lift, advance, stroke down (cutting where the simulated edge crosses the axis), up and home.
 
         Returns:
-            The measured cut coordinate and a physics error, if any.
+            The measured cut coordinate, whether a slice was made and a physics error, if any.
         """
         ph = self.physics
         d = ph.data
@@ -449,7 +445,7 @@ class CuttingController:
         if err is None:
             err = self._full_follow(self._dwell(q_above))
         if err is not None:
-            return planned_u, err
+            return planned_u, False, err
         ph.set_blade_collisions(False)  # the blade passes through what it cuts
         crossing_x = None
         prev_z, prev_x = ph.edge_z(d), ph.blade_plane_axis_x(d)
@@ -462,14 +458,15 @@ class CuttingController:
                 crossing_x = prev_x + w * (x - prev_x)
             prev_z, prev_x = z, x
         cut_u = ph.world_x_to_u(crossing_x) if crossing_x is not None else planned_u
-        if create:
+        created = ph.held_end_u - cut_u >= MIN_SLICE_M
+        if created:
             self._spawn(cut_u)
         # Lift back out along the same path, played backwards.
         err = self._full_follow((q_down[::-1], -qd_down[::-1]))
         ph.set_blade_collisions(True)
         if err is None:
             err = self._full_follow(self._joint_path(q_above, self.q_home, DURATIONS["retract"]))
-        return cut_u, err
+        return cut_u, created, err
 
 
 def physics_error(data: mujoco.MjData) -> str | None:

@@ -174,7 +174,7 @@ class SlicePhysics:
         target_pos: np.ndarray,
         q_init: np.ndarray,
         target_quat: np.ndarray = TOOL_DOWN_QUAT,
-        tol: float = 1e-7,
+        tol: float = 1e-6,
         max_iters: int = 200,
     ) -> np.ndarray:
         """Joint angles that put ``arm``'s site at ``target_pos`` with orientation ``target_quat``.

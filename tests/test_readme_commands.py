@@ -1,0 +1,70 @@
+"""The README's two commands: they match CI, and they work from a clean clone."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+    commands = []
+    for block in blocks:
+        commands += [line.strip() for line in block.splitlines() if line.strip() and not line.startswith("#")]
+    return commands
+
+
+def _clean_clone(tmp_path: Path) -> Path:
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("needs git and a git checkout")
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "--quiet", "--no-local", str(ROOT), str(clone)], check=True)
+    return clone
+
+
+def test_ci_runs_the_readme_test_command() -> None:
+    commands = _readme_commands()
+    test_commands = [c for c in commands if "pytest" in c]
+    main_commands = [c for c in commands if "slice-bench demo" in c]
+    assert len(test_commands) == 1 and len(main_commands) == 1
+    ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert test_commands[0] in ci_lines, "the last command of .ci/run must be the README's test command"
+    for command in (test_commands[0], main_commands[0]):
+        assert command.startswith("bash scripts/install.sh && ")
+    script = ROOT / "scripts" / "install.sh"
+    subprocess.run(["bash", "-n", str(script)], check=True)
+    text = script.read_text()
+    for package in ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libosmesa6", "torch==2.13.0"):
+        assert package in text
+
+
+def test_main_command_runs_from_a_clean_clone(tmp_path: Path) -> None:
+    """The demo runs from a fresh clone (with this environment's packages; install is covered below)."""
+    clone = _clean_clone(tmp_path)
+    out = tmp_path / "demo"
+    env = {"PYTHONPATH": str(clone), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    cmd = [sys.executable, "-m", "benchmarks", "demo", "--fidelity", "fast", "--image-size", "64", "--out", str(out)]
+    result = subprocess.run(cmd, cwd=clone, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["vegetables"]) == {"cucumber", "tomato"}
+    assert (out / "scene.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_install_script_from_a_clean_clone(tmp_path: Path) -> None:
+    """Runs scripts/install.sh in a clean clone (a new venv; torch from this machine's wheel)."""
+    clone = _clean_clone(tmp_path)
+    result = subprocess.run(["bash", "scripts/install.sh"], cwd=clone, capture_output=True, text=True, timeout=1800)
+    assert result.returncode == 0, result.stderr[-2000:]
+    check = subprocess.run([str(clone / ".venv/bin/slice-bench"), "--help"], capture_output=True, text=True)
+    assert check.returncode == 0 and "demo" in check.stdout
