@@ -62,6 +62,11 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from slice_env.task import ACTION_HIGH_M as _ACTION_HIGH_M
+from slice_env.task import ACTION_LOW_M as _ACTION_LOW_M
+from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
+from slice_env.vegetables import VegetableType
+
 FORMAT_NAME = "slice-bench/slicing-dataset"
 FORMAT_VERSION = 1
 VEGETABLES = ("cucumber", "tomato")
@@ -77,7 +82,8 @@ _PARTIAL_META = "partial.json"
 _SHARD_META = "shard.json"
 _SHARD_DATA = "rows"
 _SPLIT_TAG = 0x5B1175  # entropy word that separates the split draw from the demonstrations' seeds
-_ACTION_LOW_M, _ACTION_HIGH_M = 0.004, 0.08  # slice_env.task.ACTION_LOW_M / ACTION_HIGH_M
+_FIT_MARGIN_M = 0.002  # a planned cut stays this far inside the cuttable length (execution error)
+_STOP_MARGIN_M = 0.005  # a STOP command exceeds the cuttable length by at least this much
 
 
 class DatasetError(ValueError):
@@ -115,9 +121,16 @@ class CollectConfig:
     tomato_slices: tuple[int, int] = (2, 4)
     """Inclusive range of the number of cuts planned per tomato demonstration (mean 3, as in the paper)."""
     cucumber_thickness_m: tuple[float, float] = (0.004, 0.08)
-    """Range of the commanded thickness of each cucumber slice, drawn uniformly (paper: 0.4-8 cm)."""
+    """Range of the commanded thickness of each cucumber slice (paper: 0.4-8 cm). Each cut draws
+    uniformly from the part of this range the held piece can still give (its cuttable length less
+    2 mm), as a demonstrator would: with the raw range, 5 cuts averaging 4.2 cm need more than any
+    drawn cucumber's 13-21 cm, and demos ended at a STOP after ~3.4 slices instead of the paper's 5."""
     tomato_thickness_m: tuple[float, float] = (0.004, 0.03)
-    """Range of the commanded thickness of each tomato slice, drawn uniformly (paper: 0.4-3 cm)."""
+    """Range of the commanded thickness of each tomato slice (paper: 0.4-3 cm), drawn as for cucumbers."""
+    stop_probability: float = 0.5
+    """Probability that a demonstration ends with one command the set-up cannot execute (drawn
+    uniformly above the cuttable length, within the range above): the STOP examples the forward
+    model needs (paper IV.B)."""
     image_size: int = 128
     """Side of the square side-camera images (pixels), 16-512."""
     seed: int = 0
@@ -322,7 +335,7 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     lo_n, hi_n = config.cucumber_slices if vegetable == "cucumber" else config.tomato_slices
     lo_t, hi_t = config.cucumber_thickness_m if vegetable == "cucumber" else config.tomato_thickness_m
     planned = int(rng.integers(lo_n, hi_n + 1))
-    thicknesses = rng.uniform(lo_t, hi_t, size=planned)
+    wants_stop = bool(rng.random() < config.stop_probability)
 
     obs, info = env.reset(seed=env_seed, options={"vegetable": vegetable})
     shape_obj = env.unwrapped.physics.vegetable
@@ -334,7 +347,19 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     boxes_after: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
     end = "planned"
     extra: dict[str, Any] = {}
-    for step, thickness in enumerate(thicknesses):
+    min_cut_u = GRIP_LENGTH_M[VegetableType(VEGETABLES.index(vegetable))] + TONG_CLEARANCE_M
+    for step in range(planned + 1):
+        cuttable = float(info["remaining_length_m"]) - min_cut_u
+        if step < planned:
+            high = min(hi_t, cuttable - _FIT_MARGIN_M)
+            if high < lo_t:
+                end = "no_room"  # nothing of the range fits any more
+                break
+            thickness = float(rng.uniform(lo_t, high))
+        elif wants_stop and cuttable + _STOP_MARGIN_M < hi_t:
+            thickness = float(rng.uniform(cuttable + _STOP_MARGIN_M, hi_t))
+        else:
+            break
         action = np.array([thickness], dtype=np.float32)
         next_obs, _reward, terminated, truncated, next_info = env.step(action)
         created = bool(next_info["slice_created"])
@@ -618,7 +643,7 @@ def _load_shard(shard: Path, config: CollectConfig, demo: int) -> tuple[TensorDi
         if rows.batch_size[0] != meta["record"]["rows"]:
             return None
         return rows, meta["record"]
-    except (OSError, ValueError, KeyError, RuntimeError, TypeError):
+    except Exception:  # noqa: BLE001 - any unreadable shard is simply collected again
         return None
 
 
@@ -705,7 +730,10 @@ def collect_dataset(
             )
         if ours and not overwrite:
             if resume:
-                existing = CollectConfig.from_dict(_read_json(out_dir / MANIFEST_NAME)["config"])
+                try:
+                    existing = CollectConfig.from_dict(_read_json(out_dir / MANIFEST_NAME)["config"])
+                except (OSError, ValueError, KeyError, TypeError):
+                    existing = None
                 if existing == config:
                     return out_dir
             raise DatasetError(
