@@ -61,8 +61,18 @@ def select_gl_backend() -> str | None:
         The backend in effect, or ``None`` when none was found (rendering will then fail with a
         message naming the packages to install).
     """
-    if os.environ.get("MUJOCO_GL"):
-        return os.environ["MUJOCO_GL"]
+    if sys.platform == "linux":
+        # llvmpipe's rasteriser threads do not survive fork(): a process that rendered and then
+        # forks (AsyncVectorEnv's default start method) hangs its children at their first frame.
+        # Rendering in the calling thread is fork-safe and, at these image sizes, measured no
+        # slower on 2 cores. Ignored by GPU drivers.
+        os.environ.setdefault("LP_NUM_THREADS", "0")
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen:
+        if chosen == "osmesa" and "mujoco" not in sys.modules and not _osmesa_loads():
+            # PyOpenGL would fail inside `import mujoco` with an AttributeError about glGetError.
+            raise RenderingUnavailableError(f"MUJOCO_GL=osmesa is set but libOSMesa cannot be loaded. Fix: {INSTALL_HINT}.")
+        return chosen
     if sys.platform != "linux":
         return None  # macOS/Windows: MuJoCo's own default (cgl/glfw/wgl) is right
     if "mujoco" in sys.modules:
