@@ -56,7 +56,7 @@ def test_main_command_runs_from_a_clean_clone(tmp_path: Path) -> None:
     result = subprocess.run(cmd, cwd=clone, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["vegetables"]) == {"cucumber", "tomato"}
+    assert set(summary["episodes"]) == {"cucumber", "tomato"}
     assert (out / "scene.png").stat().st_size > 0
 
 
