@@ -231,10 +231,16 @@ class CuttingController:
 
     def _stroke(self, q_start: np.ndarray, q_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The DMP stroke between two poses, slowed down until it is within the joint speed and
-        acceleration limits (velocities scale with 1/T and accelerations with 1/T^2)."""
+        acceleration limits (velocities scale with 1/T and accelerations with 1/T^2).
+
+        The path does not depend on the duration, only its timing; the fast fidelity, which only
+        needs the path, keeps the nominal sampling.
+        """
         nominal = DURATIONS["stroke"]
         steps = int(round(nominal / scene.TIMESTEP_S)) + 1
-        _, qd = self.dmp.rollout(q_start, q_goal, steps, nominal)
+        q, qd = self.dmp.rollout(q_start, q_goal, steps, nominal)
+        if self.fidelity == "fast":
+            return q, qd
         # Skip the first 20 ms: the fitted forcing term leaves a brief acceleration blip at the
         # start (it cannot be exactly zero at phase 0), too short to move the arm measurably.
         qdd = np.diff(qd, axis=0)[5:] / scene.TIMESTEP_S

@@ -146,7 +146,8 @@ class SliceVegetableEnv(gym.Env):
                                 MuJoCo's segmentation render of the observation camera;
                                 ``[-1, -1, -1, -1]`` when not visible: ``held_piece``, ``new_slice``
                                 (this step's slice), ``knife``, ``tongs`` (each ``(4,)``), and
-                                ``slices`` (``(num_slices, 4)``, in cutting order)
+                                ``slices`` (``(24, 4)``: row i is the i-th slice cut; rows from
+                                ``num_slices`` on are -1, so the shape is fixed for vector envs)
     ``physics_error``           present only when the step hit a MuJoCo warning or non-finite state
     ``segmentation``            with ``render_segmentation=True``: int16 ``(H, W)`` labels,
                                 0 background, 1 held piece, 2 knife, 3 tongs, 4 + i slice i
@@ -291,8 +292,8 @@ class SliceVegetableEnv(gym.Env):
         geom_ids = self._renderer.segmentation(ph.data, self._camera)
         labels = self._labels[geom_ids]
         boxes = label_boxes(labels, _FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL)
-        n = ph.num_active_slices
-        slices = boxes[_FIRST_SLICE_LABEL : _FIRST_SLICE_LABEL + n].copy()
+        # One row per pool body, so the shape never changes (vector envs stack infos).
+        slices = boxes[_FIRST_SLICE_LABEL : _FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL].copy()
         info: dict[str, Any] = {
             "boxes": {
                 "held_piece": boxes[_LABEL_HELD].copy(),
@@ -314,7 +315,7 @@ class SliceVegetableEnv(gym.Env):
         created = outcome is not None and outcome.slice_created
         info = self._segmentation_info()
         if created:
-            info["boxes"]["new_slice"] = info["boxes"]["slices"][-1].copy()
+            info["boxes"]["new_slice"] = info["boxes"]["slices"][ph.num_active_slices - 1].copy()
         actual = outcome.actual_thickness_m if outcome is not None else float("nan")
         info.update(
             commanded_thickness_m=outcome.commanded_thickness_m if outcome is not None else float("nan"),
