@@ -40,8 +40,8 @@ from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M
 
 DMP_ASSET = "cutting_dmp.json"
 
-HOME_OFFSET_X = 0.03  # between cuts the knife waits this far beyond the end it last cut ...
-HOME_RAISE_M = 0.03  # ... and this far above its lift height
+HOME_OFFSET_X = 0.02  # between cuts the knife waits this far beyond the end it last cut ...
+HOME_RAISE_M = 0.02  # ... and this far above its lift height
 APPROACH_MARGIN_M = 0.015  # start the approach this far beyond the believed end
 FIRST_APPROACH_X = scene.FREE_END_X + 0.01  # just beyond every uncut vegetable's free end
 LIFT_CLEARANCE_M = 0.012
@@ -467,8 +467,11 @@ class CuttingController:
         created = ph.held_end_u - cut_u >= MIN_SLICE_M
         if created:
             self._spawn(cut_u)
-        # Lift back out along the same path, played backwards.
-        err = self._full_follow((q_down[::-1], -qd_down[::-1]))
+        # Lift back out along the same path, played backwards and, where the joint speed limits
+        # allow, faster: only the way down decides the cut.
+        speed_ratio = float(np.max(np.abs(qd_down) / (SPEED_FRACTION * self.max_joint_speed)))
+        k = int(np.clip(np.floor(1.0 / max(speed_ratio, 1e-9)), 1, 3))
+        err = self._full_follow((q_down[::-1][::k], -k * qd_down[::-1][::k]))
         ph.set_blade_collisions(True)
         if err is None:
             err = self._full_follow(self._joint_path(q_above, self.q_home, DURATIONS["retract"]))
@@ -494,3 +497,4 @@ def _main() -> None:
 
 if __name__ == "__main__":
     _main()
+

@@ -25,7 +25,8 @@ TOOL_DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
 CUTTING_ARM_SEED = np.array([-1.11, 4.03, 1.33, -0.12, 0.5, 0.33])
 HOLDING_ARM_SEED = np.array([-2.12, 4.02, 1.13, -0.07, 0.28, -0.62])
 
-ROLL_DAMPING_RATE = 40.0  # 1/s, angular velocity decay of a slice on the board
+ROLL_DAMPING_RATE = 40.0  # 1/s: decay of a slice's spin about its own axis (rolling, or spinning flat)
+TIP_DAMPING_RATE = 10.0  # 1/s: about the other two axes
 HIDDEN_GROUP = scene.GROUP_HIDDEN  # never rendered (the renderer shows groups 0-2)
 
 
@@ -421,10 +422,12 @@ class SlicePhysics:
         m.body_iquat[body] = [1.0, 0.0, 0.0, 0.0]
         m.body_gravcomp[body] = 0.0
         qa, da = self.slice_qpos[i], self.slice_dof[i]
-        # Angular damping stands in for a wet slice's rolling resistance on wood: without it a
-        # disc pushed sideways rolls off the board (condim-6 rolling friction costs ~2x per step).
+        # Angular damping about the slice's own axis (free-joint angular dofs are body-local)
+        # stands in for a wet slice's rolling resistance on wood: without it a disc pushed
+        # sideways rolls off the board (condim-6 rolling friction costs ~2x per step). Tipping
+        # about the other axes is barely damped, so a slice on its rim falls over promptly.
         m.dof_damping[da : da + 3] = 0.0
-        m.dof_damping[da + 3 : da + 6] = ROLL_DAMPING_RATE * np.array([ixx, iyy, iyy])
+        m.dof_damping[da + 3 : da + 6] = np.array([ROLL_DAMPING_RATE * ixx, TIP_DAMPING_RATE * iyy, TIP_DAMPING_RATE * iyy])
         d.qpos[qa : qa + 3] = [self.u_to_world_x(com_u) + kerf_m, 0.0, self.axis_z]
         d.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
         d.qvel[da : da + 6] = push_velocity

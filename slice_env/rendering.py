@@ -24,6 +24,9 @@ INSTALL_HINT = (
 )
 
 
+_IMPORTED_TOO_LATE = False  # mujoco was imported before slice_env, with MUJOCO_GL unset
+
+
 class RenderingUnavailableError(RuntimeError):
     """No OpenGL backend could create a rendering context."""
 
@@ -77,6 +80,8 @@ def select_gl_backend() -> str | None:
         return None  # macOS/Windows: MuJoCo's own default (cgl/glfw/wgl) is right
     if "mujoco" in sys.modules:
         # Too late to choose: mujoco has already read the (unset) variable.
+        global _IMPORTED_TOO_LATE
+        _IMPORTED_TOO_LATE = True
         return None
     for backend, available in (("egl", _egl_has_device), ("osmesa", _osmesa_loads)):
         if available():
@@ -111,9 +116,14 @@ class SceneRenderer:
             self._renderer = mujoco.Renderer(self._model, height=self._height, width=self._width)
         except Exception as err:  # backends fail with ImportError, RuntimeError, GLError...
             backend = os.environ.get("MUJOCO_GL", "<unset>")
+            hint = INSTALL_HINT
+            if _IMPORTED_TOO_LATE:
+                hint = (
+                    "mujoco was imported before slice_env with MUJOCO_GL unset, so no headless backend "
+                    "could be chosen: import slice_env before mujoco (or dm_control), or set MUJOCO_GL=egl"
+                )
             raise RenderingUnavailableError(
-                f"cannot create an OpenGL context for headless rendering (MUJOCO_GL={backend}): {err}. "
-                f"Fix: {INSTALL_HINT}."
+                f"cannot create an OpenGL context for headless rendering (MUJOCO_GL={backend}): {err}. Fix: {hint}."
             ) from err
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = [1 if g in self._geomgroups else 0 for g in range(6)]

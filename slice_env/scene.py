@@ -31,7 +31,7 @@ with warnings.catch_warnings():
     from dm_control import mjcf
     from dm_control.entities.manipulators import kinova
 
-TIMESTEP_S = 0.004
+TIMESTEP_S = 0.005
 BOARD_TOP_Z = 0.02
 BOARD_HALF_SIZE = (0.24, 0.13, 0.01)
 BOARD_CENTER_X = 0.02
