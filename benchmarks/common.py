@@ -6,6 +6,7 @@ written atomically so that a reader (or a crash mid-write) never sees half a fil
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -91,10 +92,8 @@ def write_json_atomic(path: str | Path, payload: Any) -> Path:
         os.replace(tmp, path)
     except BaseException:
         # Leave no temporary file behind when the write fails or is interrupted.
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
         raise
     return path
 
@@ -214,10 +213,8 @@ def machine_info(include_gl: bool = True) -> dict[str, Any]:
                     break
     except OSError:
         pass
-    try:
+    with contextlib.suppress(OSError):
         info["load_average_1m"] = os.getloadavg()[0]  # other work on the machine skews timings
-    except OSError:
-        pass
     if include_gl:
         info["gl"] = _gl_renderer()
     return info

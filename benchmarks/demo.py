@@ -27,7 +27,10 @@ SCENE_AFTER_CUT = 3
 
 
 def _image_size(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if not 16 <= value <= 512:
         raise argparse.ArgumentTypeError(f"must be in [16, 512], got {value}")
     return value
@@ -40,7 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--vegetable", choices=VEGETABLE_ARGS, default="both", help="which vegetable(s) to cut (default: both)"
     )
     parser.add_argument("--seed", type=int, default=0, help="reset seed of every episode (default: 0)")
-    parser.add_argument("--fidelity", choices=("full", "fast"), default="full", help="simulation fidelity (default: full)")
+    parser.add_argument(
+        "--fidelity", choices=("full", "fast"), default="full", help="simulation fidelity (default: full)"
+    )
     parser.add_argument(
         "--image-size", type=_image_size, default=256, help="observation image size in pixels, 16-512 (default: 256)"
     )
@@ -49,7 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def termination_reason(info: dict[str, Any], terminated: bool, truncated: bool, steps: int, max_steps: int | None) -> str:
+def termination_reason(
+    info: dict[str, Any], terminated: bool, truncated: bool, steps: int, max_steps: int | None
+) -> str:
     """Names why an episode ended, following the env's documented episode-end rules.
 
     Args:
@@ -97,7 +104,7 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
 
 
 def run_episode(
-    env: Any, vegetable: str, seed: int, frame_dir: Path, scene_renderer: Callable[[], np.ndarray] | None = None
+    env: Any, vegetable: str, seed: int, frame_dir: Path, render_scene: Callable[[], np.ndarray] | None = None
 ) -> tuple[dict[str, Any], np.ndarray]:
     """One episode of the nominal-thickness policy; writes its frames.
 
@@ -106,7 +113,7 @@ def run_episode(
         vegetable: ``"cucumber"`` or ``"tomato"``.
         seed: reset seed.
         frame_dir: where the PNG frames go (created).
-        scene_renderer: a callable returning a 256x256 RGB frame of the current state, used when
+        render_scene: a callable returning a 256x256 RGB frame of the current state, used when
             the observation has another size; ``None`` when the observation itself is 256x256.
 
     Returns:
@@ -153,10 +160,10 @@ def run_episode(
         )
         _write_png(frame_dir / f"frame_{len(steps):03d}.png", obs["pixels"])
         if info["slice_created"] and (scene_frame is None or int(info["num_slices"]) <= SCENE_AFTER_CUT):
-            scene_frame = obs["pixels"] if scene_renderer is None else scene_renderer()
+            scene_frame = obs["pixels"] if render_scene is None else render_scene()
     if scene_frame is None:
         # No slice at all (e.g. a first command that STOPs): the last frame still shows the scene.
-        scene_frame = obs["pixels"] if scene_renderer is None else scene_renderer()
+        scene_frame = obs["pixels"] if render_scene is None else render_scene()
 
     errors = [s["error_m"] for s in steps if s["error_m"] is not None]
     stats = error_stats_mm(errors)
@@ -199,9 +206,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     vegetables = ("cucumber", "tomato") if args.vegetable == "both" else (args.vegetable,)
     wall0 = time.perf_counter()
-    env = gym.make(
-        "SliceVegetable-v0", fidelity=args.fidelity, image_size=args.image_size, arm_visual=args.arm_visual
-    )
+    env = gym.make("SliceVegetable-v0", fidelity=args.fidelity, image_size=args.image_size, arm_visual=args.arm_visual)
     scene_renderer = None
     try:
         render_scene = None
@@ -227,8 +232,12 @@ def run(args: argparse.Namespace) -> int:
             if scene_source is None:
                 _write_png(out / "scene.png", frame)
                 cuts = min(summary["num_slices"], SCENE_AFTER_CUT)
-                scene_source = {"file": "scene.png", "vegetable": vegetable, "after_cut": cuts,
-                                "image_size": SCENE_IMAGE_SIZE}
+                scene_source = {
+                    "file": "scene.png",
+                    "vegetable": vegetable,
+                    "after_cut": cuts,
+                    "image_size": SCENE_IMAGE_SIZE,
+                }
     finally:
         if scene_renderer is not None:
             scene_renderer.close()

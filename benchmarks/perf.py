@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from benchmarks.common import provenance, write_json_atomic
@@ -73,7 +74,10 @@ class PerfTarget:
 
 
 def _positive_int(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
@@ -82,15 +86,21 @@ def _positive_int(text: str) -> int:
 def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("perf_env.json"), help="result file (default: perf_env.json)")
     parser.add_argument(
-        "--steps", type=_positive_int, default=200,
+        "--steps",
+        type=_positive_int,
+        default=200,
         help="timed env steps per fast configuration, and iterations of its ceiling loop (default: 200)",
     )
     parser.add_argument(
-        "--full-steps", type=_positive_int, default=None,
+        "--full-steps",
+        type=_positive_int,
+        default=None,
         help="timed env steps per full-fidelity configuration, which costs ~10x a fast step (default: steps/4)",
     )
     parser.add_argument(
-        "--episodes", type=_positive_int, default=10,
+        "--episodes",
+        type=_positive_int,
+        default=10,
         help="episodes per vegetable and fidelity for the execution-error agreement (default: 10)",
     )
     parser.add_argument("--seed", type=int, default=0, help="first reset seed (default: 0)")
@@ -109,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     """Runs the chosen target; with none, exits with an error that lists the targets."""
     if args.target not in PERF_TARGETS:
         listing = "; ".join(f"{name}: {t.help}" for name, t in PERF_TARGETS.items())
-        args._perf_parser.error(f"choose a target ({listing})")
+        args._perf_parser.error(f"a TARGET is required; choose one of: {listing}")
     return PERF_TARGETS[args.target].run(args)
 
 
@@ -133,12 +143,33 @@ class EnvPerfSettings:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> EnvPerfSettings:
         if args.quick:
-            return cls(steps=3, full_steps=2, warmup_steps=1, probe_steps=2, vector_calls=3, peer_steps=5,
-                       episodes=1, max_steps_per_episode=3, profile_steps=3, seed=args.seed, quick=True)
+            return cls(
+                steps=3,
+                full_steps=2,
+                warmup_steps=1,
+                probe_steps=2,
+                vector_calls=3,
+                peer_steps=5,
+                episodes=1,
+                max_steps_per_episode=3,
+                profile_steps=3,
+                seed=args.seed,
+                quick=True,
+            )
         full = args.full_steps if args.full_steps is not None else max(2, args.steps // 4)
-        return cls(steps=args.steps, full_steps=full, warmup_steps=5, probe_steps=12, vector_calls=args.steps,
-                   peer_steps=max(args.steps, 500), episodes=args.episodes, max_steps_per_episode=None,
-                   profile_steps=args.steps, seed=args.seed, quick=False)
+        return cls(
+            steps=args.steps,
+            full_steps=full,
+            warmup_steps=5,
+            probe_steps=12,
+            vector_calls=args.steps,
+            peer_steps=max(args.steps, 500),
+            episodes=args.episodes,
+            max_steps_per_episode=None,
+            profile_steps=args.steps,
+            seed=args.seed,
+            quick=False,
+        )
 
     def steps_for(self, fidelity: str) -> int:
         return self.full_steps if fidelity == "full" else self.steps
@@ -150,8 +181,6 @@ def _config_name(fidelity: str, size: int, arm_visual: str) -> str:
 
 
 def _make_env(fidelity: str, size: int, arm_visual: str) -> Any:
-    import gymnasium as gym
-
     import slice_env  # noqa: F401  (registers the env and picks the GL backend)
 
     return gym.make(ENV_ID, fidelity=fidelity, image_size=size, arm_visual=arm_visual)
@@ -165,8 +194,12 @@ def _ms_stats(seconds: list[float]) -> dict[str, float | None]:
     if not seconds:
         return {"mean": None, "p50": None, "p90": None, "max": None}
     arr = np.asarray(seconds) * 1000.0
-    return {"mean": float(arr.mean()), "p50": float(np.percentile(arr, 50)),
-            "p90": float(np.percentile(arr, 90)), "max": float(arr.max())}
+    return {
+        "mean": float(arr.mean()),
+        "p50": float(np.percentile(arr, 50)),
+        "p90": float(np.percentile(arr, 90)),
+        "max": float(arr.max()),
+    }
 
 
 def _rate(count: int, seconds: float) -> float | None:
@@ -206,7 +239,7 @@ def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str,
     Args:
         fidelity: ``"fast"`` or ``"full"``.
         steps: env steps to count over (at least ``SNAPSHOT_AFTER_CUTS`` are taken).
-        seed: reset seed.
+        seed: the benchmark's seed (the timed runs reset with ``seed + 1`` after warm-up).
 
     Returns:
         The counts, and ``(model copy, full physics state)`` after ``SNAPSHOT_AFTER_CUTS`` steps
@@ -214,7 +247,8 @@ def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str,
     """
     env = _make_env(fidelity, 64, "primitive")
     try:
-        env.reset(seed=seed)
+        # The timed runs' seed and command sequence, so the count is that of their first steps.
+        env.reset(seed=seed + 1)
         physics = env.unwrapped.physics
         model, data = physics.model, physics.data
         counts: list[int] = []
@@ -356,11 +390,9 @@ def measure_vector(
 
     Autoreset is ``SAME_STEP``, so every call steps every sub-env for real and a finished
     episode's reset happens inside the same call; the wall time therefore includes resets.
-    Workers are started with ``spawn``: forking a process that already holds GL contexts (the
-    single-process measurements) is unsafe, and rendering contexts are per process anyway.
+    Workers are started with ``spawn``: each builds its own scene and GL context from scratch,
+    as on a cluster, whatever this process has rendered before.
     """
-    import gymnasium as gym
-
     import slice_env  # noqa: F401
 
     t0 = time.perf_counter()
@@ -373,6 +405,7 @@ def measure_vector(
         image_size=size,
         arm_visual=arm_visual,
     )
+    finished = False
     try:
         envs.reset(seed=seed)
         make_s = time.perf_counter() - t0
@@ -384,8 +417,11 @@ def measure_vector(
             _, _, terminated, truncated, _ = envs.step(np.stack([_action(i + k) for k in range(num_envs)]))
             resets += int(np.sum(np.logical_or(terminated, truncated)))
         wall = time.perf_counter() - t
+        finished = True
     finally:
-        envs.close()
+        # After a failed step the env still waits for the workers' replies, and a plain close()
+        # would block on them forever: terminate the workers instead.
+        envs.close(terminate=not finished)
     return {
         "name": _config_name(fidelity, size, arm_visual),
         "fidelity": fidelity,
@@ -406,14 +442,14 @@ def measure_vector(
 
 def measure_peer(size: int, steps: int, warmup: int, seed: int) -> dict[str, Any]:
     """Gymnasium's ``Reacher-v5``: ``env.step`` + ``env.render()`` per step at ``size`` pixels."""
-    import gymnasium as gym
-
     env = gym.make(PEER_ENV_ID, render_mode="rgb_array", width=size, height=size)
     try:
         env.reset(seed=seed)
         frame = env.render()
         if frame is None or tuple(frame.shape) != (size, size, 3):
-            raise RuntimeError(f"{PEER_ENV_ID} rendered {None if frame is None else frame.shape}, not ({size}, {size}, 3)")
+            raise RuntimeError(
+                f"{PEER_ENV_ID} rendered {None if frame is None else frame.shape}, not ({size}, {size}, 3)"
+            )
 
         def action(i: int) -> np.ndarray:
             # A fixed, smooth torque pattern: comparable across runs, unlike sampling.
@@ -451,8 +487,13 @@ def measure_peer(size: int, steps: int, warmup: int, seed: int) -> dict[str, Any
 
 def measure_peers(sizes: tuple[int, ...], steps: int, warmup: int, seed: int) -> dict[str, Any]:
     """The peer at each size; a peer that cannot be made is reported, not raised."""
-    out: dict[str, Any] = {"env_id": PEER_ENV_ID, "available": True, "error": None,
-                           "per_step": "env.step + env.render()", "results": []}
+    out: dict[str, Any] = {
+        "env_id": PEER_ENV_ID,
+        "available": True,
+        "error": None,
+        "per_step": "env.step + env.render()",
+        "results": [],
+    }
     for size in sizes:
         try:
             out["results"].append(measure_peer(size, steps, warmup, seed))
@@ -534,9 +575,7 @@ def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> 
     for fidelity, got in samples.items():
         entry = _error_stats(list(got.values()))
         entry["episodes_finished"] = episode_ends[fidelity]
-        entry["by_vegetable"] = {
-            veg: _error_stats([e for (_, v, _), e in got.items() if v == veg]) for veg in commands
-        }
+        entry["by_vegetable"] = {veg: _error_stats([e for (_, v, _), e in got.items() if v == veg]) for veg in commands}
         per_fidelity[fidelity] = entry
     common = sorted(set(samples["fast"]) & set(samples["full"]))
     paired = _error_stats([samples["full"][k] - samples["fast"][k] for k in common])
@@ -552,7 +591,10 @@ def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> 
         "per_fidelity": per_fidelity,
         "agreement": {
             **_agreement(per_fidelity["fast"], per_fidelity["full"]),
-            "acceptance": {"max_mean_diff_mm": AGREEMENT_MAX_MEAN_DIFF_MM, "max_std_rel_diff": AGREEMENT_MAX_STD_REL_DIFF},
+            "acceptance": {
+                "max_mean_diff_mm": AGREEMENT_MAX_MEAN_DIFF_MM,
+                "max_std_rel_diff": AGREEMENT_MAX_STD_REL_DIFF,
+            },
             "by_vegetable": by_vegetable,
         },
         "paired_full_minus_fast": {**paired, "note": "same seed, vegetable and step, both made a slice"},
@@ -669,7 +711,9 @@ def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
         "steps": steps,
         "step_ms": 1000.0 * total / steps,
         "parts_ms_per_step": per_step_ms,
-        "parts_fraction": {part: (ms / (1000.0 * total / steps)) if total > 0 else None for part, ms in per_step_ms.items()},
+        "parts_fraction": {
+            part: (ms / (1000.0 * total / steps)) if total > 0 else None for part, ms in per_step_ms.items()
+        },
         "calls_per_step": {part: n / steps for part, n in breakdown.calls.items()},
         "wrapped": {part: f"{getattr(owner, '__name__', owner)}.{attr}" for owner, attr, part in parts},
         "note": "other = env.step minus the parts: action checks, IK-free cut logic, arm placement, "
@@ -708,8 +752,12 @@ def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
     return {
         "config": _config_name(fidelity, size, arm_visual),
         "manual_breakdown": manual,
-        "cprofile": {"steps": steps, "step_ms_under_profiler": 1000.0 * profiled_total / steps,
-                     "top_by_tottime": top(2), "top_by_cumtime": top(3)},
+        "cprofile": {
+            "steps": steps,
+            "step_ms_under_profiler": 1000.0 * profiled_total / steps,
+            "top_by_tottime": top(2),
+            "top_by_cumtime": top(3),
+        },
     }
 
 
@@ -720,8 +768,16 @@ def _speed_targets(single: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for label, config, metric, threshold in SPEED_TARGETS:
         record = by_name.get(_config_name(*config))
         value = record.get(metric) if record else None
-        out.append({"target": label, "config": _config_name(*config), "metric": metric, "threshold": threshold,
-                    "value": value, "met": (value >= threshold) if value is not None else None})
+        out.append(
+            {
+                "target": label,
+                "config": _config_name(*config),
+                "metric": metric,
+                "threshold": threshold,
+                "value": value,
+                "met": (value >= threshold) if value is not None else None,
+            }
+        )
     return out
 
 
@@ -732,7 +788,9 @@ def _fmt(value: float | None, spec: str = ".1f") -> str:
 def format_table(result: dict[str, Any]) -> str:
     """The human-readable summary of a ``perf env`` result."""
     lines = [f"slice-bench perf env ({'QUICK: numbers are noise' if result['settings']['quick'] else 'full run'})"]
-    lines.append(f"{'mode':8s} {'config':20s} {'steps':>6s} {'steps/s':>9s} {'+resets':>9s} {'ceiling':>9s} {'fraction':>8s}")
+    lines.append(
+        f"{'mode':8s} {'config':20s} {'steps':>6s} {'steps/s':>9s} {'+resets':>9s} {'ceiling':>9s} {'fraction':>8s}"
+    )
     for r in result["single_process"]:
         lines.append(
             f"{'single':8s} {r['name']:20s} {r['steps']:6d} {_fmt(r['steps_per_s']):>9s} "
@@ -759,7 +817,9 @@ def format_table(result: dict[str, Any]) -> str:
     pf, ag = ee["per_fidelity"], ee["agreement"]
     lines.append(
         "execution error (actual - commanded): "
-        + ", ".join(f"{f} {_fmt(pf[f]['mean_mm'], '+.2f')} +- {_fmt(pf[f]['std_mm'], '.2f')} mm (n={pf[f]['n']})" for f in pf)
+        + ", ".join(
+            f"{f} {_fmt(pf[f]['mean_mm'], '+.2f')} +- {_fmt(pf[f]['std_mm'], '.2f')} mm (n={pf[f]['n']})" for f in pf
+        )
         + f"; mean diff {_fmt(ag['mean_diff_mm'], '+.2f')} mm (ok: {ag['means_within_0_5_mm']}),"
         f" std ratio {_fmt(ag['std_ratio_full_over_fast'], '.2f')} (ok: {ag['stds_within_30_pct']})"
     )
@@ -770,8 +830,10 @@ def format_table(result: dict[str, Any]) -> str:
         + ", ".join(f"{p} {ms:.2f}" for p, ms in parts)
     )
     for t in result["speed_targets"]:
-        lines.append(f"target {t['target']} >= {t['threshold']:g}: {_fmt(t['value'], '.2f')} -> "
-                     f"{'met' if t['met'] else 'NOT met' if t['met'] is not None else 'n/a'}")
+        lines.append(
+            f"target {t['target']} >= {t['threshold']:g}: {_fmt(t['value'], '.2f')} -> "
+            f"{'met' if t['met'] else 'NOT met' if t['met'] is not None else 'n/a'}"
+        )
     return "\n".join(lines)
 
 
@@ -787,7 +849,9 @@ def run_env(args: argparse.Namespace) -> int:
     physics_steps: dict[str, Any] = {}
     snapshots: dict[str, tuple[Any, np.ndarray]] = {}
     for fidelity in FIDELITIES:
-        physics_steps[fidelity], snapshots[fidelity] = probe_physics_steps(fidelity, settings.probe_steps, settings.seed)
+        physics_steps[fidelity], snapshots[fidelity] = probe_physics_steps(
+            fidelity, settings.probe_steps, settings.seed
+        )
 
     single = []
     for fidelity in FIDELITIES:

@@ -1,0 +1,171 @@
+"""``slice-bench train-embedding``: train the detector and the thickness embedding network.
+
+One command trains both stages in order (``--stage all``, the default): first the image-only
+detector (``agents.detection``, which eval-embedding and ``--boxes detector`` need), then psi and
+its heads (``agents.embedding``). ``--stage detector`` or ``--stage embedding`` runs one of them.
+Everything goes to ``CKPT_DIR`` (``--out``)::
+
+    CKPT_DIR/detector/{best.pt, last.pt, log.csv}
+    CKPT_DIR/embedding/{best.pt, last.pt, log.csv}
+    CKPT_DIR/train_summary.json     configs, per-stage wall time and throughput, best validation
+                                    metrics, peak memory, provenance (written atomically)
+
+``--resume`` continues each stage from its ``last.pt`` (a finished stage is skipped); an existing
+run is otherwise refused unless ``--overwrite`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {value}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``slice-bench train-embedding``."""
+    from agents.train import DetectorTrainConfig, EmbeddingTrainConfig
+
+    det, emb = DetectorTrainConfig(), EmbeddingTrainConfig()
+    parser.add_argument("--data", type=Path, required=True, help="dataset directory (from `slice-bench collect`)")
+    parser.add_argument("--out", type=Path, required=True, help="checkpoint directory CKPT_DIR")
+    parser.add_argument(
+        "--stage",
+        choices=("all", "detector", "embedding"),
+        default="all",
+        help="what to train: the detector, then the embedding (all, default), or one of them",
+    )
+    parser.add_argument(
+        "--epochs", type=_positive_int, default=emb.epochs, help="embedding epochs (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--detector-epochs", type=_positive_int, default=det.epochs, help="detector epochs (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--batch-size", type=_positive_int, default=emb.batch_size, help="crops per embedding step (default: %(default)s, as in the paper)"
+    )
+    parser.add_argument(
+        "--detector-batch-size", type=_positive_int, default=det.batch_size, help="images per detector step (default: %(default)s)"
+    )
+    parser.add_argument("--lr", type=float, default=emb.lr, help="embedding learning rate (default: %(default)s)")
+    parser.add_argument("--seed", type=_non_negative_int, default=0, help="seed of both stages (default: %(default)s)")
+    parser.add_argument(
+        "--boxes",
+        choices=("simulator", "detector"),
+        default=emb.boxes,
+        help="boxes the embedding trains on: the simulator's (default) or the trained detector's",
+    )
+    parser.add_argument("--embedding-dim", type=_positive_int, default=emb.model.embedding_dim, help="size of z (default: %(default)s)")
+    parser.add_argument("--resume", action="store_true", help="continue each stage from its last.pt")
+    parser.add_argument("--overwrite", action="store_true", help="discard existing runs in CKPT_DIR and start again")
+    parser.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads (default: %(default)s)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def peak_memory_mib() -> float:
+    """Peak resident memory of this process so far (MiB; Linux reports ``ru_maxrss`` in KiB)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import torch
+
+    from agents.data import DatasetError, load_dataset
+    from agents.embedding import EmbeddingConfig
+    from agents.train import (
+        CheckpointError,
+        DetectorTrainConfig,
+        EmbeddingTrainConfig,
+        TrainingError,
+        dataset_fingerprint,
+        stage_result_dict,
+        train_detector,
+        train_embedding,
+    )
+    from benchmarks.common import provenance, write_json_atomic
+
+    torch.set_num_threads(args.threads)
+    try:
+        det_cfg = DetectorTrainConfig(epochs=args.detector_epochs, batch_size=args.detector_batch_size, seed=args.seed)
+        emb_cfg = EmbeddingTrainConfig(
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+            boxes=args.boxes,
+            model=dataclasses.replace(EmbeddingConfig(), embedding_dim=args.embedding_dim),
+        )
+    except ValueError as err:
+        print(f"slice-bench train-embedding: invalid option: {err}", file=sys.stderr)
+        return 2
+    try:
+        dataset = load_dataset(args.data)
+    except DatasetError as err:
+        print(f"slice-bench train-embedding: {err}", file=sys.stderr)
+        return 2
+
+    t0 = time.perf_counter()
+    stages: dict[str, Any] = {}
+    try:
+        if args.stage in ("all", "detector"):
+            result = train_detector(
+                dataset, args.out, det_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
+            )
+            stages["detector"] = stage_result_dict(result)
+        if args.stage in ("all", "embedding"):
+            result = train_embedding(
+                dataset, args.out, emb_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
+            )
+            stages["embedding"] = stage_result_dict(result)
+    except (CheckpointError, TrainingError) as err:
+        print(f"slice-bench train-embedding: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"slice-bench train-embedding: interrupted; the last finished epoch is in {args.out}/<stage>/last.pt: "
+            "rerun with --resume to continue",
+            file=sys.stderr,
+        )
+        return 130
+    wall = time.perf_counter() - t0
+    summary = {
+        "command": "train-embedding",
+        "data": str(args.data),
+        "dataset_fingerprint": dataset_fingerprint(dataset),
+        "stage": args.stage,
+        "resumed": bool(args.resume),
+        "configs": {"detector": det_cfg.to_dict(), "embedding": emb_cfg.to_dict()},
+        "stages": stages,
+        "wall_time_s": wall,
+        "peak_memory_mib": peak_memory_mib(),
+        "torch_threads": torch.get_num_threads(),
+        "provenance": provenance(include_gl=False),
+    }
+    path = write_json_atomic(Path(args.out) / "train_summary.json", summary)
+    for name, s in stages.items():
+        rate = f"{s['samples_per_s']:.1f}/s" if s["samples_per_s"] else "-"
+        print(
+            f"{name:<9} best epoch {s['best_epoch']:3d}/{s['epochs_total']}  trained {s['epochs_trained']:3d} epochs "
+            f"in {s['wall_time_s']:.1f} s ({rate})  -> {s['best_path']}"
+        )
+    print(f"total {wall:.1f} s, peak memory {summary['peak_memory_mib']:.0f} MiB; summary: {path}")
+    return 0

@@ -1,0 +1,200 @@
+"""Tests of ``slice-bench demo`` and ``slice-bench perf``: files written, their structure and consistency.
+
+Both commands run in-process through ``benchmarks.cli.main`` with the cheapest settings (fast
+fidelity, 64 px; ``perf env --quick``), so the numbers are noise: only structure and sanity are
+checked.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.common import git_commit, write_json_atomic
+
+DEMO_EPISODE_KEYS = {
+    "vegetable",
+    "seed",
+    "steps",
+    "per_step",
+    "return",
+    "termination_reason",
+    "target_class",
+    "target_class_name",
+    "target_thickness_m",
+    "error_n",
+    "error_mean_mm",
+    "error_std_mm",
+    "wall_time_s",
+    "num_slices",
+}
+STEP_KEYS = {"step", "commanded_thickness_m", "actual_thickness_m", "slice_class", "reward", "terminated", "truncated"}
+TERMINATION_REASONS = {"stop", "no_room", "physics_error", "time_limit", "slice_pool_exhausted"}
+
+
+def _positive_finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demo")
+    assert main(["demo", "--out", str(out), "--fidelity", "fast", "--image-size", "64", "--seed", "3"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def perf_result(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("perf") / "perf_env.json"
+    assert main(["perf", "env", "--quick", "--out", str(out)]) == 0
+    return out, json.loads(out.read_text())
+
+
+# ---------------------------------------------------------------------- demo
+def test_demo_writes_frames_that_decode(demo_out: Path) -> None:
+    summary = json.loads((demo_out / "summary.json").read_text())
+    assert set(summary["episodes"]) == {"cucumber", "tomato"}
+    for vegetable, episode in summary["episodes"].items():
+        frames = sorted((demo_out / vegetable).glob("frame_*.png"))
+        # frame_000 is the reset frame, then one per step.
+        assert [f.name for f in frames] == [f"frame_{i:03d}.png" for i in range(episode["steps"] + 1)]
+        for f in (frames[0], frames[-1]):
+            image = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            assert image is not None and image.shape == (64, 64, 3) and image.dtype == np.uint8
+    scene = cv2.imread(str(demo_out / "scene.png"), cv2.IMREAD_UNCHANGED)
+    assert scene is not None and scene.shape == (256, 256, 3)
+    assert scene.std() > 5, "scene.png looks blank"
+    assert summary["scene_png"]["vegetable"] == "cucumber" and 1 <= summary["scene_png"]["after_cut"] <= 3
+    assert not list(demo_out.glob(".*.tmp")), "the atomic write left a temporary file"
+
+
+def test_demo_summary_is_consistent(demo_out: Path) -> None:
+    summary = json.loads((demo_out / "summary.json").read_text())
+    assert summary["seed"] == 3
+    assert re.fullmatch(r"\d+\.\d+\.\d+", summary["env_version"])
+    assert summary["package_versions"]["mujoco"] and summary["package_versions"]["gymnasium"]
+    assert summary["settings"]["fidelity"] == "fast" and summary["settings"]["image_size"] == 64
+    for vegetable, episode in summary["episodes"].items():
+        assert set(episode) >= DEMO_EPISODE_KEYS, vegetable
+        steps = episode["per_step"]
+        assert episode["vegetable"] == vegetable and episode["steps"] == len(steps) >= 1
+        for i, step in enumerate(steps):
+            assert set(step) >= STEP_KEYS
+            assert step["step"] == i + 1
+            # The policy asks for the target's nominal thickness every step (float32 action).
+            assert step["commanded_thickness_m"] == pytest.approx(episode["target_thickness_m"], rel=1e-6)
+            ends = step["terminated"] or step["truncated"]
+            assert ends == (i == len(steps) - 1), "only the last step ends the episode"
+            if step["actual_thickness_m"] is None:
+                assert step["slice_class"] == -1
+            else:
+                assert 0 <= step["slice_class"] <= 4 and step["actual_thickness_m"] > 0
+        assert episode["return"] == pytest.approx(sum(s["reward"] for s in steps), abs=1e-9)
+        assert episode["termination_reason"] in TERMINATION_REASONS
+        errors_mm = [
+            1000 * (s["actual_thickness_m"] - s["commanded_thickness_m"])
+            for s in steps
+            if s["actual_thickness_m"] is not None
+        ]
+        assert episode["error_n"] == len(errors_mm) == episode["num_slices"]
+        assert episode["error_mean_mm"] == pytest.approx(np.mean(errors_mm), abs=1e-6)
+        if len(errors_mm) >= 2:
+            assert episode["error_std_mm"] == pytest.approx(np.std(errors_mm, ddof=1), abs=1e-6)
+        # The knife's mount error makes slices differ from the command, but by millimetres.
+        assert abs(episode["error_mean_mm"]) < 5
+        assert episode["wall_time_s"] > 0
+
+
+# ---------------------------------------------------------------------- perf
+def test_perf_env_quick_has_every_configuration(perf_result: tuple[Path, dict[str, Any]]) -> None:
+    path, result = perf_result
+    assert result["schema"].startswith("slice-bench/perf-env/") and result["settings"]["quick"] is True
+    assert not list(path.parent.glob(".*.tmp"))
+    machine = result["machine"]
+    assert machine["cpu_count"] >= 1 and machine["python"] and machine["platform"]
+    assert result["package_versions"]["mujoco"]
+    assert result["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", result["git_commit"])
+
+    single = {(r["fidelity"], r["image_size"], r["arm_visual"]): r for r in result["single_process"]}
+    assert set(single) == {(f, s, a) for f in ("fast", "full") for s in (64, 128) for a in ("mesh", "primitive")}
+    for config, r in single.items():
+        for key in ("steps_per_s", "steps_per_s_incl_resets", "fraction_of_ceiling"):
+            assert _positive_finite(r[key]), (config, key, r[key])
+        assert r["steps_per_s_incl_resets"] <= r["steps_per_s"] + 1e-9
+        ceiling = r["ceiling"]
+        assert _positive_finite(ceiling["steps_per_s"]) and _positive_finite(ceiling["render_ms"]), config
+        assert (
+            ceiling["physics_steps_per_iteration"]
+            == result["physics_steps_per_env_step"][config[0]]["used_for_ceiling"]
+        )
+
+    vector = {(r["fidelity"], r["image_size"], r["arm_visual"]): r for r in result["vector_async"]}
+    assert set(vector) == {("fast", 64, "mesh"), ("fast", 64, "primitive")}
+    for r in vector.values():
+        assert r["num_envs"] == 2 and _positive_finite(r["env_steps_per_s"])
+        assert r["env_steps"] == 2 * r["calls"]
+
+
+def test_perf_env_quick_counts_physics_and_reports_the_rest(perf_result: tuple[Path, dict[str, Any]]) -> None:
+    _, result = perf_result
+    counts = result["physics_steps_per_env_step"]
+    # Fast: FAST_SETTLE_S (0.1 s) of settling at the 4 ms timestep (none after a STOP); full runs
+    # whole arm motions.
+    assert counts["fast"]["max"] == 25 and counts["fast"]["mean"] <= 25
+    assert counts["full"]["mean"] > 10 * counts["fast"]["mean"]
+    for entry in counts.values():
+        assert entry["by_sim_time_mean"] == pytest.approx(entry["mean"], rel=1e-6)
+
+    peer = result["peer"]
+    assert peer["env_id"] == "Reacher-v5"
+    if peer["available"]:
+        assert {r["image_size"] for r in peer["results"]} == {64, 128}
+        assert all(_positive_finite(r["steps_per_s"]) for r in peer["results"])
+    else:
+        assert peer["error"], "an unavailable peer must say why"
+
+    per_fidelity = result["execution_error"]["per_fidelity"]
+    for fidelity in ("fast", "full"):
+        entry = per_fidelity[fidelity]
+        assert entry["n"] >= 2 and math.isfinite(entry["mean_mm"]) and entry["std_mm"] >= 0
+    agreement = result["execution_error"]["agreement"]
+    assert agreement["mean_diff_mm"] == pytest.approx(per_fidelity["full"]["mean_mm"] - per_fidelity["fast"]["mean_mm"])
+
+    profile = result["profile"]
+    assert profile["config"] == "fast-64-primitive"
+    parts = profile["manual_breakdown"]["parts_ms_per_step"]
+    assert {"physics_settle", "render_rgb", "render_segmentation", "ik"} <= set(parts)
+    assert sum(parts.values()) == pytest.approx(profile["manual_breakdown"]["step_ms"], rel=1e-6)
+    assert profile["cprofile"]["top_by_tottime"] and profile["cprofile"]["top_by_cumtime"]
+    assert {t["config"] for t in result["speed_targets"]} >= {"fast-64-primitive", "fast-64-mesh"}
+
+
+@pytest.mark.parametrize("argv", [["perf"], ["perf", "planner-that-does-not-exist"]])
+def test_perf_without_a_known_target_lists_the_targets(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "env" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- common helpers
+def test_write_json_atomic_is_strict_json(tmp_path: Path) -> None:
+    path = write_json_atomic(
+        tmp_path / "sub" / "r.json", {"nan": float("nan"), "arr": np.arange(3), "x": np.float32(1.5)}
+    )
+    assert json.loads(path.read_text()) == {"nan": None, "arr": [0, 1, 2], "x": 1.5}
+    assert [p.name for p in path.parent.iterdir()] == ["r.json"]
+
+
+def test_git_commit_is_a_hash_or_none(tmp_path: Path) -> None:
+    for start in (None, tmp_path):  # this checkout, and a folder that is (normally) in no repository
+        commit = git_commit(start)
+        assert commit is None or re.fullmatch(r"[0-9a-f]{40}", commit)
