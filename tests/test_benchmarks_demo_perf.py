@@ -19,6 +19,8 @@ import pytest
 
 from benchmarks.cli import main
 from benchmarks.common import git_commit, write_json_atomic
+from slice_env.cutting import FAST_SETTLE_S
+from slice_env.scene import TIMESTEP_S
 
 DEMO_EPISODE_KEYS = {
     "vegetable",
@@ -146,9 +148,10 @@ def test_perf_env_quick_has_every_configuration(perf_result: tuple[Path, dict[st
 def test_perf_env_quick_counts_physics_and_reports_the_rest(perf_result: tuple[Path, dict[str, Any]]) -> None:
     _, result = perf_result
     counts = result["physics_steps_per_env_step"]
-    # Fast: FAST_SETTLE_S (0.1 s) of settling at the 4 ms timestep (none after a STOP); full runs
+    # Fast: FAST_SETTLE_S of settling at the scene's timestep (none after a STOP); full runs
     # whole arm motions.
-    assert counts["fast"]["max"] == 25 and counts["fast"]["mean"] <= 25
+    settle = round(FAST_SETTLE_S / TIMESTEP_S)
+    assert counts["fast"]["max"] == settle and counts["fast"]["mean"] <= settle
     assert counts["full"]["mean"] > 10 * counts["fast"]["mean"]
     for entry in counts.values():
         assert entry["by_sim_time_mean"] == pytest.approx(entry["mean"], rel=1e-6)
