@@ -180,10 +180,10 @@ def _config_name(fidelity: str, size: int, arm_visual: str) -> str:
     return f"{fidelity}-{size}-{arm_visual}"
 
 
-def _make_env(fidelity: str, size: int, arm_visual: str) -> Any:
+def _make_env(fidelity: str, size: int, arm_visual: str, **env_kwargs: Any) -> Any:
     import slice_env  # noqa: F401  (registers the env and picks the GL backend)
 
-    return gym.make(ENV_ID, fidelity=fidelity, image_size=size, arm_visual=arm_visual)
+    return gym.make(ENV_ID, fidelity=fidelity, image_size=size, arm_visual=arm_visual, **env_kwargs)
 
 
 def _action(i: int) -> np.ndarray:
@@ -287,10 +287,12 @@ def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str,
     return result, snapshot
 
 
-def measure_single(fidelity: str, size: int, arm_visual: str, steps: int, warmup: int, seed: int) -> dict[str, Any]:
+def measure_single(
+    fidelity: str, size: int, arm_visual: str, steps: int, warmup: int, seed: int, segmentation_boxes: bool = True
+) -> dict[str, Any]:
     """Single-process env steps/s for one configuration (resets timed separately)."""
     t0 = time.perf_counter()
-    env = _make_env(fidelity, size, arm_visual)
+    env = _make_env(fidelity, size, arm_visual, segmentation_boxes=segmentation_boxes)
     try:
         env.reset(seed=seed)  # the first observation creates the renderer
         make_s = time.perf_counter() - t0
@@ -315,10 +317,11 @@ def measure_single(fidelity: str, size: int, arm_visual: str, steps: int, warmup
         env.close()
     total_step, total_reset = float(np.sum(step_s)), float(np.sum(reset_s))
     return {
-        "name": _config_name(fidelity, size, arm_visual),
+        "name": _config_name(fidelity, size, arm_visual) + ("" if segmentation_boxes else "-noboxes"),
         "fidelity": fidelity,
         "image_size": size,
         "arm_visual": arm_visual,
+        "segmentation_boxes": segmentation_boxes,
         "steps": steps,
         "warmup_steps": warmup,
         "resets": len(reset_s),
@@ -865,6 +868,15 @@ def run_env(args: argparse.Namespace) -> int:
                 env_rate, ceiling = record["steps_per_s"], record["ceiling"]["steps_per_s"]
                 record["fraction_of_ceiling"] = env_rate / ceiling if env_rate and ceiling else None
                 single.append(record)
+
+    # The same fast configuration without info["boxes"] (no segmentation render): the env's
+    # throughput option, against the same ceiling.
+    base = next(r for r in single if r["name"] == _config_name("fast", 64, "primitive"))
+    record = measure_single("fast", 64, "primitive", settings.steps, settings.warmup_steps, settings.seed, False)
+    record["ceiling"] = base["ceiling"]
+    ceiling = record["ceiling"]["steps_per_s"]
+    record["fraction_of_ceiling"] = record["steps_per_s"] / ceiling if record["steps_per_s"] and ceiling else None
+    single.append(record)
 
     singles = {r["name"]: r for r in single}
     vector = []

@@ -160,7 +160,8 @@ class SliceVegetableEnv(gym.Env):
     ("rgb_array" or "human"), ``arm_visual`` ("mesh" or "primitive": capsule/box stand-ins for the
     Jaco meshes, same poses, cheaper on software GL), ``camera`` ("side", or the arm cameras
     "cutting_wrist" / "holding_wrist"), ``privileged_state`` (False), ``render_segmentation``
-    (False), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
+    (False), ``segmentation_boxes`` (True; False drops ``info["boxes"]`` and the segmentation
+    render they come from, for throughput), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
 
     ## Version history
     * v0: first release.
@@ -178,6 +179,7 @@ class SliceVegetableEnv(gym.Env):
         camera: str = "side",
         privileged_state: bool = False,
         render_segmentation: bool = False,
+        segmentation_boxes: bool = True,
         execution_error: ExecutionErrorConfig | None = None,
         reward: RewardConfig | None = None,
     ) -> None:
@@ -206,6 +208,7 @@ class SliceVegetableEnv(gym.Env):
         self.arm_visual = arm_visual
         self.privileged_state = privileged_state
         self.render_segmentation = render_segmentation
+        self.segmentation_boxes = segmentation_boxes
         self.execution_error = execution_error or ExecutionErrorConfig()
         self.reward_config = reward or RewardConfig()
 
@@ -288,6 +291,8 @@ class SliceVegetableEnv(gym.Env):
         )
 
     def _segmentation_info(self) -> dict[str, Any]:
+        if not (self.segmentation_boxes or self.render_segmentation):
+            return {}
         ph = self._physics
         geom_ids = self._renderer.segmentation(ph.data, self._camera)
         labels = self._labels[geom_ids]
@@ -314,7 +319,7 @@ class SliceVegetableEnv(gym.Env):
         assert veg is not None
         created = outcome is not None and outcome.slice_created
         info = self._segmentation_info()
-        if created:
+        if created and "boxes" in info:
             info["boxes"]["new_slice"] = info["boxes"]["slices"][ph.num_active_slices - 1].copy()
         actual = outcome.actual_thickness_m if outcome is not None else float("nan")
         info.update(

@@ -44,6 +44,7 @@ class _BVHLayout:
 
     leaf_nodes: np.ndarray
     leaf_geoms: np.ndarray
+    leaf_rotations: np.ndarray  # (n, 3, 3) geom frames in the body: geom_quat never changes at run time
     inner_levels: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
 
     @classmethod
@@ -56,7 +57,11 @@ class _BVHLayout:
         for depth in sorted(set(m.bvh_depth[inner].tolist()), reverse=True):
             level = inner[m.bvh_depth[inner] == depth]
             levels.append((level, adr + m.bvh_child[level, 0], adr + m.bvh_child[level, 1]))
-        return cls(nodes[is_leaf], m.bvh_nodeid[nodes[is_leaf]].astype(np.int64), tuple(levels))
+        geoms = m.bvh_nodeid[nodes[is_leaf]].astype(np.int64)
+        rotations = np.empty((len(geoms), 9))
+        for k, g in enumerate(geoms):
+            mujoco.mju_quat2Mat(rotations[k], m.geom_quat[g])
+        return cls(nodes[is_leaf], geoms, rotations.reshape(-1, 3, 3), tuple(levels))
 
 
 @dataclass
@@ -234,11 +239,7 @@ class SlicePhysics:
         layout = self._bvh_layout.get(body)
         if layout is None:
             layout = self._bvh_layout[body] = _BVHLayout.of(m, body)
-        geoms = layout.leaf_geoms
-        rot = np.empty((len(geoms), 9))
-        for k, g in enumerate(geoms):
-            mujoco.mju_quat2Mat(rot[k], m.geom_quat[g])
-        r = rot.reshape(-1, 3, 3)
+        geoms, r = layout.leaf_geoms, layout.leaf_rotations
         aabb = m.geom_aabb[geoms]
         m.bvh_aabb[layout.leaf_nodes, :3] = m.geom_pos[geoms] + np.einsum("nij,nj->ni", r, aabb[:, :3])
         m.bvh_aabb[layout.leaf_nodes, 3:] = np.einsum("nij,nj->ni", np.abs(r), aabb[:, 3:])
@@ -315,14 +316,22 @@ class SlicePhysics:
         seg_len = shape.length_m / scene.NUM_HELD_SEGMENTS
         starts = np.arange(scene.NUM_HELD_SEGMENTS) * seg_len
         ends = np.minimum(starts + seg_len, skin_end)
-        radii = shape.radius_at(0.5 * (starts + ends))
-        for i, g in enumerate(self.held_segments):
-            a, b = float(starts[i]), float(ends[i])
-            if b - a <= 1e-6:
-                self._hide_geom(g)
-                continue
-            self._show_geom(g, 1, 6)
-            self._set_cylinder(g, float(radii[i]), 0.5 * (b - a), a + 0.5 * (b - a), shape.skin_rgba)
+        # All segments at once (this runs at every cut): visible ones get the profile's radius
+        # at their middle, the rest are hidden.
+        m = self.model
+        visible = ends - starts > 1e-6
+        segs, shown, hidden = self.held_segments, self.held_segments[visible], self.held_segments[~visible]
+        radius = np.where(visible, shape.radius_at(0.5 * (starts + ends)), 1e-4)
+        half = np.where(visible, 0.5 * (ends - starts), 1e-4)
+        m.geom_size[segs, 0], m.geom_size[segs, 1] = radius, half
+        m.geom_pos[segs, 0] = np.where(visible, 0.5 * (starts + ends), m.geom_pos[segs, 0])
+        m.geom_aabb[segs, :3] = 0.0
+        m.geom_aabb[segs, 3], m.geom_aabb[segs, 4], m.geom_aabb[segs, 5] = radius, radius, half
+        m.geom_rbound[segs] = np.hypot(radius, half)
+        m.geom_rgba[shown] = shape.skin_rgba
+        m.geom_group[shown], m.geom_group[hidden] = scene.GROUP_SCENE, HIDDEN_GROUP
+        m.geom_contype[shown], m.geom_conaffinity[shown] = 1, 6
+        m.geom_contype[hidden], m.geom_conaffinity[hidden] = 0, 0
         if is_cut:
             self._show_geom(self.held_cut_face, 1, 6)
             self._set_cylinder(self.held_cut_face, float(shape.radius_at(u_end)), 0.5 * face, u_end - 0.5 * face,
