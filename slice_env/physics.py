@@ -421,8 +421,11 @@ class SlicePhysics:
             self._hide_geom(geoms[scene.SLICE_SKIN_SEGMENTS + 1])
         for (radius, a, b, rgba), k in zip(parts, order, strict=True):
             g = geoms[k]
-            self._show_geom(g, 2, 3)
+            self._show_geom(g, 0, 0)  # visual only
             self._set_cylinder(g, radius, 0.5 * (b - a), 0.5 * (a + b) - com_u, rgba)
+        collider = geoms[-1]
+        self._set_cylinder(collider, float(np.max(radii)), 0.5 * thickness, 0.5 * (u0 + u1) - com_u, (0, 0, 0, 0))
+        m.geom_contype[collider], m.geom_conaffinity[collider] = 2, 3  # stays in the hidden group
         body = self.slice_bodies[i]
         self.refresh_bvh(body)
         m.body_mass[body] = total_mass

@@ -112,9 +112,9 @@ def slice_body_name(i: int) -> str:
 
 
 def slice_geom_names(i: int) -> tuple[str, ...]:
-    """Skin segments, then the two cut faces (toward the held end, toward the free end)."""
+    """Skin segments, the two cut faces (toward the held end, toward the free end), the collider."""
     skins = tuple(f"slice_{i}_skin_{k}" for k in range(SLICE_SKIN_SEGMENTS))
-    return skins + (f"slice_{i}_face_inner", f"slice_{i}_face_outer")
+    return skins + (f"slice_{i}_face_inner", f"slice_{i}_face_outer", f"slice_{i}_collider")
 
 
 def _build_knife() -> mjcf.RootElement:
@@ -292,10 +292,14 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     for i in range(NUM_SLICE_POOL):
         body = wb.add("body", name=slice_body_name(i), pos=slice_park_position(i), gravcomp=1)
         body.add("freejoint", name=f"slice_{i}_free")  # damping is set per slice (physics.spawn_slice)
-        for gname in slice_geom_names(i):
-            body.add("geom", name=gname, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT, contype=2,
-                     conaffinity=3, condim=3, friction=[0.6, 0.005, 0.0001], mass=0.001, group=GROUP_SCENE,
-                     rgba=[0.2, 0.4, 0.1, 1])
+        *visual, collider = slice_geom_names(i)
+        for gname in visual:
+            body.add("geom", name=gname, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT, contype=0,
+                     conaffinity=0, mass=0.001, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
+        # One collision cylinder per slice, bounding its visual stack: every extra geom on the
+        # board or against a neighbour multiplies the contacts, and the constraint solver's cost.
+        body.add("geom", name=collider, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT, contype=2,
+                 conaffinity=3, condim=3, friction=[0.6, 0.005, 0.0001], mass=0.001, group=GROUP_HIDDEN)
 
     cutting_arm = _prepare_arm("cutting_arm")
     cutting_arm.wrist_site.attach(_build_knife())
