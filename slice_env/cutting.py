@@ -123,7 +123,7 @@ def generate_demonstrations(
         t = np.linspace(0.0, 1.0, n)
         s = t + warp * t * (1.0 - t)
         z = top + (STROKE_BOTTOM_Z - top) * _min_jerk(s)
-        bump = np.sin(np.pi * s)
+        bump = np.sin(np.pi * _min_jerk(s))  # starts and ends at rest, like the descent
         traj = np.empty((n, 6))
         for k in range(n):
             target = np.array([x + wobble * bump[k], draw * bump[k], z[k]])
@@ -141,7 +141,7 @@ def fit_cutting_dmp(seed: int = 0, out: str | Path | None = None) -> JointDMP:
     model, names = scene.compile_scene()
     physics = SlicePhysics(model, names)
     demos = generate_demonstrations(physics, np.random.default_rng(seed))
-    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False, formulation="hoffmann"))
+    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False, formulation="hoffmann", alpha_x=8.0))
     if out is not None:
         dmp.save(out)
     return dmp

@@ -266,7 +266,7 @@ class SliceVegetableEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         ph = self._physics
         pixels = self._renderer.rgb(ph.data, self._camera)
-        self._last_pixels = pixels
+        self._last_pixels = pixels.copy()  # render() must not see a caller's edits of the observation
         target = np.zeros(NUM_SLICE_CLASSES, dtype=np.float32)
         target[self._target_class] = 1.0
         obs = {"pixels": pixels, "target": target}
@@ -360,7 +360,8 @@ class SliceVegetableEnv(gym.Env):
         shape = sample_vegetable(rng, kind)
         targets = TARGET_CLASSES[kind]
         if "target_class" in options:
-            if options["target_class"] not in targets:
+            k = options["target_class"]
+            if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k not in targets:
                 raise ValueError(
                     f"target_class {options['target_class']!r} is not a task class for {VEGETABLE_NAMES[kind]}; choose from {targets}"
                 )

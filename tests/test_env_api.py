@@ -262,8 +262,14 @@ def test_privileged_state_matches_physics(execution_error, log_uniform_actions) 
                 assert state[field["remaining_length_m"]] == np.float32(env.physics.held_end_u)
                 assert state[field["num_slices"]] == info["num_slices"] == env.physics.num_active_slices
                 mount = _mount_from_model(env)
-                got = state[[field["knife_yaw_rad"], field["knife_pitch_rad"],
-                             field["knife_offset_x_m"], field["knife_offset_y_m"]]]
+                got = state[
+                    [
+                        field["knife_yaw_rad"],
+                        field["knife_pitch_rad"],
+                        field["knife_offset_x_m"],
+                        field["knife_offset_y_m"],
+                    ]
+                ]
                 np.testing.assert_allclose(got, mount, rtol=1e-6, atol=1e-9)
                 if execution_error is not None:
                     assert np.all(got == 0.0)
@@ -464,8 +470,14 @@ def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
     def is_int(v) -> bool:
         return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
-    for key in ("commanded_thickness_m", "actual_thickness_m", "remaining_length_m", "target_thickness_m",
-                "reward_slice", "reward_stop"):
+    for key in (
+        "commanded_thickness_m",
+        "actual_thickness_m",
+        "remaining_length_m",
+        "target_thickness_m",
+        "reward_slice",
+        "reward_stop",
+    ):
         assert isinstance(info[key], float), key
     for key in ("slice_created", "stop"):
         assert isinstance(info[key], (bool, np.bool_)), key
@@ -496,7 +508,14 @@ def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
     assert isinstance(boxes, dict) and set(boxes) == BOX_KEYS
     for key in BOX_KEYS - {"slices"}:
         assert boxes[key].dtype == np.int32 and boxes[key].shape == (4,), key
-    assert boxes["slices"].dtype == np.int32 and boxes["slices"].shape == (info["num_slices"], 4)
+    slices = boxes["slices"]
+    # Fixed shape (one row per pool body, so vector envs can stack it); rows past num_slices are -1.
+    assert slices.dtype == np.int32 and slices.shape == (scene.NUM_SLICE_POOL, 4)
+    assert np.all(slices[info["num_slices"] :] == -1)
+    if created:
+        assert np.array_equal(boxes["new_slice"], slices[info["num_slices"] - 1])
+    else:
+        assert np.all(boxes["new_slice"] == -1)
 
 
 @pytest.mark.parametrize("segmentation", [False, True], ids=["plain", "segmentation"])
@@ -560,14 +579,9 @@ def test_make_vec_sync_and_async_agree() -> None:
         single.close()
 
 
-@pytest.mark.xfail(
-    reason="BUG: info['boxes']['slices'] has shape (num_slices, 4), which varies between sub-envs; "
-    "gymnasium's vector info aggregation allocates (num_envs, *first_shape) and raises ValueError "
-    "as soon as two sub-envs have cut different numbers of slices (env.py _segmentation_info)",
-    raises=ValueError,
-    strict=True,
-)
 def test_make_vec_survives_sub_envs_with_different_slice_counts() -> None:
+    """Infos must keep their shapes across sub-envs and autoresets (regression: ``boxes["slices"]``
+    used to be ``(num_slices, 4)``, and the vector env's info stacking raised ValueError)."""
     envs = gym.make_vec("SliceTomato-v0", num_envs=2, vectorization_mode="sync")
     try:
         envs.reset(seed=0)
@@ -579,5 +593,8 @@ def test_make_vec_survives_sub_envs_with_different_slice_counts() -> None:
         # The autoreset step of sub-env 0 (NEXT_STEP mode) must not break either.
         _, _, _, _, info = envs.step(np.array([[0.005], [0.005]], dtype=np.float32))
         assert list(info["num_slices"]) == [0, 2]
+        assert info["boxes"]["slices"].shape == (2, scene.NUM_SLICE_POOL, 4)
+        assert np.all(info["boxes"]["slices"][0] == -1) and np.all(info["boxes"]["slices"][1, 2:] == -1)
+        assert np.all(info["boxes"]["slices"][1, :2] >= 0)
     finally:
         envs.close()
