@@ -182,6 +182,7 @@ class CuttingController:
         self.max_joint_accel = 0.8 * ph.model.actuator_forcerange[ph.cutting_arm.actuators, 1] / (armature + 0.5)
         self.believed_end_x: float | None = None
         self.q_home = np.array(CUTTING_ARM_SEED)
+        self._views: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ episode
     def reset(self) -> None:
@@ -373,14 +374,27 @@ class CuttingController:
         return physics_error(d)
 
     # ------------------------------------------------------------------ full fidelity
+    def _servo_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Views (not copies) of both arms' qpos and ctrl: the servo loop runs ~600 times a cut."""
+        if self._views is None:
+            d = self.physics.data
+
+            def view(array: np.ndarray, index: np.ndarray) -> np.ndarray:
+                if np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+                    return array[index[0] : index[0] + len(index)]
+                raise ValueError("arm joints and actuators are expected to be contiguous")
+
+            cut, hold = self.physics.cutting_arm, self.physics.holding_arm
+            self._views = (view(d.qpos, cut.qpos), view(d.ctrl, cut.actuators),
+                           view(d.qpos, hold.qpos), view(d.ctrl, hold.actuators))
+        return self._views
+
     def _servo_step(self, q_ref: np.ndarray, qd_ref: np.ndarray) -> None:
         """One physics step of both arms' joint servos: feed-forward velocity plus position feedback."""
-        ph = self.physics
-        d = ph.data
-        cut, hold = ph.cutting_arm, ph.holding_arm
-        d.ctrl[cut.actuators] = qd_ref + SERVO_GAIN * (q_ref - d.qpos[cut.qpos])
-        d.ctrl[hold.actuators] = SERVO_GAIN * (self.q_hold - d.qpos[hold.qpos])
-        mujoco.mj_step(ph.model, d)
+        q_cut, ctrl_cut, q_hold, ctrl_hold = self._servo_views()
+        ctrl_cut[:] = qd_ref + SERVO_GAIN * (q_ref - q_cut)
+        ctrl_hold[:] = SERVO_GAIN * (self.q_hold - q_hold)
+        mujoco.mj_step(self.physics.model, self.physics.data)
 
     def _full_follow(self, path: tuple[np.ndarray, np.ndarray]) -> str | None:
         for q_ref, qd_ref in zip(*path, strict=True):
@@ -457,9 +471,11 @@ class CuttingController:
         prev_z, prev_x = ph.edge_z(d), ph.blade_plane_axis_x(d)
         for q_ref, qd_ref in zip(q_down, qd_down, strict=True):
             self._servo_step(q_ref, qd_ref)
+            if crossing_x is not None:
+                continue
             # Kinematics in ``d`` are those of the state just stepped from: the real arm.
             z, x = ph.edge_z(d), ph.blade_plane_axis_x(d)
-            if crossing_x is None and prev_z >= ph.axis_z > z:
+            if prev_z >= ph.axis_z > z:
                 w = (prev_z - ph.axis_z) / max(prev_z - z, 1e-12)
                 crossing_x = prev_x + w * (x - prev_x)
             prev_z, prev_x = z, x
