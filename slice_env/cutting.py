@@ -5,7 +5,8 @@ arm's joint space:
 
 1. *reach*: from the home pose to a point beyond the believed free end, at the vegetable's axis height;
 2. *approach*: straight toward the held end until the blade's touch sensor fires (the end of the
-   vegetable; the controller knows nothing else about where the vegetable is);
+   vegetable: the controller knows how high the vegetable stands, for its approach and lift
+   heights, but not where its end is);
 3. *lift* above the vegetable and *advance* the commanded thickness ``d`` (plus tracking noise);
 4. *cut*: the cutting stroke down to the board and back up, one DMP per joint fitted to
    demonstrations (``fit_cutting_dmp``), and a *retract* to home.
@@ -56,7 +57,7 @@ MIN_SLICE_M = 0.0005  # thinner than this, the blade only scrapes the face
 # down until every joint stays under SPEED_FRACTION of the Jaco's velocity limit.
 SERVO_GAIN = 40.0
 SPEED_FRACTION = 0.8
-APPROACH_SPEED = 0.08  # m/s; the contact overshoots by at most one step, 0.3 mm
+APPROACH_SPEED = 0.08  # m/s; the touch sensor fires at most one step (0.4 mm) late
 TOUCH_THRESHOLD_N = 1e-3
 DURATIONS = {"reach": 0.3, "lift": 0.1, "advance": 0.15, "stroke": 0.45, "retract": 0.3}
 DWELL_S = 0.06
@@ -176,7 +177,7 @@ class CuttingController:
                 self._hold_grid_q[k] = q
         self.q_hold = self._hold_grid_q[seed_index]
         self.max_joint_speed = ph.model.actuator_ctrlrange[ph.cutting_arm.actuators, 1].copy()
-        # Acceleration the servo can give each joint with half its torque limit, given the
+        # Acceleration the servo can give each joint with 80 % of its torque limit, given the
         # rotor armature that dominates the Jaco's joint inertia.
         armature = ph.model.dof_armature[ph.cutting_arm.dof]
         self.max_joint_accel = 0.8 * ph.model.actuator_forcerange[ph.cutting_arm.actuators, 1] / (armature + 0.5)
