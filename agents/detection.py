@@ -19,7 +19,12 @@ the detector is a small U-Net trained from scratch on the dataset's segmentation
 "Newest" is relative to the last cut: the image before cut ``t`` is the image after cut ``t-1``,
 where that slice *was* the newest. ``segmentation_targets`` therefore ignores (``IGNORE_INDEX``)
 slice pixels wherever the label cannot be told from the image (after a STOP, or in a before-image
-with slices), rather than teach the net contradicting labels.
+with slices), rather than teach the net contradicting labels. The hard part is where a thin
+newest slice ends and the older slice pressed against it begins; training weights the pixels at
+those borders up (``piece_borders``, as the U-Net paper does for touching cells).
+
+Training lives in ``agents.train`` (``train_detector``); measured figures are in the report of
+``slice-bench eval-embedding``.
 
 Metrics (``detection_metrics``), per box kind: a ground-truth box is *recalled* when the predicted
 box of that kind overlaps it with IoU >= 0.5 (one prediction per kind and image, so matching is
@@ -133,6 +138,35 @@ def segmentation_targets(
     return out
 
 
+def piece_borders(labels: torch.Tensor, radius_px: int) -> torch.Tensor:
+    """Pixels within ``radius_px`` of a border between two touching pieces (held piece, slices).
+
+    The U-Net paper's remedy for touching instances (Ronneberger et al. 2015, weight maps):
+    the thin borders between the newest slice, the held piece and the older slices decide the
+    boxes but are few pixels, so training weights them up.
+
+    Args:
+        labels: int ``[N, H, W]`` dataset labels.
+        radius_px: how far from the border a pixel may lie (0: the border pixels themselves).
+
+    Returns:
+        bool ``[N, H, W]``.
+    """
+    labels = labels.long()
+    piece = (labels == _LABEL_HELD) | (labels >= _FIRST_SLICE_LABEL)
+    border = torch.zeros(labels.shape, dtype=torch.bool)
+    right = piece[:, :, :-1] & piece[:, :, 1:] & (labels[:, :, :-1] != labels[:, :, 1:])
+    down = piece[:, :-1, :] & piece[:, 1:, :] & (labels[:, :-1, :] != labels[:, 1:, :])
+    border[:, :, :-1] |= right
+    border[:, :, 1:] |= right
+    border[:, :-1, :] |= down
+    border[:, 1:, :] |= down
+    if radius_px > 0:
+        k = 2 * radius_px + 1
+        border = F.max_pool2d(border[:, None].float(), k, stride=1, padding=radius_px)[:, 0] > 0
+    return border & piece
+
+
 # ---------------------------------------------------------------------------------------- network
 def _conv_stack(c_in: int, c_out: int, n: int) -> nn.Sequential:
     layers: list[nn.Module] = []
@@ -158,18 +192,18 @@ class SegmentationNet(nn.Module):
         ch, nconv = self.config.channels, self.config.convs_per_level
         c = 3 + (2 if self.config.coord_channels else 0)
         self.encoder = nn.ModuleList()
-        for c_out, n in zip(ch, nconv):
+        for c_out, n in zip(ch, nconv, strict=True):
             self.encoder.append(_conv_stack(c, c_out, n))
             c = c_out
         self.upsample = nn.ModuleList()
         self.decoder = nn.ModuleList()
-        for c_out, n in zip(reversed(ch[:-1]), reversed(nconv[:-1])):
+        for c_out, n in zip(reversed(ch[:-1]), reversed(nconv[:-1]), strict=True):
             self.upsample.append(nn.ConvTranspose2d(c, c_out, 2, stride=2))
             self.decoder.append(_conv_stack(2 * c_out, c_out, n))
             c = c_out
         self.head = nn.Conv2d(c, NUM_DETECTOR_CLASSES, 1)
         # channels_last makes the CPU convolutions about twice as fast (oneDNN's preferred layout).
-        self.to(memory_format=torch.channels_last)
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # missing from the stubs
 
     def preprocess(self, pixels: torch.Tensor) -> torch.Tensor:
         """uint8 ``[B, H, W, 3]`` -> float ``[B, C, H, W]`` in [-0.5, 0.5] (+ coordinate channels)."""
@@ -187,7 +221,7 @@ class SegmentationNet(nn.Module):
         return x.contiguous(memory_format=torch.channels_last)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
-        """Logits ``[B, 6, H, W]`` for uint8 images ``[B, H, W, 3]``."""
+        """Logits ``[B, 6, H, W]`` over ``DETECTOR_CLASSES`` for uint8 images ``[B, H, W, 3]``."""
         x = self.preprocess(pixels)
         skips = []
         last = len(self.encoder) - 1
@@ -196,12 +230,15 @@ class SegmentationNet(nn.Module):
             if i < last:
                 skips.append(x)
                 x = F.max_pool2d(x, 2)
-        for up, stage in zip(self.upsample, self.decoder):
+        for up, stage in zip(self.upsample, self.decoder, strict=True):
             x = stage(torch.cat([up(x), skips.pop()], dim=1))
         return self.head(x)
 
 
 # ---------------------------------------------------------------------------------------- boxes
+_KERNEL3 = np.ones((3, 3), np.uint8)
+
+
 def _union_box(stats: np.ndarray, rows: np.ndarray) -> np.ndarray:
     x0 = stats[rows, cv2.CC_STAT_LEFT]
     y0 = stats[rows, cv2.CC_STAT_TOP]
@@ -238,6 +275,7 @@ def boxes_from_classes(classes: np.ndarray, config: DetectorConfig | None = None
             areas = stats[1:, cv2.CC_STAT_AREA]
             largest = int(areas.max())
             if largest >= config.min_component_area_px:
+                # Union with the other big parts: a tool in front can cut an object in two.
                 threshold = max(config.min_component_area_px, config.merge_fraction * largest)
                 rows = 1 + np.flatnonzero(areas >= threshold)
                 box = _union_box(stats, rows)
@@ -254,11 +292,10 @@ def boxes_from_classes(classes: np.ndarray, config: DetectorConfig | None = None
         for j, row in enumerate(order):
             slices[j] = _union_box(stats, np.array([row]))
     out["slices"] = slices
-    kernel = np.ones((3, 3), np.uint8)
     occluded = np.zeros((2, 2), dtype=bool)
     for i, kind in enumerate(("held_piece", "new_slice")):
         if masks[kind].any():
-            grown = cv2.dilate(masks[kind], kernel) > 0
+            grown = cv2.dilate(masks[kind], _KERNEL3) > 0
             for j, tool in enumerate(OCCLUDERS):
                 occluded[i, j] = bool((grown & (classes == _KIND_CLASS[tool])).any())
     out["occluded"] = occluded
@@ -329,16 +366,16 @@ class BoxDetector(nn.Module):
         self.chunk_size = chunk_size
 
     @torch.no_grad()
-    def classes(self, pixels: torch.Tensor) -> torch.Tensor:
-        """Per-pixel argmax class, uint8 ``[B, H, W]``; runs the net in eval mode, in chunks."""
+    def probabilities(self, pixels: torch.Tensor) -> torch.Tensor:
+        """Class probabilities ``[B, 6, H, W]``; runs the net in eval mode, in chunks."""
         was_training = self.net.training
         self.net.eval()
         try:
-            parts = [self.net(chunk).argmax(dim=1).to(torch.uint8) for chunk in pixels.split(self.chunk_size)]
+            parts = [self.net(chunk).float().softmax(dim=1) for chunk in pixels.split(self.chunk_size)]
         finally:
             self.net.train(was_training)
         if not parts:
-            return torch.zeros(pixels.shape[:3], dtype=torch.uint8)
+            return torch.zeros((0, NUM_DETECTOR_CLASSES, *pixels.shape[1:3]))
         return torch.cat(parts)
 
     def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -350,9 +387,9 @@ class BoxDetector(nn.Module):
         Returns:
             ``(held_piece, new_slice, knife, tongs)`` int32 ``[B, 4]``, ``slices`` int32
             ``[B, max_slices, 4]``, ``occluded`` bool ``[B, 2, 2]`` (see ``boxes_from_classes``) and
-            the class map uint8 ``[B, H, W]``.
+            the class map uint8 ``[B, H, W]`` (per-pixel argmax).
         """
-        classes = self.classes(pixels)
+        classes = self.probabilities(pixels).argmax(dim=1).to(torch.uint8)
         per_image = [boxes_from_classes(c, self.config) for c in classes.numpy()]
         b = pixels.shape[0]
 
@@ -471,7 +508,7 @@ def evaluate_detector(
     """
     vegetables = dict(vegetables or {0: "cucumber", 1: "tomato"})
     out = detector(torch.as_tensor(rows[image_key]))
-    pred = dict(zip(SINGLE_BOX_KINDS, (t.numpy() for t in out[:4])))
+    pred = dict(zip(SINGLE_BOX_KINDS, (t.numpy() for t in out[:4]), strict=True))
     veg = np.asarray(rows["vegetable"])
     result: dict[str, Any] = {}
     for name, mask in [*((n, veg == v) for v, n in vegetables.items()), ("all", np.ones_like(veg, dtype=bool))]:

@@ -17,6 +17,7 @@ run is otherwise refused unless ``--overwrite`` is given.
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import sys
 import time
@@ -58,10 +59,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--detector-epochs", type=_positive_int, default=det.epochs, help="detector epochs (default: %(default)s)"
     )
     parser.add_argument(
-        "--batch-size", type=_positive_int, default=emb.batch_size, help="crops per embedding step (default: %(default)s, as in the paper)"
+        "--batch-size",
+        type=_positive_int,
+        default=emb.batch_size,
+        help="crops per embedding step (default: %(default)s, as in the paper)",
     )
     parser.add_argument(
-        "--detector-batch-size", type=_positive_int, default=det.batch_size, help="images per detector step (default: %(default)s)"
+        "--detector-batch-size",
+        type=_positive_int,
+        default=det.batch_size,
+        help="images per detector step (default: %(default)s)",
     )
     parser.add_argument("--lr", type=float, default=emb.lr, help="embedding learning rate (default: %(default)s)")
     parser.add_argument("--seed", type=_non_negative_int, default=0, help="seed of both stages (default: %(default)s)")
@@ -71,7 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=emb.boxes,
         help="boxes the embedding trains on: the simulator's (default) or the trained detector's",
     )
-    parser.add_argument("--embedding-dim", type=_positive_int, default=emb.model.embedding_dim, help="size of z (default: %(default)s)")
+    parser.add_argument(
+        "--embedding-dim", type=_positive_int, default=emb.model.embedding_dim, help="size of z (default: %(default)s)"
+    )
     parser.add_argument("--resume", action="store_true", help="continue each stage from its last.pt")
     parser.add_argument("--overwrite", action="store_true", help="discard existing runs in CKPT_DIR and start again")
     parser.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads (default: %(default)s)")
@@ -147,21 +156,36 @@ def run(args: argparse.Namespace) -> int:
         )
         return 130
     wall = time.perf_counter() - t0
+    summary_path = Path(args.out) / "train_summary.json"
+    # A single-stage run keeps what an earlier run wrote about the other stage.
+    earlier: dict[str, Any] = {}
+    if summary_path.is_file():
+        try:
+            earlier = json.loads(summary_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            earlier = {}
+    if not isinstance(earlier, dict):
+        earlier = {}
+    configs = {name: cfg.to_dict() for name, cfg in (("detector", det_cfg), ("embedding", emb_cfg)) if name in stages}
+    configs = {**{k: v for k, v in dict(earlier.get("configs", {})).items() if k not in configs}, **configs}
+    stages = {**{k: v for k, v in dict(earlier.get("stages", {})).items() if k not in stages}, **stages}
     summary = {
         "command": "train-embedding",
         "data": str(args.data),
         "dataset_fingerprint": dataset_fingerprint(dataset),
         "stage": args.stage,
         "resumed": bool(args.resume),
-        "configs": {"detector": det_cfg.to_dict(), "embedding": emb_cfg.to_dict()},
+        "configs": configs,
         "stages": stages,
         "wall_time_s": wall,
         "peak_memory_mib": peak_memory_mib(),
         "torch_threads": torch.get_num_threads(),
         "provenance": provenance(include_gl=False),
     }
-    path = write_json_atomic(Path(args.out) / "train_summary.json", summary)
+    path = write_json_atomic(summary_path, summary)
     for name, s in stages.items():
+        if name not in ("detector", "embedding") or not isinstance(s, dict):
+            continue
         rate = f"{s['samples_per_s']:.1f}/s" if s["samples_per_s"] else "-"
         print(
             f"{name:<9} best epoch {s['best_epoch']:3d}/{s['epochs_total']}  trained {s['epochs_trained']:3d} epochs "

@@ -1,0 +1,390 @@
+"""The thickness embedding network psi(I, b) (Sharma, Zhang, Kroemer 2019, III.C, IV.A).
+
+psi maps an image ``I`` and an object box ``b`` to an embedding ``z``: the box is cropped with
+context padding and resized to a fixed size with OpenCV, a convolutional trunk (from scratch)
+and one more convolution feed fully connected layers with ReLU that output ``z``
+(``EmbeddingConfig.embedding_dim``, 128 by default). Resizing throws away the object's size in
+the image, and the thickness class depends on it, so the box geometry (normalized width,
+height and centre) enters the fully connected part too -- psi takes ``(I, b)`` in the paper as
+well. The same psi embeds the held piece (``z°``) and the newest slice (``z^s``); linear heads on
+``z`` classify the slice's thickness class (K=5), the held piece's class (K=4) and, optionally,
+the vegetable type; they are trained with cross-entropy and make ``z`` a semantic space. One
+more optional head, our addition, regresses the slice's log relative thickness (the classes are
+bins of that one quantity, so the regression orders ``z`` along it).
+
+Example (simulator boxes, the privileged ablation; ``SliceDetector(net)`` for image-only boxes)::
+
+    pipeline = make_embedding_pipeline(model, SimulatorBoxes("boxes_after"), pixels_key="pixels_after")
+    out = pipeline(rows.to_tensordict())       # rows of agents.data.load_dataset(...).split("test")
+    slice_class = out["slice_logits"].argmax(-1)
+
+Modules (``TensorDictModule``, keys documented on each class)::
+
+    boxes (SliceDetector | SimulatorBoxes)          pixels -> ("boxes", kind)
+    CropBoxes(kind)                                 pixels, ("boxes", kind) -> ("crops", kind),
+                                                    ("box_geometry", kind), ("box_valid", kind)
+    EmbedCrops(psi, kind)                           ("crops", kind), ("box_geometry", kind) -> ("embedding", kind)
+    Head(head, kind, out_key)                       ("embedding", kind) -> out_key (logits / regression)
+
+``make_embedding_pipeline`` composes them with ``TensorDictSequential``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+
+from slice_env.task import NUM_REMAINING_CLASSES, NUM_SLICE_CLASSES
+
+NUM_VEGETABLES = 2
+GEOMETRY_FEATURES = ("width", "height", "centre_x", "centre_y")
+
+
+@dataclass(frozen=True)
+class EmbeddingConfig:
+    """Architecture of psi and its heads, and how boxes are cropped."""
+
+    crop_size: int = 64
+    """Side (pixels) every crop is resized to."""
+    context_padding: float = 0.25
+    """Each side of a box grows by this fraction of the box's width (left/right) or height
+    (top/bottom) before cropping, so the crop shows what lies next to the object (the held
+    piece next to a new slice, the board under it)."""
+    min_padding_px: int = 2
+    """At least this many pixels of context on every side (a 4-px-high slice gets more than 1 px)."""
+    trunk_channels: tuple[int, ...] = (32, 32, 64, 128)
+    """Channels of the conv trunk; the first layer keeps the crop's resolution, each later one halves it."""
+    final_conv_channels: int = 64
+    """Channels of the last convolution (stride 2), whose output is flattened into the FC part."""
+    geometry_hidden: int = 32
+    """Width of the small ReLU layer that encodes the box geometry before it joins the image features."""
+    fc_hidden: int = 256
+    """Width of the hidden fully connected layer."""
+    embedding_dim: int = 128
+    """Size of the embedding z (paper: 128)."""
+    dropout: float = 0.2
+    """Dropout before the hidden FC layer (training only): the dataset has ~150 training slices."""
+    num_slice_classes: int = NUM_SLICE_CLASSES
+    """K of the slice-thickness head (paper: 5)."""
+    num_remaining_classes: int = NUM_REMAINING_CLASSES
+    """K of the held-piece head (paper: 4)."""
+    vegetable_head: bool = True
+    """Also classify the vegetable type from z (an auxiliary task; the classes mean different
+    thicknesses for the two vegetables, so z should know which one it sees)."""
+    thickness_head: bool = True
+    """Also regress the slice's log relative thickness ``log(actual / nominal length)`` from z
+    (our addition to the paper's heads, trained on the dataset's ``actual_thickness_m``): the
+    classes are bins of one continuous quantity, and ~25 % of the slices lie within 10 % of a
+    bin edge, so the ordinal signal orders z by thickness and keeps mistakes between neighbours."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.trunk_channels, list):
+            object.__setattr__(self, "trunk_channels", tuple(self.trunk_channels))
+        if self.crop_size < 16 or self.crop_size % 2 ** len(self.trunk_channels):
+            raise ValueError(
+                f"crop_size must be >= 16 and a multiple of {2 ** len(self.trunk_channels)}, got {self.crop_size}"
+            )
+        if self.context_padding < 0 or self.min_padding_px < 0:
+            raise ValueError("context_padding and min_padding_px must be non-negative")
+        if not self.trunk_channels or any(c < 1 for c in self.trunk_channels):
+            raise ValueError(f"trunk_channels must be positive, got {self.trunk_channels}")
+        if min(self.final_conv_channels, self.geometry_hidden, self.fc_hidden, self.embedding_dim) < 1:
+            raise ValueError("layer widths must be positive")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict; ``EmbeddingConfig(**d)`` inverts it."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+# ---------------------------------------------------------------------------------------- cropping
+def crop_boxes(
+    pixels: np.ndarray | torch.Tensor,
+    boxes: np.ndarray | torch.Tensor,
+    crop_size: int = 64,
+    context_padding: float = 0.25,
+    min_padding_px: int = 2,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Crops boxes with context from images and resizes them with ``cv2.resize``.
+
+    Args:
+        pixels: uint8 ``[B, H, W, 3]`` images.
+        boxes: int ``[B, 4]`` boxes ``(x0, y0, x1, y1)``, exclusive ``x1, y1``, -1 where absent.
+        crop_size: output side.
+        context_padding: fraction of the box's width/height added on each side.
+        min_padding_px: minimum context on each side.
+
+    Returns:
+        ``crops`` uint8 ``[B, S, S, 3]`` (zeros for absent boxes; the image's edge pixels are
+        repeated where the padded box leaves the image), ``geometry`` float32 ``[B, 4]``
+        (width / W, height / H, centre x / W, centre y / H of the unpadded box; zeros for absent
+        boxes) and ``valid`` bool ``[B]``.
+    """
+    pix = np.asarray(pixels)
+    bx = np.asarray(boxes).astype(np.int64).reshape(-1, 4)
+    if pix.ndim != 4 or pix.shape[-1] != 3 or pix.dtype != np.uint8:
+        raise ValueError(f"pixels must be uint8 [B, H, W, 3], got {pix.dtype} {pix.shape}")
+    if bx.shape[0] != pix.shape[0]:
+        raise ValueError(f"{bx.shape[0]} boxes for {pix.shape[0]} images")
+    b, h, w, _ = pix.shape
+    crops = np.zeros((b, crop_size, crop_size, 3), dtype=np.uint8)
+    geometry = np.zeros((b, 4), dtype=np.float32)
+    valid = (bx[:, 0] >= 0) & (bx[:, 2] > bx[:, 0]) & (bx[:, 3] > bx[:, 1])
+    for i in np.flatnonzero(valid):
+        x0, y0, x1, y1 = bx[i]
+        bw, bh = x1 - x0, y1 - y0
+        px = max(min_padding_px, int(round(context_padding * bw)))
+        py = max(min_padding_px, int(round(context_padding * bh)))
+        cx0, cy0, cx1, cy1 = x0 - px, y0 - py, x1 + px, y1 + py
+        # Pad the image only by what the crop needs beyond its edges (cheap, and exact inside).
+        left, top = max(0, -cx0), max(0, -cy0)
+        right, bottom = max(0, cx1 - w), max(0, cy1 - h)
+        region = pix[i, max(cy0, 0) : min(cy1, h), max(cx0, 0) : min(cx1, w)]
+        if left or top or right or bottom:
+            region = cv2.copyMakeBorder(np.ascontiguousarray(region), top, bottom, left, right, cv2.BORDER_REPLICATE)
+        crops[i] = cv2.resize(np.ascontiguousarray(region), (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
+        geometry[i] = (bw / w, bh / h, (x0 + x1) / (2 * w), (y0 + y1) / (2 * h))
+    return torch.from_numpy(crops), torch.from_numpy(geometry), torch.from_numpy(valid)
+
+
+class _Cropper(nn.Module):
+    """``crop_boxes`` as a parameter-free module (for ``TensorDictModule``)."""
+
+    def __init__(self, crop_size: int, context_padding: float, min_padding_px: int) -> None:
+        super().__init__()
+        self.crop_size = crop_size
+        self.context_padding = context_padding
+        self.min_padding_px = min_padding_px
+
+    def forward(self, pixels: torch.Tensor, boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return crop_boxes(pixels, boxes, self.crop_size, self.context_padding, self.min_padding_px)
+
+
+class CropBoxes(TensorDictModule):
+    """Crops one kind of box out of the images.
+
+    in_keys:
+        ``pixels_key`` (default ``"pixels"``): uint8 ``[B, H, W, 3]``;
+        ``(boxes_prefix, kind)`` (default ``("boxes", kind)``): int32 ``[B, 4]``, -1 when absent.
+
+    out_keys:
+        ``("crops", kind)``: uint8 ``[B, S, S, 3]``; ``("box_geometry", kind)``: float32 ``[B, 4]``
+        (``GEOMETRY_FEATURES``, fractions of the image size); ``("box_valid", kind)``: bool ``[B]``.
+
+    Args:
+        kind: box kind, e.g. ``"held_piece"`` or ``"new_slice"``.
+        config: crop size and padding.
+        pixels_key: where the images are.
+        boxes_prefix: where the boxes are nested.
+    """
+
+    def __init__(
+        self, kind: str, config: EmbeddingConfig | None = None, pixels_key: str = "pixels", boxes_prefix: str = "boxes"
+    ) -> None:
+        config = config or EmbeddingConfig()
+        super().__init__(
+            _Cropper(config.crop_size, config.context_padding, config.min_padding_px),
+            in_keys=[pixels_key, (boxes_prefix, kind)],
+            out_keys=[("crops", kind), ("box_geometry", kind), ("box_valid", kind)],
+        )
+
+
+# ---------------------------------------------------------------------------------------- network
+def _conv(c_in: int, c_out: int, stride: int) -> list[nn.Module]:
+    return [
+        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    ]
+
+
+class ThicknessEmbeddingNet(nn.Module):
+    """psi: crop + box geometry -> embedding z.
+
+    Args:
+        config: architecture.
+    """
+
+    def __init__(self, config: EmbeddingConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config or EmbeddingConfig()
+        layers: list[nn.Module] = []
+        c = 3
+        for i, c_out in enumerate(config.trunk_channels):
+            layers += _conv(c, c_out, 1 if i == 0 else 2)
+            c = c_out
+        self.trunk = nn.Sequential(*layers)
+        self.final_conv = nn.Sequential(*_conv(c, config.final_conv_channels, 2))
+        side = config.crop_size // 2 ** len(config.trunk_channels)
+        self.geometry = nn.Sequential(nn.Linear(len(GEOMETRY_FEATURES), config.geometry_hidden), nn.ReLU(inplace=True))
+        self.fc = nn.Sequential(
+            nn.Dropout(config.dropout),
+            nn.Linear(config.final_conv_channels * side * side + config.geometry_hidden, config.fc_hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.fc_hidden, config.embedding_dim),
+        )
+
+    def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> torch.Tensor:
+        """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, 3]`` and geometry ``[B, 4]``."""
+        if crops.dtype != torch.uint8 or crops.dim() != 4 or crops.shape[-1] != 3:
+            raise ValueError(f"crops must be uint8 [B, S, S, 3], got {crops.dtype} {tuple(crops.shape)}")
+        x = crops.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
+        x = self.final_conv(self.trunk(x)).flatten(1)
+        # Widths/heights are a few hundredths of the image: scale them to O(1) for the first layer.
+        g = self.geometry(geometry.float() * 4.0)
+        return self.fc(torch.cat([x, g], dim=1))
+
+
+class ThicknessModel(nn.Module):
+    """psi and its classification heads: the unit that is trained, checkpointed and loaded.
+
+    Attributes:
+        psi: the embedding network.
+        slice_head: ``Linear(embedding_dim, K=5)``, slice thickness class.
+        remaining_head: ``Linear(embedding_dim, K=4)``, held-piece class.
+        vegetable_head: ``Linear(embedding_dim, 2)`` or ``None``.
+        thickness_head: ``Linear(embedding_dim, 1)`` (log relative thickness) or ``None``.
+    """
+
+    def __init__(self, config: EmbeddingConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config or EmbeddingConfig()
+        self.psi = ThicknessEmbeddingNet(config)
+        self.slice_head = nn.Linear(config.embedding_dim, config.num_slice_classes)
+        self.remaining_head = nn.Linear(config.embedding_dim, config.num_remaining_classes)
+        self.vegetable_head = nn.Linear(config.embedding_dim, NUM_VEGETABLES) if config.vegetable_head else None
+        self.thickness_head = nn.Linear(config.embedding_dim, 1) if config.thickness_head else None
+
+    def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Embedding and every head's logits for one batch of crops (heads applied to all)."""
+        z = self.psi(crops, geometry)
+        out = {"embedding": z, "slice_logits": self.slice_head(z), "remaining_logits": self.remaining_head(z)}
+        if self.vegetable_head is not None:
+            out["vegetable_logits"] = self.vegetable_head(z)
+        if self.thickness_head is not None:
+            out["log_relative_thickness"] = self.thickness_head(z).squeeze(-1)
+        return out
+
+
+class EmbedCrops(TensorDictModule):
+    """psi as a ``TensorDictModule`` for one box kind (the same psi serves every kind).
+
+    in_keys:
+        ``("crops", kind)``: uint8 ``[B, S, S, 3]``; ``("box_geometry", kind)``: float32 ``[B, 4]``.
+
+    out_keys:
+        ``("embedding", kind)``: float32 ``[B, embedding_dim]``.
+    """
+
+    def __init__(self, psi: ThicknessEmbeddingNet, kind: str) -> None:
+        super().__init__(psi, in_keys=[("crops", kind), ("box_geometry", kind)], out_keys=[("embedding", kind)])
+
+
+class _Squeeze(nn.Module):
+    """A one-output head whose trailing size-1 dimension is dropped."""
+
+    def __init__(self, head: nn.Module) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.head(z).squeeze(-1)
+
+
+class Head(TensorDictModule):
+    """A head (classification logits or a regression) on one kind's embedding.
+
+    in_keys:
+        ``("embedding", kind)``: float32 ``[B, embedding_dim]``.
+
+    out_keys:
+        ``out_key``: float32 ``[B, K]`` logits (e.g. ``"slice_logits"``), or ``[B]`` for a
+        single-output head when ``squeeze`` (``"log_relative_thickness"``).
+    """
+
+    def __init__(self, head: nn.Module, kind: str, out_key: str, squeeze: bool = False) -> None:
+        super().__init__(_Squeeze(head) if squeeze else head, in_keys=[("embedding", kind)], out_keys=[out_key])
+
+
+def make_embedding_pipeline(
+    model: ThicknessModel,
+    boxes: TensorDictModuleBase | None = None,
+    pixels_key: str = "pixels",
+    kinds: Sequence[str] = ("held_piece", "new_slice"),
+) -> TensorDictSequential:
+    """The whole method from an image to class logits, as one ``TensorDictSequential``.
+
+    Args:
+        model: the trained psi and heads.
+        boxes: the box source (``SliceDetector`` or ``SimulatorBoxes``) writing ``("boxes", kind)``;
+            ``None`` when the input already holds them.
+        pixels_key: the image key the crops are cut from.
+        kinds: the box kinds to embed; ``"new_slice"`` gets ``"slice_logits"`` (and
+            ``"log_relative_thickness"``), ``"held_piece"`` gets ``"remaining_logits"`` (and
+            ``"vegetable_logits"``).
+
+    Returns:
+        A module reading ``pixels_key`` (and the box source's in_keys) and writing, per kind,
+        ``("crops", kind)``, ``("box_geometry", kind)``, ``("box_valid", kind)``,
+        ``("embedding", kind)``, plus the logits above.
+    """
+    stages: list[TensorDictModuleBase] = [] if boxes is None else [boxes]
+    for kind in kinds:
+        stages += [CropBoxes(kind, model.config, pixels_key=pixels_key), EmbedCrops(model.psi, kind)]
+    if "new_slice" in kinds:
+        stages.append(Head(model.slice_head, "new_slice", "slice_logits"))
+        if model.thickness_head is not None:
+            stages.append(Head(model.thickness_head, "new_slice", "log_relative_thickness", squeeze=True))
+    if "held_piece" in kinds:
+        stages.append(Head(model.remaining_head, "held_piece", "remaining_logits"))
+        if model.vegetable_head is not None:
+            stages.append(Head(model.vegetable_head, "held_piece", "vegetable_logits"))
+    return TensorDictSequential(*stages)
+
+
+def classification_metrics(
+    true: np.ndarray | torch.Tensor, pred: np.ndarray | torch.Tensor, num_classes: int
+) -> dict[str, Any]:
+    """Accuracy, per-class accuracy, confusion and the share of errors between adjacent classes.
+
+    Args:
+        true: int ``[N]`` true classes.
+        pred: int ``[N]`` predicted classes, ``-1`` where no prediction could be made (the
+            detector found no box): such samples count as errors in ``accuracy`` and
+            ``per_class_accuracy`` and are counted in ``n_missed``, but are not in the confusion
+            matrix or the adjacency share (they were not confused with any class).
+        num_classes: K.
+
+    Returns:
+        ``{"n", "n_missed", "accuracy", "per_class_accuracy" (K entries, None for absent
+        classes), "confusion" (K x K counts, rows = true class, columns = predicted),
+        "n_errors" (misclassified, misses excluded), "adjacent_error_share" (fraction of those
+        with |true - predicted| = 1; None without errors)}``.
+    """
+    true = np.asarray(true, dtype=np.int64)
+    pred = np.asarray(pred, dtype=np.int64)
+    n = int(true.size)
+    detected = pred >= 0
+    correct = pred == true
+    confusion = np.zeros((num_classes, num_classes), dtype=np.int64)
+    np.add.at(confusion, (true[detected], pred[detected]), 1)
+    per_class = [float(correct[true == k].mean()) if (true == k).any() else None for k in range(num_classes)]
+    errors = detected & ~correct
+    adjacent = errors & (np.abs(true - pred) == 1)
+    return {
+        "n": n,
+        "n_missed": int((~detected).sum()),
+        "accuracy": float(correct.mean()) if n else None,
+        "per_class_accuracy": per_class,
+        "confusion": confusion.tolist(),
+        "n_errors": int(errors.sum()),
+        "adjacent_error_share": float(adjacent.sum() / errors.sum()) if errors.any() else None,
+    }

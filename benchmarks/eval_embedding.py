@@ -1,0 +1,326 @@
+"""``slice-bench eval-embedding``: the detector and the embeddings on the test split (paper Fig. 5-6).
+
+Reads a dataset (``--data``) and a ``CKPT_DIR`` from ``train-embedding`` (``--checkpoint``) and
+writes to ``--out``:
+
+* ``embedding_eval.json`` (atomically):
+
+  - ``detector``: per vegetable (and ``all``), per box kind, ``recall`` (fraction of the
+    simulator's boxes matched with IoU >= 0.5), ``mean_iou``, ``median_iou``, ``n`` and
+    ``false_positive_rate`` on the after-images (``agents.detection.detection_metrics``);
+  - ``slice_class`` / ``remaining_class``: per box source (``"detector"``, ``"simulator"``) and
+    vegetable (``"cucumber"``, ``"tomato"``, ``"all"``): ``accuracy``, ``per_class_accuracy``,
+    ``confusion`` (rows = true class), ``adjacent_error_share`` (share of the misclassifications
+    between adjacent classes), ``n``, ``n_missed`` (no box found; counted as errors);
+  - ``thickness``: median relative error of the regressed thickness (when the model has that head);
+  - ``targets``: the project's targets and whether each was met;
+  - ``throughput``: detector images/s and crops/s (crop + psi + heads), peak memory, provenance.
+
+* ``confusion.png``: confusion matrices of the slice class per vegetable and box source (Fig. 5);
+* ``embedding_pca.png``: the newest slices' embeddings (simulator boxes) projected on their first
+  two principal components per vegetable, coloured by class; training split small, test large (Fig. 6).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VEGETABLE_NAMES = ("cucumber", "tomato")
+BOX_SOURCES = ("detector", "simulator")
+TARGETS = {
+    "detector_recall_min": 0.95,
+    "detector_mean_iou_min": 0.8,
+    "slice_accuracy_min": 0.85,
+    "adjacent_error_share_min": 0.8,
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``slice-bench eval-embedding``."""
+    parser.add_argument("--data", type=Path, required=True, help="dataset directory (from `slice-bench collect`)")
+    parser.add_argument(
+        "--checkpoint", type=Path, required=True, help="CKPT_DIR written by `slice-bench train-embedding`"
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
+    parser.add_argument(
+        "--split", choices=("train", "validation", "test"), default="test", help="split to evaluate (default: test)"
+    )
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def _per_vegetable(samples_mask: np.ndarray, vegetable: np.ndarray, fn) -> dict[str, Any]:
+    out = {name: fn(samples_mask & (vegetable == v)) for v, name in enumerate(VEGETABLE_NAMES)}
+    out["all"] = fn(samples_mask)
+    return out
+
+
+def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[str, Any], dict[str, Any]]:
+    """All figures of the evaluation, and the arrays the plots need.
+
+    Args:
+        dataset: a loaded dataset.
+        checkpoint: the ``CKPT_DIR``.
+        split: which split.
+
+    Returns:
+        ``(results, plot_data)``.
+    """
+    import torch
+
+    from agents.detection import BoxDetector, evaluate_detector
+    from agents.embedding import classification_metrics
+    from agents.train import SLICE_SAMPLE, crop_samples, load_detector, load_thickness_model, predict_samples
+
+    detector = BoxDetector(load_detector(checkpoint))
+    model = load_thickness_model(checkpoint)
+    rows = dataset.split(split)
+    if rows.batch_size[0] == 0:
+        raise ValueError(f"split {split!r} of {dataset.path} has no rows")
+
+    t0 = time.perf_counter()
+    det_metrics = evaluate_detector(detector, rows, kinds=("held_piece", "new_slice", "knife", "tongs"))
+    det_time = time.perf_counter() - t0
+    n_images = int(rows.batch_size[0])
+
+    results: dict[str, Any] = {"split": split, "detector": det_metrics, "slice_class": {}, "remaining_class": {}}
+    thickness: dict[str, Any] = {}
+    vegetable_acc: dict[str, Any] = {}
+    plot: dict[str, Any] = {}
+    for source in BOX_SOURCES:
+        samples = crop_samples(rows, detector if source == "detector" else None, keep_missing=True)
+        pred = predict_samples(model, samples)
+        kind = samples.kind.numpy()
+        veg = samples.vegetable.numpy()
+        true, p = samples.label.numpy(), pred["pred"].numpy()
+        is_slice = kind == SLICE_SAMPLE
+        results["slice_class"][source] = _per_vegetable(
+            is_slice, veg, lambda m, t=true, q=p: classification_metrics(t[m], q[m], model.config.num_slice_classes)
+        )
+        results["remaining_class"][source] = _per_vegetable(
+            ~is_slice,
+            veg,
+            lambda m, t=true, q=p: classification_metrics(t[m], q[m], model.config.num_remaining_classes),
+        )
+        if model.vegetable_head is not None:
+            vp = pred["vegetable_pred"].numpy()
+            vegetable_acc[source] = float((vp[vp >= 0] == veg[vp >= 0]).mean()) if (vp >= 0).any() else None
+        if model.thickness_head is not None:
+            crops_ok = is_slice & (p >= 0)
+            est = np.exp(pred["log_relative_thickness"].numpy())
+            target = np.exp(samples.log_relative_thickness.numpy())
+            rel = np.abs(est - target) / target
+
+            def summary(m: np.ndarray, rel: np.ndarray = rel, ok: np.ndarray = crops_ok) -> dict[str, Any]:
+                m = m & ok
+                return {"n": int(m.sum()), "median_relative_error": float(np.median(rel[m])) if m.any() else None}
+
+            thickness[source] = _per_vegetable(np.ones_like(is_slice), veg, summary)
+        if source == "simulator":
+            plot["test_embedding"] = pred["embedding"].numpy()[is_slice]
+            plot["test_label"] = true[is_slice]
+            plot["test_vegetable"] = veg[is_slice]
+    if thickness:
+        results["thickness"] = thickness
+    if vegetable_acc:
+        results["vegetable_accuracy"] = vegetable_acc
+
+    # Throughput of crop + psi + heads on this split's simulator boxes (batches of 64), at least 1 s.
+    samples = crop_samples(rows)
+    n_crops, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < 1.0:
+        predict_samples(model, samples, batch_size=64)
+        n_crops += len(samples)
+    crops_per_s = n_crops / (time.perf_counter() - t0)
+    results["throughput"] = {
+        "detector_images_per_s": n_images / det_time,
+        "embedding_crops_per_s": crops_per_s,
+        "torch_threads": torch.get_num_threads(),
+    }
+
+    train_rows = dataset.split("train")
+    if train_rows.batch_size[0]:
+        train_samples = crop_samples(train_rows)
+        train_pred = predict_samples(model, train_samples)
+        m = train_samples.kind.numpy() == SLICE_SAMPLE
+        plot["train_embedding"] = train_pred["embedding"].numpy()[m]
+        plot["train_label"] = train_samples.label.numpy()[m]
+        plot["train_vegetable"] = train_samples.vegetable.numpy()[m]
+    results["targets"] = _targets(results)
+    return results, plot
+
+
+def _targets(results: dict[str, Any]) -> dict[str, Any]:
+    """The project's targets, each with the measured value and whether it is met."""
+    checks: dict[str, Any] = {}
+    for veg in VEGETABLE_NAMES:
+        for kind in ("held_piece", "new_slice"):
+            m = results["detector"][veg][kind]
+            checks[f"detector_recall/{veg}/{kind}"] = _check(m["recall"], TARGETS["detector_recall_min"])
+            checks[f"detector_mean_iou/{veg}/{kind}"] = _check(m["mean_iou"], TARGETS["detector_mean_iou_min"])
+        for source in BOX_SOURCES:
+            m = results["slice_class"][source][veg]
+            checks[f"slice_accuracy/{source}/{veg}"] = _check(m["accuracy"], TARGETS["slice_accuracy_min"])
+            checks[f"adjacent_error_share/{source}/{veg}"] = _check(
+                m["adjacent_error_share"], TARGETS["adjacent_error_share_min"], none_passes=True
+            )
+    return {"thresholds": TARGETS, "checks": checks, "all_met": all(c["met"] for c in checks.values())}
+
+
+def _check(value: float | None, minimum: float, none_passes: bool = False) -> dict[str, Any]:
+    # adjacent_error_share is None when there is no error at all, which meets the target.
+    met = (value is None and none_passes) or (value is not None and value >= minimum)
+    return {"value": value, "min": minimum, "met": bool(met)}
+
+
+def plot_confusions(results: dict[str, Any], path: Path) -> None:
+    """Slice-class confusion matrices, rows vegetables, columns box sources (paper Fig. 5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slice_env.task import CLASS_NAMES
+
+    fig, axes = plt.subplots(len(VEGETABLE_NAMES), len(BOX_SOURCES), figsize=(9, 8), squeeze=False)
+    for i, veg in enumerate(VEGETABLE_NAMES):
+        for j, source in enumerate(BOX_SOURCES):
+            m = results["slice_class"][source][veg]
+            conf = np.asarray(m["confusion"], dtype=float)
+            rows = conf.sum(axis=1, keepdims=True)
+            ax = axes[i, j]
+            ax.imshow(np.divide(conf, rows, out=np.zeros_like(conf), where=rows > 0), cmap="Blues", vmin=0, vmax=1)
+            for (r, c), v in np.ndenumerate(conf):
+                if v:
+                    ax.text(c, r, f"{int(v)}", ha="center", va="center", color="black", fontsize=9)
+            ticks = range(len(CLASS_NAMES))
+            ax.set_xticks(ticks, [n.replace("_", " ") for n in CLASS_NAMES], rotation=45, ha="right", fontsize=8)
+            ax.set_yticks(ticks, [n.replace("_", " ") for n in CLASS_NAMES], fontsize=8)
+            acc = m["accuracy"]
+            ax.set_title(
+                f"{veg}, {source} boxes: acc {acc:.2f} (n={m['n']}, missed {m['n_missed']})"
+                if acc is not None
+                else f"{veg}, {source} boxes: no samples",
+                fontsize=9,
+            )
+            ax.set_xlabel("predicted", fontsize=8)
+            ax.set_ylabel("true", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_pca(plot: dict[str, Any], path: Path) -> None:
+    """PCA of the newest slices' embeddings per vegetable, coloured by class (paper Fig. 6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slice_env.task import CLASS_NAMES
+
+    fig, axes = plt.subplots(1, len(VEGETABLE_NAMES), figsize=(11, 4.8), squeeze=False)
+    colors = plt.get_cmap("viridis")(np.linspace(0, 1, len(CLASS_NAMES)))
+    for j, veg in enumerate(VEGETABLE_NAMES):
+        ax = axes[0, j]
+        parts = []
+        for split in ("train", "test"):
+            if f"{split}_embedding" in plot:
+                m = plot[f"{split}_vegetable"] == j
+                parts.append((split, plot[f"{split}_embedding"][m], plot[f"{split}_label"][m]))
+        all_z = np.concatenate([z for _, z, _ in parts]) if parts else np.zeros((0, 2))
+        if all_z.shape[0] < 2:
+            ax.set_title(f"{veg}: too few slices")
+            continue
+        mean = all_z.mean(axis=0)
+        _, sv, vt = np.linalg.svd(all_z - mean, full_matrices=False)
+        explained = sv[:2] ** 2 / max((sv**2).sum(), 1e-12)
+        for split, z, lab in parts:
+            xy = (z - mean) @ vt[:2].T
+            for k, name in enumerate(CLASS_NAMES):
+                sel = lab == k
+                if sel.any():
+                    ax.scatter(
+                        xy[sel, 0],
+                        xy[sel, 1],
+                        s=12 if split == "train" else 48,
+                        color=colors[k],
+                        alpha=0.35 if split == "train" else 0.95,
+                        edgecolors="none" if split == "train" else "black",
+                        label=f"{name.replace('_', ' ')} ({split})",
+                    )
+        ax.set_title(f"{veg}: slice embeddings (PC1 {explained[0]:.0%}, PC2 {explained[1]:.0%})", fontsize=10)
+        ax.set_xlabel("PC 1")
+        ax.set_ylabel("PC 2")
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from agents.data import DatasetError, load_dataset
+    from agents.train import CheckpointError, dataset_fingerprint
+    from benchmarks.common import provenance, write_json_atomic
+    from benchmarks.train_embedding import peak_memory_mib
+
+    torch.set_num_threads(args.threads)
+    try:
+        dataset = load_dataset(args.data)
+    except DatasetError as err:
+        print(f"slice-bench eval-embedding: {err}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        results, plot = evaluate(dataset, args.checkpoint, args.split)
+    except (CheckpointError, ValueError) as err:
+        print(f"slice-bench eval-embedding: {err}", file=sys.stderr)
+        return 2
+    results.update(
+        data=str(args.data),
+        dataset_fingerprint=dataset_fingerprint(dataset),
+        checkpoint=str(args.checkpoint),
+        wall_time_s=time.perf_counter() - t0,
+        peak_memory_mib=peak_memory_mib(),
+        provenance=provenance(include_gl=False),
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = write_json_atomic(args.out / "embedding_eval.json", results)
+    if not args.no_figures:
+        plot_confusions(results, args.out / "confusion.png")
+        plot_pca(plot, args.out / "embedding_pca.png")
+    _print_summary(results, path)
+    return 0
+
+
+def _print_summary(results: dict[str, Any], path: Path) -> None:
+    def f(x: float | None) -> str:
+        return "  -  " if x is None else f"{x:.3f}"
+
+    print(f"split {results['split']}")
+    for veg in VEGETABLE_NAMES:
+        det = results["detector"][veg]
+        print(
+            f"  {veg:<9} detector held piece recall {f(det['held_piece']['recall'])} IoU {f(det['held_piece']['mean_iou'])}"
+            f" | new slice recall {f(det['new_slice']['recall'])} IoU {f(det['new_slice']['mean_iou'])}"
+        )
+        for source in BOX_SOURCES:
+            m = results["slice_class"][source][veg]
+            r = results["remaining_class"][source][veg]
+            print(
+                f"  {veg:<9} {source:<9} slice acc {f(m['accuracy'])} (n={m['n']}, missed {m['n_missed']}, "
+                f"adjacent errors {f(m['adjacent_error_share'])}) | held-piece acc {f(r['accuracy'])} (n={r['n']})"
+            )
+    t = results["throughput"]
+    print(
+        f"  throughput: detector {t['detector_images_per_s']:.1f} images/s, embedding {t['embedding_crops_per_s']:.0f} crops/s"
+    )
+    print(f"  all targets met: {results['targets']['all_met']}; results: {path}")

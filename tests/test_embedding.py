@@ -1,0 +1,262 @@
+"""Tests of the thickness embedding network (agents.embedding), its training and checkpoints (agents.train)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from agents.data import CollectConfig, collect_dataset, load_dataset
+from agents.detection import SimulatorBoxes
+from agents.embedding import (
+    CropBoxes,
+    EmbedCrops,
+    EmbeddingConfig,
+    Head,
+    ThicknessModel,
+    classification_metrics,
+    crop_boxes,
+    make_embedding_pipeline,
+)
+from agents.train import (
+    LAST_NAME,
+    SLICE_SAMPLE,
+    CheckpointError,
+    DetectorTrainConfig,
+    EmbeddingTrainConfig,
+    TrainingError,
+    crop_samples,
+    load_thickness_model,
+    predict_samples,
+    read_checkpoint,
+    save_checkpoint,
+    train_embedding,
+)
+
+TINY = CollectConfig(n_cucumber_demos=10, n_tomato_demos=4, image_size=64, seed=2, split_fractions=(0.6, 0.2, 0.2))
+# A small psi keeps each epoch under a second on 2 cores.
+SMALL = EmbeddingConfig(
+    crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=32
+)
+
+
+def _config(**kw) -> EmbeddingTrainConfig:
+    return EmbeddingTrainConfig(**{"epochs": 3, "seed": 0, "model": SMALL, **kw})
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    torch.set_num_threads(2)
+    return load_dataset(collect_dataset(tmp_path_factory.mktemp("emb") / "ds", TINY, progress=False))
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory) -> tuple[Path, object]:
+    out = tmp_path_factory.mktemp("emb_ckpt")
+    result = train_embedding(dataset, out, _config(epochs=25), progress=False)
+    return out, result
+
+
+# ---------------------------------------------------------------------------------------- cropping
+def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
+    pixels = np.zeros((3, 40, 60, 3), np.uint8)
+    pixels[0, 10:20, 20:40] = (200, 100, 50)
+    pixels[1, :, :5] = 255  # an object touching the left edge: the crop repeats the edge pixels
+    boxes = np.array([[20, 10, 40, 20], [0, 0, 5, 40], [-1, -1, -1, -1]], np.int32)
+    crops, geometry, valid = crop_boxes(pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2)
+    assert crops.shape == (3, 16, 16, 3) and crops.dtype == torch.uint8
+    assert valid.tolist() == [True, True, False]
+    np.testing.assert_allclose(geometry[0].numpy(), [20 / 60, 10 / 40, 30 / 60, 15 / 40])
+    assert (crops[2] == 0).all() and (geometry[2] == 0).all()
+    centre = crops[0, 5:11, 5:11].reshape(-1, 3)
+    assert (centre == torch.tensor([200, 100, 50], dtype=torch.uint8)).all()  # the box fills the middle
+    assert (crops[0, 0] == 0).all()  # with context around it
+    assert (crops[1, :, :3] == 255).all()  # padding left of the image repeats the edge
+
+
+# ---------------------------------------------------------------------------------------- modules
+def test_modules_keys_and_shapes(dataset) -> None:
+    torch.manual_seed(0)
+    model = ThicknessModel(SMALL)
+    crop = CropBoxes("new_slice", SMALL)
+    assert crop.in_keys == ["pixels", ("boxes", "new_slice")]
+    assert crop.out_keys == [("crops", "new_slice"), ("box_geometry", "new_slice"), ("box_valid", "new_slice")]
+    embed = EmbedCrops(model.psi, "new_slice")
+    assert embed.in_keys == [("crops", "new_slice"), ("box_geometry", "new_slice")]
+    assert embed.out_keys == [("embedding", "new_slice")]
+    head = Head(model.slice_head, "new_slice", "slice_logits")
+    assert head.in_keys == [("embedding", "new_slice")] and head.out_keys == ["slice_logits"]
+
+    rows = dataset.split("train")[:5].to_tensordict()
+    td = TensorDict({"pixels": rows["pixels_after"], "boxes_after": rows["boxes_after"]}, batch_size=[5])
+    pipeline = make_embedding_pipeline(model, SimulatorBoxes("boxes_after")).eval()
+    with torch.no_grad():
+        out = pipeline(td.clone())
+    for kind in ("held_piece", "new_slice"):
+        assert out["crops", kind].shape == (5, SMALL.crop_size, SMALL.crop_size, 3)
+        assert out["box_geometry", kind].shape == (5, 4)
+        assert out["embedding", kind].shape == (5, SMALL.embedding_dim)
+    assert out["slice_logits"].shape == (5, SMALL.num_slice_classes)
+    assert out["remaining_logits"].shape == (5, SMALL.num_remaining_classes)
+    assert out["vegetable_logits"].shape == (5, 2)
+    assert out["log_relative_thickness"].shape == (5,)
+    assert torch.equal(out["pixels"], td["pixels"])  # the input is read, not changed
+    # One psi for both kinds: the same crop gives the same embedding whichever key it came under.
+    with torch.no_grad():
+        z = model.psi(out["crops", "held_piece"], out["box_geometry", "held_piece"])
+    assert torch.equal(z, out["embedding", "held_piece"])
+
+
+def test_classification_metrics() -> None:
+    true = np.array([0, 0, 1, 1, 2, 2, 3, 3])
+    pred = np.array([0, 1, 1, 1, 0, 2, 2, -1])
+    m = classification_metrics(true, pred, 5)
+    assert m["n"] == 8 and m["n_missed"] == 1 and m["accuracy"] == 4 / 8
+    assert m["per_class_accuracy"] == [0.5, 1.0, 0.5, 0.0, None]
+    assert m["confusion"][0] == [1, 1, 0, 0, 0] and m["confusion"][2] == [1, 0, 1, 0, 0]
+    assert sum(map(sum, m["confusion"])) == 7  # the miss is not a confusion
+    assert m["n_errors"] == 3 and m["adjacent_error_share"] == pytest.approx(2 / 3)
+
+
+def test_samples_use_each_image_once(dataset) -> None:
+    rows = dataset.split("train")
+    s = crop_samples(rows)
+    n_rows, n_first = int(rows.batch_size[0]), int((rows["step"] == 0).sum())
+    assert s.images.shape[0] == n_rows + n_first
+    assert int((s.kind == SLICE_SAMPLE).sum()) == int(rows["slice_created"].sum())
+    extra = crop_samples(rows, older_slices=True)
+    assert len(extra) > len(s) and not extra.newest[len(s) :].any()
+    assert torch.isfinite(extra.log_relative_thickness[extra.kind == SLICE_SAMPLE]).all()
+
+
+# ---------------------------------------------------------------------------------------- training
+def test_tiny_training_beats_chance(dataset, trained) -> None:
+    out, result = trained
+    model = load_thickness_model(out)
+    samples = crop_samples(dataset.split("validation"))
+    pred = predict_samples(model, samples)["pred"]
+    is_slice = samples.kind == SLICE_SAMPLE
+    slice_acc = float((pred == samples.label)[is_slice].float().mean())
+    held_acc = float((pred == samples.label)[~is_slice].float().mean())
+    # Chance: 1/5 for the slice classes, 1/4 for the held piece.
+    assert slice_acc >= 0.5, slice_acc
+    assert held_acc >= 0.5, held_acc
+    assert result.best_metrics["slice_accuracy"] == pytest.approx(slice_acc)
+    log = (out / "embedding" / "log.csv").read_text().splitlines()
+    assert len(log) == 1 + 25 and log[0].startswith("epoch,lr,train_loss")
+
+
+def test_checkpoint_round_trip_is_bitwise(dataset, trained, tmp_path) -> None:
+    out, _ = trained
+    a, b = load_thickness_model(out), load_thickness_model(out / "embedding" / "best.pt")
+    samples = crop_samples(dataset.split("validation"))
+    pa, pb = predict_samples(a, samples), predict_samples(b, samples)
+    for key in ("embedding", "pred", "log_relative_thickness"):
+        assert torch.equal(pa[key], pb[key]), key
+    # Save what was loaded, load it again: the same bits.
+    payload = read_checkpoint(out / "embedding" / "best.pt", "embedding")
+    payload["model_state"] = a.state_dict()
+    save_checkpoint(tmp_path / "copy.pt", payload)
+    c = load_thickness_model(tmp_path / "copy.pt")
+    assert torch.equal(predict_samples(c, samples)["embedding"], pa["embedding"])
+
+
+def test_training_is_deterministic_and_resume_continues_exactly(dataset, tmp_path) -> None:
+    def state(path: Path) -> dict[str, torch.Tensor]:
+        return read_checkpoint(path / "embedding" / LAST_NAME, "embedding")["model_state"]
+
+    train_embedding(dataset, tmp_path / "a", _config(), progress=False)
+    train_embedding(dataset, tmp_path / "b", _config(), progress=False)
+    train_embedding(dataset, tmp_path / "c", _config(), progress=False, max_epochs_this_call=1)
+    resumed = train_embedding(dataset, tmp_path / "c", _config(), resume=True, progress=False)
+    train_embedding(dataset, tmp_path / "d", _config(seed=1), progress=False)
+    a, b, c, d = (state(tmp_path / k) for k in "abcd")
+    assert all(torch.equal(a[k], b[k]) for k in a), "same seed, different weights"
+    assert resumed.epochs_trained == 2 and resumed.epochs_total == 3
+    assert all(torch.equal(a[k], c[k]) for k in a), "an interrupted and resumed run differs from a straight one"
+    assert not all(torch.equal(a[k], d[k]) for k in a), "the seed has no effect"
+    assert (tmp_path / "a" / "embedding" / "log.csv").read_text().count("\n") == 4
+    assert (tmp_path / "c" / "embedding" / "log.csv").read_text().count("\n") == 4
+    # A finished run resumes to nothing; without --resume or --overwrite it is refused.
+    assert train_embedding(dataset, tmp_path / "a", _config(), resume=True, progress=False).epochs_trained == 0
+    with pytest.raises(TrainingError, match="--resume"):
+        train_embedding(dataset, tmp_path / "a", _config(), progress=False)
+
+
+# ---------------------------------------------------------------------------------------- bad checkpoints
+def test_clear_errors_on_bad_checkpoints(dataset, trained, tmp_path) -> None:
+    out, _ = trained
+    best = out / "embedding" / "best.pt"
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(best.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match=r"truncated\.pt: unreadable, the file is corrupt or truncated.*retrain"):
+        load_thickness_model(truncated)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_thickness_model(garbage)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(CheckpointError, match="not a slice-bench checkpoint"):
+        load_thickness_model(foreign)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_thickness_model(tmp_path / "missing.pt")
+
+    payload = read_checkpoint(best, "embedding")
+    detector_kind = tmp_path / "kind.pt"
+    save_checkpoint(detector_kind, {**payload, "kind": "detector"})
+    with pytest.raises(CheckpointError, match="a 'detector' checkpoint where a 'embedding' one"):
+        load_thickness_model(detector_kind)
+    old = tmp_path / "old.pt"
+    save_checkpoint(old, {**payload, "format_version": 0})
+    with pytest.raises(CheckpointError, match="format version 0"):
+        load_thickness_model(old)
+    other_version = tmp_path / "version.pt"
+    save_checkpoint(other_version, {**payload, "versions": {**payload["versions"], "slice-bench": "0.0.0"}})
+    with pytest.raises(CheckpointError, match="written by slice-bench '0.0.0'"):
+        load_thickness_model(other_version)
+    assert load_thickness_model(other_version, allow_version_mismatch=True) is not None
+    mismatched = tmp_path / "mismatched.pt"
+    cfg = dict(payload["config"])
+    cfg["model"] = {**cfg["model"], "embedding_dim": 16}
+    save_checkpoint(mismatched, {**payload, "config": cfg})
+    with pytest.raises(CheckpointError, match="do not fit the stored config"):
+        load_thickness_model(mismatched)
+
+
+def test_resume_refuses_another_config_or_dataset(dataset, tmp_path) -> None:
+    train_embedding(dataset, tmp_path, _config(epochs=1), progress=False)
+    with pytest.raises(CheckpointError, match=r"another configuration \(lr: 0.001 in the checkpoint, 0.01 now"):
+        train_embedding(dataset, tmp_path, _config(epochs=1, lr=0.01), resume=True, progress=False)
+    other = dataclasses.replace(dataset, manifest={**dataset.manifest, "content_hash": {"value": "other"}})
+    with pytest.raises(CheckpointError, match="another dataset"):
+        train_embedding(other, tmp_path, _config(epochs=2), resume=True, progress=False)
+    # Only the number of epochs may change on resume.
+    assert train_embedding(dataset, tmp_path, _config(epochs=2), resume=True, progress=False).epochs_trained == 1
+
+
+# ---------------------------------------------------------------------------------------- command line
+def test_train_and_eval_commands(dataset, tmp_path) -> None:
+    from benchmarks.cli import main
+
+    ckpt, out = tmp_path / "ckpt", tmp_path / "eval"
+    argv = ["--data", str(dataset.path), "--out", str(ckpt), "--epochs", "1", "--detector-epochs", "1", "--no-progress"]
+    assert main(["train-embedding", *argv]) == 0
+    summary = json.loads((ckpt / "train_summary.json").read_text())
+    assert set(summary["stages"]) == {"detector", "embedding"} and summary["peak_memory_mib"] > 0
+    assert summary["configs"]["detector"] == DetectorTrainConfig(epochs=1).to_dict()
+    assert main(["train-embedding", *argv]) == 2  # exists: needs --resume or --overwrite
+    assert main(["eval-embedding", "--data", str(dataset.path), "--checkpoint", str(ckpt), "--out", str(out)]) == 0
+    result = json.loads((out / "embedding_eval.json").read_text())
+    for source in ("detector", "simulator"):
+        for veg in ("cucumber", "tomato"):
+            m = result["slice_class"][source][veg]
+            assert {"accuracy", "per_class_accuracy", "confusion", "adjacent_error_share", "n"} <= set(m)
+    assert {"recall", "mean_iou"} <= set(result["detector"]["cucumber"]["new_slice"])
+    assert (out / "confusion.png").stat().st_size > 0 and (out / "embedding_pca.png").stat().st_size > 0
+    assert main(["eval-embedding", "--data", str(dataset.path), "--checkpoint", str(tmp_path), "--out", str(out)]) == 2
