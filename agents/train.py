@@ -100,8 +100,11 @@ class TrainingError(RuntimeError):
 class DetectorTrainConfig:
     """How the detector's segmentation net is trained."""
 
-    epochs: int = 40
-    """Passes over the training images (about 230 with the default dataset; ~3 s each on 2 cores)."""
+    epochs: int = 60
+    """Passes over the training images (about 270 with the default dataset; ~3 s each on 2
+    cores). On the default dataset's validation split, newest-slice recall / mean IoU went
+    0.93 / 0.84 (40 epochs), 0.98 / 0.90 (60), 0.98 / 0.92 (80): 60 keeps the whole default run
+    near 5 minutes."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3
