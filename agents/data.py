@@ -62,6 +62,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from slice_env.atomic import atomic_write
 from slice_env.task import ACTION_HIGH_M as _ACTION_HIGH_M
 from slice_env.task import ACTION_LOW_M as _ACTION_LOW_M
 from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
@@ -504,13 +505,8 @@ def row_schema(image_size: int) -> dict[str, dict[str, Any]]:
 
 # ---------------------------------------------------------------------------------------- files
 def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    text = json.dumps(obj, indent=2) + "\n"
+    atomic_write(path, lambda f: f.write(text))
 
 
 def _read_json(path: Path) -> Any:

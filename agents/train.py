@@ -45,14 +45,11 @@ Typical use::
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass, field
@@ -77,6 +74,7 @@ from agents.detection import (
     segmentation_targets,
 )
 from agents.embedding import EmbeddingConfig, ThicknessModel, crop_boxes
+from slice_env.atomic import atomic_write
 
 CHECKPOINT_FORMAT = "slice-bench/checkpoint"
 CHECKPOINT_VERSION = 1
@@ -262,20 +260,7 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     Returns:
         The destination path.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(dict(payload), f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: torch.save(dict(payload), f), binary=True)
 
 
 def read_checkpoint(path: str | Path, kind: str, allow_version_mismatch: bool = False) -> dict[str, Any]:

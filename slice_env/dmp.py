@@ -60,11 +60,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
+
+from slice_env.atomic import atomic_write
 
 AMPLITUDE_EPS = 1e-6
 """Amplitudes ``|g - y0|`` below this (rad) scale the forcing term by 1 instead of ``g - y0``."""
@@ -319,21 +320,8 @@ class JointDMP:
 
     def save(self, path: str | os.PathLike) -> None:
         """Writes the DMP as JSON, atomically (temporary file in the same folder, then replace)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(self.to_dict(), f, indent=1)
-                f.write("\n")
-                f.flush()
-                os.fsync(f.fileno())
-            # mkstemp makes the file private (0600); a saved model is ordinary data.
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        text = json.dumps(self.to_dict(), indent=1) + "\n"
+        atomic_write(path, lambda f: f.write(text))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> JointDMP:
