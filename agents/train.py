@@ -542,10 +542,21 @@ def _base_payload(kind: str, config: Any, dataset: Any, epoch: int) -> dict[str,
     }
 
 
-def _progress(iterable: range, desc: str, enabled: bool, initial: int, total: int) -> Any:
+def _epoch_bar(config: Any, start_epoch: int, max_epochs_this_call: int | None, desc: str, enabled: bool) -> Any:
+    """A tqdm bar over the epochs this call runs (all remaining, or at most ``max_epochs_this_call``)."""
     from tqdm.auto import tqdm
 
-    return tqdm(iterable, desc=desc, unit="epoch", disable=not enabled, initial=initial, total=total)
+    end = config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)
+    return tqdm(range(start_epoch, end), desc=desc, unit="epoch", disable=not enabled, initial=start_epoch,
+                total=config.epochs)
+
+
+def _set_cosine_lr(optimizer: torch.optim.Optimizer, config: Any, epoch: int) -> float:
+    """Sets the cosine-schedule learning rate of ``epoch`` on every parameter group; returns it."""
+    lr = _cosine_lr(config.lr, epoch, config.epochs)
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+    return lr
 
 
 # ---------------------------------------------------------------------------------------- detector
@@ -673,16 +684,12 @@ def train_detector(
             ],
             start_epoch,
         )
-        end_epoch = (
-            config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)
-        )
         n_seen = 0
-        bar = _progress(range(start_epoch, end_epoch), "detector", progress, start_epoch, config.epochs)
+        bar = _epoch_bar(config, start_epoch, max_epochs_this_call, "detector", progress)
+        end_epoch = bar.iterable.stop
         for epoch in bar:
             t0 = time.perf_counter()
-            lr = _cosine_lr(config.lr, epoch, config.epochs)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
+            lr = _set_cosine_lr(optimizer, config, epoch)
             net.train()
             order = torch.randperm(images.shape[0], generator=gen)
             losses = []
@@ -736,10 +743,8 @@ def train_detector(
                 "wall_s": time.perf_counter() - t0,
             }
             log.append(row)
-            if hasattr(bar, "set_postfix"):
-                bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{score:.3f}")
-        if hasattr(bar, "close"):
-            bar.close()
+            bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{score:.3f}")
+        bar.close()
     wall = time.perf_counter() - t_start
     return StageResult(
         stage="detector",
@@ -1138,16 +1143,12 @@ def train_embedding(
             ],
             start_epoch,
         )
-        end_epoch = (
-            config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)
-        )
         n_seen = 0
-        bar = _progress(range(start_epoch, end_epoch), "embedding", progress, start_epoch, config.epochs)
+        bar = _epoch_bar(config, start_epoch, max_epochs_this_call, "embedding", progress)
+        end_epoch = bar.iterable.stop
         for epoch in bar:
             t0 = time.perf_counter()
-            lr = _cosine_lr(config.lr, epoch, config.epochs)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
+            lr = _set_cosine_lr(optimizer, config, epoch)
             model.train()
             order = torch.randperm(len(train), generator=gen)
             losses, correct_s, count_s, correct_r, count_r = [], 0, 0, 0, 0
@@ -1201,10 +1202,8 @@ def train_embedding(
                 "wall_s": time.perf_counter() - t0,
             }
             log.append(row)
-            if hasattr(bar, "set_postfix"):
-                bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_slice=f"{val_m['slice_accuracy'] or 0:.3f}")
-        if hasattr(bar, "close"):
-            bar.close()
+            bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_slice=f"{val_m['slice_accuracy'] or 0:.3f}")
+        bar.close()
     wall = time.perf_counter() - t_start
     return StageResult(
         stage="embedding",
