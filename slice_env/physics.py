@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from slice_env import scene
-from slice_env.vegetables import VegetableShape
+from slice_env.vegetables import VEGETABLE_NAMES, VegetableShape
 
 # World orientation of a hanging tool's wrist-site frame: site x -> world +x (blade normal),
 # site y -> world -y (along the edge), site z -> world -z (out of the wrist, pointing down).
@@ -263,6 +263,10 @@ class SlicePhysics:
             self._park_slice(i)
         self.set_held_end(shape.length_m)
         self._place_jaws(shape)
+        cam = self.side_camera
+        self.model.cam_pos[cam], self.model.cam_quat[cam], self.model.cam_fovy[cam] = scene.side_camera_pose(
+            VEGETABLE_NAMES[shape.kind]
+        )
 
     def _place_jaws(self, shape: VegetableShape) -> None:
         from slice_env.task import GRIP_LENGTH_M

@@ -5,7 +5,8 @@ World frame: z up, the board's top at ``BOARD_TOP_Z``. The vegetable lies along 
 end inside the tongs of the holding arm (on the -x side) and its free end, where the cutting arm's
 knife works, at ``FREE_END_X`` for every uncut vegetable (the holding arm places it there; its
 pose is solved per episode), so cuts and slices always happen in the same part of the image. The
-side camera looks from the front (-y), three-quarters from the cutting side.
+side camera looks from the front (-y), three-quarters from the cutting side, framed per vegetable
+kind (``SIDE_CAMERA_FRAMING``).
 
 Geometry that changes during an episode (the held piece shrinking, slices appearing) is made of
 primitives sized at run time (``physics.py``): meshes cannot be resized in MuJoCo.
@@ -62,7 +63,35 @@ PARK_Z = -1.0  # slice bodies wait below the table, spread out so they never tou
 
 
 SIDE_CAMERA_POS = (0.14, -0.36, 0.24)
-SIDE_CAMERA_TARGET = (-0.05, 0.0, 0.03)
+
+
+@dataclass(frozen=True)
+class CameraFraming:
+    """Where the side camera looks (``target``) and how wide (vertical ``fovy`` in degrees)."""
+
+    target: tuple[float, float, float]
+    fovy: float
+
+
+# The side camera stays at SIDE_CAMERA_POS and frames the workpiece like a camera operator
+# zooming on it: per vegetable kind, the view is the smallest square that holds the held piece
+# and the fallen slices of 99 % of the default dataset's images (measured from its label maps with
+# a wide 40-degree view; the tongs end of the longest cucumbers may leave the frame). A fixed
+# wide view left a tomato ~50 px across at 128 px, and a thin tomato slice's skin band ~2 px.
+SIDE_CAMERA_FRAMING: dict[str, CameraFraming] = {
+    "cucumber": CameraFraming(target=(-0.0425, -0.0299, 0.04), fovy=28.1),
+    "tomato": CameraFraming(target=(0.0168, -0.0157, 0.04), fovy=18.1),
+}
+
+
+def side_camera_pose(vegetable: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Position, orientation quaternion (w, x, y, z) and fovy of the side camera for ``vegetable``."""
+    framing = SIDE_CAMERA_FRAMING[vegetable]
+    x_axis, y_axis = np.reshape(_look_at(SIDE_CAMERA_POS, framing.target), (2, 3))
+    rot = np.column_stack([x_axis, y_axis, np.cross(x_axis, y_axis)])  # camera looks along its -z
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.ravel())
+    return np.array(SIDE_CAMERA_POS), quat, framing.fovy
 
 
 def _look_at(pos: tuple[float, float, float], target: tuple[float, float, float]) -> list[float]:
@@ -280,7 +309,10 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     wb.add("geom", name="board_surface", type="plane", size=[BOARD_HALF_SIZE[0], BOARD_HALF_SIZE[1], 0.01],
            pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z], contype=1, conaffinity=2, friction=[0.8, 0.01, 0.001],
            group=GROUP_HIDDEN, rgba=[0, 0, 0, 0])
-    wb.add("camera", name="side", pos=SIDE_CAMERA_POS, xyaxes=_look_at(SIDE_CAMERA_POS, SIDE_CAMERA_TARGET), fovy=40)
+    # Compiled with the cucumber framing; physics.set_vegetable switches it per episode.
+    default_view = SIDE_CAMERA_FRAMING["cucumber"]
+    wb.add("camera", name="side", pos=SIDE_CAMERA_POS, xyaxes=_look_at(SIDE_CAMERA_POS, default_view.target),
+           fovy=default_view.fovy)
 
     held = wb.add("body", name="held_piece", pos=[FREE_END_X - 0.2, 0, BOARD_TOP_Z + 0.02])
     for i in range(NUM_HELD_SEGMENTS):
