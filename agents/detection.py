@@ -6,8 +6,8 @@ the detector is a small U-Net trained from scratch on the dataset's segmentation
 
 1. ``SegmentationNet`` classifies every pixel of the full RGB image into ``DETECTOR_CLASSES``
    (background, held piece, newest slice, older slice, knife, tongs). It sees only the image
-   (plus two fixed pixel-coordinate channels: the camera is fixed, so where a pixel lies is a
-   legitimate cue); it never reads the simulator's state.
+   (plus two fixed pixel-coordinate channels: the camera is fixed for each vegetable kind, so
+   where a pixel lies is a legitimate cue); it never reads the simulator's state.
 2. ``boxes_from_classes`` turns the predicted class map into boxes with
    ``cv2.connectedComponentsWithStats``: per single-instance class (held piece, newest slice,
    knife, tongs) the union box of the largest component and of every component at least
@@ -72,7 +72,7 @@ class DetectorConfig:
     """3x3 conv layers per level (encoder and decoder alike); one at the expensive full and half
     resolutions keeps a training step at about 0.2 s per 16 images on 2 CPU cores."""
     coord_channels: bool = True
-    """Append normalized x/y pixel coordinates to the RGB input (the camera is fixed)."""
+    """Append normalized x/y pixel coordinates to the RGB input (the camera is fixed per vegetable kind)."""
     min_component_area_px: int = 3
     """Connected components smaller than this (pixels) are treated as noise."""
     merge_fraction: float = 0.1

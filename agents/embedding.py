@@ -350,6 +350,16 @@ def make_embedding_pipeline(
     return TensorDictSequential(*stages)
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> list[float] | None:
+    """Wilson score interval ``[low, high]`` of a proportion (95 % for the default ``z``); None for n = 0."""
+    if n == 0:
+        return None
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [float(max(0.0, centre - half)), float(min(1.0, centre + half))]
+
+
 def classification_metrics(
     true: np.ndarray | torch.Tensor, pred: np.ndarray | torch.Tensor, num_classes: int
 ) -> dict[str, Any]:
@@ -367,7 +377,8 @@ def classification_metrics(
         ``{"n", "n_missed", "accuracy", "per_class_accuracy" (K entries, None for absent
         classes), "confusion" (K x K counts, rows = true class, columns = predicted),
         "n_errors" (misclassified, misses excluded), "adjacent_error_share" (fraction of those
-        with |true - predicted| = 1; None without errors)}``.
+        with |true - predicted| = 1; None without errors), "accuracy_ci95" (Wilson score
+        interval of ``accuracy``: with tens of test slices one error moves it by several points)}``.
     """
     true = np.asarray(true, dtype=np.int64)
     pred = np.asarray(pred, dtype=np.int64)
@@ -383,6 +394,7 @@ def classification_metrics(
         "n": n,
         "n_missed": int((~detected).sum()),
         "accuracy": float(correct.mean()) if n else None,
+        "accuracy_ci95": wilson_interval(int(correct.sum()), n),
         "per_class_accuracy": per_class,
         "confusion": confusion.tolist(),
         "n_errors": int(errors.sum()),

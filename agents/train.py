@@ -75,6 +75,7 @@ from agents.detection import (
 )
 from agents.embedding import EmbeddingConfig, ThicknessModel, crop_boxes
 from slice_env.atomic import atomic_write
+from slice_env.task import CLASS_BOUNDARY_FRACTIONS
 
 CHECKPOINT_FORMAT = "slice-bench/checkpoint"
 CHECKPOINT_VERSION = 1
@@ -179,6 +180,12 @@ class EmbeddingTrainConfig:
     """Weight of the vegetable-type cross-entropy (all crops), when the model has that head."""
     thickness_loss_weight: float = 1.0
     """Weight of the log-relative-thickness regression (smooth L1, slices), when the model has that head."""
+    label_softness: float = 0.15
+    """Standard deviation (natural-log units of thickness) of the soft slice-class targets: a
+    slice of log thickness ``tau`` learns ``p_k = P(tau + e in class k)``, ``e ~ N(0, s^2)``, so a
+    slice 5 % from a class boundary is a near coin flip rather than a certainty. Near the
+    boundaries the rendered image cannot tell the classes apart (a pixel is ~10 % of a thin
+    slice), and the hard labels were memorized (99 % train vs ~80 % test accuracy). 0: one-hot."""
     older_slices: bool = True
     """Also train on the earlier slices visible in each after-image (their classes are known from
     the rows that cut them; boxes from the label images). Triples the slice crops; only with
@@ -196,6 +203,8 @@ class EmbeddingTrainConfig:
             raise ValueError(f"box_jitter_px must be >= 0, got {self.box_jitter_px}")
         if min(self.remaining_loss_weight, self.vegetable_loss_weight, self.thickness_loss_weight) < 0:
             raise ValueError("loss weights must be non-negative")
+        if not self.label_softness >= 0:
+            raise ValueError(f"label_softness must be >= 0, got {self.label_softness}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``from_dict`` inverts it."""
@@ -968,6 +977,25 @@ def _crops(samples: CropSamples, idx: torch.Tensor, model_cfg: EmbeddingConfig, 
     )
 
 
+def soft_slice_targets(label: torch.Tensor, log_thickness: torch.Tensor, softness: float, num_classes: int) -> torch.Tensor:
+    """Slice-class target distributions ``[N, K]``: Gaussian in log thickness, integrated per class.
+
+    ``log_thickness`` is ``log(thickness / nominal length)``, on the same scale as
+    ``log(CLASS_BOUNDARY_FRACTIONS)``. Rows without a finite thickness, and ``softness == 0``,
+    get the one-hot ``label``.
+    """
+    one_hot = F.one_hot(label, num_classes).to(torch.float32)
+    if softness == 0:
+        return one_hot
+    bounds = torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS[: num_classes - 1], dtype=torch.float32))
+    finite = torch.isfinite(log_thickness)
+    tau = torch.where(finite, log_thickness, 0.0).float()
+    cdf = torch.special.ndtr((bounds[None, :] - tau[:, None]) / softness)  # P(class <= k)
+    ones = torch.ones_like(cdf[:, :1])
+    soft = torch.diff(torch.cat([torch.zeros_like(ones), cdf, ones], dim=1), dim=1)
+    return torch.where(finite[:, None], soft, one_hot)
+
+
 def _embedding_loss(
     out: Mapping[str, torch.Tensor],
     kind: torch.Tensor,
@@ -981,7 +1009,9 @@ def _embedding_loss(
     n = kind.numel()
     # Sum over the batch, divided by the batch size: each crop counts the same whatever its kind.
     if is_slice.any():
-        loss = loss + F.cross_entropy(out["slice_logits"][is_slice], label[is_slice], reduction="sum") / n
+        logits = out["slice_logits"][is_slice]
+        target = soft_slice_targets(label[is_slice], log_thickness[is_slice], config.label_softness, logits.shape[1])
+        loss = loss + F.cross_entropy(logits, target, reduction="sum") / n
     if (~is_slice).any():
         loss = (
             loss

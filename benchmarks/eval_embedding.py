@@ -11,7 +11,8 @@ writes to ``--out``:
   - ``slice_class`` / ``remaining_class``: per box source (``"detector"``, ``"simulator"``) and
     vegetable (``"cucumber"``, ``"tomato"``, ``"all"``): ``accuracy``, ``per_class_accuracy``,
     ``confusion`` (rows = true class), ``adjacent_error_share`` (share of the misclassifications
-    between adjacent classes), ``n``, ``n_missed`` (no box found; counted as errors);
+    between adjacent classes), ``accuracy_ci95`` (Wilson 95 % interval), ``n``, ``n_missed`` (no
+    box found; counted as errors);
   - ``thickness``: median relative error of the regressed thickness (when the model has that head);
   - ``targets``: the project's targets and whether each was met;
   - ``throughput``: detector images/s and crops/s (crop + psi + heads), peak memory, provenance.
@@ -305,6 +306,9 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
     def f(x: float | None) -> str:
         return "  -  " if x is None else f"{x:.3f}"
 
+    def ci(interval: list[float] | None) -> str:
+        return "" if interval is None else f"[{interval[0]:.2f}, {interval[1]:.2f}]"
+
     print(f"split {results['split']}")
     for veg in VEGETABLE_NAMES:
         det = results["detector"][veg]
@@ -316,7 +320,7 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
             m = results["slice_class"][source][veg]
             r = results["remaining_class"][source][veg]
             print(
-                f"  {veg:<9} {source:<9} slice acc {f(m['accuracy'])} (n={m['n']}, missed {m['n_missed']}, "
+                f"  {veg:<9} {source:<9} slice acc {f(m['accuracy'])} {ci(m['accuracy_ci95'])} (n={m['n']}, missed {m['n_missed']}, "
                 f"adjacent errors {f(m['adjacent_error_share'])}) | held-piece acc {f(r['accuracy'])} (n={r['n']})"
             )
     t = results["throughput"]

@@ -22,6 +22,7 @@ from agents.embedding import (
     classification_metrics,
     crop_boxes,
     make_embedding_pipeline,
+    wilson_interval,
 )
 from agents.train import (
     LAST_NAME,
@@ -121,6 +122,12 @@ def test_classification_metrics() -> None:
     assert m["confusion"][0] == [1, 1, 0, 0, 0] and m["confusion"][2] == [1, 0, 1, 0, 0]
     assert sum(map(sum, m["confusion"])) == 7  # the miss is not a confusion
     assert m["n_errors"] == 3 and m["adjacent_error_share"] == pytest.approx(2 / 3)
+    # Wilson interval: 4 of 8 -> centre 0.5, half-width z * sqrt(1/32 + z^2/256) / (1 + z^2/8).
+    z = 1.959964
+    half = z * np.sqrt(1 / 32 + z * z / 256) / (1 + z * z / 8)
+    assert m["accuracy_ci95"] == pytest.approx([0.5 - half, 0.5 + half])
+    assert wilson_interval(10, 10)[1] == 1.0 and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
+    assert wilson_interval(0, 0) is None
 
 
 def test_samples_use_each_image_once(dataset) -> None:
