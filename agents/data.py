@@ -140,8 +140,10 @@ class CollectConfig:
     """Env fidelity: "fast" (kinematic arm) or "full" (the DMP runs on the simulated arm)."""
     arm_visual: str = "mesh"
     """How the arms are drawn: "mesh" (the Jaco meshes) or "primitive" (cheaper stand-ins)."""
-    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)
-    """Fractions of each vegetable's demonstrations in train / validation / test (sum 1)."""
+    split_fractions: tuple[float, float, float] = (0.6, 0.15, 0.25)
+    """Fractions of each vegetable's demonstrations in train / validation / test (sum 1). A quarter
+    for testing: with the default 25 tomatoes (~2.6 slices each) 15 % left ~10 test slices, where one
+    error moves the accuracy by 10 points; 25 % gives ~16."""
 
     def __post_init__(self) -> None:
         # Accept lists (e.g. from JSON) for the tuple fields; store tuples so the config stays hashable.

@@ -59,6 +59,10 @@ class EmbeddingConfig:
     piece next to a new slice, the board under it)."""
     min_padding_px: int = 2
     """At least this many pixels of context on every side (a 4-px-high slice gets more than 1 px)."""
+    square_crops: bool = True
+    """Grow the padded box to a square about its centre before resizing, so a crop keeps the
+    image's aspect ratio: a slice's thickness against its diameter stays visible in the crop
+    (a stretched crop of a 6 x 30 px slice is as wide as that of a 30 x 30 px one)."""
     trunk_channels: tuple[int, ...] = (32, 32, 64, 128)
     """Channels of the conv trunk; the first layer keeps the crop's resolution, each later one halves it."""
     final_conv_channels: int = 64
@@ -112,6 +116,7 @@ def crop_boxes(
     crop_size: int = 64,
     context_padding: float = 0.25,
     min_padding_px: int = 2,
+    square: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Crops boxes with context from images and resizes them with ``cv2.resize``.
 
@@ -121,6 +126,7 @@ def crop_boxes(
         crop_size: output side.
         context_padding: fraction of the box's width/height added on each side.
         min_padding_px: minimum context on each side.
+        square: grow the padded box to a square about its centre (the crop keeps the aspect ratio).
 
     Returns:
         ``crops`` uint8 ``[B, S, S, 3]`` (zeros for absent boxes; the image's edge pixels are
@@ -144,6 +150,10 @@ def crop_boxes(
         px = max(min_padding_px, int(round(context_padding * bw)))
         py = max(min_padding_px, int(round(context_padding * bh)))
         cx0, cy0, cx1, cy1 = x0 - px, y0 - py, x1 + px, y1 + py
+        if square:
+            side = max(cx1 - cx0, cy1 - cy0)
+            cx0, cy0 = cx0 - (side - (cx1 - cx0)) // 2, cy0 - (side - (cy1 - cy0)) // 2
+            cx1, cy1 = cx0 + side, cy0 + side
         # Pad the image only by what the crop needs beyond its edges (cheap, and exact inside).
         left, top = max(0, -cx0), max(0, -cy0)
         right, bottom = max(0, cx1 - w), max(0, cy1 - h)
@@ -158,14 +168,15 @@ def crop_boxes(
 class _Cropper(nn.Module):
     """``crop_boxes`` as a parameter-free module (for ``TensorDictModule``)."""
 
-    def __init__(self, crop_size: int, context_padding: float, min_padding_px: int) -> None:
+    def __init__(self, crop_size: int, context_padding: float, min_padding_px: int, square: bool) -> None:
         super().__init__()
         self.crop_size = crop_size
         self.context_padding = context_padding
         self.min_padding_px = min_padding_px
+        self.square = square
 
     def forward(self, pixels: torch.Tensor, boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return crop_boxes(pixels, boxes, self.crop_size, self.context_padding, self.min_padding_px)
+        return crop_boxes(pixels, boxes, self.crop_size, self.context_padding, self.min_padding_px, self.square)
 
 
 class CropBoxes(TensorDictModule):
@@ -191,7 +202,7 @@ class CropBoxes(TensorDictModule):
     ) -> None:
         config = config or EmbeddingConfig()
         super().__init__(
-            _Cropper(config.crop_size, config.context_padding, config.min_padding_px),
+            _Cropper(config.crop_size, config.context_padding, config.min_padding_px, config.square_crops),
             in_keys=[pixels_key, (boxes_prefix, kind)],
             out_keys=[("crops", kind), ("box_geometry", kind), ("box_valid", kind)],
         )

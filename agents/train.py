@@ -974,6 +974,7 @@ def _crops(samples: CropSamples, idx: torch.Tensor, model_cfg: EmbeddingConfig, 
         model_cfg.crop_size,
         model_cfg.context_padding,
         model_cfg.min_padding_px,
+        model_cfg.square_crops,
     )
 
 

@@ -300,6 +300,10 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     wb = root.worldbody
     wb.add("light", name="top", pos=[0, -0.2, 1.2], dir=[0, 0.15, -1], directional=True, castshadow=False,
            diffuse=[0.55, 0.55, 0.55])
+    # A key light from the cutting side: cut faces (normal +x) stand vertical and the top light
+    # grazes them, which left a standing slice's faces as dark as its skin.
+    wb.add("light", name="cutting_side", pos=[0.6, -0.3, 0.4], dir=[-0.8, 0.35, -0.45], directional=True,
+           castshadow=False, diffuse=[0.45, 0.45, 0.45])
     wb.add("geom", name="table", type="box", size=[0.7, 0.55, 0.02], pos=[0, 0.15, -0.02], material="table",
            contype=0, conaffinity=0, group=GROUP_SCENE)
     wb.add("geom", name="board", type="box", size=list(BOARD_HALF_SIZE), pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z - BOARD_HALF_SIZE[2]],

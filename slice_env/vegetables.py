@@ -119,6 +119,6 @@ def sample_vegetable(rng: np.random.Generator, kind: VegetableType) -> Vegetable
         radius_m=0.5 * diameter,
         end_taper_m=0.0,
         skin_rgba=_jitter_rgba(rng, (0.78, 0.12, 0.08), 0.08),
-        flesh_rgba=_jitter_rgba(rng, (0.95, 0.45, 0.35), 0.06),
+        flesh_rgba=_jitter_rgba(rng, (0.98, 0.66, 0.52), 0.06),  # pale pericarp: the cut faces stand out
         density_kg_m3=1000.0,
     )

@@ -69,7 +69,7 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
     pixels[0, 10:20, 20:40] = (200, 100, 50)
     pixels[1, :, :5] = 255  # an object touching the left edge: the crop repeats the edge pixels
     boxes = np.array([[20, 10, 40, 20], [0, 0, 5, 40], [-1, -1, -1, -1]], np.int32)
-    crops, geometry, valid = crop_boxes(pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2)
+    crops, geometry, valid = crop_boxes(pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2, square=False)
     assert crops.shape == (3, 16, 16, 3) and crops.dtype == torch.uint8
     assert valid.tolist() == [True, True, False]
     np.testing.assert_allclose(geometry[0].numpy(), [20 / 60, 10 / 40, 30 / 60, 15 / 40])
@@ -78,6 +78,13 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
     assert (centre == torch.tensor([200, 100, 50], dtype=torch.uint8)).all()  # the box fills the middle
     assert (crops[0, 0] == 0).all()  # with context around it
     assert (crops[1, :, :3] == 255).all()  # padding left of the image repeats the edge
+    # Square crops keep the aspect ratio: the padded 30 x 14 box grows to 30 x 30, which at a
+    # 30-px crop is a 1:1 copy, so the 20 x 10 object stays 20 x 10 and centred.
+    sq, sq_geometry, _ = crop_boxes(pixels, boxes, crop_size=30, context_padding=0.25, min_padding_px=2)
+    inside = (sq[0] == torch.tensor([200, 100, 50], dtype=torch.uint8)).all(-1)
+    rows, cols = torch.nonzero(inside, as_tuple=True)
+    assert int(inside.sum()) == 200 and (rows.min(), rows.max(), cols.min(), cols.max()) == (10, 19, 5, 24)
+    assert torch.equal(sq_geometry, geometry)  # the geometry features describe the box, not the crop
 
 
 # ---------------------------------------------------------------------------------------- modules
