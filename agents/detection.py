@@ -20,7 +20,7 @@ the detector is a small U-Net trained from scratch on the dataset's segmentation
 where that slice *was* the newest. ``segmentation_targets`` therefore ignores (``IGNORE_INDEX``)
 slice pixels wherever the label cannot be told from the image (after a STOP, or in a before-image
 with slices), rather than teach the net contradicting labels. The hard part is where a thin
-newest slice ends and the older slice pressed against it begins; training weights the pixels at
+newest slice ends and an older slice touching it begins; training weights the pixels at
 those borders up (``piece_borders``, as the U-Net paper does for touching cells).
 
 Training lives in ``agents.train`` (``train_detector``); measured figures are in the report of

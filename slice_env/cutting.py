@@ -9,7 +9,9 @@ arm's joint space:
    heights, but not where its end is);
 3. *lift* above the vegetable and *advance* the commanded thickness ``d`` (plus tracking noise);
 4. *cut*: the cutting stroke down to the board and back up, one DMP per joint fitted to
-   demonstrations (``fit_cutting_dmp``), and a *retract* to home.
+   demonstrations (``fit_cutting_dmp``), and a *retract* to home;
+5. *pull back*: after a slice, the holding arm draws the vegetable back ``PULL_BACK_M`` (8 mm, up
+   to ``MAX_PULL_BACK_M`` per episode), so consecutive slices lie apart on the board.
 
 The slice is cut where the blade really is: the world x at which the blade's mid-plane meets the
 vegetable's axis when its edge passes the axis height. A mounted-askew knife (yaw about the
@@ -52,6 +54,12 @@ KERF_M = 0.002  # a new slice starts this far out from the cut face (the blade's
 # it toward the camera, away from the held piece, and tips thin slices outward onto their face.
 SLICE_PUSH = np.array([0.15, -0.7, 0.0, 0.0, 5.0, 0.0])
 MIN_SLICE_M = 0.0005  # thinner than this, the blade only scrapes the face
+# After each slice the holding arm draws the vegetable back this far, so the next slice falls
+# apart from the last one instead of pressed against it (a cook slides the piece back the same
+# way); up to MAX_PULL_BACK_M per episode, which keeps the held end within the arm's reach and the
+# side camera's view.
+PULL_BACK_M = 0.008
+MAX_PULL_BACK_M = 0.05
 
 # Full fidelity: servo gain, speeds and the shortest segment durations (s); a segment is slowed
 # down until every joint stays under SPEED_FRACTION of the Jaco's velocity limit.
@@ -59,7 +67,7 @@ SERVO_GAIN = 40.0
 SPEED_FRACTION = 0.8
 APPROACH_SPEED = 0.08  # m/s; the touch sensor fires at most one step (0.4 mm) late
 TOUCH_THRESHOLD_N = 1e-3
-DURATIONS = {"reach": 0.3, "lift": 0.1, "advance": 0.15, "stroke": 0.45, "retract": 0.3}
+DURATIONS = {"reach": 0.3, "lift": 0.1, "advance": 0.15, "stroke": 0.45, "retract": 0.3, "pull_back": 0.2}
 DWELL_S = 0.06
 FAST_SETTLE_S = 0.1  # physics time the fast fidelity gives a new slice to fall
 
@@ -200,6 +208,7 @@ class CuttingController:
         d.qvel[ph.holding_arm.dof] = 0.0
         d.ctrl[:] = 0.0
         self.believed_end_x = None
+        self.pulled_back_m = 0.0
         ph.set_blade_collisions(True)
 
     def min_cut_u(self) -> float:
@@ -334,10 +343,13 @@ class CuttingController:
             return CutOutcome(thickness_m, advance, contact_x, nan, nan, False, True, error)
         if self.fidelity == "full":
             cut_u, created, error = self._full_cut(contact_x, q_above, q_down, qd_down, cut_u)
+            if created and error is None:
+                error = self._pull_back()
         else:
             created = ph.held_end_u - cut_u >= MIN_SLICE_M
             if created:
                 self._spawn(cut_u)
+                self._pull_back()
             self._place_arm(self.q_home)
             error = self._settle(FAST_SETTLE_S)
         thickness = ph.slices[-1].thickness_m if created else float("nan")
@@ -358,6 +370,40 @@ class CuttingController:
         assert veg is not None
         end = ph.held_end_u
         ph.spawn_slice(SliceGeometry(cut_u, end, outer_is_cut=end < veg.length_m - 1e-9), KERF_M, SLICE_PUSH)
+
+    def _pull_back(self) -> str | None:
+        """The holding arm draws the held piece back by ``PULL_BACK_M`` (while the budget lasts).
+
+        Fast fidelity moves piece and arm at once; full fidelity moves the arm on its servos along
+        a min-jerk joint path with the piece following the path's progress, the knife holding still.
+        The controller commanded the move, so its belief about the end moves with it.
+        """
+        ph = self.physics
+        step = min(PULL_BACK_M, MAX_PULL_BACK_M - self.pulled_back_m)
+        if step <= 1e-9:
+            return None
+        x0 = ph.held_end_x
+        q0 = self.q_hold
+        ph.move_held_piece(x0 - step)
+        q1 = ph.solve_ik(ph.holding_arm, ph.tongs_grip_position(), q0)
+        self.pulled_back_m += step
+        if self.believed_end_x is not None:
+            self.believed_end_x -= step
+        if self.fidelity == "fast":
+            self.q_hold = q1
+            ph.data.qpos[ph.holding_arm.qpos] = q1
+            ph.data.qvel[ph.holding_arm.dof] = 0.0
+            return None
+        q_knife = ph.data.qpos[ph.cutting_arm.qpos].copy()
+        zero = np.zeros_like(q_knife)
+        path, _ = self._joint_path(q0, q1, DURATIONS["pull_back"])
+        progress = _min_jerk(np.linspace(0.0, 1.0, len(path)))
+        for q_ref, s in zip(path, progress, strict=True):
+            ph.move_held_piece(x0 - step * s)
+            self.q_hold = q_ref
+            self._servo_step(q_knife, zero)
+        self.q_hold = q1
+        return self._full_follow(self._dwell(q_knife))
 
     # ------------------------------------------------------------------ fast fidelity
     def _place_arm(self, q: np.ndarray) -> None:

@@ -268,6 +268,15 @@ class SlicePhysics:
             VEGETABLE_NAMES[shape.kind]
         )
 
+    def move_held_piece(self, held_end_x: float) -> None:
+        """Moves the held piece along x so that its held end (u = 0) lies at ``held_end_x``.
+
+        The tongs carry it: the caller moves the holding arm to the new ``tongs_grip_position``.
+        Slices already cut stay where they lie.
+        """
+        self.held_end_x = float(held_end_x)
+        self.model.body_pos[self.held_body, 0] = self.held_end_x
+
     def _place_jaws(self, shape: VegetableShape) -> None:
         from slice_env.task import GRIP_LENGTH_M
 

@@ -79,8 +79,8 @@ class CameraFraming:
 # a wide 40-degree view; the tongs end of the longest cucumbers may leave the frame). A fixed
 # wide view left a tomato ~50 px across at 128 px, and a thin tomato slice's skin band ~2 px.
 SIDE_CAMERA_FRAMING: dict[str, CameraFraming] = {
-    "cucumber": CameraFraming(target=(-0.0425, -0.0299, 0.04), fovy=28.1),
-    "tomato": CameraFraming(target=(0.0168, -0.0157, 0.04), fovy=18.1),
+    "cucumber": CameraFraming(target=(-0.0607, -0.0395, 0.04), fovy=27.2),
+    "tomato": CameraFraming(target=(-0.0082, -0.037, 0.04), fovy=18.4),
 }
 
 
