@@ -99,11 +99,11 @@ class TrainingError(RuntimeError):
 class DetectorTrainConfig:
     """How the detector's segmentation net is trained."""
 
-    epochs: int = 60
-    """Passes over the training images (about 270 with the default dataset; ~3 s each on 2
-    cores). On the default dataset's validation split, newest-slice recall / mean IoU went
-    0.93 / 0.84 (40 epochs), 0.98 / 0.90 (60), 0.98 / 0.92 (80): 60 keeps the whole default run
-    near 5 minutes."""
+    epochs: int = 80
+    """Passes over the training images (about 230 with the default dataset; ~2.6 s each on 2
+    cores). In a 100-epoch run on the default dataset, validation newest-slice recall / mean IoU
+    were 0.83 / 0.79 at epoch 20, 0.94 / 0.89 at 50 and 0.96 / 0.91 from 60 on; 80 leaves the
+    cosine schedule time to settle and keeps the whole default run near 6 minutes."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3

@@ -98,7 +98,7 @@ def test_default_splits_stratified_by_vegetable():
     ids = sorted(i for v in splits.values() for i in v)
     assert ids == list(range(c.n_demos))
     sizes = {k: len(v) for k, v in splits.items()}
-    assert sizes == {"train": 17 + 35, "validation": 8 + 4, "test": 7 + 4}
+    assert sizes == {"train": 30 + 15, "validation": 8 + 4, "test": 12 + 6}  # cucumber + tomato
     for v in splits.values():
         assert any(i < 50 for i in v) and any(i >= 50 for i in v)  # both vegetables everywhere
     assert make_splits(c) == splits  # drawn from the seed

@@ -133,7 +133,7 @@ def test_classification_metrics() -> None:
     z = 1.959964
     half = z * np.sqrt(1 / 32 + z * z / 256) / (1 + z * z / 8)
     assert m["accuracy_ci95"] == pytest.approx([0.5 - half, 0.5 + half])
-    assert wilson_interval(10, 10)[1] == 1.0 and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0) and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
     assert wilson_interval(0, 0) is None
 
 
