@@ -15,7 +15,7 @@ writes to ``--out``:
     box found; counted as errors);
   - ``thickness``: median relative error of the regressed thickness (when the model has that head);
   - ``targets``: the project's targets and whether each was met;
-  - ``throughput``: detector images/s and crops/s (crop + psi + heads), peak memory, provenance.
+  - ``throughput``: detector images/s and crops/s (crop + psi + heads); ``peak_memory_mib``, provenance.
 
 * ``confusion.png``: confusion matrices of the slice class per vegetable and box source (Fig. 5);
 * ``embedding_pca.png``: the newest slices' embeddings (simulator boxes) projected on their first

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from slice_env import ExecutionErrorConfig, SliceVegetableEnv, scene
+from slice_env.cutting import MAX_PULL_BACK_M, PULL_BACK_M
 from slice_env.physics import HIDDEN_GROUP
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, GRIP_LENGTH_M, TONG_CLEARANCE_M, RewardConfig
 from slice_env.vegetables import VegetableType
@@ -229,7 +230,66 @@ def test_slices_settle_for_every_seed(log_uniform_actions) -> None:
         env.close()
 
 
+# ------------------------------------------------------------------------------------ pull-back
+@pytest.mark.parametrize("fidelity", ["fast", "full"])
+def test_holding_arm_pulls_the_vegetable_back_after_each_slice(fidelity) -> None:
+    env = SliceVegetableEnv(vegetable="cucumber", fidelity=fidelity, segmentation_boxes=False)
+    try:
+        env.reset(seed=3)
+        ph, m, d = env.physics, env.physics.model, env.physics.data
+        x0 = ph.held_end_x
+        for k in range(1, 4):
+            _, _, _, _, info = env.step(np.array([0.01], dtype=np.float32))
+            assert info["slice_created"]
+            assert ph.held_end_x == pytest.approx(x0 - k * PULL_BACK_M, abs=1e-12)
+            assert m.body_pos[ph.held_body, 0] == ph.held_end_x
+            # The tongs went with it (full: the servoed arm, measured 0.04 mm off).
+            assert np.linalg.norm(d.site_xpos[ph.holding_arm.site] - ph.tongs_grip_position()) < 5e-4
+        # Consecutive slices lie apart (measured 2-15 mm between their collision cylinders).
+        colliders = [ph.slice_geoms[i][-1] for i in range(3)]
+        for a, b in zip(colliders, colliders[1:], strict=False):
+            assert mujoco.mj_geomDistance(m, d, a, b, 0.05, None) > 1e-3
+    finally:
+        env.close()
+
+
+def test_pull_back_stops_at_its_budget() -> None:
+    env = SliceVegetableEnv(vegetable="cucumber", segmentation_boxes=False)
+    try:
+        env.reset(seed=0)
+        ph = env.physics
+        x0 = ph.held_end_x
+        moved = []
+        for _ in range(8):
+            _, _, terminated, _, info = env.step(np.array([0.01], dtype=np.float32))
+            assert info["slice_created"] and not terminated
+            moved.append(x0 - ph.held_end_x)
+        n_full = int(MAX_PULL_BACK_M // PULL_BACK_M)
+        np.testing.assert_allclose(moved[:n_full], PULL_BACK_M * np.arange(1, n_full + 1), atol=1e-12)
+        assert moved[-1] == pytest.approx(MAX_PULL_BACK_M, abs=1e-12) and moved[-2] == moved[-1]
+    finally:
+        env.close()
+
+
 # ------------------------------------------------------------------------------ image and boxes
+def test_side_camera_is_framed_per_vegetable_and_holds_the_uncut_vegetable() -> None:
+    env = SliceVegetableEnv(render_segmentation=True)
+    try:
+        for vegetable, framing in scene.SIDE_CAMERA_FRAMING.items():
+            for seed in range(3):
+                _, info = env.reset(seed=seed, options={"vegetable": vegetable})
+                cam = env.physics.side_camera
+                assert env.physics.model.cam_fovy[cam] == framing.fovy
+                # The camera looks at its target: the target projects to the image centre.
+                u, v = _project(env, np.asarray(framing.target))
+                assert abs(u - env.image_size / 2) < 1e-6 and abs(v - env.image_size / 2) < 1e-6
+                # The whole free end, where the cuts happen, is in the picture.
+                x0, y0, x1, y1 = info["boxes"]["held_piece"]
+                assert x1 < env.image_size and y0 > 0 and y1 < env.image_size
+    finally:
+        env.close()
+
+
 def test_image_changes_after_a_cut_and_the_new_slice_is_in_its_box() -> None:
     env = SliceVegetableEnv(render_segmentation=True)
     try:
