@@ -128,6 +128,10 @@ class DetectorTrainConfig:
     """Cross-entropy class weight ``frequency ** -power``: background covers ~90 % of the pixels,
     a new slice about 1 %. A mild 0.25 lifts the rare classes; stronger weights (0.5) bloat
     their masks by a pixel all round, which costs box IoU on 5-pixel slices."""
+    balance_vegetables: bool = True
+    """Repeat each vegetable's images within an epoch (``balanced_epoch_order``) so that tomatoes,
+    a quarter of the default dataset and seen through a tighter camera framing, weigh as much as
+    cucumbers."""
 
     model: DetectorConfig = field(default_factory=DetectorConfig)
     """The net's architecture and box rules."""
@@ -186,6 +190,9 @@ class EmbeddingTrainConfig:
     slice 5 % from a class boundary is a near coin flip rather than a certainty. Near the
     boundaries the rendered image cannot tell the classes apart (a pixel is ~10 % of a thin
     slice), and the hard labels were memorized (99 % train vs ~80 % test accuracy). 0: one-hot."""
+    balance_vegetables: bool = True
+    """Repeat each vegetable's crops within an epoch so both vegetables weigh the same
+    (``balanced_epoch_order``): the default dataset has 3.5 cucumber slices per tomato slice."""
     older_slices: bool = True
     """Also train on the earlier slices visible in each after-image (their classes are known from
     the rows that cut them; boxes from the label images). Triples the slice crops; only with
@@ -568,6 +575,21 @@ def _set_cosine_lr(optimizer: torch.optim.Optimizer, config: Any, epoch: int) ->
     return lr
 
 
+def balanced_epoch_order(group: torch.Tensor, gen: torch.Generator, balance: bool = True) -> torch.Tensor:
+    """One epoch's shuffled sample indices; with ``balance``, rarer groups are repeated.
+
+    Each group's samples appear ``round(n_largest / n_group)`` times (whole copies, so every
+    sample keeps the same weight within its group); without ``balance``, a plain permutation.
+    """
+    group = torch.as_tensor(group)
+    if not balance or group.numel() == 0:
+        return torch.randperm(group.numel(), generator=gen)
+    ids = [torch.nonzero(group == g).flatten() for g in torch.unique(group)]
+    largest = max(int(i.numel()) for i in ids)
+    pool = torch.cat([i.repeat(max(1, round(largest / int(i.numel())))) for i in ids])
+    return pool[torch.randperm(pool.numel(), generator=gen)]
+
+
 # ---------------------------------------------------------------------------------------- detector
 def detector_training_images(
     rows: TensorDictBase, border_radius_px: int = 1
@@ -661,6 +683,9 @@ def train_detector(
     if train_rows.batch_size[0] == 0:
         raise TrainingError(f"the train split of {getattr(dataset, 'path', 'the dataset')} has no rows")
     images, targets, borders = detector_training_images(train_rows, config.border_radius_px)
+    first = torch.as_tensor(train_rows["step"]) == 0
+    veg_rows = torch.as_tensor(train_rows["vegetable"])
+    image_vegetable = torch.cat([veg_rows, veg_rows[first]])  # the order of detector_training_images
     weights = class_weights(targets, config.class_weight_power)
     t_start = time.perf_counter()
 
@@ -700,7 +725,7 @@ def train_detector(
             t0 = time.perf_counter()
             lr = _set_cosine_lr(optimizer, config, epoch)
             net.train()
-            order = torch.randperm(images.shape[0], generator=gen)
+            order = balanced_epoch_order(image_vegetable, gen, config.balance_vegetables)
             losses = []
             for idx in order.split(config.batch_size):
                 batch, (batch_targets, batch_borders) = _shift_images(
@@ -1181,7 +1206,7 @@ def train_embedding(
             t0 = time.perf_counter()
             lr = _set_cosine_lr(optimizer, config, epoch)
             model.train()
-            order = torch.randperm(len(train), generator=gen)
+            order = balanced_epoch_order(train.vegetable, gen, config.balance_vegetables)
             losses, correct_s, count_s, correct_r, count_r = [], 0, 0, 0, 0
             for idx in _batches(train, config.batch_size, order):
                 boxes = _jitter_boxes(train.boxes[idx], config.box_jitter_px, image_size, np_rng)

@@ -31,6 +31,7 @@ from agents.train import (
     DetectorTrainConfig,
     EmbeddingTrainConfig,
     TrainingError,
+    balanced_epoch_order,
     crop_samples,
     load_thickness_model,
     predict_samples,
@@ -135,6 +136,18 @@ def test_classification_metrics() -> None:
     assert m["accuracy_ci95"] == pytest.approx([0.5 - half, 0.5 + half])
     assert wilson_interval(10, 10)[1] == pytest.approx(1.0) and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
     assert wilson_interval(0, 0) is None
+
+
+def test_balanced_epoch_order_repeats_the_rarer_vegetable() -> None:
+    group = torch.tensor([0] * 9 + [1] * 3)
+    order = balanced_epoch_order(group, torch.Generator().manual_seed(0))
+    counts = torch.bincount(order, minlength=12)
+    assert counts[:9].tolist() == [1] * 9 and counts[9:].tolist() == [3] * 3  # whole copies
+    assert torch.bincount(group[order]).tolist() == [9, 9]
+    again = balanced_epoch_order(group, torch.Generator().manual_seed(0))
+    assert torch.equal(order, again)  # seeded
+    plain = balanced_epoch_order(group, torch.Generator().manual_seed(0), balance=False)
+    assert sorted(plain.tolist()) == list(range(12))
 
 
 def test_samples_use_each_image_once(dataset) -> None:
