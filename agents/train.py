@@ -26,6 +26,9 @@ and for the detector they would carry a contradicting "newest slice" label. Both
 therefore use every after-image plus the first before-image of each demonstration. The
 embedding also trains on the earlier slices visible in each after-image (their class is known
 from the row that cut them), which triples its slice crops (``EmbeddingTrainConfig.older_slices``).
+Both stages repeat the rarer vegetable's samples within an epoch (``balanced_epoch_order``), and
+the slice head learns soft targets spread over neighbouring classes by how close the slice's
+thickness lies to a class boundary (``soft_slice_targets``).
 
 Determinism: everything random comes from ``config.seed`` (initial weights, shuffling,
 augmentation, dropout), inside ``torch.random.fork_rng`` so the caller's global RNG is left as it
@@ -100,10 +103,11 @@ class DetectorTrainConfig:
     """How the detector's segmentation net is trained."""
 
     epochs: int = 80
-    """Passes over the training images (about 230 with the default dataset; ~2.6 s each on 2
-    cores). In a 100-epoch run on the default dataset, validation newest-slice recall / mean IoU
-    were 0.83 / 0.79 at epoch 20, 0.94 / 0.89 at 50 and 0.96 / 0.91 from 60 on; 80 leaves the
-    cosine schedule time to settle and keeps the whole default run near 6 minutes."""
+    """Passes over the training images (about 230 with the default dataset, ~340 with the
+    tomatoes repeated by ``balance_vegetables``; ~4.4 s per epoch on 2 cores). In a 100-epoch run
+    on the default dataset (unbalanced), validation newest-slice recall / mean IoU were 0.83 / 0.79
+    at epoch 20, 0.94 / 0.89 at 50 and 0.96 / 0.91 from 60 on; 80 leaves the cosine schedule time
+    to settle and keeps the whole default run near 8 minutes."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3

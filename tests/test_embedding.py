@@ -37,6 +37,7 @@ from agents.train import (
     predict_samples,
     read_checkpoint,
     save_checkpoint,
+    soft_slice_targets,
     train_embedding,
 )
 
@@ -148,6 +149,21 @@ def test_balanced_epoch_order_repeats_the_rarer_vegetable() -> None:
     assert torch.equal(order, again)  # seeded
     plain = balanced_epoch_order(group, torch.Generator().manual_seed(0), balance=False)
     assert sorted(plain.tolist()) == list(range(12))
+
+
+def test_soft_slice_targets_spread_by_distance_to_the_class_boundary() -> None:
+    from slice_env.task import CLASS_BOUNDARY_FRACTIONS
+
+    b = float(CLASS_BOUNDARY_FRACTIONS[0])  # very thin | thin
+    tau = torch.log(torch.tensor([b, b * 0.5, b * 1.02, float("nan")]))
+    label = torch.tensor([1, 0, 1, 3])
+    t = soft_slice_targets(label, tau, 0.15, 5)
+    torch.testing.assert_close(t.sum(1), torch.ones(4))
+    torch.testing.assert_close(t[0, :2], torch.tensor([0.5, 0.5]), atol=1e-4, rtol=0)  # on the boundary
+    assert t[1, 0] > 0.99  # far inside its class
+    assert 0.4 < t[2, 1] < 0.6 and t[2, 1] > t[2, 0]  # 2 % past the boundary: nearly a coin flip
+    assert t[3].tolist() == [0, 0, 0, 1, 0]  # no thickness: one-hot
+    assert torch.equal(soft_slice_targets(label, tau, 0.0, 5), torch.nn.functional.one_hot(label, 5).float())
 
 
 def test_samples_use_each_image_once(dataset) -> None:
