@@ -408,6 +408,11 @@ def checkpoint_config(path: str | Path, kind: str) -> DetectorTrainConfig | Embe
     return _config_of(read_checkpoint(file, kind, allow_version_mismatch=True), kind, file)
 
 
+def checkpoint_dataset_fingerprint(path: str | Path, kind: str) -> str:
+    """Fingerprint (``dataset_fingerprint``) of the dataset a stage's best checkpoint was trained on."""
+    return str(read_checkpoint(_resolve(path, kind), kind, allow_version_mismatch=True)["dataset"]["fingerprint"])
+
+
 # ---------------------------------------------------------------------------------------- helpers
 @dataclass(frozen=True)
 class StageResult:

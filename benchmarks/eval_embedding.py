@@ -15,7 +15,9 @@ writes to ``--out``:
     box found; counted as errors);
   - ``thickness``: median relative error of the regressed thickness (when the model has that head);
   - ``targets``: the project's targets and whether each was met;
-  - ``throughput``: detector images/s and crops/s (crop + psi + heads); ``peak_memory_mib``, provenance.
+  - ``throughput``: detector images/s and crops/s (crop + psi + heads); ``peak_memory_mib``, provenance;
+  - ``same_dataset_as_training``: whether ``--data`` is the dataset the checkpoint was trained on
+    (evaluate ``--split all`` only on one that is not: a collection with another ``--seed``).
 
 * ``confusion.png``: confusion matrices of the slice class per vegetable and box source (Fig. 5);
 * ``embedding_pca.png``: the newest slices' embeddings (simulator boxes) projected on their first
@@ -50,7 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
     parser.add_argument(
-        "--split", choices=("train", "validation", "test"), default="test", help="split to evaluate (default: test)"
+        "--split",
+        choices=("train", "validation", "test", "all"),
+        default="test",
+        help="split to evaluate (default: test); 'all' takes every row, meant for a dataset collected with "
+        "another seed, which the model never saw (the JSON records whether it is the training dataset)",
     )
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -68,7 +74,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
     Args:
         dataset: a loaded dataset.
         checkpoint: the ``CKPT_DIR``.
-        split: which split.
+        split: which split ("train", "validation", "test"), or "all" rows.
 
     Returns:
         ``(results, plot_data)``.
@@ -81,7 +87,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
 
     detector = BoxDetector(load_detector(checkpoint))
     model = load_thickness_model(checkpoint)
-    rows = dataset.split(split)
+    rows = dataset.data[torch.ones(len(dataset), dtype=torch.bool)] if split == "all" else dataset.split(split)
     if rows.batch_size[0] == 0:
         raise ValueError(f"split {split!r} of {dataset.path} has no rows")
 
@@ -269,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from agents.data import DatasetError, load_dataset
-    from agents.train import CheckpointError, dataset_fingerprint
+    from agents.train import CheckpointError, checkpoint_dataset_fingerprint, dataset_fingerprint
     from benchmarks.common import provenance, write_json_atomic
     from benchmarks.train_embedding import peak_memory_mib
 
@@ -285,9 +291,11 @@ def run(args: argparse.Namespace) -> int:
     except (CheckpointError, ValueError) as err:
         print(f"slice-bench eval-embedding: {err}", file=sys.stderr)
         return 2
+    fingerprint = dataset_fingerprint(dataset)
     results.update(
         data=str(args.data),
-        dataset_fingerprint=dataset_fingerprint(dataset),
+        dataset_fingerprint=fingerprint,
+        same_dataset_as_training=fingerprint == checkpoint_dataset_fingerprint(args.checkpoint, "embedding"),
         checkpoint=str(args.checkpoint),
         wall_time_s=time.perf_counter() - t0,
         peak_memory_mib=peak_memory_mib(),

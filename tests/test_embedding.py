@@ -302,4 +302,11 @@ def test_train_and_eval_commands(dataset, tmp_path) -> None:
             assert {"accuracy", "per_class_accuracy", "confusion", "adjacent_error_share", "n"} <= set(m)
     assert {"recall", "mean_iou"} <= set(result["detector"]["cucumber"]["new_slice"])
     assert (out / "confusion.png").stat().st_size > 0 and (out / "embedding_pca.png").stat().st_size > 0
+    assert result["same_dataset_as_training"] is True and result["split"] == "test"
+    assert result["slice_class"]["simulator"]["all"]["n"] == int(dataset.split("test")["slice_created"].sum())
+    every = tmp_path / "eval_all"
+    argv_all = ["--data", str(dataset.path), "--checkpoint", str(ckpt), "--out", str(every), "--split", "all", "--no-figures"]
+    assert main(["eval-embedding", *argv_all]) == 0
+    result_all = json.loads((every / "embedding_eval.json").read_text())
+    assert result_all["slice_class"]["simulator"]["all"]["n"] == int(dataset.data["slice_created"].sum())
     assert main(["eval-embedding", "--data", str(dataset.path), "--checkpoint", str(tmp_path), "--out", str(out)]) == 2
