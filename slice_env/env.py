@@ -30,7 +30,10 @@ from slice_env.task import (
 )
 from slice_env.vegetables import VEGETABLE_NAMES, VegetableType, sample_vegetable
 
-ENV_VERSION = "0.1.0"
+# Bumped whenever observations or dynamics change, so datasets collected before refuse to load.
+# 0.2.0: side camera framed per vegetable, a key light from the cutting side, paler tomato flesh,
+# the holding arm's 8 mm pull-back after each slice.
+ENV_VERSION = "0.2.0"
 VEGETABLE_CHOICES = ("mixed", "cucumber", "tomato")
 BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
 PRIVILEGED_STATE_FIELDS = (
