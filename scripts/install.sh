@@ -22,7 +22,19 @@ if [ -n "$missing" ]; then
 fi
 
 PYTHON="${PYTHON:-python3}"
-[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+if [ ! -x .venv/bin/python ]; then
+  # Debian's own python3 ships venv without ensurepip (package python3-venv).
+  if ! "$PYTHON" -c "import ensurepip" 2>/dev/null; then
+    if [ "$(id -u)" = "0" ]; then
+      apt-get update -qq
+      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv
+    else
+      echo "$PYTHON cannot create a venv (no ensurepip) -- run as root: apt-get install -y python3-venv" >&2
+      exit 1
+    fi
+  fi
+  "$PYTHON" -m venv .venv
+fi
 # torch first, pinned: this machine kind has the CPU build of 2.13.0 on disk; an open range
 # would make the resolver fetch a multi-GB CUDA build.
 .venv/bin/python -m pip install -q --upgrade pip
