@@ -567,6 +567,52 @@ def _base_payload(kind: str, config: Any, dataset: Any, epoch: int) -> dict[str,
     }
 
 
+def _write_epoch_checkpoints(
+    stage_dir: Path,
+    kind: str,
+    config: Any,
+    dataset: Any,
+    epoch: int,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    rngs: tuple[torch.Generator, np.random.Generator],
+    best: Mapping[str, Any],
+    metrics: Any,
+    improved: bool,
+    best_extra: Mapping[str, Any] | None = None,
+) -> None:
+    """After ``epoch`` (1-based): ``best.pt`` if the validation score improved, and always ``last.pt``."""
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    base = {**_base_payload(kind, config, dataset, epoch), "model_state": state}
+    if improved:
+        save_checkpoint(stage_dir / BEST_NAME, {**base, "metrics": metrics, **(best_extra or {})})
+    save_checkpoint(
+        stage_dir / LAST_NAME,
+        {
+            **base,
+            "optimizer_state": optimizer.state_dict(),
+            "rng_state": _rng_state(*rngs),
+            "best": best,
+            "metrics": metrics,
+        },
+    )
+
+
+def _stage_result(
+    kind: str, stage_dir: Path, best: Mapping[str, Any], start_epoch: int, end_epoch: int, wall: float, n_seen: int
+) -> StageResult:
+    return StageResult(
+        stage=kind,
+        best_path=stage_dir / BEST_NAME,
+        best_epoch=int(best["epoch"]),
+        best_metrics=dict(best["metrics"]),
+        epochs_trained=end_epoch - start_epoch,
+        epochs_total=end_epoch,
+        wall_time_s=wall,
+        samples_per_s=n_seen / wall if n_seen else None,
+    )
+
+
 def _epoch_bar(config: Any, start_epoch: int, max_epochs_this_call: int | None, desc: str, enabled: bool) -> Any:
     """A tqdm bar over the epochs this call runs (all remaining, or at most ``max_epochs_this_call``)."""
     from tqdm.auto import tqdm
@@ -602,7 +648,7 @@ def balanced_epoch_order(group: torch.Tensor, gen: torch.Generator, balance: boo
 # ---------------------------------------------------------------------------------------- detector
 def detector_training_images(
     rows: TensorDictBase, border_radius_px: int = 1
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Images and per-pixel targets for the detector (see the module docstring for the choice).
 
     Args:
@@ -610,8 +656,8 @@ def detector_training_images(
         border_radius_px: width of the borders between touching pieces (``piece_borders``).
 
     Returns:
-        uint8 ``[M, H, W, 3]`` images, uint8 ``[M, H, W]`` targets (``segmentation_targets``) and
-        bool ``[M, H, W]`` piece borders.
+        uint8 ``[M, H, W, 3]`` images, uint8 ``[M, H, W]`` targets (``segmentation_targets``),
+        bool ``[M, H, W]`` piece borders and int64 ``[M]`` vegetable of each image.
     """
     first = torch.as_tensor(rows["step"]) == 0
     labels_after = torch.as_tensor(rows["labels_after"])
@@ -621,7 +667,9 @@ def detector_training_images(
     t_before = segmentation_targets(labels_before, torch.full((n,), -1), torch.zeros(n, dtype=torch.bool))
     images = torch.cat([torch.as_tensor(rows["pixels_after"]), torch.as_tensor(rows["pixels_before"])[first]])
     borders = torch.cat([piece_borders(labels_after, border_radius_px), piece_borders(labels_before, border_radius_px)])
-    return images.contiguous(), torch.cat([t_after, t_before]).contiguous(), borders.contiguous()
+    vegetable = torch.as_tensor(rows["vegetable"])
+    vegetable = torch.cat([vegetable, vegetable[first]])
+    return images.contiguous(), torch.cat([t_after, t_before]).contiguous(), borders.contiguous(), vegetable
 
 
 def detector_loss(
@@ -691,10 +739,7 @@ def train_detector(
     train_rows, val_rows = dataset.split("train"), dataset.split("validation")
     if train_rows.batch_size[0] == 0:
         raise TrainingError(f"the train split of {getattr(dataset, 'path', 'the dataset')} has no rows")
-    images, targets, borders = detector_training_images(train_rows, config.border_radius_px)
-    first = torch.as_tensor(train_rows["step"]) == 0
-    veg_rows = torch.as_tensor(train_rows["vegetable"])
-    image_vegetable = torch.cat([veg_rows, veg_rows[first]])  # the order of detector_training_images
+    images, targets, borders, image_vegetable = detector_training_images(train_rows, config.border_radius_px)
     weights = class_weights(targets, config.class_weight_power)
     t_start = time.perf_counter()
 
@@ -750,28 +795,12 @@ def train_detector(
                 n_seen += int(idx.numel())
             metrics = evaluate_detector(BoxDetector(net), val_rows) if val_rows.batch_size[0] else {"all": {}}
             score = _detector_score(metrics) if val_rows.batch_size[0] else -float(np.mean(losses))
-            state = {k: v.clone() for k, v in net.state_dict().items()}
-            if score > best["score"]:
+            improved = score > best["score"]
+            if improved:
                 best = {"score": score, "epoch": epoch + 1, "metrics": metrics}
-                save_checkpoint(
-                    stage_dir / BEST_NAME,
-                    {
-                        **_base_payload("detector", config, dataset, epoch + 1),
-                        "model_state": state,
-                        "metrics": metrics,
-                        "class_weights": weights,
-                    },
-                )
-            save_checkpoint(
-                stage_dir / LAST_NAME,
-                {
-                    **_base_payload("detector", config, dataset, epoch + 1),
-                    "model_state": state,
-                    "optimizer_state": optimizer.state_dict(),
-                    "rng_state": _rng_state(gen, np_rng),
-                    "best": best,
-                    "metrics": metrics,
-                },
+            _write_epoch_checkpoints(
+                stage_dir, "detector", config, dataset, epoch + 1, net, optimizer, (gen, np_rng), best, metrics,
+                improved, best_extra={"class_weights": weights},
             )
             m_all = metrics.get("all", {})
             row = {
@@ -788,17 +817,7 @@ def train_detector(
             log.append(row)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", val=f"{score:.3f}")
         bar.close()
-    wall = time.perf_counter() - t_start
-    return StageResult(
-        stage="detector",
-        best_path=stage_dir / BEST_NAME,
-        best_epoch=int(best["epoch"]),
-        best_metrics=dict(best["metrics"]),
-        epochs_trained=end_epoch - start_epoch,
-        epochs_total=end_epoch,
-        wall_time_s=wall,
-        samples_per_s=n_seen / wall if n_seen else None,
-    )
+    return _stage_result("detector", stage_dir, best, start_epoch, end_epoch, time.perf_counter() - t_start, n_seen)
 
 
 # ---------------------------------------------------------------------------------------- embedding
@@ -1012,7 +1031,9 @@ def _crops(samples: CropSamples, idx: torch.Tensor, model_cfg: EmbeddingConfig, 
     )
 
 
-def soft_slice_targets(label: torch.Tensor, log_thickness: torch.Tensor, softness: float, num_classes: int) -> torch.Tensor:
+def soft_slice_targets(
+    label: torch.Tensor, log_thickness: torch.Tensor, softness: float, num_classes: int
+) -> torch.Tensor:
     """Slice-class target distributions ``[N, K]``: Gaussian in log thickness, integrated per class.
 
     ``log_thickness`` is ``log(thickness / nominal length)``, on the same scale as
@@ -1239,23 +1260,12 @@ def train_embedding(
                     count_r += int((~s).sum())
             val_m = _embedding_val_metrics(model, val)
             score = list(_embedding_score(val_m)) if len(val) else [-float(np.mean(losses)), 0.0, 0.0]
-            state = {k: v.clone() for k, v in model.state_dict().items()}
-            if tuple(score) > tuple(best["score"]):
+            improved = tuple(score) > tuple(best["score"])
+            if improved:
                 best = {"score": score, "epoch": epoch + 1, "metrics": val_m}
-                save_checkpoint(
-                    stage_dir / BEST_NAME,
-                    {**_base_payload("embedding", config, dataset, epoch + 1), "model_state": state, "metrics": val_m},
-                )
-            save_checkpoint(
-                stage_dir / LAST_NAME,
-                {
-                    **_base_payload("embedding", config, dataset, epoch + 1),
-                    "model_state": state,
-                    "optimizer_state": optimizer.state_dict(),
-                    "rng_state": _rng_state(gen, np_rng),
-                    "best": best,
-                    "metrics": val_m,
-                },
+            _write_epoch_checkpoints(
+                stage_dir, "embedding", config, dataset, epoch + 1, model, optimizer, (gen, np_rng), best, val_m,
+                improved,
             )
             row = {
                 "epoch": epoch + 1,
@@ -1269,17 +1279,7 @@ def train_embedding(
             log.append(row)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_slice=f"{val_m['slice_accuracy'] or 0:.3f}")
         bar.close()
-    wall = time.perf_counter() - t_start
-    return StageResult(
-        stage="embedding",
-        best_path=stage_dir / BEST_NAME,
-        best_epoch=int(best["epoch"]),
-        best_metrics=dict(best["metrics"]),
-        epochs_trained=end_epoch - start_epoch,
-        epochs_total=end_epoch,
-        wall_time_s=wall,
-        samples_per_s=n_seen / wall if n_seen else None,
-    )
+    return _stage_result("embedding", stage_dir, best, start_epoch, end_epoch, time.perf_counter() - t_start, n_seen)
 
 
 def stage_result_dict(result: StageResult) -> dict[str, Any]:
