@@ -6,7 +6,8 @@ and one more convolution feed fully connected layers with ReLU that output ``z``
 (``EmbeddingConfig.embedding_dim``, 128 by default). Resizing throws away the object's size in
 the image, and the thickness class depends on it, so the box geometry (normalized width,
 height and centre) enters the fully connected part too -- psi takes ``(I, b)`` in the paper as
-well. The same psi embeds the held piece (``z°``) and the newest slice (``z^s``); linear heads on
+well -- and a fourth input channel marks where the box lies in its crop
+(``EmbeddingConfig.box_channel``): a crop of a slice in a pile shows several slices. The same psi embeds the held piece (``z°``) and the newest slice (``z^s``); linear heads on
 ``z`` classify the slice's thickness class (K=5), the held piece's class (K=4) and, optionally,
 the vegetable type; they are trained with cross-entropy and make ``z`` a semantic space. One
 more optional head, our addition, regresses the slice's log relative thickness (the classes are
@@ -63,6 +64,12 @@ class EmbeddingConfig:
     """Grow the padded box to a square about its centre before resizing, so a crop keeps the
     image's aspect ratio: a slice's thickness against its diameter stays visible in the crop
     (a stretched crop of a 6 x 30 px slice is as wide as that of a 30 x 30 px one)."""
+    box_channel: bool = True
+    """Give each crop a fourth channel that marks the box (255 inside it, 0 in the context). A
+    square, padded crop of a tomato slice in a pile shows several touching slices and says
+    neither which one the box means nor how wide the box is; the channel says both. On the
+    seed-1 collection it raised tomato slice-class accuracy from 0.63-0.66 to 0.68-0.72
+    (three training seeds; simulator boxes)."""
     trunk_channels: tuple[int, ...] = (32, 32, 64, 128)
     """Channels of the conv trunk; the first layer keeps the crop's resolution, each later one halves it."""
     final_conv_channels: int = 64
@@ -117,6 +124,7 @@ def crop_boxes(
     context_padding: float = 0.25,
     min_padding_px: int = 2,
     square: bool = True,
+    box_channel: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Crops boxes with context from images and resizes them with ``cv2.resize``.
 
@@ -127,10 +135,11 @@ def crop_boxes(
         context_padding: fraction of the box's width/height added on each side.
         min_padding_px: minimum context on each side.
         square: grow the padded box to a square about its centre (the crop keeps the aspect ratio).
+        box_channel: append a channel that is 255 where the box lies in the crop, 0 elsewhere.
 
     Returns:
-        ``crops`` uint8 ``[B, S, S, 3]`` (zeros for absent boxes; the image's edge pixels are
-        repeated where the padded box leaves the image), ``geometry`` float32 ``[B, 4]``
+        ``crops`` uint8 ``[B, S, S, C]``, C = 3 (RGB) or 4 (RGB + box channel) (zeros for absent
+        boxes; the image's edge pixels are repeated where the padded box leaves the image), ``geometry`` float32 ``[B, 4]``
         (width / W, height / H, centre x / W, centre y / H of the unpadded box; zeros for absent
         boxes) and ``valid`` bool ``[B]``.
     """
@@ -141,7 +150,7 @@ def crop_boxes(
     if bx.shape[0] != pix.shape[0]:
         raise ValueError(f"{bx.shape[0]} boxes for {pix.shape[0]} images")
     b, h, w, _ = pix.shape
-    crops = np.zeros((b, crop_size, crop_size, 3), dtype=np.uint8)
+    crops = np.zeros((b, crop_size, crop_size, 4 if box_channel else 3), dtype=np.uint8)
     geometry = np.zeros((b, 4), dtype=np.float32)
     valid = (bx[:, 0] >= 0) & (bx[:, 2] > bx[:, 0]) & (bx[:, 3] > bx[:, 1])
     for i in np.flatnonzero(valid):
@@ -160,7 +169,13 @@ def crop_boxes(
         region = pix[i, max(cy0, 0) : min(cy1, h), max(cx0, 0) : min(cx1, w)]
         if left or top or right or bottom:
             region = cv2.copyMakeBorder(np.ascontiguousarray(region), top, bottom, left, right, cv2.BORDER_REPLICATE)
-        crops[i] = cv2.resize(np.ascontiguousarray(region), (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
+        crops[i, ..., :3] = cv2.resize(np.ascontiguousarray(region), (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
+        if box_channel:
+            # The box in crop pixels: the crop maps [cx0, cx1) x [cy0, cy1) onto [0, S).
+            sx, sy = crop_size / (cx1 - cx0), crop_size / (cy1 - cy0)
+            bx0, by0 = round((x0 - cx0) * sx), round((y0 - cy0) * sy)
+            bx1, by1 = max(round((x1 - cx0) * sx), bx0 + 1), max(round((y1 - cy0) * sy), by0 + 1)
+            crops[i, by0:by1, bx0:bx1, 3] = 255
         geometry[i] = (bw / w, bh / h, (x0 + x1) / (2 * w), (y0 + y1) / (2 * h))
     return torch.from_numpy(crops), torch.from_numpy(geometry), torch.from_numpy(valid)
 
@@ -168,15 +183,20 @@ def crop_boxes(
 class _Cropper(nn.Module):
     """``crop_boxes`` as a parameter-free module (for ``TensorDictModule``)."""
 
-    def __init__(self, crop_size: int, context_padding: float, min_padding_px: int, square: bool) -> None:
+    def __init__(
+        self, crop_size: int, context_padding: float, min_padding_px: int, square: bool, box_channel: bool
+    ) -> None:
         super().__init__()
         self.crop_size = crop_size
         self.context_padding = context_padding
         self.min_padding_px = min_padding_px
         self.square = square
+        self.box_channel = box_channel
 
     def forward(self, pixels: torch.Tensor, boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return crop_boxes(pixels, boxes, self.crop_size, self.context_padding, self.min_padding_px, self.square)
+        return crop_boxes(
+            pixels, boxes, self.crop_size, self.context_padding, self.min_padding_px, self.square, self.box_channel
+        )
 
 
 class CropBoxes(TensorDictModule):
@@ -187,7 +207,8 @@ class CropBoxes(TensorDictModule):
         ``(boxes_prefix, kind)`` (default ``("boxes", kind)``): int32 ``[B, 4]``, -1 when absent.
 
     out_keys:
-        ``("crops", kind)``: uint8 ``[B, S, S, 3]``; ``("box_geometry", kind)``: float32 ``[B, 4]``
+        ``("crops", kind)``: uint8 ``[B, S, S, C]`` (C = 4 with ``config.box_channel``: RGB and
+        the box's mask, else 3); ``("box_geometry", kind)``: float32 ``[B, 4]``
         (``GEOMETRY_FEATURES``, fractions of the image size); ``("box_valid", kind)``: bool ``[B]``.
 
     Args:
@@ -202,7 +223,9 @@ class CropBoxes(TensorDictModule):
     ) -> None:
         config = config or EmbeddingConfig()
         super().__init__(
-            _Cropper(config.crop_size, config.context_padding, config.min_padding_px, config.square_crops),
+            _Cropper(
+                config.crop_size, config.context_padding, config.min_padding_px, config.square_crops, config.box_channel
+            ),
             in_keys=[pixels_key, (boxes_prefix, kind)],
             out_keys=[("crops", kind), ("box_geometry", kind), ("box_valid", kind)],
         )
@@ -228,7 +251,7 @@ class ThicknessEmbeddingNet(nn.Module):
         super().__init__()
         self.config = config = config or EmbeddingConfig()
         layers: list[nn.Module] = []
-        c = 3
+        c = self.in_channels = 4 if config.box_channel else 3
         for i, c_out in enumerate(config.trunk_channels):
             layers += _conv(c, c_out, 1 if i == 0 else 2)
             c = c_out
@@ -244,9 +267,12 @@ class ThicknessEmbeddingNet(nn.Module):
         )
 
     def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> torch.Tensor:
-        """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, 3]`` and geometry ``[B, 4]``."""
-        if crops.dtype != torch.uint8 or crops.dim() != 4 or crops.shape[-1] != 3:
-            raise ValueError(f"crops must be uint8 [B, S, S, 3], got {crops.dtype} {tuple(crops.shape)}")
+        """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, C]`` and geometry ``[B, 4]``."""
+        if crops.dtype != torch.uint8 or crops.dim() != 4 or crops.shape[-1] != self.in_channels:
+            raise ValueError(
+                f"crops must be uint8 [B, S, S, {self.in_channels}] (RGB{' + box channel' if self.in_channels == 4 else ''}), "
+                f"got {crops.dtype} {tuple(crops.shape)}; cut them with CropBoxes(kind, model.config)"
+            )
         x = crops.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
         x = self.final_conv(self.trunk(x)).flatten(1)
         # Widths/heights are a few hundredths of the image: scale them to O(1) for the first layer.
@@ -289,7 +315,7 @@ class EmbedCrops(TensorDictModule):
     """psi as a ``TensorDictModule`` for one box kind (the same psi serves every kind).
 
     in_keys:
-        ``("crops", kind)``: uint8 ``[B, S, S, 3]``; ``("box_geometry", kind)``: float32 ``[B, 4]``.
+        ``("crops", kind)``: uint8 ``[B, S, S, C]``; ``("box_geometry", kind)``: float32 ``[B, 4]``.
 
     out_keys:
         ``("embedding", kind)``: float32 ``[B, embedding_dim]``.

@@ -461,9 +461,13 @@ def _cosine_lr(base: float, epoch: int, epochs: int) -> float:
 
 
 def _jitter_colors(images: torch.Tensor, amount: float, rng: np.random.Generator) -> torch.Tensor:
-    """Random brightness gain and offset per image (uint8 in, uint8 out)."""
+    """Random brightness gain and offset per image (uint8 in, uint8 out); a 4th (box) channel stays as is."""
     if amount <= 0:
         return images
+    if images.shape[-1] == 4:
+        out = images.clone()
+        out[..., :3] = _jitter_colors(images[..., :3], amount, rng)
+        return out
     n = images.shape[0]
     gain = torch.from_numpy(rng.uniform(1 - amount, 1 + amount, n).astype(np.float32)).view(n, 1, 1, 1)
     offset = torch.from_numpy(rng.uniform(-amount, amount, n).astype(np.float32) * 128).view(n, 1, 1, 1)
@@ -1028,6 +1032,7 @@ def _crops(samples: CropSamples, idx: torch.Tensor, model_cfg: EmbeddingConfig, 
         model_cfg.context_padding,
         model_cfg.min_padding_px,
         model_cfg.square_crops,
+        model_cfg.box_channel,
     )
 
 

@@ -31,6 +31,7 @@ from agents.train import (
     DetectorTrainConfig,
     EmbeddingTrainConfig,
     TrainingError,
+    _jitter_colors,
     balanced_epoch_order,
     crop_samples,
     load_thickness_model,
@@ -71,7 +72,9 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
     pixels[0, 10:20, 20:40] = (200, 100, 50)
     pixels[1, :, :5] = 255  # an object touching the left edge: the crop repeats the edge pixels
     boxes = np.array([[20, 10, 40, 20], [0, 0, 5, 40], [-1, -1, -1, -1]], np.int32)
-    crops, geometry, valid = crop_boxes(pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2, square=False)
+    crops, geometry, valid = crop_boxes(
+        pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2, square=False, box_channel=False
+    )
     assert crops.shape == (3, 16, 16, 3) and crops.dtype == torch.uint8
     assert valid.tolist() == [True, True, False]
     np.testing.assert_allclose(geometry[0].numpy(), [20 / 60, 10 / 40, 30 / 60, 15 / 40])
@@ -83,10 +86,29 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
     # Square crops keep the aspect ratio: the padded 30 x 14 box grows to 30 x 30, which at a
     # 30-px crop is a 1:1 copy, so the 20 x 10 object stays 20 x 10 and centred.
     sq, sq_geometry, _ = crop_boxes(pixels, boxes, crop_size=30, context_padding=0.25, min_padding_px=2)
-    inside = (sq[0] == torch.tensor([200, 100, 50], dtype=torch.uint8)).all(-1)
+    assert sq.shape == (3, 30, 30, 4)  # RGB + the box channel (the default)
+    inside = (sq[0, ..., :3] == torch.tensor([200, 100, 50], dtype=torch.uint8)).all(-1)
     rows, cols = torch.nonzero(inside, as_tuple=True)
     assert int(inside.sum()) == 200 and (rows.min(), rows.max(), cols.min(), cols.max()) == (10, 19, 5, 24)
     assert torch.equal(sq_geometry, geometry)  # the geometry features describe the box, not the crop
+    # The box channel is 255 exactly on the box's pixels (here the object) and 0 on the context.
+    assert torch.equal(sq[0, ..., 3] == 255, inside) and set(sq[0, ..., 3].unique().tolist()) == {0, 255}
+    assert (sq[2] == 0).all()  # an absent box: no mask either
+
+
+def test_box_channel_scales_with_the_crop_and_survives_colour_jitter() -> None:
+    # A 10 x 60 box in a 100 x 100 image: padded to 15 x 90 (the 2-px minimum is smaller), grown
+    # to a 90-px square, resized to 32 px: the box covers columns 14-17 and rows 5-26.
+    pixels = np.full((1, 100, 100, 3), 90, np.uint8)
+    crops, _, _ = crop_boxes(pixels, np.array([[40, 20, 50, 80]]), crop_size=32)
+    rows, cols = torch.nonzero(crops[0, ..., 3], as_tuple=True)
+    assert (int(cols.min()), int(cols.max()), int(rows.min()), int(rows.max())) == (14, 17, 5, 26)
+    assert int((crops[0, ..., 3] > 0).sum()) == 4 * 22
+    jittered = _jitter_colors(crops, 0.5, np.random.default_rng(0))
+    assert torch.equal(jittered[..., 3], crops[..., 3]) and not torch.equal(jittered[..., :3], crops[..., :3])
+    # A model built for the box channel refuses RGB-only crops, naming the fix.
+    with pytest.raises(ValueError, match=r"uint8 \[B, S, S, 4\].*CropBoxes"):
+        ThicknessModel(SMALL)(crops[..., :3], torch.zeros(1, 4))
 
 
 # ---------------------------------------------------------------------------------------- modules
@@ -108,7 +130,7 @@ def test_modules_keys_and_shapes(dataset) -> None:
     with torch.no_grad():
         out = pipeline(td.clone())
     for kind in ("held_piece", "new_slice"):
-        assert out["crops", kind].shape == (5, SMALL.crop_size, SMALL.crop_size, 3)
+        assert out["crops", kind].shape == (5, SMALL.crop_size, SMALL.crop_size, 4)  # RGB + box channel
         assert out["box_geometry", kind].shape == (5, 4)
         assert out["embedding", kind].shape == (5, SMALL.embedding_dim)
     assert out["slice_logits"].shape == (5, SMALL.num_slice_classes)
