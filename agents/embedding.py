@@ -7,11 +7,12 @@ and one more convolution feed fully connected layers with ReLU that output ``z``
 the image, and the thickness class depends on it, so the box geometry (normalized width,
 height and centre) enters the fully connected part too -- psi takes ``(I, b)`` in the paper as
 well -- and a fourth input channel marks where the box lies in its crop
-(``EmbeddingConfig.box_channel``): a crop of a slice in a pile shows several slices. The same psi embeds the held piece (``z°``) and the newest slice (``z^s``); linear heads on
-``z`` classify the slice's thickness class (K=5), the held piece's class (K=4) and, optionally,
-the vegetable type; they are trained with cross-entropy and make ``z`` a semantic space. One
-more optional head, our addition, regresses the slice's log relative thickness (the classes are
-bins of that one quantity, so the regression orders ``z`` along it).
+(``EmbeddingConfig.box_channel``): a crop of a slice in a pile shows several slices. The same psi
+embeds the held piece (``z°``) and the newest slice (``z^s``); linear heads on ``z`` classify
+the slice's thickness class (K=5), the held piece's class (K=4) and, optionally, the vegetable
+type; they are trained with cross-entropy and make ``z`` a semantic space. One more optional
+head, our addition, regresses the slice's log relative thickness (the classes are bins of that
+one quantity, so the regression orders ``z`` along it).
 
 Example (simulator boxes, the privileged ablation; ``SliceDetector(net)`` for image-only boxes)::
 
@@ -139,8 +140,8 @@ def crop_boxes(
 
     Returns:
         ``crops`` uint8 ``[B, S, S, C]``, C = 3 (RGB) or 4 (RGB + box channel) (zeros for absent
-        boxes; the image's edge pixels are repeated where the padded box leaves the image), ``geometry`` float32 ``[B, 4]``
-        (width / W, height / H, centre x / W, centre y / H of the unpadded box; zeros for absent
+        boxes; the image's edge pixels are repeated where the padded box leaves the image),
+        ``geometry`` float32 ``[B, 4]`` (width / W, height / H, centre x / W, centre y / H of the unpadded box; zeros for absent
         boxes) and ``valid`` bool ``[B]``.
     """
     pix = np.asarray(pixels)
@@ -169,7 +170,8 @@ def crop_boxes(
         region = pix[i, max(cy0, 0) : min(cy1, h), max(cx0, 0) : min(cx1, w)]
         if left or top or right or bottom:
             region = cv2.copyMakeBorder(np.ascontiguousarray(region), top, bottom, left, right, cv2.BORDER_REPLICATE)
-        crops[i, ..., :3] = cv2.resize(np.ascontiguousarray(region), (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
+        region = np.ascontiguousarray(region)
+        crops[i, ..., :3] = cv2.resize(region, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
         if box_channel:
             # The box in crop pixels: the crop maps [cx0, cx1) x [cy0, cy1) onto [0, S).
             sx, sy = crop_size / (cx1 - cx0), crop_size / (cy1 - cy0)
@@ -269,9 +271,10 @@ class ThicknessEmbeddingNet(nn.Module):
     def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> torch.Tensor:
         """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, C]`` and geometry ``[B, 4]``."""
         if crops.dtype != torch.uint8 or crops.dim() != 4 or crops.shape[-1] != self.in_channels:
+            channels = "RGB + box channel" if self.in_channels == 4 else "RGB"
             raise ValueError(
-                f"crops must be uint8 [B, S, S, {self.in_channels}] (RGB{' + box channel' if self.in_channels == 4 else ''}), "
-                f"got {crops.dtype} {tuple(crops.shape)}; cut them with CropBoxes(kind, model.config)"
+                f"crops must be uint8 [B, S, S, {self.in_channels}] ({channels}), got {crops.dtype} "
+                f"{tuple(crops.shape)}; cut them with CropBoxes(kind, model.config)"
             )
         x = crops.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
         x = self.final_conv(self.trunk(x)).flatten(1)
