@@ -197,6 +197,13 @@ class EmbeddingTrainConfig:
     balance_vegetables: bool = True
     """Repeat each vegetable's crops within an epoch so both vegetables weigh the same
     (``balanced_epoch_order``): the default dataset has 3.5 cucumber slices per tomato slice."""
+    select_after: float = 0.5
+    """best.pt is chosen on validation among the epochs past this fraction of ``epochs`` (until
+    then each epoch stands in as the best, so a best.pt always exists). The validation split has
+    ~50 slices, where one slice is 2 points, and an early epoch at a high learning rate can win
+    by luck (seed 1 of the default run picked epoch 5 of 60; across 17 psi runs the last epoch beat the
+    validation pick 12 to 3 for cucumbers and 11 to 4 for tomatoes on an independent
+    collection). 0: every epoch competes."""
     older_slices: bool = True
     """Also train on the earlier slices visible in each after-image (their classes are known from
     the rows that cut them; boxes from the label images). Triples the slice crops; only with
@@ -214,6 +221,8 @@ class EmbeddingTrainConfig:
             raise ValueError(f"box_jitter_px must be >= 0, got {self.box_jitter_px}")
         if min(self.remaining_loss_weight, self.vegetable_loss_weight, self.thickness_loss_weight) < 0:
             raise ValueError("loss weights must be non-negative")
+        if not 0.0 <= self.select_after < 1.0:
+            raise ValueError(f"select_after must be in [0, 1), got {self.select_after}")
         if not self.label_softness >= 0:
             raise ValueError(f"label_softness must be >= 0, got {self.label_softness}")
 
@@ -1155,6 +1164,16 @@ def _embedding_score(m: Mapping[str, float | None]) -> tuple[float, float, float
     )
 
 
+def _selects(epoch: int, score: list[float], best: Mapping[str, Any], config: EmbeddingTrainConfig) -> bool:
+    """Whether ``epoch`` (1-based) becomes the best: see ``EmbeddingTrainConfig.select_after``."""
+    first_eligible = math.floor(config.select_after * config.epochs) + 1
+    if epoch < first_eligible:
+        return True  # a stand-in until the eligible epochs begin
+    if best["epoch"] < first_eligible:
+        return True  # the first eligible epoch replaces the stand-in whatever its score
+    return tuple(score) > tuple(best["score"])
+
+
 def train_embedding(
     dataset: Any,
     out_dir: str | Path,
@@ -1265,7 +1284,7 @@ def train_embedding(
                     count_r += int((~s).sum())
             val_m = _embedding_val_metrics(model, val)
             score = list(_embedding_score(val_m)) if len(val) else [-float(np.mean(losses)), 0.0, 0.0]
-            improved = tuple(score) > tuple(best["score"])
+            improved = _selects(epoch + 1, score, best, config)
             if improved:
                 best = {"score": score, "epoch": epoch + 1, "metrics": val_m}
             _write_epoch_checkpoints(
