@@ -10,7 +10,8 @@ Two stages, each in its own folder of the checkpoint directory ``CKPT_DIR``::
   weights as an uninterrupted run with the same config.
 * ``best.pt`` holds the weights of the epoch with the best validation score (detector: mean of
   recall and mean IoU of held piece and newest slice; embedding: slice-class accuracy, then
-  held-piece accuracy, then lower loss). Inference loads it (``load_detector``,
+  held-piece accuracy, then lower loss, among the second half of the epochs:
+  ``EmbeddingTrainConfig.select_after``). Inference loads it (``load_detector``,
   ``load_thickness_model``).
 * ``log.csv``: one row per epoch (losses, accuracies, learning rate, wall time).
 
