@@ -141,8 +141,8 @@ def crop_boxes(
     Returns:
         ``crops`` uint8 ``[B, S, S, C]``, C = 3 (RGB) or 4 (RGB + box channel) (zeros for absent
         boxes; the image's edge pixels are repeated where the padded box leaves the image),
-        ``geometry`` float32 ``[B, 4]`` (width / W, height / H, centre x / W, centre y / H of the unpadded box; zeros for absent
-        boxes) and ``valid`` bool ``[B]``.
+        ``geometry`` float32 ``[B, 4]`` (width / W, height / H, centre x / W, centre y / H of the
+        unpadded box; zeros for absent boxes) and ``valid`` bool ``[B]``.
     """
     pix = np.asarray(pixels)
     bx = np.asarray(boxes).astype(np.int64).reshape(-1, 4)

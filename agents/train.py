@@ -202,8 +202,8 @@ class EmbeddingTrainConfig:
     """best.pt is chosen on validation among the epochs past this fraction of ``epochs`` (until
     then each epoch stands in as the best, so a best.pt always exists). The validation split has
     ~50 slices, where one slice is 2 points, and an early epoch at a high learning rate can win
-    by luck (seed 1 of the default run picked epoch 5 of 60; across 17 psi runs the last epoch beat the
-    validation pick 12 to 3 for cucumbers and 11 to 4 for tomatoes on an independent
+    by luck (seed 1 of the default run picked epoch 5 of 60; across 17 psi runs the last epoch
+    beat the validation pick 12 to 3 for cucumbers and 11 to 4 for tomatoes on an independent
     collection). 0: every epoch competes."""
     older_slices: bool = True
     """Also train on the earlier slices visible in each after-image (their classes are known from
