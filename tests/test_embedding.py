@@ -99,7 +99,7 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
 
 
 def test_box_channel_scales_with_the_crop_and_survives_colour_jitter() -> None:
-    # A 10 x 60 box in a 100 x 100 image: padded to 15 x 90 (the 2-px minimum is smaller), grown
+    # A 10 x 60 box in a 100 x 100 image: padded to 14 x 90 (2 px a side left and right), grown
     # to a 90-px square, resized to 32 px: the box covers columns 14-17 and rows 5-26.
     pixels = np.full((1, 100, 100, 3), 90, np.uint8)
     crops, _, _ = crop_boxes(pixels, np.array([[40, 20, 50, 80]]), crop_size=32)
