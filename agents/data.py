@@ -967,11 +967,14 @@ class SlicingDataset:
         return list(self.manifest["splits"][name])
 
     def split_mask(self, name: str) -> torch.Tensor:
+        if name == "all":
+            return torch.ones(len(self), dtype=torch.bool)
         ids = torch.tensor(self.split_demos(name), dtype=torch.int64)
         return torch.isin(self.data["demo"], ids)
 
     def split(self, name: str) -> TensorDict:
-        """Rows of the demonstrations in split ``name`` ("train", "validation", "test"), in memory."""
+        """Rows of the demonstrations in split ``name`` ("train", "validation", "test", or "all"
+        rows: for a collection made with another seed, which a model never saw), in memory."""
         return self.data[self.split_mask(name)]
 
     def to_replay_buffer(self, split: str | None = None, batch_size: int = 32, sampler=None):

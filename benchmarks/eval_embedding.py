@@ -87,7 +87,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
 
     detector = BoxDetector(load_detector(checkpoint))
     model = load_thickness_model(checkpoint)
-    rows = dataset.data[torch.ones(len(dataset), dtype=torch.bool)] if split == "all" else dataset.split(split)
+    rows = dataset.split(split)
     if rows.batch_size[0] == 0:
         raise ValueError(f"split {split!r} of {dataset.path} has no rows")
 

@@ -212,6 +212,7 @@ def test_manifest_splits_and_counts(ds):
     owner = {i: name for name, v in splits.items() for i in v}
     assert all(int(d) in owner for d in demo)
     assert sum(len(ds.split(name)) for name in splits) == len(ds)
+    assert torch.equal(ds.split("all")["demo"], demo)  # every row, in order
     for name, ids in splits.items():
         rows = ds.split(name)
         assert set(rows["demo"].tolist()) <= set(ids)
