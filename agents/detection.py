@@ -449,26 +449,44 @@ class SliceDetector(TensorDictModule):
 
 
 class _CopyTensors(nn.Module):
-    """Returns clones of its inputs (so outputs never share memory with the dataset's memmaps)."""
+    """Returns clones of its inputs (so outputs never share memory with the dataset's memmaps);
+    with ``segmentation`` the last two inputs (labels, newest-slice label) become a class map."""
+
+    def __init__(self, segmentation: bool = False) -> None:
+        super().__init__()
+        self.segmentation = segmentation
 
     def forward(self, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return tuple(t.clone() for t in tensors)
+        if not self.segmentation:
+            return tuple(t.clone() for t in tensors)
+        *boxes, labels, new_slice_label = tensors
+        known = torch.ones(labels.shape[0], dtype=torch.bool)
+        return (*(t.clone() for t in boxes), segmentation_targets(labels, new_slice_label, known))
 
 
 class SimulatorBoxes(TensorDictModule):
-    """The privileged ablation: the simulator's boxes under the detector's keys.
+    """The privileged ablation: the simulator's boxes (and class map) under the detector's keys.
 
     in_keys:
         ``(source, kind)`` for each kind, e.g. ``("boxes_after", "held_piece")``: int32
-        ``[B, 4]`` boxes from MuJoCo's segmentation render, as stored in the dataset.
+        ``[B, 4]`` boxes from MuJoCo's segmentation render, as stored in the dataset; unless
+        ``labels_key`` is None also ``labels_key`` (int ``[B, H, W]`` dataset labels) and
+        ``new_slice_label_key`` (int ``[B]``, the newest slice's label, -1 for none).
 
     out_keys:
-        ``(out_prefix, kind)``, e.g. ``("boxes", "held_piece")``: copies of them.
+        ``(out_prefix, kind)``, e.g. ``("boxes", "held_piece")``: copies of them; unless
+        ``labels_key`` is None also ``segmentation_key``: uint8 ``[B, H, W]`` ``DETECTOR_CLASSES``
+        map of the labels (what ``SliceDetector`` predicts; the mask channel of
+        ``CropBoxes`` reads it).
 
     Args:
         source: the dataset's box group, ``"boxes_after"`` or ``"boxes_before"``.
         kinds: which boxes to copy.
         out_prefix: where to write them.
+        labels_key: the label images; ``"auto"`` takes the ones that go with ``source``
+            (``"labels_after"`` for ``"boxes_after"``), None writes no class map.
+        new_slice_label_key: the newest slice's label.
+        segmentation_key: where to write the class map.
     """
 
     def __init__(
@@ -476,12 +494,20 @@ class SimulatorBoxes(TensorDictModule):
         source: str = "boxes_after",
         kinds: Sequence[str] = ("held_piece", "new_slice"),
         out_prefix: str = "boxes",
+        labels_key: str | None = "auto",
+        new_slice_label_key: str = "new_slice_label",
+        segmentation_key: str = "segmentation",
     ) -> None:
-        super().__init__(
-            _CopyTensors(),
-            in_keys=[(source, k) for k in kinds],
-            out_keys=[(out_prefix, k) for k in kinds],
-        )
+        if labels_key == "auto":
+            labels_key = "labels" + source[len("boxes") :] if source.startswith("boxes") else None
+            if labels_key is None:
+                raise ValueError(f"cannot tell the label images of box group {source!r}: pass labels_key")
+        in_keys: list[Any] = [(source, k) for k in kinds]
+        out_keys: list[Any] = [(out_prefix, k) for k in kinds]
+        if labels_key is not None:
+            in_keys += [labels_key, new_slice_label_key]
+            out_keys.append(segmentation_key)
+        super().__init__(_CopyTensors(segmentation=labels_key is not None), in_keys=in_keys, out_keys=out_keys)
 
 
 # ---------------------------------------------------------------------------------------- evaluation

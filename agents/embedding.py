@@ -6,13 +6,15 @@ and one more convolution feed fully connected layers with ReLU that output ``z``
 (``EmbeddingConfig.embedding_dim``, 128 by default). Resizing throws away the object's size in
 the image, and the thickness class depends on it, so the box geometry (normalized width,
 height and centre) enters the fully connected part too -- psi takes ``(I, b)`` in the paper as
-well -- and a fourth input channel marks where the box lies in its crop
-(``EmbeddingConfig.box_channel``): a crop of a slice in a pile shows several slices. The same psi
-embeds the held piece (``z°``) and the newest slice (``z^s``); linear heads on ``z`` classify
+well -- and a fourth input channel holds the object's mask from the box source's segmentation
+map (``EmbeddingConfig.object_channel``): a crop of a slice in a pile shows several slices. The
+same psi embeds the held piece (``z°``) and the newest slice (``z^s``); heads on ``z`` classify
 the slice's thickness class (K=5), the held piece's class (K=4) and, optionally, the vegetable
-type; they are trained with cross-entropy and make ``z`` a semantic space. One more optional
-head, our addition, regresses the slice's log relative thickness (the classes are bins of that
-one quantity, so the regression orders ``z`` along it).
+type; they are trained with cross-entropy and make ``z`` a semantic space. The slice head is
+ordinal by default (``OrdinalSliceHead``: a Gaussian over the log relative thickness, binned at
+the class boundaries; ``EmbeddingConfig.slice_head="linear"`` gives the paper's linear layer),
+so its mean is also a thickness estimate, which the training regresses on the simulator's
+thickness (the classes are bins of that one quantity).
 
 Example (simulator boxes, the privileged ablation; ``SliceDetector(net)`` for image-only boxes)::
 
@@ -22,9 +24,9 @@ Example (simulator boxes, the privileged ablation; ``SliceDetector(net)`` for im
 
 Modules (``TensorDictModule``, keys documented on each class)::
 
-    boxes (SliceDetector | SimulatorBoxes)          pixels -> ("boxes", kind)
-    CropBoxes(kind)                                 pixels, ("boxes", kind) -> ("crops", kind),
-                                                    ("box_geometry", kind), ("box_valid", kind)
+    boxes (SliceDetector | SimulatorBoxes)          pixels -> ("boxes", kind), "segmentation"
+    CropBoxes(kind)                                 pixels, ("boxes", kind), "segmentation" ->
+                                                    ("crops", kind), ("box_geometry", kind), ("box_valid", kind)
     EmbedCrops(psi, kind)                           ("crops", kind), ("box_geometry", kind) -> ("embedding", kind)
     Head(head, kind, out_key)                       ("embedding", kind) -> out_key (logits / regression)
 
@@ -33,6 +35,7 @@ Modules (``TensorDictModule``, keys documented on each class)::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -40,13 +43,21 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
-from slice_env.task import NUM_REMAINING_CLASSES, NUM_SLICE_CLASSES
+from slice_env.task import CLASS_BOUNDARY_FRACTIONS, NUM_REMAINING_CLASSES, NUM_SLICE_CLASSES
 
 NUM_VEGETABLES = 2
 GEOMETRY_FEATURES = ("width", "height", "centre_x", "centre_y")
+OBJECT_CHANNELS: tuple[str, ...] = ("mask", "box", "none")
+SLICE_HEADS: tuple[str, ...] = ("ordinal", "linear")
+ORDINAL_MIN_SCALE = 0.03
+"""Smallest ``sigma`` of the ordinal head (log units, ~3 % of a thickness)."""
+ORDINAL_MIN_PROBABILITY = 1e-6
+"""Probability every class keeps under the ordinal head (added to the Gaussian's mass)."""
+_LOG_MIN_PROBABILITY = torch.tensor(math.log(ORDINAL_MIN_PROBABILITY))
 
 
 @dataclass(frozen=True)
@@ -65,12 +76,14 @@ class EmbeddingConfig:
     """Grow the padded box to a square about its centre before resizing, so a crop keeps the
     image's aspect ratio: a slice's thickness against its diameter stays visible in the crop
     (a stretched crop of a 6 x 30 px slice is as wide as that of a 30 x 30 px one)."""
-    box_channel: bool = True
-    """Give each crop a fourth channel that marks the box (255 inside it, 0 in the context). A
-    square, padded crop of a tomato slice in a pile shows several touching slices and says
-    neither which one the box means nor how wide the box is; the channel says both. On the
-    seed-1 collection it raised tomato slice-class accuracy from 0.63-0.66 to 0.68-0.72
-    (three training seeds; simulator boxes)."""
+    object_channel: str = "mask"
+    """What a fourth input channel shows of the object in its crop (255 on it, 0 elsewhere):
+    ``"mask"``, the object's pixels in a segmentation map (the detector's class map, or the
+    simulator's labels for the privileged ablation); ``"box"``, the box rectangle; ``"none"``,
+    RGB only. A square, padded crop of a tomato slice in a pile shows several touching slices
+    and says neither which one is meant nor where its edges run. On an independent collection
+    (530 tomato slices, two training seeds, simulator boxes, linear slice head) tomato
+    slice-class accuracy was 0.71 with the box and 0.75 with the mask."""
     trunk_channels: tuple[int, ...] = (32, 32, 64, 128)
     """Channels of the conv trunk; the first layer keeps the crop's resolution, each later one halves it."""
     final_conv_channels: int = 64
@@ -85,6 +98,13 @@ class EmbeddingConfig:
     """Dropout before the hidden FC layer (training only): the dataset has ~150 training slices."""
     num_slice_classes: int = NUM_SLICE_CLASSES
     """K of the slice-thickness head (paper: 5)."""
+    slice_head: str = "ordinal"
+    """How the slice class is read from z. ``"ordinal"``: a linear layer gives a mean ``mu`` and a
+    scale ``sigma`` of the slice's log relative thickness, and class ``k`` gets the probability
+    that ``N(mu, sigma^2)`` puts between its boundaries (``log(CLASS_BOUNDARY_FRACTIONS)``), so
+    the classes stay ordered bins of one quantity and ``mu`` is the thickness estimate. ``"linear"``:
+    the paper's ``Linear(embedding_dim, K)`` logits. Both train with cross-entropy. With the mask
+    channel, on the 530 tomato slices above: linear 0.75, ordinal 0.79 (two training seeds each)."""
     num_remaining_classes: int = NUM_REMAINING_CLASSES
     """K of the held-piece head (paper: 4)."""
     vegetable_head: bool = True
@@ -94,7 +114,8 @@ class EmbeddingConfig:
     """Also regress the slice's log relative thickness ``log(actual / nominal length)`` from z
     (our addition to the paper's heads, trained on the dataset's ``actual_thickness_m``): the
     classes are bins of one continuous quantity, and ~25 % of the slices lie within 10 % of a
-    bin edge, so the ordinal signal orders z by thickness and keeps mistakes between neighbours."""
+    bin edge, so the ordinal signal orders z by thickness and keeps mistakes between neighbours.
+    With ``slice_head="ordinal"`` the regression is that head's ``mu`` (no layer of its own)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.trunk_channels, list):
@@ -111,6 +132,20 @@ class EmbeddingConfig:
             raise ValueError("layer widths must be positive")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.object_channel not in OBJECT_CHANNELS:
+            raise ValueError(f"object_channel must be one of {OBJECT_CHANNELS}, got {self.object_channel!r}")
+        if self.slice_head not in SLICE_HEADS:
+            raise ValueError(f"slice_head must be one of {SLICE_HEADS}, got {self.slice_head!r}")
+        if self.slice_head == "ordinal" and self.num_slice_classes != NUM_SLICE_CLASSES:
+            raise ValueError(
+                f"the ordinal slice head bins by the {NUM_SLICE_CLASSES} classes of slice_env.task; "
+                f"num_slice_classes={self.num_slice_classes} needs slice_head='linear'"
+            )
+
+    @property
+    def in_channels(self) -> int:
+        """Channels of a crop: RGB, plus one unless ``object_channel == "none"``."""
+        return 3 if self.object_channel == "none" else 4
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``EmbeddingConfig(**d)`` inverts it."""
@@ -125,7 +160,8 @@ def crop_boxes(
     context_padding: float = 0.25,
     min_padding_px: int = 2,
     square: bool = True,
-    box_channel: bool = True,
+    object_channel: str = "mask",
+    masks: np.ndarray | torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Crops boxes with context from images and resizes them with ``cv2.resize``.
 
@@ -136,13 +172,16 @@ def crop_boxes(
         context_padding: fraction of the box's width/height added on each side.
         min_padding_px: minimum context on each side.
         square: grow the padded box to a square about its centre (the crop keeps the aspect ratio).
-        box_channel: append a channel that is 255 where the box lies in the crop, 0 elsewhere.
+        object_channel: the fourth channel (``EmbeddingConfig.object_channel``): ``"mask"`` crops
+            ``masks`` like the image (255 on the object, resized linearly), ``"box"`` is 255
+            where the box lies in the crop, ``"none"`` gives RGB crops.
+        masks: bool ``[B, H, W]``, each box's object pixels (needed for ``"mask"``).
 
     Returns:
-        ``crops`` uint8 ``[B, S, S, C]``, C = 3 (RGB) or 4 (RGB + box channel) (zeros for absent
-        boxes; the image's edge pixels are repeated where the padded box leaves the image),
-        ``geometry`` float32 ``[B, 4]`` (width / W, height / H, centre x / W, centre y / H of the
-        unpadded box; zeros for absent boxes) and ``valid`` bool ``[B]``.
+        ``crops`` uint8 ``[B, S, S, C]``, C = 3 (RGB) or 4 (RGB + object channel) (zeros for
+        absent boxes; the image's edge pixels are repeated where the padded box leaves the
+        image), ``geometry`` float32 ``[B, 4]`` (width / W, height / H, centre x / W, centre y /
+        H of the unpadded box; zeros for absent boxes) and ``valid`` bool ``[B]``.
     """
     pix = np.asarray(pixels)
     bx = np.asarray(boxes).astype(np.int64).reshape(-1, 4)
@@ -150,10 +189,34 @@ def crop_boxes(
         raise ValueError(f"pixels must be uint8 [B, H, W, 3], got {pix.dtype} {pix.shape}")
     if bx.shape[0] != pix.shape[0]:
         raise ValueError(f"{bx.shape[0]} boxes for {pix.shape[0]} images")
+    if object_channel not in OBJECT_CHANNELS:
+        raise ValueError(f"object_channel must be one of {OBJECT_CHANNELS}, got {object_channel!r}")
     b, h, w, _ = pix.shape
-    crops = np.zeros((b, crop_size, crop_size, 4 if box_channel else 3), dtype=np.uint8)
+    mk = None
+    if object_channel == "mask":
+        if masks is None:
+            raise ValueError(
+                "object_channel='mask' needs the objects' masks: pass masks=[B, H, W] (a segmentation "
+                "map == the object's class), or use a model with object_channel='box'"
+            )
+        mk = np.asarray(masks)
+        if mk.shape != (b, h, w):
+            raise ValueError(f"masks must be [B, H, W] = {(b, h, w)} like the images, got {mk.shape}")
+        mk = mk.astype(bool).astype(np.uint8) * 255
+    crops = np.zeros((b, crop_size, crop_size, 3 if object_channel == "none" else 4), dtype=np.uint8)
     geometry = np.zeros((b, 4), dtype=np.float32)
     valid = (bx[:, 0] >= 0) & (bx[:, 2] > bx[:, 0]) & (bx[:, 3] > bx[:, 1])
+
+    def cut(image: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+        cx0, cy0, cx1, cy1 = window
+        # Pad the image only by what the crop needs beyond its edges (cheap, and exact inside).
+        left, top = max(0, -cx0), max(0, -cy0)
+        right, bottom = max(0, cx1 - w), max(0, cy1 - h)
+        region = np.ascontiguousarray(image[max(cy0, 0) : min(cy1, h), max(cx0, 0) : min(cx1, w)])
+        if left or top or right or bottom:
+            region = cv2.copyMakeBorder(region, top, bottom, left, right, cv2.BORDER_REPLICATE)
+        return cv2.resize(region, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
+
     for i in np.flatnonzero(valid):
         x0, y0, x1, y1 = bx[i]
         bw, bh = x1 - x0, y1 - y0
@@ -164,15 +227,10 @@ def crop_boxes(
             side = max(cx1 - cx0, cy1 - cy0)
             cx0, cy0 = cx0 - (side - (cx1 - cx0)) // 2, cy0 - (side - (cy1 - cy0)) // 2
             cx1, cy1 = cx0 + side, cy0 + side
-        # Pad the image only by what the crop needs beyond its edges (cheap, and exact inside).
-        left, top = max(0, -cx0), max(0, -cy0)
-        right, bottom = max(0, cx1 - w), max(0, cy1 - h)
-        region = pix[i, max(cy0, 0) : min(cy1, h), max(cx0, 0) : min(cx1, w)]
-        if left or top or right or bottom:
-            region = cv2.copyMakeBorder(np.ascontiguousarray(region), top, bottom, left, right, cv2.BORDER_REPLICATE)
-        region = np.ascontiguousarray(region)
-        crops[i, ..., :3] = cv2.resize(region, (crop_size, crop_size), interpolation=cv2.INTER_LINEAR)
-        if box_channel:
+        crops[i, ..., :3] = cut(pix[i], (cx0, cy0, cx1, cy1))
+        if mk is not None:
+            crops[i, ..., 3] = cut(mk[i], (cx0, cy0, cx1, cy1))
+        elif object_channel == "box":
             # The box in crop pixels: the crop maps [cx0, cx1) x [cy0, cy1) onto [0, S).
             sx, sy = crop_size / (cx1 - cx0), crop_size / (cy1 - cy0)
             bx0, by0 = round((x0 - cx0) * sx), round((y0 - cy0) * sy)
@@ -183,21 +241,21 @@ def crop_boxes(
 
 
 class _Cropper(nn.Module):
-    """``crop_boxes`` as a parameter-free module (for ``TensorDictModule``)."""
+    """``crop_boxes`` as a parameter-free module (for ``TensorDictModule``); with
+    ``segmentation_class`` set it takes a class map and crops that class's pixels as the mask."""
 
-    def __init__(
-        self, crop_size: int, context_padding: float, min_padding_px: int, square: bool, box_channel: bool
-    ) -> None:
+    def __init__(self, config: EmbeddingConfig, segmentation_class: int | None = None) -> None:
         super().__init__()
-        self.crop_size = crop_size
-        self.context_padding = context_padding
-        self.min_padding_px = min_padding_px
-        self.square = square
-        self.box_channel = box_channel
+        self.config = config
+        self.segmentation_class = segmentation_class
 
-    def forward(self, pixels: torch.Tensor, boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, pixels: torch.Tensor, boxes: torch.Tensor, *segmentation: torch.Tensor):
+        c = self.config
+        masks = None
+        if self.segmentation_class is not None:
+            masks = torch.as_tensor(segmentation[0]) == self.segmentation_class
         return crop_boxes(
-            pixels, boxes, self.crop_size, self.context_padding, self.min_padding_px, self.square, self.box_channel
+            pixels, boxes, c.crop_size, c.context_padding, c.min_padding_px, c.square_crops, c.object_channel, masks
         )
 
 
@@ -206,29 +264,46 @@ class CropBoxes(TensorDictModule):
 
     in_keys:
         ``pixels_key`` (default ``"pixels"``): uint8 ``[B, H, W, 3]``;
-        ``(boxes_prefix, kind)`` (default ``("boxes", kind)``): int32 ``[B, 4]``, -1 when absent.
+        ``(boxes_prefix, kind)`` (default ``("boxes", kind)``): int32 ``[B, 4]``, -1 when absent;
+        with ``config.object_channel == "mask"`` also ``segmentation_key`` (default
+        ``"segmentation"``): uint8 ``[B, H, W]`` ``agents.detection.DETECTOR_CLASSES`` map, as
+        ``SliceDetector`` and ``SimulatorBoxes`` write it; the object's mask is where it equals
+        the kind's class.
 
     out_keys:
-        ``("crops", kind)``: uint8 ``[B, S, S, C]`` (C = 4 with ``config.box_channel``: RGB and
-        the box's mask, else 3); ``("box_geometry", kind)``: float32 ``[B, 4]``
+        ``("crops", kind)``: uint8 ``[B, S, S, C]`` (C = 4, RGB and the object channel, unless
+        ``config.object_channel == "none"``); ``("box_geometry", kind)``: float32 ``[B, 4]``
         (``GEOMETRY_FEATURES``, fractions of the image size); ``("box_valid", kind)``: bool ``[B]``.
 
     Args:
         kind: box kind, e.g. ``"held_piece"`` or ``"new_slice"``.
-        config: crop size and padding.
+        config: crop size, padding and object channel (the model's config).
         pixels_key: where the images are.
         boxes_prefix: where the boxes are nested.
+        segmentation_key: where the class map is (mask channel only).
     """
 
     def __init__(
-        self, kind: str, config: EmbeddingConfig | None = None, pixels_key: str = "pixels", boxes_prefix: str = "boxes"
+        self,
+        kind: str,
+        config: EmbeddingConfig | None = None,
+        pixels_key: str = "pixels",
+        boxes_prefix: str = "boxes",
+        segmentation_key: str = "segmentation",
     ) -> None:
         config = config or EmbeddingConfig()
+        in_keys: list[str | tuple[str, str]] = [pixels_key, (boxes_prefix, kind)]
+        segmentation_class = None
+        if config.object_channel == "mask":
+            from agents.detection import DETECTOR_CLASSES
+
+            if kind not in DETECTOR_CLASSES:
+                raise ValueError(f"no segmentation class for box kind {kind!r}; kinds: {DETECTOR_CLASSES[1:]}")
+            segmentation_class = DETECTOR_CLASSES.index(kind)
+            in_keys.append(segmentation_key)
         super().__init__(
-            _Cropper(
-                config.crop_size, config.context_padding, config.min_padding_px, config.square_crops, config.box_channel
-            ),
-            in_keys=[pixels_key, (boxes_prefix, kind)],
+            _Cropper(config, segmentation_class),
+            in_keys=in_keys,
             out_keys=[("crops", kind), ("box_geometry", kind), ("box_valid", kind)],
         )
 
@@ -253,7 +328,7 @@ class ThicknessEmbeddingNet(nn.Module):
         super().__init__()
         self.config = config = config or EmbeddingConfig()
         layers: list[nn.Module] = []
-        c = self.in_channels = 4 if config.box_channel else 3
+        c = self.in_channels = config.in_channels
         for i, c_out in enumerate(config.trunk_channels):
             layers += _conv(c, c_out, 1 if i == 0 else 2)
             c = c_out
@@ -271,7 +346,7 @@ class ThicknessEmbeddingNet(nn.Module):
     def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> torch.Tensor:
         """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, C]`` and geometry ``[B, 4]``."""
         if crops.dtype != torch.uint8 or crops.dim() != 4 or crops.shape[-1] != self.in_channels:
-            channels = "RGB + box channel" if self.in_channels == 4 else "RGB"
+            channels = f"RGB + {self.config.object_channel} channel" if self.in_channels == 4 else "RGB"
             raise ValueError(
                 f"crops must be uint8 [B, S, S, {self.in_channels}] ({channels}), got {crops.dtype} "
                 f"{tuple(crops.shape)}; cut them with CropBoxes(kind, model.config)"
@@ -283,25 +358,110 @@ class ThicknessEmbeddingNet(nn.Module):
         return self.fc(torch.cat([x, g], dim=1))
 
 
+def ordinal_log_probs(mu: torch.Tensor, sigma: torch.Tensor, log_boundaries: torch.Tensor) -> torch.Tensor:
+    """``log P(class k)`` ``[B, K]`` for ``x ~ N(mu, sigma^2)`` binned at ``log_boundaries`` ``[K-1]``.
+
+    Each class's mass ``Phi(u_hi) - Phi(u_lo)`` is computed in log space from whichever tail is
+    small (``log_ndtr``), so far-off classes keep finite log-probabilities and gradients. The
+    standardized edges are clipped to +-20 (the outer edges are at +-inf): beyond that the
+    masses are below 1e-88, and torch's ``log_ndtr`` gradient goes wrong far out in the tail.
+    """
+    big = torch.full((1,), 1e4, dtype=mu.dtype, device=mu.device)
+    edges = torch.cat([-big, log_boundaries.to(mu.dtype), big])
+    u = ((edges[None, :] - mu[:, None]) / sigma[:, None]).clamp(-20.0, 20.0)  # [B, K+1]
+    lo, hi = u[:, :-1], u[:, 1:]
+    # Above the mean, Phi(hi) - Phi(lo) = Phi(-lo) - Phi(-hi): use the upper tail there.
+    upper = lo > 0
+    a = torch.where(upper, -hi, lo)
+    b = torch.where(upper, -lo, hi)
+    la, lb = torch.special.log_ndtr(a), torch.special.log_ndtr(b)
+    d = (la - lb).clamp(max=-1e-7)  # log(Phi(a) / Phi(b)) < 0
+    # log(1 - exp(d)), each branch fed only the inputs it is accurate for (torch.where would
+    # otherwise back-propagate the unused branch's inf into NaN).
+    near = d > -0.6931
+    log1mexp = torch.where(
+        near,
+        torch.log(-torch.expm1(torch.where(near, d, -1.0))),
+        torch.log1p(-torch.exp(torch.where(near, -1.0, d))),
+    )
+    return lb + log1mexp
+
+
+class OrdinalSliceHead(nn.Module):
+    """z -> slice-class log-probabilities through a Gaussian over log relative thickness.
+
+    ``Linear(embedding_dim, 2)`` gives ``mu`` and ``sigma = softplus(.) + ORDINAL_MIN_SCALE``;
+    class ``k`` gets the mass of ``N(mu, sigma^2)`` between its boundaries
+    ``log(CLASS_BOUNDARY_FRACTIONS)`` (``ordinal_log_probs``). The output works as logits
+    (``argmax``, ``softmax``, ``cross_entropy`` treat it like any other).
+    """
+
+    def __init__(self, embedding_dim: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(embedding_dim, 2)
+        self.register_buffer(
+            "log_boundaries",
+            torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS, dtype=torch.float32)),
+            persistent=False,
+        )
+
+    def mean_and_scale(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``mu`` and ``sigma`` ``[B]`` of the log relative thickness."""
+        out = self.linear(z)
+        return out[:, 0], F.softplus(out[:, 1]) + ORDINAL_MIN_SCALE
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        mu, sigma = self.mean_and_scale(z)
+        # A floor of ORDINAL_MIN_PROBABILITY per class bounds the loss of a confidently wrong
+        # crop (the exact log-probabilities reach -1e5 there, and one such crop's gradient
+        # wrecked small training runs).
+        return torch.logaddexp(ordinal_log_probs(mu, sigma, self.log_boundaries), _LOG_MIN_PROBABILITY)
+
+
+class _OrdinalMean(nn.Module):
+    """The ordinal head's ``mu`` as a module of its own (for ``Head``); holds no parameters of its own."""
+
+    def __init__(self, head: OrdinalSliceHead) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.head.mean_and_scale(z)[0]
+
+
 class ThicknessModel(nn.Module):
     """psi and its classification heads: the unit that is trained, checkpointed and loaded.
 
     Attributes:
         psi: the embedding network.
-        slice_head: ``Linear(embedding_dim, K=5)``, slice thickness class.
+        slice_head: ``OrdinalSliceHead`` or ``Linear(embedding_dim, K=5)`` (``config.slice_head``),
+            slice thickness class.
         remaining_head: ``Linear(embedding_dim, K=4)``, held-piece class.
         vegetable_head: ``Linear(embedding_dim, 2)`` or ``None``.
-        thickness_head: ``Linear(embedding_dim, 1)`` (log relative thickness) or ``None``.
+        thickness_head: ``Linear(embedding_dim, 1)`` (log relative thickness) with the linear slice
+            head and ``config.thickness_head``, else ``None`` (the ordinal head's ``mu`` is the
+            estimate); ``thickness_estimator()`` returns whichever applies.
     """
 
     def __init__(self, config: EmbeddingConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or EmbeddingConfig()
         self.psi = ThicknessEmbeddingNet(config)
-        self.slice_head = nn.Linear(config.embedding_dim, config.num_slice_classes)
+        ordinal = config.slice_head == "ordinal"
+        self.slice_head: nn.Module = (
+            OrdinalSliceHead(config.embedding_dim)
+            if ordinal
+            else nn.Linear(config.embedding_dim, config.num_slice_classes)
+        )
         self.remaining_head = nn.Linear(config.embedding_dim, config.num_remaining_classes)
         self.vegetable_head = nn.Linear(config.embedding_dim, NUM_VEGETABLES) if config.vegetable_head else None
-        self.thickness_head = nn.Linear(config.embedding_dim, 1) if config.thickness_head else None
+        self.thickness_head = nn.Linear(config.embedding_dim, 1) if config.thickness_head and not ordinal else None
+
+    def thickness_estimator(self) -> nn.Module | None:
+        """A module ``z -> [B]`` log relative thickness, or ``None`` when the model has none."""
+        if isinstance(self.slice_head, OrdinalSliceHead):
+            return _OrdinalMean(self.slice_head)
+        return None if self.thickness_head is None else _Squeeze(self.thickness_head)
 
     def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> dict[str, torch.Tensor]:
         """Embedding and every head's logits for one batch of crops (heads applied to all)."""
@@ -309,8 +469,9 @@ class ThicknessModel(nn.Module):
         out = {"embedding": z, "slice_logits": self.slice_head(z), "remaining_logits": self.remaining_head(z)}
         if self.vegetable_head is not None:
             out["vegetable_logits"] = self.vegetable_head(z)
-        if self.thickness_head is not None:
-            out["log_relative_thickness"] = self.thickness_head(z).squeeze(-1)
+        thickness = self.thickness_estimator()
+        if thickness is not None:
+            out["log_relative_thickness"] = thickness(z)
         return out
 
 
@@ -381,8 +542,9 @@ def make_embedding_pipeline(
         stages += [CropBoxes(kind, model.config, pixels_key=pixels_key), EmbedCrops(model.psi, kind)]
     if "new_slice" in kinds:
         stages.append(Head(model.slice_head, "new_slice", "slice_logits"))
-        if model.thickness_head is not None:
-            stages.append(Head(model.thickness_head, "new_slice", "log_relative_thickness", squeeze=True))
+        thickness = model.thickness_estimator()
+        if thickness is not None:
+            stages.append(Head(thickness, "new_slice", "log_relative_thickness"))
     if "held_piece" in kinds:
         stages.append(Head(model.remaining_head, "held_piece", "remaining_logits"))
         if model.vegetable_head is not None:

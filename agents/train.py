@@ -66,8 +66,11 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 
+from agents.data import LABEL_IDS
 from agents.detection import (
+    HELD_PIECE,
     IGNORE_INDEX,
+    NEW_SLICE,
     NUM_DETECTOR_CLASSES,
     SINGLE_BOX_KINDS,
     BoxDetector,
@@ -95,7 +98,18 @@ class CheckpointError(ValueError):
 
 
 class TrainingError(RuntimeError):
-    """A training run cannot start (existing run without resume/overwrite, missing detector, empty split)."""
+    """A training run cannot start (existing run without resume/overwrite, missing detector, empty
+    split) or cannot go on (the loss became NaN or infinite)."""
+
+
+def _check_finite(loss: torch.Tensor, stage: str, epoch: int) -> None:
+    """Stops a diverged run before it overwrites its checkpoints with NaN weights."""
+    if not torch.isfinite(loss):
+        raise TrainingError(
+            f"the {stage} loss became {loss.item()} in epoch {epoch + 1}; the run diverged. The last "
+            f"finished epoch's checkpoints are kept: lower the {stage} config's lr (`--lr` sets the "
+            "embedding's) and train again with --overwrite"
+        )
 
 
 # ---------------------------------------------------------------------------------------- configs
@@ -802,6 +816,7 @@ def train_detector(
                 batch = _jitter_colors(batch, config.color_jitter, np_rng)
                 logits = net(batch)
                 loss = detector_loss(logits, batch_targets, batch_borders, weights, config.border_weight)
+                _check_finite(loss, "detector", epoch)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
@@ -852,6 +867,10 @@ class CropSamples:
         demo: int64 ``[M]``, demonstration id.
         newest: bool ``[M]``, the sample is the newest slice of its image (older slices are only
             extra training samples) or a held piece.
+        segmentation: ``[n_images, H, W]`` one map per image, the dataset's labels (simulator
+            boxes) or the detector's ``DETECTOR_CLASSES`` map (detector boxes).
+        mask_value: int64 ``[M]``, the value of the sample's object in ``segmentation`` (its mask
+            for ``EmbeddingConfig.object_channel == "mask"``).
     """
 
     images: torch.Tensor
@@ -864,14 +883,23 @@ class CropSamples:
     row: torch.Tensor
     demo: torch.Tensor
     newest: torch.Tensor
+    segmentation: torch.Tensor
+    mask_value: torch.Tensor
+
+    def masks(self, idx: torch.Tensor) -> torch.Tensor:
+        """bool ``[len(idx), H, W]``: the objects' pixels of samples ``idx``."""
+        return self.segmentation[self.image_index[idx]] == self.mask_value[idx].view(-1, 1, 1)
 
     def __len__(self) -> int:
         return int(self.kind.shape[0])
 
     def subset(self, mask: torch.Tensor) -> CropSamples:
         """The samples where ``mask`` holds (images are shared)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "images"}
-        return CropSamples(images=self.images, **{k: v[mask] for k, v in fields.items()})
+        shared = ("images", "segmentation")
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in shared}
+        return CropSamples(
+            images=self.images, segmentation=self.segmentation, **{k: v[mask] for k, v in fields.items()}
+        )
 
 
 def _nominal_length_m(vegetable: torch.Tensor) -> torch.Tensor:
@@ -903,7 +931,7 @@ def _older_slice_samples(rows: TensorDictBase, min_visible: float) -> dict[str, 
             float(thick[j]),
             int((labels[j] == new_label[j]).sum()),
         )
-    out: dict[str, list] = {"row": [], "box": [], "label": [], "thickness": []}
+    out: dict[str, list] = {"row": [], "box": [], "label": [], "thickness": [], "mask_value": []}
     for i in range(labels.shape[0]):
         present = np.unique(labels[i])
         for lab in present[present >= 4]:
@@ -918,11 +946,13 @@ def _older_slice_samples(rows: TensorDictBase, min_visible: float) -> dict[str, 
             out["box"].append([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1])
             out["label"].append(c)
             out["thickness"].append(t_m)
+            out["mask_value"].append(int(lab))
     return {
         "row": torch.tensor(out["row"], dtype=torch.int64),
         "box": torch.tensor(out["box"], dtype=torch.int32).reshape(-1, 4),
         "label": torch.tensor(out["label"], dtype=torch.int64),
         "thickness": torch.tensor(out["thickness"], dtype=torch.float32),
+        "mask_value": torch.tensor(out["mask_value"], dtype=torch.int64),
     }
 
 
@@ -959,7 +989,13 @@ def crop_samples(
         out = detector(images)
         det = dict(zip(SINGLE_BOX_KINDS, out[:4], strict=True))
         held_boxes, slice_boxes = det["held_piece"], det["new_slice"][:n]
+        segmentation = out[-1]
+        held_value, slice_values = HELD_PIECE, torch.full((n,), NEW_SLICE, dtype=torch.int64)
     else:
+        segmentation = torch.cat(
+            [torch.as_tensor(rows["labels_after"]), torch.as_tensor(rows["labels_before"])[first_idx]]
+        )
+        held_value, slice_values = LABEL_IDS["held_piece"], torch.as_tensor(rows["new_slice_label"]).long()
         held_boxes = torch.cat(
             [
                 torch.as_tensor(rows["boxes_after", "held_piece"]),
@@ -995,6 +1031,7 @@ def crop_samples(
         "row": [slice_rows, held_rows],
         "demo": [demo[slice_rows], demo[held_rows]],
         "newest": [torch.ones(n_s, dtype=torch.bool), torch.ones(n_h, dtype=torch.bool)],
+        "mask_value": [slice_values[slice_rows], torch.full((n_h,), held_value, dtype=torch.int64)],
     }
     if older_slices and detector is None:
         extra = _older_slice_samples(rows, older_min_visible)
@@ -1009,9 +1046,10 @@ def crop_samples(
             ("row", extra["row"]),
             ("demo", demo[extra["row"]]),
             ("newest", torch.zeros(k, dtype=torch.bool)),
+            ("mask_value", extra["mask_value"]),
         ):
             parts[key].append(value)
-    samples = CropSamples(images=images, **{k: torch.cat(v) for k, v in parts.items()})
+    samples = CropSamples(images=images, segmentation=segmentation, **{k: torch.cat(v) for k, v in parts.items()})
     if not keep_missing:
         samples = samples.subset(samples.boxes[:, 0] >= 0)
     return samples
@@ -1042,7 +1080,8 @@ def _crops(samples: CropSamples, idx: torch.Tensor, model_cfg: EmbeddingConfig, 
         model_cfg.context_padding,
         model_cfg.min_padding_px,
         model_cfg.square_crops,
-        model_cfg.box_channel,
+        model_cfg.object_channel,
+        samples.masks(idx) if model_cfg.object_channel == "mask" else None,
     )
 
 
@@ -1272,6 +1311,7 @@ def train_embedding(
                 loss = _embedding_loss(
                     out, kind, label, train.vegetable[idx], train.log_relative_thickness[idx], config
                 )
+                _check_finite(loss, "embedding", epoch)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()

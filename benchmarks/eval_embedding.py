@@ -118,7 +118,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
         if model.vegetable_head is not None:
             vp = pred["vegetable_pred"].numpy()
             vegetable_acc[source] = float((vp[vp >= 0] == veg[vp >= 0]).mean()) if (vp >= 0).any() else None
-        if model.thickness_head is not None:
+        if model.thickness_estimator() is not None:
             crops_ok = is_slice & (p >= 0)
             est = np.exp(pred["log_relative_thickness"].numpy())
             target = np.exp(samples.log_relative_thickness.numpy())

@@ -141,12 +141,22 @@ def test_detector_module_keys_shapes_and_input_untouched() -> None:
 def test_simulator_boxes_copy_the_dataset_boxes(dataset) -> None:
     rows = dataset.split("train")[:4]
     module = SimulatorBoxes("boxes_after")
-    assert module.in_keys == [("boxes_after", "held_piece"), ("boxes_after", "new_slice")]
-    assert module.out_keys == [("boxes", "held_piece"), ("boxes", "new_slice")]
+    boxes_in = [("boxes_after", "held_piece"), ("boxes_after", "new_slice")]
+    assert module.in_keys == [*boxes_in, "labels_after", "new_slice_label"]
+    assert module.out_keys == [("boxes", "held_piece"), ("boxes", "new_slice"), "segmentation"]
     out = module(rows.to_tensordict())
     for kind in ("held_piece", "new_slice"):
         assert torch.equal(out["boxes", kind], torch.as_tensor(rows["boxes_after", kind]))
         assert out["boxes", kind].data_ptr() != out["boxes_after", kind].data_ptr()
+    # The class map the detector is trained to predict, so the mask channel reads either alike.
+    labels, newest = torch.as_tensor(rows["labels_after"]), torch.as_tensor(rows["new_slice_label"])
+    seg = out["segmentation"]
+    assert seg.dtype == torch.uint8 and torch.equal(seg == HELD_PIECE, labels == 1)
+    assert torch.equal(seg == NEW_SLICE, (labels == newest.view(-1, 1, 1)) & (newest.view(-1, 1, 1) >= 4))
+    plain = SimulatorBoxes("boxes_after", labels_key=None)
+    assert plain.in_keys == boxes_in and "segmentation" not in plain(rows.to_tensordict())
+    with pytest.raises(ValueError, match="pass labels_key"):
+        SimulatorBoxes("my_boxes")
 
 
 # ---------------------------------------------------------------------------------------- learning

@@ -75,7 +75,7 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
     pixels[1, :, :5] = 255  # an object touching the left edge: the crop repeats the edge pixels
     boxes = np.array([[20, 10, 40, 20], [0, 0, 5, 40], [-1, -1, -1, -1]], np.int32)
     crops, geometry, valid = crop_boxes(
-        pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2, square=False, box_channel=False
+        pixels, boxes, crop_size=16, context_padding=0.25, min_padding_px=2, square=False, object_channel="none"
     )
     assert crops.shape == (3, 16, 16, 3) and crops.dtype == torch.uint8
     assert valid.tolist() == [True, True, False]
@@ -87,8 +87,10 @@ def test_crop_boxes_shapes_geometry_and_absent_boxes() -> None:
     assert (crops[1, :, :3] == 255).all()  # padding left of the image repeats the edge
     # Square crops keep the aspect ratio: the padded 30 x 14 box grows to 30 x 30, which at a
     # 30-px crop is a 1:1 copy, so the 20 x 10 object stays 20 x 10 and centred.
-    sq, sq_geometry, _ = crop_boxes(pixels, boxes, crop_size=30, context_padding=0.25, min_padding_px=2)
-    assert sq.shape == (3, 30, 30, 4)  # RGB + the box channel (the default)
+    sq, sq_geometry, _ = crop_boxes(
+        pixels, boxes, crop_size=30, context_padding=0.25, min_padding_px=2, object_channel="box"
+    )
+    assert sq.shape == (3, 30, 30, 4)  # RGB + the box channel
     inside = (sq[0, ..., :3] == torch.tensor([200, 100, 50], dtype=torch.uint8)).all(-1)
     rows, cols = torch.nonzero(inside, as_tuple=True)
     assert int(inside.sum()) == 200 and (rows.min(), rows.max(), cols.min(), cols.max()) == (10, 19, 5, 24)
@@ -102,15 +104,75 @@ def test_box_channel_scales_with_the_crop_and_survives_colour_jitter() -> None:
     # A 10 x 60 box in a 100 x 100 image: padded to 14 x 90 (2 px a side left and right), grown
     # to a 90-px square, resized to 32 px: the box covers columns 14-17 and rows 5-26.
     pixels = np.full((1, 100, 100, 3), 90, np.uint8)
-    crops, _, _ = crop_boxes(pixels, np.array([[40, 20, 50, 80]]), crop_size=32)
+    crops, _, _ = crop_boxes(pixels, np.array([[40, 20, 50, 80]]), crop_size=32, object_channel="box")
     rows, cols = torch.nonzero(crops[0, ..., 3], as_tuple=True)
     assert (int(cols.min()), int(cols.max()), int(rows.min()), int(rows.max())) == (14, 17, 5, 26)
     assert int((crops[0, ..., 3] > 0).sum()) == 4 * 22
     jittered = _jitter_colors(crops, 0.5, np.random.default_rng(0))
     assert torch.equal(jittered[..., 3], crops[..., 3]) and not torch.equal(jittered[..., :3], crops[..., :3])
-    # A model built for the box channel refuses RGB-only crops, naming the fix.
+    # A model built for an object channel refuses RGB-only crops, naming the fix.
     with pytest.raises(ValueError, match=r"uint8 \[B, S, S, 4\].*CropBoxes"):
         ThicknessModel(SMALL)(crops[..., :3], torch.zeros(1, 4))
+
+
+def test_mask_channel_is_the_object_cropped_like_the_image() -> None:
+    # A disc of radius 12 at (50, 50) in a 100 x 100 image (its box: 25 x 25 px at 38..62), and a
+    # second object touching it on the right, inside the padded crop.
+    yy, xx = np.mgrid[:100, :100]
+    disc = (yy - 50) ** 2 + (xx - 50) ** 2 <= 12**2
+    pixels = np.zeros((1, 100, 100, 3), np.uint8)
+    pixels[0, disc] = 200
+    pixels[0, 45:55, 63:70] = 120
+    ys, xs = np.nonzero(disc)
+    box = np.array([[xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]])
+    # 6 px of context a side: a 37-px window (x 32..68), resized to 74 px, exactly 2x.
+    crops, _, _ = crop_boxes(pixels, box, crop_size=74, masks=disc[None])
+    mask = crops[0, ..., 3].numpy()
+    small = mask[::2, ::2] > 127
+    assert abs(int(small.sum()) - int(disc.sum())) <= 0.05 * disc.sum()
+    # Where the channel is on, the image shows the disc (200), never the neighbour (120).
+    assert (crops[0, ..., 0].numpy()[mask == 255] > 150).all()
+    assert (crops[0, ..., 0].numpy()[(mask == 0) & (crops[0, ..., 0].numpy() > 100)] < 150).all()
+    # The channel follows the mask, not the box: corners of the box are off.
+    assert mask[13, 13] == 0 and mask[37, 37] == 255
+    with pytest.raises(ValueError, match="needs the objects' masks"):
+        crop_boxes(pixels, box, crop_size=32)
+    with pytest.raises(ValueError, match=r"masks must be \[B, H, W\]"):
+        crop_boxes(pixels, box, crop_size=32, masks=disc)
+
+
+def test_ordinal_head_bins_a_gaussian_at_the_class_boundaries() -> None:
+    from agents.embedding import OrdinalSliceHead, ordinal_log_probs
+    from slice_env.task import CLASS_BOUNDARY_FRACTIONS
+
+    bounds = torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS, dtype=torch.float32))
+    mu = torch.linspace(-5.0, 1.0, 61)
+    sigma = torch.full_like(mu, 0.2)
+    logp = ordinal_log_probs(mu, sigma, bounds)
+    edges = torch.cat([torch.tensor([-math.inf]), bounds, torch.tensor([math.inf])])
+    direct = torch.diff(torch.special.ndtr((edges[None] - mu[:, None]) / sigma[:, None]), dim=1)
+    torch.testing.assert_close(logp.exp(), direct, atol=1e-6, rtol=0)
+    torch.testing.assert_close(logp.exp().sum(1), torch.ones(61))
+    # The argmax is the class whose bins hold mu (sharp Gaussian).
+    sharp = ordinal_log_probs(mu, torch.full_like(mu, 0.03), bounds).argmax(1)
+    assert torch.equal(sharp, torch.bucketize(mu, bounds, right=True))
+    # Far-off classes keep finite log-probabilities and gradients (no underflow to log 0).
+    far = torch.tensor([-40.0, 30.0], requires_grad=True)
+    out = ordinal_log_probs(far, torch.full((2,), 0.03), bounds)
+    out.sum().backward()
+    assert torch.isfinite(out).all() and torch.isfinite(far.grad).all()
+    assert out[0, 0] > -1e-6 and out[1, 4] > -1e-6
+    # As a model head: its mu is the thickness estimate, and the config guards its class count.
+    head = OrdinalSliceHead(8)
+    z = torch.randn(4, 8)
+    mu_z, sigma_z = head.mean_and_scale(z)
+    assert (sigma_z >= 0.03).all() and head(z).shape == (4, 5)
+    model = ThicknessModel(SMALL)
+    assert model.thickness_head is None and model.thickness_estimator() is not None
+    with pytest.raises(ValueError, match="slice_head='linear'"):
+        EmbeddingConfig(num_slice_classes=4)
+    with pytest.raises(ValueError, match="object_channel must be one of"):
+        EmbeddingConfig(object_channel="outline")
 
 
 # ---------------------------------------------------------------------------------------- modules
@@ -118,7 +180,7 @@ def test_modules_keys_and_shapes(dataset) -> None:
     torch.manual_seed(0)
     model = ThicknessModel(SMALL)
     crop = CropBoxes("new_slice", SMALL)
-    assert crop.in_keys == ["pixels", ("boxes", "new_slice")]
+    assert crop.in_keys == ["pixels", ("boxes", "new_slice"), "segmentation"]
     assert crop.out_keys == [("crops", "new_slice"), ("box_geometry", "new_slice"), ("box_valid", "new_slice")]
     embed = EmbedCrops(model.psi, "new_slice")
     assert embed.in_keys == [("crops", "new_slice"), ("box_geometry", "new_slice")]
@@ -127,12 +189,13 @@ def test_modules_keys_and_shapes(dataset) -> None:
     assert head.in_keys == [("embedding", "new_slice")] and head.out_keys == ["slice_logits"]
 
     rows = dataset.split("train")[:5].to_tensordict()
-    td = TensorDict({"pixels": rows["pixels_after"], "boxes_after": rows["boxes_after"]}, batch_size=[5])
+    keys = ("boxes_after", "labels_after", "new_slice_label")
+    td = TensorDict({"pixels": rows["pixels_after"], **{k: rows[k] for k in keys}}, batch_size=[5])
     pipeline = make_embedding_pipeline(model, SimulatorBoxes("boxes_after")).eval()
     with torch.no_grad():
         out = pipeline(td.clone())
     for kind in ("held_piece", "new_slice"):
-        assert out["crops", kind].shape == (5, SMALL.crop_size, SMALL.crop_size, 4)  # RGB + box channel
+        assert out["crops", kind].shape == (5, SMALL.crop_size, SMALL.crop_size, 4)  # RGB + mask channel
         assert out["box_geometry", kind].shape == (5, 4)
         assert out["embedding", kind].shape == (5, SMALL.embedding_dim)
     assert out["slice_logits"].shape == (5, SMALL.num_slice_classes)
@@ -144,6 +207,13 @@ def test_modules_keys_and_shapes(dataset) -> None:
     with torch.no_grad():
         z = model.psi(out["crops", "held_piece"], out["box_geometry", "held_piece"])
     assert torch.equal(z, out["embedding", "held_piece"])
+    # The pipeline's crops (masks from SimulatorBoxes' class map) are the training crops.
+    samples = crop_samples(dataset.split("train")[:5])
+    newest = torch.nonzero((samples.kind == SLICE_SAMPLE) & samples.newest).flatten()
+    from agents.train import _crops
+
+    made = torch.nonzero(rows["slice_created"]).flatten()
+    assert torch.equal(_crops(samples, newest, SMALL)[0], out["crops", "new_slice"][made])
 
 
 def test_classification_metrics() -> None:
@@ -199,6 +269,11 @@ def test_samples_use_each_image_once(dataset) -> None:
     extra = crop_samples(rows, older_slices=True)
     assert len(extra) > len(s) and not extra.newest[len(s) :].any()
     assert torch.isfinite(extra.log_relative_thickness[extra.kind == SLICE_SAMPLE]).all()
+    # Every sample's mask is its own object: the box is the mask's bounding box.
+    masks = extra.masks(torch.arange(len(extra)))
+    for i in range(len(extra)):
+        ys, xs = torch.nonzero(masks[i], as_tuple=True)
+        assert extra.boxes[i].tolist() == [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1], i
 
 
 # ---------------------------------------------------------------------------------------- training
@@ -355,3 +430,10 @@ def test_best_epoch_is_picked_only_from_the_second_half_of_the_schedule() -> Non
     assert best["epoch"] == 2
     with pytest.raises(ValueError, match="select_after"):
         EmbeddingTrainConfig(select_after=1.0)
+
+
+def test_a_diverged_run_stops_with_a_clear_error(dataset, tmp_path) -> None:
+    # An absurd learning rate makes the loss non-finite within the first epochs: training stops
+    # and names the fix instead of writing NaN weights over the checkpoints.
+    with pytest.raises(TrainingError, match=r"embedding loss became .* the run diverged.*lr"):
+        train_embedding(dataset, tmp_path, _config(epochs=3, lr=1e12), progress=False)
