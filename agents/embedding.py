@@ -413,8 +413,8 @@ class OrdinalSliceHead(nn.Module):
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         mu, sigma = self.mean_and_scale(z)
         # A floor of ORDINAL_MIN_PROBABILITY per class bounds the loss of a confidently wrong
-        # crop (the exact log-probabilities reach -1e5 there, and one such crop's gradient
-        # wrecked small training runs).
+        # crop at -log(1e-6) ~ 14 (the clipped exact log-probabilities go down to ~ -200), so a
+        # few such crops cannot dominate a batch's gradient.
         return torch.logaddexp(ordinal_log_probs(mu, sigma, self.log_boundaries), _LOG_MIN_PROBABILITY)
 
 
