@@ -484,7 +484,9 @@ class SimulatorBoxes(TensorDictModule):
         kinds: which boxes to copy.
         out_prefix: where to write them.
         labels_key: the label images; ``"auto"`` takes the ones that go with ``source``
-            (``"labels_after"`` for ``"boxes_after"``), None writes no class map.
+            (``"labels_after"`` for ``"boxes_after"``), None writes no class map. In a
+            before-image the slice that ``new_slice_label`` names is not cut yet, so every slice
+            there maps to ``older_slice`` (the held piece's mask is unaffected).
         new_slice_label_key: the newest slice's label.
         segmentation_key: where to write the class map.
     """

@@ -202,7 +202,8 @@ class EmbeddingTrainConfig:
     vegetable_loss_weight: float = 0.2
     """Weight of the vegetable-type cross-entropy (all crops), when the model has that head."""
     thickness_loss_weight: float = 1.0
-    """Weight of the log-relative-thickness regression (smooth L1, slices), when the model has that head."""
+    """Weight of the log-relative-thickness regression (smooth L1, slices) on the model's
+    thickness estimate (the ordinal head's mean, or the linear model's regression head)."""
     label_softness: float = 0.15
     """Standard deviation (natural-log units of thickness) of the soft slice-class targets: a
     slice of log thickness ``tau`` learns ``p_k = P(tau + e in class k)``, ``e ~ N(0, s^2)``, so a
@@ -1146,7 +1147,8 @@ def predict_samples(model: ThicknessModel, samples: CropSamples, batch_size: int
         ``{"embedding": [M, D], "pred": [M] (slice class for slice samples, held-piece class for
         held-piece samples, -1 where the box is absent), "vegetable_pred": [M] (-1 without that
         head or box), "nll": [M] (cross-entropy of the relevant head, NaN if absent),
-        "log_relative_thickness": [M] (the regression head's estimate, NaN without it or a box)}``.
+        "log_relative_thickness": [M] (the thickness estimate, the ordinal head's mean or the
+        regression head's output; NaN without either or without a box)}``.
     """
     was_training = model.training
     model.eval()
