@@ -106,8 +106,8 @@ def _check_finite(loss: torch.Tensor, stage: str, epoch: int) -> None:
     """Stops a diverged run before it overwrites its checkpoints with NaN weights."""
     if not torch.isfinite(loss):
         raise TrainingError(
-            f"the {stage} loss became {loss.item()} in epoch {epoch + 1}; the run diverged. The last "
-            f"finished epoch's checkpoints are kept: lower the {stage} config's lr (`--lr` sets the "
+            f"the {stage} loss became {loss.item()} in epoch {epoch + 1}; the run diverged. Checkpoints "
+            f"of finished epochs, if any, are kept: lower the {stage} config's lr (`--lr` sets the "
             "embedding's) and train again with --overwrite"
         )
 

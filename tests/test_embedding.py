@@ -32,6 +32,7 @@ from agents.train import (
     DetectorTrainConfig,
     EmbeddingTrainConfig,
     TrainingError,
+    _crops,
     _jitter_colors,
     _selects,
     balanced_epoch_order,
@@ -165,7 +166,7 @@ def test_ordinal_head_bins_a_gaussian_at_the_class_boundaries() -> None:
     # As a model head: its mu is the thickness estimate, and the config guards its class count.
     head = OrdinalSliceHead(8)
     z = torch.randn(4, 8)
-    mu_z, sigma_z = head.mean_and_scale(z)
+    _, sigma_z = head.mean_and_scale(z)
     assert (sigma_z >= 0.03).all() and head(z).shape == (4, 5)
     model = ThicknessModel(SMALL)
     assert model.thickness_head is None and model.thickness_estimator() is not None
@@ -210,8 +211,6 @@ def test_modules_keys_and_shapes(dataset) -> None:
     # The pipeline's crops (masks from SimulatorBoxes' class map) are the training crops.
     samples = crop_samples(dataset.split("train")[:5])
     newest = torch.nonzero((samples.kind == SLICE_SAMPLE) & samples.newest).flatten()
-    from agents.train import _crops
-
     made = torch.nonzero(rows["slice_created"]).flatten()
     assert torch.equal(_crops(samples, newest, SMALL)[0], out["crops", "new_slice"][made])
 
@@ -435,5 +434,6 @@ def test_best_epoch_is_picked_only_from_the_second_half_of_the_schedule() -> Non
 def test_a_diverged_run_stops_with_a_clear_error(dataset, tmp_path) -> None:
     # An absurd learning rate makes the loss non-finite within the first epochs: training stops
     # and names the fix instead of writing NaN weights over the checkpoints.
-    with pytest.raises(TrainingError, match=r"embedding loss became .* the run diverged.*lr"):
+    with pytest.raises(TrainingError, match=r"embedding loss became nan in epoch 1; the run diverged.*lr"):
         train_embedding(dataset, tmp_path, _config(epochs=3, lr=1e12), progress=False)
+    assert not list((tmp_path / "embedding").glob("*.pt"))  # no NaN model left behind
