@@ -469,9 +469,13 @@ class ThicknessModel(nn.Module):
         out = {"embedding": z, "slice_logits": self.slice_head(z), "remaining_logits": self.remaining_head(z)}
         if self.vegetable_head is not None:
             out["vegetable_logits"] = self.vegetable_head(z)
-        thickness = self.thickness_estimator()
-        if thickness is not None:
-            out["log_relative_thickness"] = thickness(z)
+        # The same computations as thickness_estimator()'s module, without building one per batch.
+        # (Reusing the slice head's mu here instead of a second pass of its 2-output layer would
+        # change the gradient's rounding, and with it every trained weight and reported figure.)
+        if isinstance(self.slice_head, OrdinalSliceHead):
+            out["log_relative_thickness"] = self.slice_head.mean_and_scale(z)[0]
+        elif self.thickness_head is not None:
+            out["log_relative_thickness"] = self.thickness_head(z).squeeze(-1)
         return out
 
 

@@ -486,7 +486,7 @@ def _cosine_lr(base: float, epoch: int, epochs: int) -> float:
 
 
 def _jitter_colors(images: torch.Tensor, amount: float, rng: np.random.Generator) -> torch.Tensor:
-    """Random brightness gain and offset per image (uint8 in, uint8 out); a 4th (box) channel stays as is."""
+    """Random brightness gain and offset per image (uint8 in, uint8 out); a 4th (object) channel stays as is."""
     if amount <= 0:
         return images
     if images.shape[-1] == 4:

@@ -208,6 +208,11 @@ def test_modules_keys_and_shapes(dataset) -> None:
     with torch.no_grad():
         z = model.psi(out["crops", "held_piece"], out["box_geometry", "held_piece"])
     assert torch.equal(z, out["embedding", "held_piece"])
+    # The model's own forward and the pipeline's heads give the same classes and thickness.
+    with torch.no_grad():
+        direct = model(out["crops", "new_slice"], out["box_geometry", "new_slice"])
+    assert torch.equal(direct["slice_logits"], out["slice_logits"])
+    assert torch.equal(direct["log_relative_thickness"], out["log_relative_thickness"])
     # The pipeline's crops (masks from SimulatorBoxes' class map) are the training crops.
     samples = crop_samples(dataset.split("train")[:5])
     newest = torch.nonzero((samples.kind == SLICE_SAMPLE) & samples.newest).flatten()
