@@ -501,9 +501,9 @@ class SimulatorBoxes(TensorDictModule):
         segmentation_key: str = "segmentation",
     ) -> None:
         if labels_key == "auto":
-            labels_key = "labels" + source[len("boxes") :] if source.startswith("boxes") else None
-            if labels_key is None:
+            if not source.startswith("boxes"):
                 raise ValueError(f"cannot tell the label images of box group {source!r}: pass labels_key")
+            labels_key = "labels" + source[len("boxes") :]
         in_keys: list[Any] = [(source, k) for k in kinds]
         out_keys: list[Any] = [(out_prefix, k) for k in kinds]
         if labels_key is not None:

@@ -58,6 +58,8 @@ ORDINAL_MIN_SCALE = 0.03
 ORDINAL_MIN_PROBABILITY = 1e-6
 """Probability every class keeps under the ordinal head (added to the Gaussian's mass)."""
 _LOG_MIN_PROBABILITY = torch.tensor(math.log(ORDINAL_MIN_PROBABILITY))
+LOG_CLASS_BOUNDARIES = torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS, dtype=torch.float32))
+"""``log(CLASS_BOUNDARY_FRACTIONS)``: the slice-class edges on the log-relative-thickness scale."""
 
 
 @dataclass(frozen=True)
@@ -392,18 +394,14 @@ class OrdinalSliceHead(nn.Module):
 
     ``Linear(embedding_dim, 2)`` gives ``mu`` and ``sigma = softplus(.) + ORDINAL_MIN_SCALE``;
     class ``k`` gets the mass of ``N(mu, sigma^2)`` between its boundaries
-    ``log(CLASS_BOUNDARY_FRACTIONS)`` (``ordinal_log_probs``). The output works as logits
+    ``LOG_CLASS_BOUNDARIES`` (``ordinal_log_probs``). The output works as logits
     (``argmax``, ``softmax``, ``cross_entropy`` treat it like any other).
     """
 
     def __init__(self, embedding_dim: int) -> None:
         super().__init__()
         self.linear = nn.Linear(embedding_dim, 2)
-        self.register_buffer(
-            "log_boundaries",
-            torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS, dtype=torch.float32)),
-            persistent=False,
-        )
+        self.register_buffer("log_boundaries", LOG_CLASS_BOUNDARIES.clone(), persistent=False)
 
     def mean_and_scale(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``mu`` and ``sigma`` ``[B]`` of the log relative thickness."""

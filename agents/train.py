@@ -80,9 +80,8 @@ from agents.detection import (
     piece_borders,
     segmentation_targets,
 )
-from agents.embedding import EmbeddingConfig, ThicknessModel, crop_boxes
+from agents.embedding import LOG_CLASS_BOUNDARIES, EmbeddingConfig, ThicknessModel, crop_boxes
 from slice_env.atomic import atomic_write
-from slice_env.task import CLASS_BOUNDARY_FRACTIONS
 
 CHECKPOINT_FORMAT = "slice-bench/checkpoint"
 CHECKPOINT_VERSION = 1
@@ -1092,13 +1091,13 @@ def soft_slice_targets(
     """Slice-class target distributions ``[N, K]``: Gaussian in log thickness, integrated per class.
 
     ``log_thickness`` is ``log(thickness / nominal length)``, on the same scale as
-    ``log(CLASS_BOUNDARY_FRACTIONS)``. Rows without a finite thickness, and ``softness == 0``,
+    ``LOG_CLASS_BOUNDARIES``. Rows without a finite thickness, and ``softness == 0``,
     get the one-hot ``label``.
     """
     one_hot = F.one_hot(label, num_classes).to(torch.float32)
     if softness == 0:
         return one_hot
-    bounds = torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS[: num_classes - 1], dtype=torch.float32))
+    bounds = LOG_CLASS_BOUNDARIES[: num_classes - 1]
     finite = torch.isfinite(log_thickness)
     tau = torch.where(finite, log_thickness, 0.0).float()
     cdf = torch.special.ndtr((bounds[None, :] - tau[:, None]) / softness)  # P(class <= k)

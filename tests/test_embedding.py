@@ -418,20 +418,19 @@ def test_train_and_eval_commands(dataset, tmp_path) -> None:
 def test_best_epoch_is_picked_only_from_the_second_half_of_the_schedule() -> None:
     # 10 epochs, select_after 0.5: epochs 1-5 stand in as the best one after another, epoch 6
     # replaces them whatever its score, and from then on only a higher validation score wins.
+    def picks(cfg: EmbeddingTrainConfig) -> list[int]:
+        best: dict = {"score": [-math.inf] * 3, "epoch": 0}
+        picked = []
+        for epoch, accuracy in enumerate([0.5, 0.9, 0.4, 0.6, 0.3, 0.2, 0.7, 0.65, 0.8, 0.75], start=1):
+            if _selects(epoch, [accuracy, 0.0, 0.0], best, cfg):
+                best = {"score": [accuracy, 0.0, 0.0], "epoch": epoch}
+            picked.append(best["epoch"])
+        return picked
+
     cfg = EmbeddingTrainConfig(epochs=10)
-    best: dict = {"score": [-math.inf] * 3, "epoch": 0}
-    picked = []
-    for epoch, accuracy in enumerate([0.5, 0.9, 0.4, 0.6, 0.3, 0.2, 0.7, 0.65, 0.8, 0.75], start=1):
-        if _selects(epoch, [accuracy, 0.0, 0.0], best, cfg):
-            best = {"score": [accuracy, 0.0, 0.0], "epoch": epoch}
-        picked.append(best["epoch"])
-    assert picked == [1, 2, 3, 4, 5, 6, 7, 7, 9, 9]
-    every = dataclasses.replace(cfg, select_after=0.0)  # every epoch competes: the lucky epoch 2 stays
-    best = {"score": [-math.inf] * 3, "epoch": 0}
-    for epoch, accuracy in enumerate([0.5, 0.9, 0.4, 0.6, 0.3, 0.2, 0.7, 0.65, 0.8, 0.75], start=1):
-        if _selects(epoch, [accuracy, 0.0, 0.0], best, every):
-            best = {"score": [accuracy, 0.0, 0.0], "epoch": epoch}
-    assert best["epoch"] == 2
+    assert picks(cfg) == [1, 2, 3, 4, 5, 6, 7, 7, 9, 9]
+    # select_after 0: every epoch competes, and the lucky epoch 2 stays the best.
+    assert picks(dataclasses.replace(cfg, select_after=0.0))[-1] == 2
     with pytest.raises(ValueError, match="select_after"):
         EmbeddingTrainConfig(select_after=1.0)
 
