@@ -682,6 +682,14 @@ def _env_version() -> str:
     return slice_env.ENV_VERSION
 
 
+def _compatible_env_versions() -> tuple[str, ...]:
+    # A dataset stores observations, labels and thicknesses, not rewards: versions that changed only
+    # the reward (slice_env.env.OBSERVATION_COMPATIBLE_VERSIONS) give the same rows.
+    from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
+
+    return OBSERVATION_COMPATIBLE_VERSIONS
+
+
 def collect_dataset(
     out_dir: str | Path,
     config: CollectConfig | None = None,
@@ -1045,10 +1053,11 @@ def load_dataset(
         )
     if manifest.get("complete") is not True:
         raise IncompleteDatasetError(f"{path} is marked incomplete: rerun collect with --resume ({cmd_hint} --resume)")
-    if check_env_version and manifest.get("env_version") != _env_version():
+    if check_env_version and manifest.get("env_version") not in _compatible_env_versions():
         raise DatasetVersionError(
             f"{path}: env version mismatch (collected with slice_env {manifest.get('env_version')!r}, installed "
-            f"{_env_version()!r}); recollect with {cmd_hint} --overwrite, or load with check_env_version=False"
+            f"{_env_version()!r}, whose observations match {list(_compatible_env_versions())}); recollect with "
+            f"{cmd_hint} --overwrite, or load with check_env_version=False"
         )
     data_dir = path / manifest.get("data_dir", DATA_DIR_NAME)
     if not data_dir.is_dir():

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("benchmarks.collect", "collect the slicing dataset (images before/after each cut, labels)"),
     "train-embedding": ("benchmarks.train_embedding", "train the thickness embedding network"),
     "eval-embedding": ("benchmarks.eval_embedding", "evaluate detector and embeddings (paper Fig. 5-6)"),
+    "reward-sweep": ("benchmarks.reward_sweep", "return of constant-ratio policies per vegetable, class and ratio"),
 }
 
 

@@ -30,10 +30,12 @@ from slice_env.task import (
 )
 from slice_env.vegetables import VEGETABLE_NAMES, VegetableType, sample_vegetable
 
-# Bumped whenever observations or dynamics change, so datasets collected before refuse to load.
-# 0.2.0: side camera framed per vegetable, a key light from the cutting side, paler tomato flesh,
-# the holding arm's 8 mm pull-back after each slice.
-ENV_VERSION = "0.2.0"
+# Bumped whenever observations, dynamics or the reward change (the version history is in the
+# SliceVegetableEnv docstring).
+ENV_VERSION = "0.3.0"
+# Versions whose observations, dynamics and info labels equal this one's (they differ only in the
+# reward, which no dataset stores): datasets collected with them load without a warning.
+OBSERVATION_COMPATIBLE_VERSIONS: tuple[str, ...] = ("0.2.0", "0.3.0")
 VEGETABLE_CHOICES = ("mixed", "cucumber", "tomato")
 BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
 PRIVILEGED_STATE_FIELDS = (
@@ -111,9 +113,21 @@ class SliceVegetableEnv(gym.Env):
     ## Rewards
     ``reward = reward_slice + reward_stop``, both in ``info``:
 
-    * ``reward_slice``: for a new slice, ``clip(1 - |actual - target| / target, -1, 1)`` with
-      ``target`` the requested class's nominal thickness; 0 when no slice was made.
+    * ``reward_slice``: for a new slice of actual thickness ``t``, with ``T`` the requested class's
+      nominal thickness, ``min(t / T, 1) * exp(-log(t / T)^2 / (2 sigma^2))``,
+      ``sigma = RewardConfig.closeness_log_std`` (0.294: the closeness is 1/2 on the class
+      boundaries ``T / sqrt(2)`` and ``T sqrt(2)``); 0 when no slice was made. It lies in
+      ``[0, 1]`` and is 1 only on target.
     * ``reward_stop``: ``RewardConfig.stop_penalty`` (-1) when the command could not be executed.
+
+    Why this shape: the first factor is the slice's share of a target slice (at most one), the
+    second its closeness on the classes' log scale. The episode's return is then the material cut
+    to spec counted in target slices, and it peaks where every slice is cut at the target: cutting
+    a length ``L`` at a ratio ``x = t / T`` returns about ``(L / T) g(x)`` below the target and
+    ``(L / T) g(x) / x`` above it. A closeness linear in the error (``1 - |t - T| / T``, the
+    reward of v0.2) equals ``t / T`` below the target, so thin slices summed to the same ``L / T``
+    and agents learned to ignore the requested class. ``slice_env.task.slice_reward`` holds the
+    formula; ``slice-bench reward-sweep`` measures the return of constant-ratio policies.
 
     ## Starting state
     Per episode, from ``np_random``: the vegetable (for ``vegetable="mixed"``), its length,
@@ -145,6 +159,7 @@ class SliceVegetableEnv(gym.Env):
     ``num_slices``              slices cut so far
     ``reward_slice``            reward term (see Rewards)
     ``reward_stop``             reward term (see Rewards)
+    ``on_class``                whether the new slice's class is the requested one (False without one)
     ``boxes``                   pixel boxes ``(x0, y0, x1, y1)``, int32, exclusive ``x1, y1``, from
                                 MuJoCo's segmentation render of the observation camera;
                                 ``[-1, -1, -1, -1]`` when not visible: ``held_piece``, ``new_slice``
@@ -167,7 +182,13 @@ class SliceVegetableEnv(gym.Env):
     render they come from, for throughput), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
 
     ## Version history
-    * v0: first release.
+    ``slice_env.ENV_VERSION`` counts changes within the unreleased ``-v0`` id:
+
+    * 0.3.0: the slice reward counts material cut to spec (see Rewards; it was
+      ``clip(1 - |t - T| / T, -1, 1)``); ``info["on_class"]``. Observations and dynamics as 0.2.0.
+    * 0.2.0: side camera framed per vegetable, a key light from the cutting side, paler tomato
+      flesh, the holding arm's 8 mm pull-back after each slice.
+    * 0.1.0: first version.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
@@ -331,6 +352,7 @@ class SliceVegetableEnv(gym.Env):
             slice_created=created,
             stop=bool(outcome is not None and outcome.stop),
             slice_class=slice_class_of(veg.kind, actual) if created else -1,
+            on_class=bool(created and slice_class_of(veg.kind, actual) == self._target_class),
             remaining_class=remaining_class_of(veg.kind, ph.held_end_u),
             remaining_length_m=ph.held_end_u,
             vegetable=VEGETABLE_NAMES[veg.kind],
@@ -410,7 +432,7 @@ class SliceVegetableEnv(gym.Env):
             terminated = True
         elif outcome.slice_created:
             target = nominal_thickness_m(veg.kind, self._target_class)
-            reward_slice = slice_reward(outcome.actual_thickness_m, target)
+            reward_slice = slice_reward(outcome.actual_thickness_m, target, self.reward_config.closeness_log_std)
         error = outcome.physics_error or physics_error(ph.data)
         if error is not None:
             outcome = dataclasses.replace(outcome, physics_error=error)

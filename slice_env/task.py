@@ -99,17 +99,56 @@ def _target_classes(kind: VegetableType) -> tuple[int, ...]:
 TARGET_CLASSES: dict[VegetableType, tuple[int, ...]] = {kind: _target_classes(kind) for kind in VegetableType}
 
 
+# Log-space width of the slice reward's closeness term, set from the class boundaries: they sit
+# halfway (in log space) between nominal thicknesses a factor 2 apart, i.e. at log(t / T) = ln(2) / 2,
+# and the closeness falls to 1/2 there (its full width at half maximum is one class). A wider term
+# (sigma = ln(2) / 2, 0.61 on the boundary) let constant policies at 1.25 and 1.5 times the tomato
+# target earn 0.83 and 0.49 of the on-target return; this one gives 0.81 and 0.42 (reward-sweep).
+DEFAULT_CLOSENESS_LOG_STD = 0.5 * float(np.log(2.0)) / float(np.sqrt(2.0 * np.log(2.0)))
+
+
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward terms.
+    """Reward terms (see :func:`slice_reward` for the formula and why it has this shape).
 
     Attributes:
         stop_penalty: reward added when a command cannot be executed (STOP, no slice).
+        closeness_log_std: width ``sigma`` of the closeness term ``exp(-log(t/T)^2 / (2 sigma^2))``,
+            in natural-log units of the thickness ratio; the default ``ln(2) / (2 sqrt(2 ln 2))``
+            = 0.294 halves the closeness on the class boundaries.
     """
 
     stop_penalty: float = -1.0
+    closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.closeness_log_std) and self.closeness_log_std > 0):
+            raise ValueError(f"closeness_log_std must be a positive finite number, got {self.closeness_log_std!r}")
+        if not np.isfinite(self.stop_penalty):
+            raise ValueError(f"stop_penalty must be finite, got {self.stop_penalty!r}")
 
 
-def slice_reward(actual_m: float, target_m: float) -> float:
-    """Accuracy reward of one slice: 1 at the target, falling with relative error, in [-1, 1]."""
-    return float(np.clip(1.0 - abs(actual_m - target_m) / target_m, -1.0, 1.0))
+def slice_reward(actual_m: float, target_m: float, closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD) -> float:
+    """Reward of one slice of thickness ``t = actual_m`` for the target thickness ``T = target_m``.
+
+    ``reward = min(t / T, 1) * exp(-log(t / T)^2 / (2 sigma^2))``, in ``[0, 1]``, 1 only at ``t = T``.
+
+    The first factor is the slice's share of a target slice: a piece thinner than the target
+    counts as that fraction of one, a thicker one as one slice at most. Without it a closeness
+    term alone pays a slice of ``T / 2`` as much as a pile of thinner slices of the same material
+    would be worth, and a term linear in the error (``1 - |t - T| / T``, which equals ``t / T``
+    below the target) makes every thickness below ``T`` earn the same return ``L / T`` from a
+    length ``L``. With the share, cutting ``L`` into slices of ratio ``x = t / T`` returns about
+    ``(L / T) * g(x)`` for ``x <= 1`` and ``(L / T) * g(x) / x`` above: the most at ``x = 1``,
+    falling on both sides, and each single slice earns the most at the target too, so a greedy
+    and a planning agent agree. The return counts material cut to spec, in target slices.
+    The closeness ``g`` is a Gaussian in ``log(t / T)`` because the classes are logarithmic
+    (neighbouring nominal thicknesses differ by a factor 2 to 2.5); by default it is 1/2 on the
+    class boundaries ``T / sqrt(2)`` and ``T sqrt(2)``, so a slice there earns 0.35 (thin side)
+    or 0.5 (thick side).
+    """
+    if not (target_m > 0 and np.isfinite(actual_m) and actual_m > 0):
+        raise ValueError(f"slice_reward needs positive finite thicknesses, got actual {actual_m!r}, target {target_m!r}")
+    ratio = actual_m / target_m
+    closeness = np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
+    return float(min(ratio, 1.0) * closeness)

@@ -409,6 +409,9 @@ def test_version_mismatch(base_dir, tmp_path):
     with pytest.raises(DatasetVersionError, match="env version"):
         load_dataset(copy)
     assert len(load_dataset(copy, check_env_version=False)) == manifest["counts"]["total"]["rows"]
+    # 0.2.0 differs from 0.3.0 only in the reward, which no row stores: its datasets still load.
+    (copy / "manifest.json").write_text(json.dumps({**manifest, "env_version": "0.2.0"}))
+    assert len(load_dataset(copy)) == manifest["counts"]["total"]["rows"]
 
 
 # ------------------------------------------------------------------------------ replay buffer

@@ -72,7 +72,7 @@ def _check_warnings(caught: list[warnings.WarningMessage]) -> None:
 # ---------------------------------------------------------------------------------- registration
 def test_documented_info_table_is_parsed() -> None:
     keys = _documented_info_keys()
-    assert len(keys) == 17
+    assert len(keys) == 18
     assert {"commanded_thickness_m", "boxes", "physics_error", "segmentation", "depth"} <= keys
 
 
@@ -479,7 +479,7 @@ def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
         "reward_stop",
     ):
         assert isinstance(info[key], float), key
-    for key in ("slice_created", "stop"):
+    for key in ("slice_created", "stop", "on_class"):
         assert isinstance(info[key], (bool, np.bool_)), key
     for key in ("slice_class", "remaining_class", "target_class", "num_slices"):
         assert is_int(info[key]), key
@@ -499,10 +499,12 @@ def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
         assert info["slice_class"] == slice_class_of(kind, info["actual_thickness_m"])
         target = nominal_thickness_m(kind, info["target_class"])
         assert info["reward_slice"] == slice_reward(info["actual_thickness_m"], target)
+        assert 0.0 <= info["reward_slice"] <= 1.0
+        assert info["on_class"] == (info["slice_class"] == info["target_class"])
         assert not info["stop"]
     else:
         assert np.isnan(info["actual_thickness_m"]) and info["slice_class"] == -1
-        assert info["reward_slice"] == 0.0
+        assert info["reward_slice"] == 0.0 and not info["on_class"]
     assert info["reward_stop"] == (RewardConfig().stop_penalty if info["stop"] else 0.0)
     boxes = info["boxes"]
     assert isinstance(boxes, dict) and set(boxes) == BOX_KEYS
