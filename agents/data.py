@@ -63,17 +63,15 @@ import torch
 from tensordict import TensorDict
 
 from slice_env.atomic import atomic_write
+from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_IDS, VEGETABLES, VegetableType
 from slice_env.task import ACTION_HIGH_M as _ACTION_HIGH_M
 from slice_env.task import ACTION_LOW_M as _ACTION_LOW_M
 from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
-from slice_env.vegetables import VegetableType
 
 FORMAT_NAME = "slice-bench/slicing-dataset"
 FORMAT_VERSION = 1
-VEGETABLES = ("cucumber", "tomato")
 SPLITS = ("train", "validation", "test")
-BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
-LABEL_IDS = {"background": 0, "held_piece": 1, "knife": 2, "tongs": 3, "first_slice": 4}
+BOX_KEYS = BOX_KINDS
 MANIFEST_NAME = "manifest.json"
 DATA_DIR_NAME = "data"
 LOG_NAME = "collection_log.json"
@@ -381,7 +379,7 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
         cols["vegetable"].append(veg_id)
         cols["demo"].append(demo)
         cols["step"].append(step)
-        cols["new_slice_label"].append(LABEL_IDS["first_slice"] + n_slices - 1 if created else -1)
+        cols["new_slice_label"].append(FIRST_SLICE_LABEL + n_slices - 1 if created else -1)
         cols["remaining_length_before_m"].append(info["remaining_length_m"])
         cols["remaining_length_after_m"].append(next_info["remaining_length_m"])
         cols["shape"].append(shape)

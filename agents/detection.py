@@ -23,8 +23,8 @@ with slices), rather than teach the net contradicting labels. The hard part is w
 newest slice ends and an older slice touching it begins; training weights the pixels at
 those borders up (``piece_borders``, as the U-Net paper does for touching cells).
 
-Training lives in ``agents.train`` (``train_detector``); measured figures are in the report of
-``slice-bench eval-embedding``.
+Training lives in ``agents.training.detector`` (``train_detector``); the figures come from
+``agents.perception.detector_scores`` (``slice-bench eval-embedding``).
 
 Metrics (``detection_metrics``), per box kind: a ground-truth box is *recalled* when the predicted
 box of that kind overlaps it with IoU >= 0.5 (one prediction per kind and image, so matching is
@@ -35,7 +35,7 @@ of images without that object in which a box was predicted anyway.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -43,18 +43,16 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
+
+from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_HELD_PIECE, LABEL_KNIFE, LABEL_TONGS
 
 DETECTOR_CLASSES: tuple[str, ...] = ("background", "held_piece", "new_slice", "older_slice", "knife", "tongs")
 BACKGROUND, HELD_PIECE, NEW_SLICE, OLDER_SLICE, KNIFE, TONGS = range(6)
 NUM_DETECTOR_CLASSES = len(DETECTOR_CLASSES)
 IGNORE_INDEX = 255
-# Dataset label ids (agents.data.LABEL_IDS / the env's segmentation): 0 background, 1 held piece,
-# 2 knife, 3 tongs, 4 + i slice i.
-_LABEL_HELD, _LABEL_KNIFE, _LABEL_TONGS, _FIRST_SLICE_LABEL = 1, 2, 3, 4
-SINGLE_BOX_KINDS: tuple[str, ...] = ("held_piece", "new_slice", "knife", "tongs")
+SINGLE_BOX_KINDS: tuple[str, ...] = BOX_KINDS
 _KIND_CLASS = {"held_piece": HELD_PIECE, "new_slice": NEW_SLICE, "knife": KNIFE, "tongs": TONGS}
 OCCLUDERS: tuple[str, ...] = ("knife", "tongs")
 IOU_MATCH_THRESHOLD = 0.5
@@ -127,10 +125,10 @@ def segmentation_targets(
     """
     labels = labels.long()
     out = torch.zeros(labels.shape, dtype=torch.uint8)
-    out[labels == _LABEL_HELD] = HELD_PIECE
-    out[labels == _LABEL_KNIFE] = KNIFE
-    out[labels == _LABEL_TONGS] = TONGS
-    is_slice = labels >= _FIRST_SLICE_LABEL
+    out[labels == LABEL_HELD_PIECE] = HELD_PIECE
+    out[labels == LABEL_KNIFE] = KNIFE
+    out[labels == LABEL_TONGS] = TONGS
+    is_slice = labels >= FIRST_SLICE_LABEL
     newest = labels == new_slice_label.long().view(-1, 1, 1)
     out[is_slice & ~newest] = OLDER_SLICE
     out[is_slice & newest] = NEW_SLICE
@@ -153,7 +151,7 @@ def piece_borders(labels: torch.Tensor, radius_px: int) -> torch.Tensor:
         bool ``[N, H, W]``.
     """
     labels = labels.long()
-    piece = (labels == _LABEL_HELD) | (labels >= _FIRST_SLICE_LABEL)
+    piece = (labels == LABEL_HELD_PIECE) | (labels >= FIRST_SLICE_LABEL)
     border = torch.zeros(labels.shape, dtype=torch.bool)
     right = piece[:, :, :-1] & piece[:, :, 1:] & (labels[:, :, :-1] != labels[:, :, 1:])
     down = piece[:, :-1, :] & piece[:, 1:, :] & (labels[:, :-1, :] != labels[:, 1:, :])
@@ -510,37 +508,3 @@ class SimulatorBoxes(TensorDictModule):
             in_keys += [labels_key, new_slice_label_key]
             out_keys.append(segmentation_key)
         super().__init__(_CopyTensors(segmentation=labels_key is not None), in_keys=in_keys, out_keys=out_keys)
-
-
-# ---------------------------------------------------------------------------------------- evaluation
-@torch.no_grad()
-def evaluate_detector(
-    detector: BoxDetector,
-    rows: TensorDictBase,
-    image_key: str = "pixels_after",
-    boxes_key: str = "boxes_after",
-    kinds: Sequence[str] = ("held_piece", "new_slice"),
-    vegetables: Mapping[int, str] | None = None,
-) -> dict[str, Any]:
-    """Detector against the simulator's boxes, per vegetable and overall.
-
-    Args:
-        detector: the detector.
-        rows: dataset rows (``image_key``, ``boxes_key``, ``"vegetable"``).
-        image_key, boxes_key: which image and which ground-truth boxes.
-        kinds: box kinds to score.
-        vegetables: vegetable id -> name (default ``{0: "cucumber", 1: "tomato"}``).
-
-    Returns:
-        ``{vegetable_name | "all": {kind: detection_metrics(...)}}``.
-    """
-    vegetables = dict(vegetables or {0: "cucumber", 1: "tomato"})
-    out = detector(torch.as_tensor(rows[image_key]))
-    pred = dict(zip(SINGLE_BOX_KINDS, (t.numpy() for t in out[:4]), strict=True))
-    veg = np.asarray(rows["vegetable"])
-    result: dict[str, Any] = {}
-    for name, mask in [*((n, veg == v) for v, n in vegetables.items()), ("all", np.ones_like(veg, dtype=bool))]:
-        result[name] = {
-            kind: detection_metrics(pred[kind][mask], np.asarray(rows[boxes_key, kind])[mask]) for kind in kinds
-        }
-    return result

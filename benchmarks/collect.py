@@ -1,7 +1,8 @@
 """``slice-bench collect``: collect the slicing dataset (paper III.C) into a directory.
 
 Writes ``OUT/manifest.json`` and ``OUT/data/`` (see ``agents.data``), atomically: an interrupted
-run leaves only ``OUT.partial/``, which ``--resume`` continues.
+run leaves only ``OUT.partial/``, which ``--resume`` continues. Every ``CollectConfig`` field is
+settable with ``--set collect.FIELD=VALUE`` (or ``--config FILE``); the named flags are shortcuts.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from agents.data import CollectConfig
+    from benchmarks.overrides import add_override_arguments
 
     d = CollectConfig()
     parser.add_argument("--out", default="data/slicing", help="dataset directory to create (default: %(default)s)")
@@ -39,10 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--overwrite", action="store_true", help="replace an existing dataset at OUT (and discard OUT.partial)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_override_arguments(parser, roots=("collect",))
 
 
 def run(args: argparse.Namespace) -> int:
     from agents.data import CollectConfig, DatasetError, collect_dataset, load_dataset, partial_path
+    from benchmarks.overrides import ConfigError, resolve_configs
 
     try:
         config = CollectConfig(
@@ -53,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
             fidelity=args.fidelity,
             arm_visual=args.arm_visual,
         )
-    except ValueError as err:
+        config = resolve_configs({"collect": config}, args)["collect"]
+    except (ValueError, ConfigError) as err:
         print(f"slice-bench collect: invalid option: {err}", file=sys.stderr)
         return 2
     try:

@@ -1,21 +1,29 @@
-"""``slice-bench eval-embedding``: the detector and the embeddings on the test split (paper Fig. 5-6).
+"""``slice-bench eval-embedding``: the detector and the embeddings on a split (paper Fig. 5-6).
+
+Every figure is what the perception pipeline outputs (``agents.perception``), the same path the
+planner's live perception and the training's validation run.
 
 Reads a dataset (``--data``) and a ``CKPT_DIR`` from ``train-embedding`` (``--checkpoint``) and
 writes to ``--out``:
 
 * ``embedding_eval.json`` (atomically):
 
+  - ``images``: how many images were scored (every after-image and each demonstration's first
+    before-image, ``agents.perception.evaluation_images``);
   - ``detector``: per vegetable (and ``all``), per box kind, ``recall`` (fraction of the
     simulator's boxes matched with IoU >= 0.5), ``mean_iou``, ``median_iou``, ``n`` and
-    ``false_positive_rate`` on the after-images (``agents.detection.detection_metrics``);
+    ``false_positive_rate`` on the after-images (``agents.detection.detection_metrics``), and
+    ``small_new_slices``: the same for newest slices with fewer than 10 visible pixels;
   - ``slice_class`` / ``remaining_class``: per box source (``"detector"``, ``"simulator"``) and
     vegetable (``"cucumber"``, ``"tomato"``, ``"all"``): ``accuracy``, ``per_class_accuracy``,
     ``confusion`` (rows = true class), ``adjacent_error_share`` (share of the misclassifications
     between adjacent classes), ``accuracy_ci95`` (Wilson 95 % interval), ``n``, ``n_missed`` (no
     box found; counted as errors);
-  - ``thickness``: median relative error of the regressed thickness (when the model has that head);
+  - ``thickness``: median relative error of the thickness estimate, per box source;
+  - ``vegetable_accuracy``: the vegetable head on the held-piece crops, per box source;
   - ``targets``: the project's targets and whether each was met;
-  - ``throughput``: detector images/s and crops/s (crop + psi + heads); ``peak_memory_mib``, provenance;
+  - ``throughput``: images/s through the whole pipeline (boxes, two crops, psi, heads) per box
+    source; ``peak_memory_mib``, provenance;
   - ``same_dataset_as_training``: whether ``--data`` is the dataset the checkpoint was trained on
     (evaluate ``--split all`` only on one that is not: a collection with another ``--seed``).
 
@@ -34,8 +42,9 @@ from typing import Any
 
 import numpy as np
 
-VEGETABLE_NAMES = ("cucumber", "tomato")
-BOX_SOURCES = ("detector", "simulator")
+from agents.perception import BOX_SOURCES
+from slice_env.labels import CLASS_NAMES, VEGETABLES
+
 TARGETS = {
     "detector_recall_min": 0.95,
     "detector_mean_iou_min": 0.8,
@@ -62,14 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
-def _per_vegetable(samples_mask: np.ndarray, vegetable: np.ndarray, fn) -> dict[str, Any]:
-    out = {name: fn(samples_mask & (vegetable == v)) for v, name in enumerate(VEGETABLE_NAMES)}
-    out["all"] = fn(samples_mask)
-    return out
-
-
 def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[str, Any], dict[str, Any]]:
     """All figures of the evaluation, and the arrays the plots need.
+
+    Every figure comes from the perception pipeline (``agents.perception``): each image of the
+    split once (``evaluation_images``), through ``make_embedding_pipeline`` with the detector's
+    boxes and with the simulator's.
 
     Args:
         dataset: a loaded dataset.
@@ -81,84 +88,55 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
     """
     import torch
 
-    from agents.detection import BoxDetector, evaluate_detector
-    from agents.embedding import classification_metrics
-    from agents.train import SLICE_SAMPLE, crop_samples, load_detector, load_thickness_model, predict_samples
+    from agents.embedding import make_embedding_pipeline
+    from agents.perception import box_source, classification_scores, detector_scores, evaluation_images, predict
+    from agents.training import load_detector, load_thickness_model
 
-    detector = BoxDetector(load_detector(checkpoint))
+    detector = load_detector(checkpoint)
     model = load_thickness_model(checkpoint)
     rows = dataset.split(split)
     if rows.batch_size[0] == 0:
         raise ValueError(f"split {split!r} of {dataset.path} has no rows")
-
-    t0 = time.perf_counter()
-    det_metrics = evaluate_detector(detector, rows, kinds=("held_piece", "new_slice", "knife", "tongs"))
-    det_time = time.perf_counter() - t0
-    n_images = int(rows.batch_size[0])
-
-    results: dict[str, Any] = {"split": split, "detector": det_metrics, "slice_class": {}, "remaining_class": {}}
-    thickness: dict[str, Any] = {}
-    vegetable_acc: dict[str, Any] = {}
+    images = evaluation_images(rows)
+    n_images = int(images.batch_size[0])
+    results: dict[str, Any] = {
+        "split": split,
+        "images": n_images,
+        "slice_class": {},
+        "remaining_class": {},
+        "thickness": {},
+        "vegetable_accuracy": {},
+    }
+    throughput: dict[str, Any] = {"torch_threads": torch.get_num_threads()}
     plot: dict[str, Any] = {}
     for source in BOX_SOURCES:
-        samples = crop_samples(rows, detector if source == "detector" else None, keep_missing=True)
-        pred = predict_samples(model, samples)
-        kind = samples.kind.numpy()
-        veg = samples.vegetable.numpy()
-        true, p = samples.label.numpy(), pred["pred"].numpy()
-        is_slice = kind == SLICE_SAMPLE
-        results["slice_class"][source] = _per_vegetable(
-            is_slice, veg, lambda m, t=true, q=p: classification_metrics(t[m], q[m], model.config.num_slice_classes)
+        pipeline = make_embedding_pipeline(model, box_source(source, detector))
+        t0 = time.perf_counter()
+        outputs = predict(pipeline, images)
+        throughput[f"{source}_pipeline_images_per_s"] = n_images / (time.perf_counter() - t0)
+        scores = classification_scores(
+            images, outputs, model.config.num_slice_classes, model.config.num_remaining_classes
         )
-        results["remaining_class"][source] = _per_vegetable(
-            ~is_slice,
-            veg,
-            lambda m, t=true, q=p: classification_metrics(t[m], q[m], model.config.num_remaining_classes),
-        )
-        if model.vegetable_head is not None:
-            vp = pred["vegetable_pred"].numpy()
-            vegetable_acc[source] = float((vp[vp >= 0] == veg[vp >= 0]).mean()) if (vp >= 0).any() else None
-        if model.thickness_estimator() is not None:
-            crops_ok = is_slice & (p >= 0)
-            est = np.exp(pred["log_relative_thickness"].numpy())
-            target = np.exp(samples.log_relative_thickness.numpy())
-            rel = np.abs(est - target) / target
-
-            def summary(m: np.ndarray, rel: np.ndarray = rel, ok: np.ndarray = crops_ok) -> dict[str, Any]:
-                m = m & ok
-                return {"n": int(m.sum()), "median_relative_error": float(np.median(rel[m])) if m.any() else None}
-
-            thickness[source] = _per_vegetable(np.ones_like(is_slice), veg, summary)
-        if source == "simulator":
-            plot["test_embedding"] = pred["embedding"].numpy()[is_slice]
-            plot["test_label"] = true[is_slice]
-            plot["test_vegetable"] = veg[is_slice]
-    if thickness:
-        results["thickness"] = thickness
-    if vegetable_acc:
-        results["vegetable_accuracy"] = vegetable_acc
-
-    # Throughput of crop + psi + heads on this split's simulator boxes (batches of 64), at least 1 s.
-    samples = crop_samples(rows)
-    n_crops, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < 1.0:
-        predict_samples(model, samples, batch_size=64)
-        n_crops += len(samples)
-    crops_per_s = n_crops / (time.perf_counter() - t0)
-    results["throughput"] = {
-        "detector_images_per_s": n_images / det_time,
-        "embedding_crops_per_s": crops_per_s,
-        "torch_threads": torch.get_num_threads(),
-    }
+        for key in ("slice_class", "remaining_class", "thickness", "vegetable_accuracy"):
+            if key in scores:
+                results[key][source] = scores[key]
+        if source == "detector":
+            results["detector"] = detector_scores(images, outputs)
+        else:
+            newest = images["has_new_slice"].numpy()
+            plot["test_embedding"] = outputs["embedding", "new_slice"].numpy()[newest]
+            plot["test_label"] = images["slice_class"].numpy()[newest]
+            plot["test_vegetable"] = images["vegetable"].numpy()[newest]
+    results["throughput"] = throughput
 
     train_rows = dataset.split("train")
     if train_rows.batch_size[0]:
-        train_samples = crop_samples(train_rows)
-        train_pred = predict_samples(model, train_samples)
-        m = train_samples.kind.numpy() == SLICE_SAMPLE
-        plot["train_embedding"] = train_pred["embedding"].numpy()[m]
-        plot["train_label"] = train_samples.label.numpy()[m]
-        plot["train_vegetable"] = train_samples.vegetable.numpy()[m]
+        train_images = evaluation_images(train_rows)
+        out = predict(make_embedding_pipeline(model, box_source("simulator")), train_images)
+        newest = train_images["has_new_slice"].numpy()
+        plot["train_embedding"] = out["embedding", "new_slice"].numpy()[newest]
+        plot["train_label"] = train_images["slice_class"].numpy()[newest]
+        plot["train_vegetable"] = train_images["vegetable"].numpy()[newest]
     results["targets"] = _targets(results)
     return results, plot
 
@@ -166,7 +144,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
 def _targets(results: dict[str, Any]) -> dict[str, Any]:
     """The project's targets, each with the measured value and whether it is met."""
     checks: dict[str, Any] = {}
-    for veg in VEGETABLE_NAMES:
+    for veg in VEGETABLES:
         for kind in ("held_piece", "new_slice"):
             m = results["detector"][veg][kind]
             checks[f"detector_recall/{veg}/{kind}"] = _check(m["recall"], TARGETS["detector_recall_min"])
@@ -193,10 +171,8 @@ def plot_confusions(results: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from slice_env.task import CLASS_NAMES
-
-    fig, axes = plt.subplots(len(VEGETABLE_NAMES), len(BOX_SOURCES), figsize=(9, 8), squeeze=False)
-    for i, veg in enumerate(VEGETABLE_NAMES):
+    fig, axes = plt.subplots(len(VEGETABLES), len(BOX_SOURCES), figsize=(9, 8), squeeze=False)
+    for i, veg in enumerate(VEGETABLES):
         for j, source in enumerate(BOX_SOURCES):
             m = results["slice_class"][source][veg]
             conf = np.asarray(m["confusion"], dtype=float)
@@ -230,11 +206,9 @@ def plot_pca(plot: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from slice_env.task import CLASS_NAMES
-
-    fig, axes = plt.subplots(1, len(VEGETABLE_NAMES), figsize=(11, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(VEGETABLES), figsize=(11, 4.8), squeeze=False)
     colors = plt.get_cmap("viridis")(np.linspace(0, 1, len(CLASS_NAMES)))
-    for j, veg in enumerate(VEGETABLE_NAMES):
+    for j, veg in enumerate(VEGETABLES):
         ax = axes[0, j]
         parts = []
         for split in ("train", "test"):
@@ -275,7 +249,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from agents.data import DatasetError, load_dataset
-    from agents.train import CheckpointError, checkpoint_dataset_fingerprint, dataset_fingerprint
+    from agents.training import CheckpointError, checkpoint_dataset_fingerprint, dataset_fingerprint
     from benchmarks.common import provenance, write_json_atomic
     from benchmarks.train_embedding import peak_memory_mib
 
@@ -318,7 +292,7 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
         return "" if interval is None else f"[{interval[0]:.2f}, {interval[1]:.2f}]"
 
     print(f"split {results['split']}")
-    for veg in VEGETABLE_NAMES:
+    for veg in VEGETABLES:
         det = results["detector"][veg]
         print(
             f"  {veg:<9} detector held piece recall {f(det['held_piece']['recall'])} IoU {f(det['held_piece']['mean_iou'])}"
@@ -333,6 +307,12 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
             )
     t = results["throughput"]
     print(
-        f"  throughput: detector {t['detector_images_per_s']:.1f} images/s, embedding {t['embedding_crops_per_s']:.0f} crops/s"
+        f"  throughput (images/s, both boxes embedded): detector boxes {t['detector_pipeline_images_per_s']:.1f}, "
+        f"simulator boxes {t['simulator_pipeline_images_per_s']:.1f}"
     )
+    small = results["detector"].get("small_new_slices", {})
+    for veg in VEGETABLES:
+        m = small.get(veg, {})
+        if m.get("n"):
+            print(f"  {veg:<9} newest slices under {m['max_visible_px'] + 1} px: recall {f(m['recall'])} (n={m['n']})")
     print(f"  all targets met: {results['targets']['all_met']}; results: {path}")

@@ -11,7 +11,10 @@ Everything goes to ``CKPT_DIR`` (``--out``)::
                                     metrics, peak memory, provenance (written atomically)
 
 ``--resume`` continues each stage from its ``last.pt`` (a finished stage is skipped); an existing
-run is otherwise refused unless ``--overwrite`` is given.
+run is otherwise refused unless ``--overwrite`` is given. Every field of ``DetectorTrainConfig``
+and ``EmbeddingTrainConfig`` (``agents.training``) is settable: ``--set detector.epochs=50``,
+``--set embedding.model.crop_size=96``, or ``--config FILE`` (JSON); the named flags below are
+shortcuts for the common ones and apply first.
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ def _non_negative_int(text: str) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench train-embedding``."""
-    from agents.train import DetectorTrainConfig, EmbeddingTrainConfig
+    from agents.training import DetectorTrainConfig, EmbeddingTrainConfig
+    from benchmarks.overrides import add_override_arguments
 
     det, emb = DetectorTrainConfig(), EmbeddingTrainConfig()
     parser.add_argument("--data", type=Path, required=True, help="dataset directory (from `slice-bench collect`)")
@@ -85,6 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="discard existing runs in CKPT_DIR and start again")
     parser.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads (default: %(default)s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_override_arguments(parser, roots=("detector", "embedding"))
 
 
 def peak_memory_mib() -> float:
@@ -100,17 +105,17 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.data import DatasetError, load_dataset
     from agents.embedding import EmbeddingConfig
-    from agents.train import (
+    from agents.training import (
         CheckpointError,
         DetectorTrainConfig,
         EmbeddingTrainConfig,
         TrainingError,
         dataset_fingerprint,
-        stage_result_dict,
         train_detector,
         train_embedding,
     )
     from benchmarks.common import provenance, write_json_atomic
+    from benchmarks.overrides import ConfigError, resolve_configs
 
     torch.set_num_threads(args.threads)
     try:
@@ -123,9 +128,11 @@ def run(args: argparse.Namespace) -> int:
             boxes=args.boxes,
             model=dataclasses.replace(EmbeddingConfig(), embedding_dim=args.embedding_dim),
         )
-    except ValueError as err:
+        configs = resolve_configs({"detector": det_cfg, "embedding": emb_cfg}, args)
+    except (ValueError, ConfigError) as err:
         print(f"slice-bench train-embedding: invalid option: {err}", file=sys.stderr)
         return 2
+    det_cfg, emb_cfg = configs["detector"], configs["embedding"]
     try:
         dataset = load_dataset(args.data)
     except DatasetError as err:
@@ -139,12 +146,12 @@ def run(args: argparse.Namespace) -> int:
             result = train_detector(
                 dataset, args.out, det_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
             )
-            stages["detector"] = stage_result_dict(result)
+            stages["detector"] = result.to_dict()
         if args.stage in ("all", "embedding"):
             result = train_embedding(
                 dataset, args.out, emb_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
             )
-            stages["embedding"] = stage_result_dict(result)
+            stages["embedding"] = result.to_dict()
     except (CheckpointError, TrainingError) as err:
         print(f"slice-bench train-embedding: {err}", file=sys.stderr)
         return 2

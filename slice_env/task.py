@@ -32,24 +32,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slice_env.vegetables import (
-    CUCUMBER_LENGTH_RANGE_M,
-    TOMATO_ASPECT_RANGE,
-    TOMATO_DIAMETER_RANGE_M,
-    VegetableType,
-)
+from slice_env.labels import CLASS_NAMES, NOMINAL_LENGTH_M, VegetableType
+from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M, TOMATO_ASPECT_RANGE, TOMATO_DIAMETER_RANGE_M
 
-CLASS_NAMES: tuple[str, ...] = ("very_thin", "thin", "thick", "very_thick", "full")
 CLASS_FRACTIONS: np.ndarray = np.array([0.05, 0.10, 0.20, 0.50, 1.0])
 # Upper boundary of classes 0..3 as fractions of l (class 4 is open-ended).
 CLASS_BOUNDARY_FRACTIONS: np.ndarray = np.sqrt(CLASS_FRACTIONS[:-1] * CLASS_FRACTIONS[1:])
-NUM_SLICE_CLASSES = 5
-NUM_REMAINING_CLASSES = 4  # thin, thick, very thick, full (paper: no very thin for the held piece)
+NUM_SLICE_CLASSES = len(CLASS_NAMES)
+NUM_REMAINING_CLASSES = NUM_SLICE_CLASSES - 1  # thin, thick, very thick, full (paper: no very thin for the held piece)
 
-NOMINAL_LENGTH_M: dict[VegetableType, float] = {
-    VegetableType.CUCUMBER: 0.20,
-    VegetableType.TOMATO: 0.05,
-}
 
 ACTION_LOW_M = 0.004
 ACTION_HIGH_M = 0.08

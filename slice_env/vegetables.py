@@ -13,22 +13,12 @@ this module only does the geometry and knows nothing about MuJoCo.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
-
-class VegetableType(IntEnum):
-    """Vegetable kinds; the integer is the index used in observations and datasets."""
-
-    CUCUMBER = 0
-    TOMATO = 1
+from slice_env.labels import VEGETABLE_NAMES, VegetableType
 
 
-VEGETABLE_NAMES: dict[VegetableType, str] = {
-    VegetableType.CUCUMBER: "cucumber",
-    VegetableType.TOMATO: "tomato",
-}
 
 
 @dataclass(frozen=True)

@@ -25,10 +25,17 @@ from agents.detection import (
     box_iou,
     boxes_from_classes,
     detection_metrics,
-    evaluate_detector,
     segmentation_targets,
 )
-from agents.train import DetectorTrainConfig, load_detector, train_detector
+from agents.perception import box_source, detector_scores, evaluation_images, predict
+from agents.training import (
+    LAST_NAME,
+    DetectorTrainConfig,
+    TrainingError,
+    load_detector,
+    read_checkpoint,
+    train_detector,
+)
 
 # 64 px keeps rendering and training fast; the U-Net needs sides divisible by 16.
 TINY = CollectConfig(n_cucumber_demos=10, n_tomato_demos=4, image_size=64, seed=1, split_fractions=(0.6, 0.2, 0.2))
@@ -162,12 +169,13 @@ def test_simulator_boxes_copy_the_dataset_boxes(dataset) -> None:
 # ---------------------------------------------------------------------------------------- learning
 def test_briefly_trained_detector_beats_a_fixed_box(dataset, trained) -> None:
     """A short training run finds the held piece far better than the best constant guess."""
-    detector = BoxDetector(load_detector(trained))
+    net = load_detector(trained)
     train_truth = np.asarray(dataset.split("train")["boxes_after", "held_piece"])
     mean_box = np.round(train_truth.mean(axis=0)).astype(np.int32)  # the held piece is always there
     for split in ("train", "validation"):
         rows = dataset.split(split)
-        held = evaluate_detector(detector, rows)["all"]["held_piece"]
+        images = evaluation_images(rows)
+        held = detector_scores(images, predict(box_source("detector", net), images))["all"]["held_piece"]
         truth = np.asarray(rows["boxes_after", "held_piece"])
         baseline = float(box_iou(np.broadcast_to(mean_box, truth.shape), truth).mean())
         assert held["mean_iou"] > baseline + 0.3, (split, held, baseline)
@@ -182,3 +190,21 @@ def test_detector_checkpoint_round_trip_is_bitwise(dataset, trained) -> None:
         assert torch.equal(a(pixels), b(pixels))
     boxes_a, boxes_b = BoxDetector(a)(pixels), BoxDetector(b)(pixels)
     assert all(torch.equal(x, y) for x, y in zip(boxes_a, boxes_b, strict=True))
+
+
+def test_detector_training_is_deterministic_and_resumes_exactly(dataset, tmp_path) -> None:
+    def state(path: Path) -> dict[str, torch.Tensor]:
+        return read_checkpoint(path / "detector" / LAST_NAME, "detector")["model_state"]
+
+    config = DetectorTrainConfig(epochs=2, batch_size=8, seed=0, model=SMALL_NET)
+    train_detector(dataset, tmp_path / "a", config, progress=False)
+    train_detector(dataset, tmp_path / "b", config, progress=False)
+    train_detector(dataset, tmp_path / "c", config, progress=False, max_epochs_this_call=1)
+    resumed = train_detector(dataset, tmp_path / "c", config, resume=True, progress=False)
+    a, b, c = (state(tmp_path / k) for k in "abc")
+    assert all(torch.equal(a[k], b[k]) for k in a), "same seed, different weights"
+    assert resumed.epochs_trained == 1 and resumed.epochs_total == 2
+    assert all(torch.equal(a[k], c[k]) for k in a), "an interrupted and resumed run differs from a straight one"
+    assert (tmp_path / "c" / "detector" / "log.csv").read_text().count("\n") == 3
+    with pytest.raises(TrainingError, match="--resume"):
+        train_detector(dataset, tmp_path / "a", config, progress=False)

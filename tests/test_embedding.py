@@ -25,25 +25,23 @@ from agents.embedding import (
     make_embedding_pipeline,
     wilson_interval,
 )
-from agents.train import (
+from agents.perception import box_source, class_predictions, evaluation_images, predict
+from agents.training import (
     LAST_NAME,
     SLICE_SAMPLE,
     CheckpointError,
     DetectorTrainConfig,
     EmbeddingTrainConfig,
     TrainingError,
-    _crops,
-    _jitter_colors,
-    _selects,
     balanced_epoch_order,
     crop_samples,
     load_thickness_model,
-    predict_samples,
     read_checkpoint,
     save_checkpoint,
-    soft_slice_targets,
     train_embedding,
 )
+from agents.training.augment import jitter_colors
+from agents.training.embedding import _crops, selects_epoch, soft_slice_targets
 
 TINY = CollectConfig(n_cucumber_demos=10, n_tomato_demos=4, image_size=64, seed=2, split_fractions=(0.6, 0.2, 0.2))
 # A small psi keeps each epoch under a second on 2 cores.
@@ -67,6 +65,12 @@ def trained(dataset, tmp_path_factory) -> tuple[Path, object]:
     out = tmp_path_factory.mktemp("emb_ckpt")
     result = train_embedding(dataset, out, _config(epochs=25), progress=False)
     return out, result
+
+
+def _predict(model: ThicknessModel, rows) -> tuple[TensorDict, TensorDict]:
+    """The perception pipeline (simulator boxes) on each image of ``rows``: images and outputs."""
+    images = evaluation_images(rows)
+    return images, predict(make_embedding_pipeline(model, box_source("simulator")), images)
 
 
 # ---------------------------------------------------------------------------------------- cropping
@@ -109,7 +113,7 @@ def test_box_channel_scales_with_the_crop_and_survives_colour_jitter() -> None:
     rows, cols = torch.nonzero(crops[0, ..., 3], as_tuple=True)
     assert (int(cols.min()), int(cols.max()), int(rows.min()), int(rows.max())) == (14, 17, 5, 26)
     assert int((crops[0, ..., 3] > 0).sum()) == 4 * 22
-    jittered = _jitter_colors(crops, 0.5, np.random.default_rng(0))
+    jittered = jitter_colors(crops, 0.5, np.random.default_rng(0))
     assert torch.equal(jittered[..., 3], crops[..., 3]) and not torch.equal(jittered[..., :3], crops[..., :3])
     # A model built for an object channel refuses RGB-only crops, naming the fix.
     with pytest.raises(ValueError, match=r"uint8 \[B, S, S, 4\].*CropBoxes"):
@@ -284,14 +288,15 @@ def test_samples_use_each_image_once(dataset) -> None:
 def test_tiny_training_beats_chance(dataset, trained) -> None:
     out, result = trained
     model = load_thickness_model(out)
-    samples = crop_samples(dataset.split("validation"))
-    pred = predict_samples(model, samples)["pred"]
-    is_slice = samples.kind == SLICE_SAMPLE
-    slice_acc = float((pred == samples.label)[is_slice].float().mean())
-    held_acc = float((pred == samples.label)[~is_slice].float().mean())
+    images, outputs = _predict(model, dataset.split("validation"))
+    pred = class_predictions(images, outputs)
+    newest = images["has_new_slice"].numpy()
+    slice_acc = float((pred["slice_pred"] == images["slice_class"].numpy())[newest].mean())
+    held_acc = float((pred["remaining_pred"] == images["remaining_class"].numpy()).mean())
     # Chance: 1/5 for the slice classes, 1/4 for the held piece.
     assert slice_acc >= 0.5, slice_acc
     assert held_acc >= 0.5, held_acc
+    # Validation ran the same pipeline: its figure is this one.
     assert result.best_metrics["slice_accuracy"] == pytest.approx(slice_acc)
     log = (out / "embedding" / "log.csv").read_text().splitlines()
     assert len(log) == 1 + 25 and log[0].startswith("epoch,lr,train_loss")
@@ -300,16 +305,16 @@ def test_tiny_training_beats_chance(dataset, trained) -> None:
 def test_checkpoint_round_trip_is_bitwise(dataset, trained, tmp_path) -> None:
     out, _ = trained
     a, b = load_thickness_model(out), load_thickness_model(out / "embedding" / "best.pt")
-    samples = crop_samples(dataset.split("validation"))
-    pa, pb = predict_samples(a, samples), predict_samples(b, samples)
-    for key in ("embedding", "pred", "log_relative_thickness"):
+    rows = dataset.split("validation")
+    (_, pa), (_, pb) = _predict(a, rows), _predict(b, rows)
+    for key in (("embedding", "new_slice"), ("embedding", "held_piece"), "slice_logits", "log_relative_thickness"):
         assert torch.equal(pa[key], pb[key]), key
     # Save what was loaded, load it again: the same bits.
     payload = read_checkpoint(out / "embedding" / "best.pt", "embedding")
     payload["model_state"] = a.state_dict()
     save_checkpoint(tmp_path / "copy.pt", payload)
     c = load_thickness_model(tmp_path / "copy.pt")
-    assert torch.equal(predict_samples(c, samples)["embedding"], pa["embedding"])
+    assert torch.equal(_predict(c, rows)[1]["embedding", "new_slice"], pa["embedding", "new_slice"])
 
 
 def test_training_is_deterministic_and_resume_continues_exactly(dataset, tmp_path) -> None:
@@ -422,7 +427,7 @@ def test_best_epoch_is_picked_only_from_the_second_half_of_the_schedule() -> Non
         best: dict = {"score": [-math.inf] * 3, "epoch": 0}
         picked = []
         for epoch, accuracy in enumerate([0.5, 0.9, 0.4, 0.6, 0.3, 0.2, 0.7, 0.65, 0.8, 0.75], start=1):
-            if _selects(epoch, [accuracy, 0.0, 0.0], best, cfg):
+            if selects_epoch(epoch, [accuracy, 0.0, 0.0], best, cfg):
                 best = {"score": [accuracy, 0.0, 0.0], "epoch": epoch}
             picked.append(best["epoch"])
         return picked
