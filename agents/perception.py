@@ -358,7 +358,7 @@ class Perception(TensorDictModuleBase):
             "slice_thickness_m": torch.where(has_slice, thickness, float("nan")).float(),
         }
         for key, value in values.items():
-            tensordict.set(key, value.reshape(*lead, *value.shape[1:]))
+            tensordict.set(key, value.reshape((*lead, *value.shape[1:])))
         return tensordict
 
 

@@ -446,3 +446,20 @@ def test_a_diverged_run_stops_with_a_clear_error(dataset, tmp_path) -> None:
     with pytest.raises(TrainingError, match=r"embedding loss became nan in epoch 1; the run diverged.*lr"):
         train_embedding(dataset, tmp_path, _config(epochs=3, lr=1e12), progress=False)
     assert not list((tmp_path / "embedding").glob("*.pt"))  # no NaN model left behind
+
+
+def test_training_on_detector_boxes_and_its_error_path(dataset, tmp_path) -> None:
+    from agents.detection import DetectorConfig
+    from agents.training import train_detector
+
+    with pytest.raises(TrainingError, match="needs a trained detector in .*train it first"):
+        train_embedding(dataset, tmp_path, _config(boxes="detector"), progress=False)
+    net = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 1, 1, 1))
+    train_detector(dataset, tmp_path, DetectorTrainConfig(epochs=2, batch_size=8, model=net), progress=False)
+    result = train_embedding(dataset, tmp_path, _config(boxes="detector", epochs=2), progress=False)
+    payload = read_checkpoint(tmp_path / "embedding" / LAST_NAME, "embedding")
+    assert payload["config"]["boxes"] == "detector" and result.epochs_trained == 2
+    # Its validation ran the pipeline with the detector's boxes: misses count as errors there.
+    assert 0.0 <= result.best_metrics["slice_accuracy"] <= 1.0
+    with pytest.raises(ValueError, match="boxes must be one of"):
+        EmbeddingTrainConfig(boxes="oracle")

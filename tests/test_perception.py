@@ -1,0 +1,129 @@
+"""The perception path: live observations through ``Perception``, and eval-embedding's figures
+being exactly what the pipeline outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from agents.data import CollectConfig, collect_dataset, load_dataset
+from agents.detection import DetectorConfig
+from agents.embedding import EmbeddingConfig, make_embedding_pipeline
+from agents.perception import Perception, box_source, evaluation_images, load_perception, predict
+from agents.training import (
+    DetectorTrainConfig,
+    EmbeddingTrainConfig,
+    load_detector,
+    load_thickness_model,
+    train_detector,
+    train_embedding,
+)
+from slice_env import SliceVegetableEnv
+
+TINY = CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=4, split_fractions=(0.5, 0.25, 0.25))
+SMALL_NET = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 1, 1, 1))
+SMALL = EmbeddingConfig(crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=32)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.set_num_threads(2)
+    root = tmp_path_factory.mktemp("perception")
+    dataset = load_dataset(collect_dataset(root / "ds", TINY, progress=False))
+    train_detector(dataset, root / "ckpt", DetectorTrainConfig(epochs=3, batch_size=8, model=SMALL_NET), progress=False)
+    train_embedding(dataset, root / "ckpt", EmbeddingTrainConfig(epochs=3, model=SMALL), progress=False)
+    return dataset, root / "ckpt"
+
+
+def test_perception_on_a_live_observation(checkpoint) -> None:
+    _, ckpt = checkpoint
+    perception = load_perception(ckpt)
+    assert perception.image_size == 64 and perception.camera == "side"
+    env = SliceVegetableEnv(image_size=64, segmentation_boxes=False)
+    try:
+        perception.check_env(env)
+        obs, _ = env.reset(seed=0, options={"vegetable": "cucumber"})
+        obs, *_ = env.step(np.array([0.02], dtype=np.float32))
+    finally:
+        env.close()
+    pixels = torch.from_numpy(obs["pixels"])
+    out = perception(TensorDict({"pixels": pixels}, batch_size=[]))
+    assert torch.equal(out["pixels"], pixels)  # the observation is read, not changed
+    d = SMALL.embedding_dim
+    assert out["held_embedding"].shape == (d,) and out["slice_embedding"].shape == (d,)
+    assert out["slice_probs"].shape == (5,) and out["remaining_probs"].shape == (4,)
+    assert out["vegetable_probs"].shape == (2,) and out["vegetable"].dtype == torch.int64
+    for key in ("slice_probs", "remaining_probs", "vegetable_probs"):
+        assert torch.allclose(out[key].sum(), torch.tensor(1.0)), key
+    assert out["has_new_slice"].dtype == torch.bool and out["slice_thickness_m"].shape == ()
+    if out["has_new_slice"]:
+        assert 0 < float(out["slice_thickness_m"]) < 1.0
+    # A batch gives, row for row, what single observations give (up to float summation order).
+    batch = perception(TensorDict({"pixels": torch.stack([pixels, pixels])}, batch_size=[2]))
+    assert torch.allclose(batch["held_embedding"][1], out["held_embedding"], atol=1e-5)
+    assert torch.equal(batch["has_new_slice"][0], out["has_new_slice"])
+
+
+def test_perception_flags_a_missing_slice_and_refuses_other_images(checkpoint) -> None:
+    _, ckpt = checkpoint
+    perception = load_perception(ckpt)
+    # An empty (black) frame: nothing found, so no newest slice and no thickness.
+    out = perception(TensorDict({"pixels": torch.zeros(64, 64, 3, dtype=torch.uint8)}, batch_size=[]))
+    assert not out["has_new_slice"] and torch.isnan(out["slice_thickness_m"])
+    with pytest.raises(ValueError, match="trained on 64x64 images: make the env with image_size=64"):
+        perception(TensorDict({"pixels": torch.zeros(32, 32, 3, dtype=torch.uint8)}, batch_size=[]))
+    with pytest.raises(ValueError, match="pixels must be uint8"):
+        perception(TensorDict({"pixels": torch.zeros(64, 64, 3)}, batch_size=[]))
+    env = SliceVegetableEnv(image_size=32, segmentation_boxes=False)
+    try:
+        with pytest.raises(ValueError, match="image_size=64"):
+            perception.check_env(env)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="vegetable head"):
+        Perception(load_thickness_model(ckpt).__class__(EmbeddingConfig(vegetable_head=False)), load_detector(ckpt), 64)
+
+
+def test_eval_embedding_reports_what_the_pipeline_outputs(checkpoint, tmp_path) -> None:
+    """Every accuracy of eval-embedding recomputed by hand from the pipeline's own outputs."""
+    from benchmarks.cli import main
+
+    dataset, ckpt = checkpoint
+    out_dir = tmp_path / "eval"
+    argv = ["--data", str(dataset.path), "--checkpoint", str(ckpt), "--out", str(out_dir), "--split", "all"]
+    assert main(["eval-embedding", *argv, "--no-figures"]) == 0
+    report = json.loads((out_dir / "embedding_eval.json").read_text())
+    model, net = load_thickness_model(ckpt), load_detector(ckpt)
+    images = evaluation_images(dataset.split("all"))
+    veg = images["vegetable"].numpy()
+    newest = images["has_new_slice"].numpy()
+    for source in ("detector", "simulator"):
+        out = predict(make_embedding_pipeline(model, box_source(source, net)), images)
+        slice_pred = out["slice_logits"].argmax(-1).numpy()
+        slice_pred[~out["box_valid", "new_slice"].numpy()] = -1
+        held_pred = out["remaining_logits"].argmax(-1).numpy()
+        held_pred[~out["box_valid", "held_piece"].numpy()] = -1
+        for v, name in enumerate(("cucumber", "tomato")):
+            m = newest & (veg == v)
+            expected = float((slice_pred[m] == images["slice_class"].numpy()[m]).mean())
+            assert report["slice_class"][source][name]["accuracy"] == pytest.approx(expected), (source, name)
+            assert report["slice_class"][source][name]["n"] == int(m.sum())
+            h = veg == v
+            expected_held = float((held_pred[h] == images["remaining_class"].numpy()[h]).mean())
+            assert report["remaining_class"][source][name]["accuracy"] == pytest.approx(expected_held)
+        if source == "detector":
+            after = images["is_after"].numpy()
+            iou_pred = out["boxes", "new_slice"].numpy()[after & newest]
+            truth = images["boxes_true", "new_slice"].numpy()[after & newest]
+            x0, y0 = np.maximum(iou_pred[:, 0], truth[:, 0]), np.maximum(iou_pred[:, 1], truth[:, 1])
+            x1, y1 = np.minimum(iou_pred[:, 2], truth[:, 2]), np.minimum(iou_pred[:, 3], truth[:, 3])
+            inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+            area = lambda b: (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])  # noqa: E731
+            iou = np.where(iou_pred[:, 0] >= 0, inter / (area(iou_pred) + area(truth) - inter), 0.0)
+            assert report["detector"]["all"]["new_slice"]["recall"] == pytest.approx(float((iou >= 0.5).mean()))
+    assert report["images"] == int(images.batch_size[0])
+    assert set(report["detector"]["small_new_slices"]) == {"cucumber", "tomato", "all"}
