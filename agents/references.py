@@ -85,3 +85,218 @@ class ConstantRatioPolicy:
     def act(self, obs: dict[str, Any]) -> np.ndarray:
         wanted = self.ratio * target_thickness_m(obs)
         return _action(min(wanted, cuttable_length_m(obs) - LAST_CUT_MARGIN_M))
+
+
+def _slice_rewards(thickness_m: np.ndarray, target_m: float, closeness_log_std: float) -> np.ndarray:
+    """``slice_env.task.slice_reward`` for an array of thicknesses (all positive)."""
+    ratio = np.asarray(thickness_m, dtype=float) / target_m
+    return np.minimum(ratio, 1.0) * np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
+
+
+def best_split(cuttable_m: float, steps_left: int, target_m: float, closeness_log_std: float) -> tuple[int, float]:
+    """The most reward a length can still give if it is cut into equal slices, and how many.
+
+    Cutting ``n`` equal slices of ``cuttable_m / n`` (at most the action range's 8 cm, at least its
+    4 mm, at most ``steps_left`` of them) earns ``n * slice_reward(cuttable_m / n, target_m)``.
+    Equal slices are the best split of a length for this reward when the slices come out as
+    commanded (the reward is concave enough near the target), so this is the value-to-go the
+    oracle adds to the reward of the cut it simulates.
+
+    Args:
+        cuttable_m: what the held piece can still give.
+        steps_left: cuts left before the time limit.
+        target_m: the requested class's nominal thickness.
+        closeness_log_std: the env's ``RewardConfig.closeness_log_std``.
+
+    Returns:
+        ``(n, value)``: the best number of slices (0 when none fits) and the reward they earn.
+    """
+    n_max = min(int(steps_left), int(cuttable_m // ACTION_LOW_M))
+    if n_max < 1:
+        return 0, 0.0
+    n = np.arange(1, n_max + 1)
+    values = n * _slice_rewards(np.minimum(cuttable_m / n, ACTION_HIGH_M), target_m, closeness_log_std)
+    best = int(np.argmax(values))
+    return int(n[best]), float(values[best])
+
+
+class OraclePolicy:
+    """Plans on the true simulator: the upper bound of the normalised score.
+
+    At every step it saves the whole env state (``env.unwrapped.snapshot()``), tries commands on
+    the real simulator, restores the state after each try (``restore(snapshot)``: bitwise exact,
+    the env's random generator included, so a try meets the same tracking noise as the real cut
+    will) and commands the best one. Which thickness to aim for:
+
+    * the target's nominal thickness ``T`` (the greedy choice, the most reward for this slice);
+    * with ``value_to_go=True``, also ``C / n*``: the thickness that splits the cuttable length
+      ``C`` into the ``n*`` equal slices earning the most (:func:`best_split`). When ``C`` is not a
+      whole number of target slices, ``n*`` slightly thinner (or thicker) slices beat ``n`` target
+      slices and a useless remainder.
+
+    For each aim ``d`` it searches the command whose simulated actual thickness is ``d``: command
+    ``d``, read the actual thickness ``a``, correct by the error (``command += d - a``), up to
+    ``iterations`` tries (the hidden knife bias is close to constant, so one or two corrections hit
+    ``d`` to a fraction of a millimetre). Every try is scored by its simulated reward plus, with
+    ``value_to_go``, the best split of what it leaves over the cuts left; the best try is commanded.
+
+    It reads the vegetable and the cuttable length from the privileged state (make the env with
+    ``privileged_state=True``) and must be bound to its env (:meth:`bind`) before acting.
+
+    Args:
+        iterations: simulated tries per aimed thickness (>= 1).
+        value_to_go: also aim for the best equal split of the rest (a deeper plan); False is the
+            one-step greedy oracle.
+    """
+
+    def __init__(self, iterations: int = 3, value_to_go: bool = True) -> None:
+        if not isinstance(iterations, (int, np.integer)) or iterations < 1:
+            raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
+        self.iterations = int(iterations)
+        self.value_to_go = bool(value_to_go)
+        self._env: Any = None
+        self._max_steps = 0
+        self._steps = 0
+        self.simulated_steps = 0
+        """Simulated (tried and undone) env steps since :meth:`bind`: the price of the lookahead."""
+
+    def bind(self, env: Any) -> None:
+        """Attaches the env whose simulator the oracle plans on (the one it acts in).
+
+        Raises:
+            TypeError: the env has no ``snapshot()`` / ``restore()`` (an older ``slice_env``).
+        """
+        base = env.unwrapped
+        if not (callable(getattr(base, "snapshot", None)) and callable(getattr(base, "restore", None))):
+            raise TypeError(
+                f"the oracle plans with env.unwrapped.snapshot() / restore(snap), which {type(base).__name__} "
+                "does not have: update slice_env to a version with the snapshot API"
+            )
+        self._env = base
+        spec = getattr(env, "spec", None)
+        self._max_steps = int(spec.max_episode_steps) if spec is not None and spec.max_episode_steps else 24
+        self.simulated_steps = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        del seed  # deterministic given the env's state
+        self._steps = 0
+
+    def _try(self, snapshot: Any, command_m: float) -> tuple[float, dict[str, Any], bool]:
+        _, reward, terminated, truncated, info = self._env.step(_action(command_m))
+        self._env.restore(snapshot)
+        self.simulated_steps += 1
+        return float(reward), info, bool(terminated or truncated)
+
+    def act(self, obs: dict[str, Any]) -> np.ndarray:
+        if self._env is None:
+            raise RuntimeError("OraclePolicy.act before bind(env): bind it to the env it acts in")
+        target = target_thickness_m(obs)
+        cuttable = cuttable_length_m(obs)
+        sigma = float(self._env.reward_config.closeness_log_std)
+        steps_left = max(self._max_steps - self._steps, 1)
+        aims = [target]
+        if self.value_to_go:
+            n, _ = best_split(cuttable, steps_left, target, sigma)
+            if n >= 1:
+                aims.append(min(cuttable / n, ACTION_HIGH_M))
+        snapshot = self._env.snapshot()
+        best_score, best_command = -np.inf, float(_action(target)[0])
+        tried: set[float] = set()
+        for aim in dict.fromkeys(round(a, 6) for a in aims):
+            command = float(_action(aim)[0])
+            for _ in range(self.iterations):
+                if command in tried:
+                    break
+                tried.add(command)
+                reward, info, done = self._try(snapshot, command)
+                score = reward
+                if self.value_to_go and not done and info["slice_created"]:
+                    kind = VegetableType.TOMATO if info["vegetable"] == "tomato" else VegetableType.CUCUMBER
+                    left = float(info["remaining_length_m"]) - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
+                    score += best_split(left, steps_left - 1, target, sigma)[1]
+                if score > best_score:
+                    best_score, best_command = score, command
+                if not info["slice_created"]:
+                    command = float(_action(command - LAST_CUT_MARGIN_M)[0])  # a STOP: aim shorter
+                    continue
+                command = float(_action(command + aim - float(info["actual_thickness_m"]))[0])
+        self._steps += 1
+        return _action(best_command)
+
+    def config(self) -> dict[str, Any]:
+        """The oracle's settings (recorded with results)."""
+        return {"iterations": self.iterations, "value_to_go": self.value_to_go}
+
+
+class ReferenceAgent:
+    """A reference policy behind the benchmark's agent interface (``agents.registry.BenchmarkAgent``).
+
+    Nothing to train: :meth:`train` reports zero env steps. The oracle is bound to the evaluation
+    env in :meth:`wrap_eval_env`.
+
+    Args:
+        name: ``random``, ``naive`` or ``oracle``.
+        policy: the policy object.
+    """
+
+    def __init__(self, name: str, policy: Any) -> None:
+        self.name = name
+        self.policy = policy
+
+    def hyperparameters(self) -> dict[str, Any]:
+        config = self.policy.config() if hasattr(self.policy, "config") else {}
+        if isinstance(self.policy, ConstantRatioPolicy):
+            config = {"ratio": self.policy.ratio}
+        return {"policy": self.name, "class": type(self.policy).__name__, **config}
+
+    def train(self, make_env: Any, budget_env_steps: int, seed: int) -> Any:
+        from agents.registry import TrainReport
+
+        del make_env, budget_env_steps, seed
+        return TrainReport(env_steps=0, wall_time_s=0.0)
+
+    def wrap_eval_env(self, env: Any) -> Any:
+        if isinstance(self.policy, OraclePolicy):
+            self.policy.bind(env)
+        return env
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset(seed)
+
+    def act(self, obs: Any) -> np.ndarray:
+        return self.policy.act(obs)
+
+    def inference_details(self) -> dict[str, Any]:
+        """Extra evaluation figures: the oracle's simulated steps."""
+        if isinstance(self.policy, OraclePolicy):
+            return {"simulated_steps": self.policy.simulated_steps}
+        return {}
+
+    def close(self) -> None:
+        """Nothing to free: the policies hold no models, and the env belongs to the caller."""
+
+
+def make_benchmark_agent(env_id: str, overrides: dict[str, Any], policy: str) -> ReferenceAgent:
+    """Registry factory of the reference policies (``agents.registry``).
+
+    Args:
+        env_id: unused (the references work on every slicing env).
+        overrides: settings: ``ratio`` for naive; ``iterations``, ``value_to_go`` for oracle.
+        policy: ``random``, ``naive`` or ``oracle``.
+
+    Raises:
+        ValueError: an unknown policy or setting.
+    """
+    del env_id
+    known = {"random": (), "naive": ("ratio",), "oracle": ("iterations", "value_to_go")}
+    if policy not in known:
+        raise ValueError(f"unknown reference policy {policy!r}; known: {', '.join(known)}")
+    unknown = set(overrides) - set(known[policy])
+    if unknown:
+        allowed = ", ".join(known[policy]) or "none"
+        raise ValueError(f"reference policy {policy!r} has no setting {sorted(unknown)}; its settings: {allowed}")
+    if policy == "random":
+        return ReferenceAgent(policy, RandomPolicy())
+    if policy == "naive":
+        return ReferenceAgent(policy, ConstantRatioPolicy(float(overrides.get("ratio", 1.0))))
+    return ReferenceAgent(policy, OraclePolicy(**overrides))

@@ -19,6 +19,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-embedding": ("benchmarks.train_embedding", "train the thickness embedding network"),
     "eval-embedding": ("benchmarks.eval_embedding", "evaluate detector and embeddings (paper Fig. 5-6)"),
     "reward-sweep": ("benchmarks.reward_sweep", "return of constant-ratio policies per vegetable, class and ratio"),
+    "run": ("benchmarks.run", "the benchmark: agents x envs x budgets x seeds -> leaderboard JSON, plots, HTML page"),
+    "leaderboard": ("benchmarks.leaderboard_cmd", "show, merge, validate a leaderboard, or write its HTML page"),
+    "plot": ("benchmarks.plot_cmd", "a leaderboard's PNGs: sample efficiency, final scores, performance profiles"),
 }
 
 

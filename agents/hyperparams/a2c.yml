@@ -1,0 +1,28 @@
+# Stable-Baselines3 A2C on the slicing envs (rl-baselines3-zoo format: one entry per env id).
+# Read by agents/sb3.py; every value is recorded with the benchmark's results.
+#
+# SB3's defaults (n_steps 5, RMSprop 7e-4) with 4 envs: an update every 20 env steps. A2C does one
+# gradient step per rollout, so it is the cheapest learner per env step here.
+SliceVegetable-v0: &slice-defaults
+  policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
+  n_envs: 4                   # DummyVecEnv inside the job's process
+  image_size: 64              # the agent downscales the env's pixels to 64 px (cv2.INTER_AREA)
+  n_steps: 5
+  learning_rate: !!float 7e-4
+  gamma: 0.99
+  gae_lambda: 1.0
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs:
+    features_extractor_kwargs:
+      cnn_output_dim: 256
+    net_arch:
+      pi: [64, 64]
+      vf: [64, 64]
+
+SliceCucumber-v0:
+  <<: *slice-defaults
+
+SliceTomato-v0:
+  <<: *slice-defaults

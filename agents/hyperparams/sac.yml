@@ -1,0 +1,31 @@
+# Stable-Baselines3 SAC on the slicing envs (rl-baselines3-zoo format: one entry per env id).
+# Read by agents/sb3.py; every value is recorded with the benchmark's results.
+#
+# CPU budget: SB3's defaults (batch 256, one gradient step per env step) train at about 7 env
+# steps/s on this 2-core machine, so a 20k-step seed would take 45-50 minutes. One gradient step of
+# batch 64 every 4 env steps (16x less gradient work per env step) runs at about 55 env steps/s
+# (measured on SliceVegetable-v0). The replay buffer holds the whole budget (64 px uint8 obs and next obs: 25 kB a transition, 0.5 GB at 20k).
+SliceVegetable-v0: &slice-defaults
+  policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
+  n_envs: 1
+  image_size: 64              # the agent downscales the env's pixels to 64 px (cv2.INTER_AREA)
+  buffer_size: 20000          # capped at the budget
+  learning_starts: 1000       # random actions first ...
+  learning_starts_max_fraction: 0.1   # ... but at most 10 % of the budget (tiny smoke budgets)
+  batch_size: 64
+  train_freq: 4
+  gradient_steps: 1
+  learning_rate: !!float 3e-4
+  gamma: 0.99
+  tau: 0.005
+  ent_coef: auto
+  policy_kwargs:
+    features_extractor_kwargs:
+      cnn_output_dim: 256
+    net_arch: [256, 256]
+
+SliceCucumber-v0:
+  <<: *slice-defaults
+
+SliceTomato-v0:
+  <<: *slice-defaults

@@ -1,0 +1,254 @@
+"""Agent name -> factory: the one place where the benchmark learns which agents exist.
+
+The benchmark (``slice-bench run``) builds every agent through :func:`make_agent` from its name. An
+agent is anything that follows :class:`BenchmarkAgent`: it trains itself on envs the benchmark
+makes for it (within a budget of env steps) and then acts, one command per step, on the evaluation
+episodes. Adding an agent is one :func:`register` call at the bottom of this module::
+
+    register(
+        AgentSpec(
+            name="latent_cem",
+            factory="agents.planner:make_benchmark_agent",   # imported only when the agent runs
+            description="latent CEM planner over the learned forward model (paper V)",
+            kind="model-based",
+            trains=True,
+        )
+    )
+
+The factory is called as ``factory(env_id=..., overrides={...}, **spec.kwargs)`` and returns a
+:class:`BenchmarkAgent`. Factories are named by ``"module:attribute"`` strings so that the
+registry imports nothing heavy (``slice-bench --help`` stays fast) and a job that crosses process
+boundaries (a process pool, a Ray cluster) carries only the agent's name.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+EnvFactory = Callable[[], gym.Env]
+"""Makes a fresh benchmark env (raw action units: metres); the caller seeds it with ``reset(seed=...)``."""
+
+
+@dataclass(frozen=True)
+class TrainReport:
+    """What an agent's training used and measured."""
+
+    env_steps: int
+    """Env steps the agent interacted for (data collection included); at most the budget."""
+    wall_time_s: float
+    """Seconds spent in training (env steps, updates, anything else the agent did before evaluation)."""
+    details: Mapping[str, Any] = field(default_factory=dict)
+    """Agent-specific figures (updates, episodes, losses...), recorded with the results."""
+
+
+@runtime_checkable
+class BenchmarkAgent(Protocol):
+    """What the benchmark needs from an agent.
+
+    The benchmark calls, in order: :meth:`hyperparameters` (recorded), :meth:`train` once (a
+    reference policy returns ``TrainReport(0, ...)``), :meth:`wrap_eval_env` once on the evaluation
+    env, then per evaluation episode :meth:`reset` and :meth:`act` until the episode ends, and
+    finally :meth:`close`. Evaluation must be deterministic given the env's seed (``act`` picks the
+    policy's mode, not a sample).
+    """
+
+    def hyperparameters(self) -> dict[str, Any]:
+        """Every setting that decides the agent's behaviour, JSON-ready (recorded with the results)."""
+        ...
+
+    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
+        """Trains within ``budget_env_steps`` env steps on envs from ``make_env``, seeded from ``seed``."""
+        ...
+
+    def wrap_eval_env(self, env: gym.Env) -> gym.Env:
+        """The evaluation env as the agent acts on it (its training wrappers; identity for most references)."""
+        ...
+
+    def reset(self, seed: int) -> None:
+        """Called at the start of each evaluation episode with that episode's seed."""
+        ...
+
+    def act(self, obs: Any) -> np.ndarray:
+        """The action for ``obs``, in the wrapped evaluation env's action space."""
+        ...
+
+    def close(self) -> None:
+        """Frees what the agent holds (models, envs)."""
+        ...
+
+
+AgentKind = Literal["reference", "model-free", "model-based"]
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One registered agent."""
+
+    name: str
+    """The name used on the command line (``--agents NAME``) and in the leaderboard."""
+    factory: str
+    """``"module:attribute"`` of the callable ``factory(env_id=..., overrides=..., **kwargs) -> BenchmarkAgent``."""
+    description: str
+    """One line for ``slice-bench run --list-agents`` and the HTML page."""
+    kind: AgentKind
+    """``reference`` (scripted yardstick), ``model-free`` or ``model-based`` (learned)."""
+    trains: bool
+    """False for policies with nothing to learn: they run once per seed at budget 0, whatever ``--budgets`` says."""
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+    """Fixed keyword arguments of the factory (e.g. the SB3 algorithm's name)."""
+    privileged_state: bool = False
+    """The agent reads ``obs["state"]`` (the vegetable, the knife's bias...): its envs are made with
+    ``privileged_state=True``. Only reference policies may; learned agents see pixels and target."""
+    cost_hint_s_per_step: float = 0.01
+    """Rough seconds per training env step on one core, used only to start the longest jobs first."""
+
+    def __post_init__(self) -> None:
+        if ":" not in self.factory:
+            raise ValueError(f"AgentSpec.factory must be 'module:attribute', got {self.factory!r}")
+        if self.kind not in ("reference", "model-free", "model-based"):
+            raise ValueError(f"AgentSpec.kind must be reference, model-free or model-based, got {self.kind!r}")
+        if self.privileged_state and self.kind != "reference":
+            raise ValueError(f"agent {self.name!r}: only reference policies may read the privileged state")
+
+
+class UnknownAgentError(KeyError):
+    """An agent name that is not registered; the message lists the known ones."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+_REGISTRY: dict[str, AgentSpec] = {}
+
+
+def register(spec: AgentSpec, *, replace: bool = False) -> AgentSpec:
+    """Adds an agent to the registry.
+
+    Args:
+        spec: the agent.
+        replace: allow replacing an agent of the same name (otherwise that is an error).
+
+    Returns:
+        ``spec``.
+
+    Raises:
+        ValueError: the name is taken and ``replace`` is False.
+    """
+    if spec.name in _REGISTRY and not replace:
+        raise ValueError(f"an agent named {spec.name!r} is already registered; pass replace=True to replace it")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def agent_names() -> tuple[str, ...]:
+    """Registered names, in registration order (references first, then the learned agents)."""
+    return tuple(_REGISTRY)
+
+
+def get_spec(name: str) -> AgentSpec:
+    """The spec of a registered agent.
+
+    Raises:
+        UnknownAgentError: ``name`` is not registered (the message lists the known names).
+    """
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        known = ", ".join(_REGISTRY)
+        raise UnknownAgentError(f"unknown agent {name!r}; known agents: {known}") from None
+
+
+def resolve_factory(spec: AgentSpec) -> Callable[..., BenchmarkAgent]:
+    """Imports ``spec.factory``.
+
+    Raises:
+        ImportError: the module or attribute does not exist (the message names the agent).
+    """
+    module_name, _, attribute = spec.factory.partition(":")
+    module = importlib.import_module(module_name)
+    try:
+        return getattr(module, attribute)
+    except AttributeError:
+        raise ImportError(f"agent {spec.name!r}: {module_name} has no attribute {attribute!r}") from None
+
+
+def make_agent(name: str, env_id: str, overrides: Mapping[str, Any] | None = None) -> BenchmarkAgent:
+    """Builds a registered agent for ``env_id``.
+
+    Args:
+        name: registered agent name.
+        env_id: the env it will be trained and evaluated on (picks its hyperparameters).
+        overrides: hyperparameters replacing the agent's defaults (keys as in its YAML file).
+
+    Returns:
+        The agent.
+
+    Raises:
+        UnknownAgentError: ``name`` is not registered.
+    """
+    spec = get_spec(name)
+    return resolve_factory(spec)(env_id=env_id, overrides=dict(overrides or {}), **dict(spec.kwargs))
+
+
+# ------------------------------------------------------------------------------- the agents
+register(
+    AgentSpec(
+        name="random",
+        factory="agents.references:make_benchmark_agent",
+        kwargs={"policy": "random"},
+        description="uniform commands over the action range (normalised score 0)",
+        kind="reference",
+        trains=False,
+        cost_hint_s_per_step=0.0,
+    )
+)
+register(
+    AgentSpec(
+        name="naive",
+        factory="agents.references:make_benchmark_agent",
+        kwargs={"policy": "naive"},
+        description="knows the vegetable, not the knife's bias: commands the target's nominal thickness",
+        kind="reference",
+        trains=False,
+        privileged_state=True,
+        cost_hint_s_per_step=0.0,
+    )
+)
+register(
+    AgentSpec(
+        name="oracle",
+        factory="agents.references:make_benchmark_agent",
+        kwargs={"policy": "oracle"},
+        description="plans on the true simulator (snapshot/restore lookahead): the upper bound (normalised score 1)",
+        kind="reference",
+        trains=False,
+        privileged_state=True,
+        cost_hint_s_per_step=0.0,
+    )
+)
+# SB3 model-free baselines; hyperparameters in agents/hyperparams/<algo>.yml. The cost hints are
+# measured single-core training speeds on SliceVegetable-v0 (see agents/hyperparams).
+for _algo, _cost, _description in (
+    ("ppo", 1 / 110, "Stable-Baselines3 PPO, MultiInputPolicy (CNN on the pixels)"),
+    ("a2c", 1 / 120, "Stable-Baselines3 A2C, MultiInputPolicy (CNN on the pixels)"),
+    ("sac", 1 / 45, "Stable-Baselines3 SAC, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
+    ("td3", 1 / 50, "Stable-Baselines3 TD3, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
+    ("ddpg", 1 / 50, "Stable-Baselines3 DDPG, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
+):
+    register(
+        AgentSpec(
+            name=_algo,
+            factory="agents.sb3:make_benchmark_agent",
+            kwargs={"algo": _algo},
+            description=_description,
+            kind="model-free",
+            trains=True,
+            cost_hint_s_per_step=_cost,
+        )
+    )

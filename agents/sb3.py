@@ -1,0 +1,325 @@
+"""The model-free baselines: Stable-Baselines3 PPO, A2C, SAC, TD3 and DDPG on the image observations.
+
+Each algorithm's hyperparameters live in ``agents/hyperparams/<algo>.yml``, rl-baselines3-zoo
+style: one entry per env id (YAML anchors share the defaults), every value commented there. Keys
+that are not SB3 constructor arguments:
+
+=================================  ===============================================================
+key                                meaning
+=================================  ===============================================================
+``n_envs``                         training envs in one ``DummyVecEnv`` (in the job's process: the
+                                   benchmark runs jobs in parallel, so no subprocess envs)
+``image_size``                     side the agent downscales the env's pixels to (``cv2.INTER_AREA``)
+                                   inside its own wrapper; the env renders at the benchmark's size
+``noise_type``, ``noise_std``      TD3/DDPG exploration: ``normal`` -> ``NormalActionNoise``
+``learning_starts_max_fraction``   off-policy: ``learning_starts`` is capped at this fraction of
+                                   the budget, so a tiny smoke budget still learns (the effective
+                                   value is recorded)
+=================================  ===============================================================
+
+``learning_rate: lin_3e-4`` is a linear decay to 0 (the zoo's notation); ``policy_kwargs.activation_fn``
+is a name (``relu``, ``tanh``, ``elu``, ``leaky_relu``, ``gelu``, ``silu``), never evaluated code.
+
+The agent's view of the env, in order: ``FilterObservation(["pixels", "target"])`` (never the
+privileged state), :class:`PixelsResize` to ``image_size``, ``RescaleAction`` to ``[-1, 1]``.
+SB3 then transposes the uint8 HxWx3 pixels to channels-first itself (``VecTransposeImage``) and
+``MultiInputPolicy`` runs its ``NatureCNN`` on them (at least 36 px a side) and concatenates the
+target one-hot. Evaluation uses the same wrappers and ``predict(deterministic=True)``.
+
+Budgets are exact upper bounds: a callback stops training at ``budget`` env steps (counted over
+all ``n_envs``), so PPO/A2C's last partial rollout is collected but not learned from.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from agents.registry import EnvFactory, TrainReport
+
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
+ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac", "td3", "ddpg")
+OFF_POLICY: frozenset[str] = frozenset({"sac", "td3", "ddpg"})
+# Keys of the YAML files that configure this module rather than the SB3 constructor.
+AGENT_KEYS: frozenset[str] = frozenset(
+    {"n_envs", "image_size", "noise_type", "noise_std", "learning_starts_max_fraction", "policy"}
+)
+OBSERVATION_KEYS: tuple[str, ...] = ("pixels", "target")
+NATURE_CNN_MIN_PX = 36
+_ACTIVATIONS = ("relu", "tanh", "elu", "leaky_relu", "gelu", "silu")
+
+
+class HyperparameterError(ValueError):
+    """A hyperparameter file or override that cannot be used; the message says which and how to fix it."""
+
+
+def hyperparams_path(algo: str) -> Path:
+    """``agents/hyperparams/<algo>.yml``."""
+    return HYPERPARAMS_DIR / f"{algo}.yml"
+
+
+def load_hyperparams(algo: str, env_id: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The hyperparameters of ``algo`` on ``env_id``, with ``overrides`` applied.
+
+    Args:
+        algo: one of :data:`ALGOS`.
+        env_id: a key of the algorithm's YAML file.
+        overrides: replace (or, for mappings such as ``policy_kwargs``, update) the file's values.
+
+    Returns:
+        A plain dict (YAML types: numbers, strings, lists, dicts).
+
+    Raises:
+        HyperparameterError: unknown algorithm, env id missing from the file, or a key SB3 does not know.
+    """
+    import yaml
+
+    if algo not in ALGOS:
+        raise HyperparameterError(f"unknown SB3 algorithm {algo!r}; known: {', '.join(ALGOS)}")
+    path = hyperparams_path(algo)
+    table = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    if env_id not in table:
+        raise HyperparameterError(
+            f"{path} has no entry for env {env_id!r} (it has {', '.join(table)}); add one (YAML anchors "
+            "can reuse the defaults)"
+        )
+    params = copy.deepcopy(dict(table[env_id]))
+    for key, value in dict(overrides or {}).items():
+        if isinstance(value, Mapping) and isinstance(params.get(key), Mapping):
+            params[key] = {**params[key], **value}
+        else:
+            params[key] = value
+    _check_keys(algo, params)
+    return params
+
+
+def _algo_class(algo: str) -> type:
+    import stable_baselines3 as sb3
+
+    return {"ppo": sb3.PPO, "a2c": sb3.A2C, "sac": sb3.SAC, "td3": sb3.TD3, "ddpg": sb3.DDPG}[algo]
+
+
+def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
+    import inspect
+
+    accepted = set(inspect.signature(_algo_class(algo).__init__).parameters) - {"self", "env", "seed", "device"}
+    unknown = sorted(set(params) - accepted - AGENT_KEYS)
+    if unknown:
+        raise HyperparameterError(
+            f"{algo}: unknown hyperparameter(s) {unknown}; SB3 {algo.upper()} accepts {sorted(accepted)}, and "
+            f"this module reads {sorted(AGENT_KEYS)}"
+        )
+    if params.get("policy", "MultiInputPolicy") != "MultiInputPolicy":
+        raise HyperparameterError(f"{algo}: the observations are a Dict, so policy must be MultiInputPolicy")
+    size = params.get("image_size", NATURE_CNN_MIN_PX)
+    if not isinstance(size, int) or size < NATURE_CNN_MIN_PX:
+        raise HyperparameterError(f"{algo}: image_size must be an int >= {NATURE_CNN_MIN_PX} (NatureCNN), got {size!r}")
+    if params.get("n_envs", 1) < 1:
+        raise HyperparameterError(f"{algo}: n_envs must be >= 1")
+    if params.get("noise_type") not in (None, "normal"):
+        raise HyperparameterError(f"{algo}: noise_type must be 'normal' or absent, got {params['noise_type']!r}")
+
+
+def _schedule(value: Any) -> Any:
+    if isinstance(value, str) and value.startswith("lin_"):
+        initial = float(value[4:])
+
+        def linear(progress_remaining: float) -> float:
+            return progress_remaining * initial
+
+        return linear
+    return float(value) if isinstance(value, str) else value
+
+
+def sb3_kwargs(algo: str, params: Mapping[str, Any], budget_env_steps: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Turns the YAML values into SB3 constructor arguments.
+
+    Args:
+        algo: the algorithm.
+        params: from :func:`load_hyperparams`.
+        budget_env_steps: the training budget (caps ``learning_starts`` and ``buffer_size``).
+
+    Returns:
+        ``(kwargs, effective)``: the constructor's keyword arguments (``policy`` included), and the
+        JSON-ready values actually used where they differ from the file (recorded with results).
+    """
+    import torch
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    kwargs = {k: v for k, v in params.items() if k not in AGENT_KEYS}
+    kwargs["policy"] = "MultiInputPolicy"
+    effective: dict[str, Any] = {}
+    for key in ("learning_rate", "clip_range"):
+        if key in kwargs:
+            kwargs[key] = _schedule(kwargs[key])
+    policy_kwargs = dict(kwargs.get("policy_kwargs") or {})
+    if "activation_fn" in policy_kwargs:
+        name = policy_kwargs["activation_fn"]
+        if name not in _ACTIVATIONS:
+            raise HyperparameterError(f"{algo}: activation_fn must be one of {_ACTIVATIONS}, got {name!r}")
+        classes = {
+            "relu": "ReLU",
+            "tanh": "Tanh",
+            "elu": "ELU",
+            "leaky_relu": "LeakyReLU",
+            "gelu": "GELU",
+            "silu": "SiLU",
+        }
+        policy_kwargs["activation_fn"] = getattr(torch.nn, classes[name])
+    if policy_kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    if algo in OFF_POLICY:
+        fraction = float(params.get("learning_starts_max_fraction", 1.0))
+        starts = min(int(kwargs.get("learning_starts", 100)), int(fraction * budget_env_steps))
+        kwargs["learning_starts"] = effective["learning_starts"] = starts
+        # The buffer never holds more than the budget; SB3 allocates buffer_size rows up front.
+        size = min(int(kwargs.get("buffer_size", 1_000_000)), max(budget_env_steps, 1))
+        kwargs["buffer_size"] = effective["buffer_size"] = size
+        if params.get("noise_type") == "normal":
+            std = float(params.get("noise_std", 0.1))
+            kwargs["action_noise"] = NormalActionNoise(mean=np.zeros(1), sigma=std * np.ones(1))
+    return kwargs, effective
+
+
+class PixelsResize(gym.ObservationWrapper):
+    """Downscales ``obs["pixels"]`` (uint8 HxWx3) to ``size x size`` with ``cv2.INTER_AREA`` (pixel averaging).
+
+    Args:
+        env: an env with a ``Dict`` observation holding ``pixels``.
+        size: the new side in pixels; the wrapper is the identity when it equals the env's.
+    """
+
+    def __init__(self, env: gym.Env, size: int) -> None:
+        super().__init__(env)
+        self.size = int(size)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "pixels" not in space.spaces:
+            raise ValueError("PixelsResize needs a Dict observation space with a 'pixels' entry")
+        self.observation_space = spaces.Dict(
+            {
+                **space.spaces,
+                "pixels": spaces.Box(0, 255, (self.size, self.size, space["pixels"].shape[2]), np.uint8),
+            }
+        )
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        pixels = observation["pixels"]
+        if pixels.shape[0] != self.size or pixels.shape[1] != self.size:
+            pixels = cv2.resize(pixels, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        return {**observation, "pixels": pixels}
+
+
+def agent_view(env: gym.Env, image_size: int) -> gym.Env:
+    """The wrappers an SB3 agent sees the benchmark env through (training and evaluation alike)."""
+    env = gym.wrappers.FilterObservation(env, list(OBSERVATION_KEYS))
+    env = PixelsResize(env, image_size)
+    shape = env.action_space.shape
+    return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))
+
+
+class _StopAtBudget:
+    """An SB3 callback factory: stops ``learn`` once ``num_timesteps`` reaches the budget."""
+
+    @staticmethod
+    def make(budget: int) -> Any:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class StopAtBudget(BaseCallback):
+            def _on_step(self) -> bool:
+                return self.num_timesteps < budget
+
+        return StopAtBudget()
+
+
+class SB3Agent:
+    """One Stable-Baselines3 algorithm as a benchmark agent (``agents.registry.BenchmarkAgent``).
+
+    Args:
+        algo: ``ppo``, ``a2c``, ``sac``, ``td3`` or ``ddpg``.
+        env_id: the benchmark env (selects the YAML entry).
+        overrides: hyperparameters replacing the file's.
+    """
+
+    def __init__(self, algo: str, env_id: str, overrides: Mapping[str, Any] | None = None) -> None:
+        self.algo = algo
+        self.env_id = env_id
+        self.params = load_hyperparams(algo, env_id, overrides)
+        self.overrides = dict(overrides or {})
+        self.image_size = int(self.params.get("image_size", 64))
+        self.n_envs = int(self.params.get("n_envs", 1))
+        self.model: Any = None
+        self._effective: dict[str, Any] = {}
+        self._train_envs: Any = None
+
+    def hyperparameters(self) -> dict[str, Any]:
+        import stable_baselines3
+
+        out: dict[str, Any] = {
+            "algo": self.algo,
+            "file": f"agents/hyperparams/{self.algo}.yml",
+            "env_entry": self.env_id,
+            "values": copy.deepcopy(self.params),
+            "overrides": copy.deepcopy(self.overrides),
+            "effective": dict(self._effective),
+            "observation": {
+                "keys": list(OBSERVATION_KEYS),
+                "image_size": self.image_size,
+                "resize": "cv2.INTER_AREA",
+                "action": "RescaleAction to [-1, 1]",
+            },
+            "stable_baselines3": stable_baselines3.__version__,
+        }
+        if self.model is not None:
+            out["policy_parameters"] = int(sum(p.numel() for p in self.model.policy.parameters()))
+        return out
+
+    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        start = time.perf_counter()
+        kwargs, self._effective = sb3_kwargs(self.algo, self.params, budget_env_steps)
+        self._train_envs = DummyVecEnv([lambda: agent_view(make_env(), self.image_size) for _ in range(self.n_envs)])
+        # seed= seeds torch, numpy, the action space and the envs (env i gets seed + i at its first reset).
+        self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
+        if budget_env_steps > 0:
+            self.model.learn(total_timesteps=int(budget_env_steps), callback=_StopAtBudget.make(int(budget_env_steps)))
+        steps = int(self.model.num_timesteps)
+        self._train_envs.close()
+        self._train_envs = None
+        details: dict[str, Any] = {"n_envs": self.n_envs}
+        n_updates = getattr(self.model, "_n_updates", None)
+        if n_updates is not None:
+            details["gradient_updates"] = int(n_updates)
+        return TrainReport(env_steps=steps, wall_time_s=time.perf_counter() - start, details=details)
+
+    def wrap_eval_env(self, env: gym.Env) -> gym.Env:
+        return agent_view(env, self.image_size)
+
+    def reset(self, seed: int) -> None:
+        del seed  # deterministic policy, no recurrent state
+
+    def act(self, obs: Any) -> np.ndarray:
+        if self.model is None:
+            raise RuntimeError(f"{self.algo}: act() before train()")
+        action, _ = self.model.predict(obs, deterministic=True)
+        return np.asarray(action, dtype=np.float32).reshape(1)
+
+    def close(self) -> None:
+        if self._train_envs is not None:
+            self._train_envs.close()
+        self.model = None
+
+
+def make_benchmark_agent(env_id: str, overrides: dict[str, Any], algo: str) -> SB3Agent:
+    """Registry factory of the SB3 baselines (``agents.registry``)."""
+    return SB3Agent(algo, env_id, overrides)

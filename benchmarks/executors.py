@@ -1,0 +1,190 @@
+"""Where the benchmark's jobs run: a local process pool (the default) or a Ray cluster.
+
+Both take the same :class:`benchmarks.runner.JobSpec` s, run :func:`benchmarks.runner.execute_job`
+on each (one job = one (agent, env, budget, seed)), and hand every result record back to the
+caller's ``on_result`` as soon as it exists; the caller writes it. Neither writes files itself, so
+Ray workers on other machines need no shared file system.
+
+* :class:`LocalExecutor`: ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` start
+  method (a fresh interpreter per worker: no GL context, llvmpipe thread or torch state is ever
+  forked), sized to the cores; each worker makes its own envs and so its own renderer. At most
+  one job per worker is in flight, so a worker that dies (a segfault, the OOM killer) costs only
+  the jobs in flight: they are recorded as failed and the pool is rebuilt for the rest.
+* :class:`RayExecutor`: one Ray task (``num_cpus=1``) per job on an existing cluster
+  (``--address``) or on a local Ray instance it starts and stops. Ray is an optional extra.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from benchmarks.runner import JobSpec, RunConfig, execute_job, failed_record
+
+OnResult = Callable[[dict[str, Any]], None]
+RAY_INSTALL_HINT = (
+    "--executor ray needs Ray, an optional extra: install it with "
+    "`.venv/bin/pip install -e '.[ray]'` (or `pip install 'ray>=2.40,<3'`), or use --executor local"
+)
+
+
+class ExecutorUnavailable(RuntimeError):
+    """The executor cannot run here (e.g. Ray is not installed); the message says how to fix it."""
+
+
+def _init_worker(threads: int) -> None:
+    # Before torch is imported in this fresh (spawned) process: its thread pools read these once.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(threads)
+
+
+class LocalExecutor:
+    """A process pool on this machine.
+
+    Args:
+        workers: parallel jobs (processes).
+        threads: torch/BLAS threads per worker.
+    """
+
+    def __init__(self, workers: int, threads: int) -> None:
+        self.workers = max(1, int(workers))
+        self.threads = max(1, int(threads))
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": "local", "start_method": "spawn", "workers": self.workers, "threads": self.threads}
+
+    def _pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(self.threads,),
+        )
+
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        """Runs ``jobs`` in order of the list, ``workers`` at a time; ``on_result`` gets each record."""
+        pending = list(jobs)
+        if not pending:
+            return
+        pool = self._pool()
+        in_flight: dict[Future, JobSpec] = {}
+        try:
+            while pending or in_flight:
+                while pending and len(in_flight) < self.workers:
+                    job = pending.pop(0)
+                    in_flight[pool.submit(execute_job, job.to_dict())] = job
+                done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
+                broken = False
+                for future in done:
+                    job = in_flight.pop(future)
+                    try:
+                        record = future.result()
+                    except BrokenProcessPool as err:
+                        broken = True
+                        record = failed_record(job, err, "its worker process died")
+                    on_result(record)
+                if broken:
+                    # Every job still in flight died with the pool; record them and start a new pool.
+                    for job in list(in_flight.values()):
+                        on_result(failed_record(job, BrokenProcessPool("pool broken"), "its worker pool broke"))
+                    in_flight.clear()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = self._pool()
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+class RayExecutor:
+    """One Ray task per job.
+
+    Args:
+        address: an existing cluster's address (``host:port`` or ``auto``); ``None`` starts a local
+            Ray instance for the run and shuts it down afterwards.
+        workers: CPUs of the local instance (ignored with ``address``: the cluster decides).
+        threads: torch/BLAS threads per task.
+    """
+
+    def __init__(self, address: str | None, workers: int, threads: int) -> None:
+        try:
+            import ray  # noqa: F401
+        except ImportError as err:
+            raise ExecutorUnavailable(RAY_INSTALL_HINT) from err
+        self.address = address
+        self.workers = max(1, int(workers))
+        self.threads = max(1, int(threads))
+        self._cluster: dict[str, Any] = {}
+
+    def describe(self) -> dict[str, Any]:
+        import ray
+
+        return {
+            "name": "ray",
+            "ray_version": ray.__version__,
+            "address": self.address or "local instance",
+            "workers": self.workers,
+            "threads": self.threads,
+            **self._cluster,
+        }
+
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        """Submits every job as a task and hands back records as tasks finish."""
+        import ray
+
+        if not jobs:
+            return
+        env_vars = {v: str(self.threads) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+        started_here = not ray.is_initialized()
+        if started_here:
+            init_kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "runtime_env": {"env_vars": env_vars},
+            }
+            if self.address:
+                init_kwargs["address"] = self.address
+            else:
+                init_kwargs["num_cpus"] = self.workers
+            start = time.perf_counter()
+            ray.init(**init_kwargs)
+            self._cluster = {
+                "init_s": time.perf_counter() - start,
+                "cluster_cpus": ray.cluster_resources().get("CPU"),
+                "nodes": len(ray.nodes()),
+            }
+        task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
+        refs = {task.remote(job.to_dict()): job for job in jobs}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1)
+                for ref in done:
+                    job = refs.pop(ref)
+                    try:
+                        record = ray.get(ref)
+                    except Exception as err:  # a lost task or dead worker: record it, go on
+                        record = failed_record(job, err, "Ray could not run the task")
+                    on_result(record)
+        except BaseException:
+            for ref in refs:
+                ray.cancel(ref, force=True)
+            raise
+        finally:
+            if started_here:
+                ray.shutdown()
+
+
+def make_executor(config: RunConfig, workers: int, threads: int) -> LocalExecutor | RayExecutor:
+    """The executor ``config.executor`` names.
+
+    Raises:
+        ExecutorUnavailable: ``ray`` without Ray installed (the message says how to install it).
+    """
+    if config.executor == "ray":
+        return RayExecutor(config.address, workers, threads)
+    return LocalExecutor(workers, threads)

@@ -1,0 +1,77 @@
+"""Named run configurations: ``slice-bench run --preset quick | standard | paper``.
+
+A preset is a :class:`benchmarks.runner.RunConfig`; every flag given next to ``--preset``
+replaces that field (``--preset quick --seeds 3``).
+
+* ``quick``: every registered agent trained for real at smoke scale (tiny budgets, 2 seeds), the
+  README's main command; its leaderboard and page say that its numbers are smoke-scale.
+* ``standard``: the leaderboard to cite: 5 seeds, budgets 5k and 20k env steps, 50 evaluation
+  episodes per seed, sized for the 150-minute aim on the 2-core development machine (the timing
+  and the extrapolation are in the run's ``runs/*.json`` and the README).
+* ``paper``: the paper's pipeline and figures in one command. Pending: it needs the forward model
+  and the latent planner (the planner issue); asking for it says so and what to run instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from benchmarks.runner import BenchmarkConfigError, RunConfig
+
+QUICK = RunConfig(
+    agents=(),
+    budgets=(400, 1200),
+    seeds=2,
+    eval_episodes=20,
+    out="runs/quick",
+    # PPO's rollout of 128 steps x 4 envs would leave a 400-step budget no update at all.
+    overrides=("ppo.n_steps=32",),
+    preset="quick",
+    scale="smoke",
+)
+STANDARD = RunConfig(
+    agents=(),
+    budgets=(5000, 20000),
+    seeds=5,
+    eval_episodes=50,
+    out="runs/standard",
+    preset="standard",
+    scale="standard",
+)
+PRESETS: dict[str, RunConfig | None] = {"quick": QUICK, "standard": STANDARD, "paper": None}
+PAPER_PENDING = (
+    "the paper preset (dataset, embedding, forward model and the paper's figures in one command) is "
+    "pending: it needs the latent forward model and planner, which do not exist yet. Until then run "
+    "`slice-bench collect`, `slice-bench train-embedding` and `slice-bench eval-embedding` (README, "
+    "'The paper's pipeline'), and `slice-bench run --preset standard` for the model-free baselines"
+)
+
+
+class PresetPendingError(BenchmarkConfigError):
+    """A preset that is declared but cannot run yet."""
+
+
+def resolve(preset: str | None, overrides: dict[str, Any]) -> RunConfig:
+    """The configuration of ``preset`` with the given fields replaced.
+
+    Args:
+        preset: a name of :data:`PRESETS`, or ``None`` for ``RunConfig()``'s defaults.
+        overrides: field values that replace the preset's.
+
+    Raises:
+        BenchmarkConfigError: an unknown preset (the message lists them).
+        PresetPendingError: ``paper``, until its parts exist.
+    """
+    if preset is None:
+        base = RunConfig()
+    elif preset not in PRESETS:
+        raise BenchmarkConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+    elif PRESETS[preset] is None:
+        raise PresetPendingError(PAPER_PENDING)
+    else:
+        base = PRESETS[preset]  # type: ignore[assignment]
+    try:
+        return dataclasses.replace(base, **overrides)
+    except TypeError as err:
+        raise BenchmarkConfigError(f"invalid run option: {err}") from None
