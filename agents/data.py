@@ -294,7 +294,7 @@ def make_splits(config: CollectConfig) -> dict[str, list[int]]:
 
 # ---------------------------------------------------------------------------------------- env
 def make_env(config: CollectConfig):
-    """The collection's env: ``SliceVegetable-v0`` with segmentation labels."""
+    """The collection's env: ``SliceVegetable-v0`` with segmentation labels and object boxes."""
     import gymnasium
 
     import slice_env  # noqa: F401  (registers the envs)
@@ -305,6 +305,7 @@ def make_env(config: CollectConfig):
         fidelity=config.fidelity,
         arm_visual=config.arm_visual,
         render_segmentation=True,
+        segmentation_boxes=True,  # the rows store info["boxes"]; the env's default (RL use) has none
     )
 
 

@@ -27,10 +27,12 @@ by conservative advancement of the blade geometry (``mj_geomDistance``).
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -190,6 +192,7 @@ class CuttingController:
         armature = ph.model.dof_armature[ph.cutting_arm.dof]
         self.max_joint_accel = 0.8 * ph.model.actuator_forcerange[ph.cutting_arm.actuators, 1] / (armature + 0.5)
         self.believed_end_x: float | None = None
+        self.pulled_back_m = 0.0
         self.q_home = np.array(CUTTING_ARM_SEED)
         self._views: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -210,6 +213,18 @@ class CuttingController:
         self.believed_end_x = None
         self.pulled_back_m = 0.0
         ph.set_blade_collisions(True)
+
+    # What the controller carries from one cut to the next (SliceVegetableEnv.snapshot saves it).
+    _STATE_FIELDS = ("believed_end_x", "pulled_back_m", "q_hold", "q_home")
+
+    def get_state(self) -> dict[str, Any]:
+        """A copy of the controller's beliefs and poses between cuts (floats and arrays)."""
+        return {name: copy.copy(getattr(self, name)) for name in self._STATE_FIELDS}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Puts back what ``get_state`` returned (copying it, so that it can be set again)."""
+        for name, value in state.items():
+            setattr(self, name, copy.copy(value))
 
     def min_cut_u(self) -> float:
         """Smallest axial coordinate the blade may cut at without reaching the tongs."""
@@ -417,7 +432,7 @@ class CuttingController:
         m, d = ph.model, ph.data
         d.ctrl[:] = 0.0
         for _ in range(int(round(seconds / m.opt.timestep))):
-            mujoco.mj_step(m, d)
+            ph.step()
         return physics_error(d)
 
     # ------------------------------------------------------------------ full fidelity
@@ -441,7 +456,7 @@ class CuttingController:
         q_cut, ctrl_cut, q_hold, ctrl_hold = self._servo_views()
         ctrl_cut[:] = qd_ref + SERVO_GAIN * (q_ref - q_cut)
         ctrl_hold[:] = SERVO_GAIN * (self.q_hold - q_hold)
-        mujoco.mj_step(self.physics.model, self.physics.data)
+        self.physics.step()
 
     def _full_follow(self, path: tuple[np.ndarray, np.ndarray]) -> str | None:
         for q_ref, qd_ref in zip(*path, strict=True):
@@ -543,10 +558,11 @@ class CuttingController:
 
 def physics_error(data: mujoco.MjData) -> str | None:
     """A description of any MuJoCo warning raised or non-finite state, else ``None``."""
-    for i, w in enumerate(data.warning):
-        if w.number > 0:
-            return f"MuJoCo warning {mujoco.mjtWarning(i).name} (x{w.number})"
-    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+    counts = data.warning.number  # one array read; a loop over the warning structs costs ~70 us
+    if counts.any():
+        i = int(np.flatnonzero(counts)[0])
+        return f"MuJoCo warning {mujoco.mjtWarning(i).name} (x{int(counts[i])})"
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
         return "non-finite simulation state"
     return None
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -15,7 +16,7 @@ from gymnasium import spaces
 
 from slice_env import scene
 from slice_env.cutting import CutOutcome, CuttingController, load_cutting_dmp, physics_error
-from slice_env.physics import SlicePhysics
+from slice_env.physics import PhysicsSnapshot, SlicePhysics
 from slice_env.rendering import SceneRenderer, label_boxes
 from slice_env.task import (
     ACTION_HIGH_M,
@@ -32,10 +33,12 @@ from slice_env.vegetables import VEGETABLE_NAMES, VegetableType, sample_vegetabl
 
 # Bumped whenever observations, dynamics or the reward change (the version history is in the
 # SliceVegetableEnv docstring).
-ENV_VERSION = "0.3.0"
+ENV_VERSION = "0.4.0"
 # Versions whose observations, dynamics and info labels equal this one's (they differ only in the
-# reward, which no dataset stores): datasets collected with them load without a warning.
-OBSERVATION_COMPATIBLE_VERSIONS: tuple[str, ...] = ("0.2.0", "0.3.0")
+# reward, which no dataset stores): datasets collected with them load without a warning. 0.4.0
+# changed the dynamics (slices at rest freeze) and the pixels (cylinder tessellation), so no
+# earlier version qualifies.
+OBSERVATION_COMPATIBLE_VERSIONS: tuple[str, ...] = ("0.4.0",)
 VEGETABLE_CHOICES = ("mixed", "cucumber", "tomato")
 BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
 PRIVILEGED_STATE_FIELDS = (
@@ -49,6 +52,8 @@ PRIVILEGED_STATE_FIELDS = (
     "knife_offset_y_m",
     "num_slices",
 )
+# The episode's own state besides physics and controller (EnvSnapshot copies it).
+_EPISODE_FIELDS = ("_episode_over", "_kind", "_target_class", "_mount", "_last_pixels")
 # Labels of the segmentation boxes: 0 background, then these, then one per slice.
 _LABEL_HELD, _LABEL_KNIFE, _LABEL_TONGS, _FIRST_SLICE_LABEL = 1, 2, 3, 4
 
@@ -77,6 +82,21 @@ class ExecutionErrorConfig:
     def off(cls) -> ExecutionErrorConfig:
         """No mount error and no noise: the knife does what the controller believes."""
         return cls(0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class EnvSnapshot:
+    """Everything ``SliceVegetableEnv.step`` reads or writes, copied (``SliceVegetableEnv.snapshot``).
+
+    Opaque: restore it with ``SliceVegetableEnv.restore`` on the env that took it, as often as
+    needed. Wrappers keep their own state (``TimeLimit`` counts steps): see ``snapshot``.
+    """
+
+    env_id: int
+    physics: PhysicsSnapshot
+    controller: dict[str, Any]
+    rng_state: dict[str, Any]
+    episode: dict[str, Any]
 
 
 class SliceVegetableEnv(gym.Env):
@@ -160,7 +180,8 @@ class SliceVegetableEnv(gym.Env):
     ``reward_slice``            reward term (see Rewards)
     ``reward_stop``             reward term (see Rewards)
     ``on_class``                whether the new slice's class is the requested one (False without one)
-    ``boxes``                   pixel boxes ``(x0, y0, x1, y1)``, int32, exclusive ``x1, y1``, from
+    ``boxes``                   with ``segmentation_boxes=True`` or ``render_segmentation=True``:
+                                pixel boxes ``(x0, y0, x1, y1)``, int32, exclusive ``x1, y1``, from
                                 MuJoCo's segmentation render of the observation camera;
                                 ``[-1, -1, -1, -1]`` when not visible: ``held_piece``, ``new_slice``
                                 (this step's slice), ``knife``, ``tongs`` (each ``(4,)``), and
@@ -178,12 +199,24 @@ class SliceVegetableEnv(gym.Env):
     ("rgb_array" or "human"), ``arm_visual`` ("mesh" or "primitive": capsule/box stand-ins for the
     Jaco meshes, same poses, cheaper on software GL), ``camera`` ("side", or the arm cameras
     "cutting_wrist" / "holding_wrist"), ``privileged_state`` (False), ``render_segmentation``
-    (False), ``segmentation_boxes`` (True; False drops ``info["boxes"]`` and the segmentation
-    render they come from, for throughput), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
+    (False), ``segmentation_boxes`` (False: no ``info["boxes"]``; True adds them at the cost of a
+    second, segmentation render of every frame, 1.5-2.5 ms at 64 px, a quarter of a step: ask for
+    them where a tool reads them, as ``slice-bench collect`` does; an RL agent sees only the
+    observation), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
+
+    ## Speed
+    A step's cost does not grow with the slices on the board: a slice that has come to rest is
+    frozen until a fast slice hits it or what it rests on moves (``slice_env.physics``), and
+    MuJoCo's sleeping then drops it from the simulation. ``snapshot()`` / ``restore()`` copy
+    and put back the whole env state for lookahead (~0.1 ms each).
 
     ## Version history
     ``slice_env.ENV_VERSION`` counts changes within the unreleased ``-v0`` id:
 
+    * 0.4.0: slices at rest freeze (they move again when a slice faster than 3 cm/s hits them
+      or what they rest on moves; MuJoCo's sleeping on, the held piece a mocap body); cylinders
+      drawn with 2 stacks instead of 4 (pixels within one grey level of 0.3.0's for the same
+      state); ``segmentation_boxes`` defaults to False; ``snapshot()`` / ``restore()``.
     * 0.3.0: the slice reward counts material cut to spec (see Rewards; it was
       ``clip(1 - |t - T| / T, -1, 1)``); ``info["on_class"]``. Observations and dynamics as 0.2.0.
     * 0.2.0: side camera framed per vegetable, a key light from the cutting side, paler tomato
@@ -203,7 +236,7 @@ class SliceVegetableEnv(gym.Env):
         camera: str = "side",
         privileged_state: bool = False,
         render_segmentation: bool = False,
-        segmentation_boxes: bool = True,
+        segmentation_boxes: bool = False,
         execution_error: ExecutionErrorConfig | None = None,
         reward: RewardConfig | None = None,
     ) -> None:
@@ -401,9 +434,7 @@ class SliceVegetableEnv(gym.Env):
         self._kind = kind
 
         ph = self._physics
-        mujoco.mj_resetData(ph.model, ph.data)
-        ph.set_vegetable(shape)
-        ph.set_knife_mount(np.array([offset[0], offset[1], 0.0]), float(yaw), float(pitch))
+        ph.reset_episode(shape, np.array([offset[0], offset[1], 0.0]), float(yaw), float(pitch))
         self._controller.reset()
         mujoco.mj_forward(ph.model, ph.data)
         self._needs_reset = False
@@ -476,6 +507,56 @@ class SliceVegetableEnv(gym.Env):
     def physics(self) -> SlicePhysics:
         """The simulation (read it; changing it mid-episode voids the determinism guarantees)."""
         return self._physics
+
+    def snapshot(self) -> EnvSnapshot:
+        """A deep copy of the env's whole state, for lookahead: ``restore`` it and ``step`` again.
+
+        It holds what a step reads or writes: the ``MjData`` (all of it: sleeping islands keep
+        state ``mj_getState`` does not have), every model field changed at run time (slice and
+        held-piece geom sizes, bounds and BVH boxes, masses, inertias and derived constants,
+        collision bits, damping, the knife mount, the camera), the controller's beliefs, the slice
+        bookkeeping and slices at rest, the ``np_random`` state, the episode flags and the last
+        frame. After ``restore(snap)``, ``step(a)`` returns bitwise the same ``(obs, reward,
+        terminated, truncated, info)`` as right after ``snap`` was taken (tested), however often
+        it is restored. Costs ~0.1 ms (``README``, Speed).
+
+        Only this env is copied: wrappers keep their own state. ``gymnasium.make`` adds
+        ``TimeLimit`` (24 steps), whose step count goes on through lookahead steps; step
+        ``env.unwrapped`` for lookahead, and count the real steps yourself.
+
+        Raises:
+            RuntimeError: before the first ``reset()``.
+        """
+        if self._needs_reset:
+            raise RuntimeError("snapshot() needs a started episode: call env.reset() first")
+        return EnvSnapshot(
+            env_id=id(self),
+            physics=self._physics.snapshot(),
+            controller=self._controller.get_state(),
+            rng_state=copy.deepcopy(self.np_random.bit_generator.state),
+            episode={name: copy.copy(getattr(self, name)) for name in _EPISODE_FIELDS},
+        )
+
+    def restore(self, snap: EnvSnapshot) -> None:
+        """Puts the env back to ``snap`` (see ``snapshot``); ``snap`` stays valid.
+
+        Raises:
+            TypeError: if ``snap`` is not an ``EnvSnapshot``.
+            ValueError: if ``snap`` was taken from another env instance.
+        """
+        if not isinstance(snap, EnvSnapshot):
+            raise TypeError(f"restore() takes an EnvSnapshot from env.unwrapped.snapshot(), got {type(snap).__name__}")
+        if snap.env_id != id(self):
+            raise ValueError(
+                "this snapshot was taken from another env instance; restore it on the env that took it "
+                "(its model and renderer belong to that env)"
+            )
+        self._physics.restore(snap.physics)
+        self._controller.set_state(snap.controller)
+        self.np_random.bit_generator.state = copy.deepcopy(snap.rng_state)
+        for name, value in snap.episode.items():
+            setattr(self, name, copy.copy(value))
+        self._needs_reset = False
 
     def get_state(self) -> np.ndarray:
         """Full MuJoCo physics state (``mj_getState``, ``mjSTATE_FULLPHYSICS``)."""

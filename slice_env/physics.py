@@ -2,13 +2,32 @@
 
 ``SlicePhysics`` owns the ``MjModel``/``MjData`` pair, caches every id it needs once, and offers the
 operations the cutting action and the task are written in: inverse kinematics for the tool sites,
-shaping the held vegetable, turning a cut into a new rigid body, and the blade's contact geometry.
-It holds no reward or episode logic.
+shaping the held vegetable, turning a cut into a new rigid body, the blade's contact geometry, and
+stepping the simulation with slices at rest frozen. It holds no reward or episode logic.
+
+Slices at rest (issue #14). A thin-slice episode leaves up to 24 slices on the board, most of them
+in one row leaning on each other, and each new slice lands on that row's end. MuJoCo's sleeping
+islands cannot put such a row to sleep: contacts join it into one island that the newest slice
+keeps awake, and soft contacts let leaning slices creep at 1-5 mm/s for seconds. So ``step``
+freezes slices one by one: a slice that moved slower than ``FREEZE_SPEED_M_S`` at
+``FREEZE_CHECKS`` checks in a row (every ``REST_CHECK_STEPS`` physics steps, i.e. for 0.1 s) while
+touching only the board and other slices is frozen. A frozen slice keeps its pose and its collision
+shape and mass, but its joint gets ``RESTING_ARMATURE_SCALE`` times its inertia as armature (an
+immovable body to the solver), gravity is compensated, and it touches only
+moving slices (``scene.RESTING_SLICE_CONTYPE``): the board and its resting neighbours carried only
+its weight. Untouched, MuJoCo puts it to sleep and it costs nothing; a moving slice leaning on it
+finds it as firm as the board. It thaws -- its own mass, gravity and contacts back, from the next
+physics step on -- when a slice moving faster than ``THAW_SPEED_M_S`` touches it (an impact, not a
+creep), or when a slice it rested on when it froze has moved more than ``SUPPORT_MOVE_M``. Every
+decision reads the simulation state only, so rollouts stay bitwise deterministic per seed.
 """
 
 from __future__ import annotations
 
+import math
+import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -29,6 +48,54 @@ ROLL_DAMPING_RATE = 40.0  # 1/s: decay of a slice's spin about its own axis (rol
 TIP_DAMPING_RATE = 10.0  # 1/s: about the other two axes
 HIDDEN_GROUP = scene.GROUP_HIDDEN  # never rendered (the renderer shows groups 0-2)
 
+# Slices at rest (module docstring). Speeds are MuJoCo's sleep measure: the largest |qvel| of the
+# slice's free joint, angular components times the slice's size (``dof_length``), in m/s.
+FREEZE_SPEED_M_S = 1e-2  # leaning slices creep at 1-5 mm/s on soft contacts; a real one would not
+FREEZE_CHECKS = 3  # consecutive calm checks before a slice freezes (0.1 s at 5 ms steps)
+REST_CHECK_STEPS = 5  # physics steps between checks (the check costs ~20 us)
+THAW_SPEED_M_S = 3e-2  # a frozen slice touched by a slice moving faster than this thaws
+SUPPORT_MOVE_M = 1e-3  # ... and so does one whose support moved (centre, or rim by tilting) this far
+# A frozen slice's joint armature, in multiples of its own mass and inertia: a slice leaning on it
+# moves it a millionth as far as it would move a free slice.
+RESTING_ARMATURE_SCALE = 1e6
+LYING_MIN_AXIS_Z = 0.9  # a slice's axis this close to vertical (26 deg) lies on a face
+_BOARD, _OTHER = -2, -3  # contact partners that are not slices
+
+# Model arrays the env writes at run time (``SlicePhysics.snapshot`` copies them; a test checks that
+# a restore brings back every array of the model).
+RUNTIME_MODEL_FIELDS = (
+    "body_pos",
+    "body_quat",
+    "body_mass",
+    "body_inertia",
+    "body_ipos",
+    "body_iquat",
+    "body_gravcomp",
+    "body_subtreemass",
+    "body_invweight0",
+    "body_contype",
+    "body_conaffinity",
+    "dof_damping",
+    "dof_armature",
+    "dof_M0",
+    "dof_invweight0",
+    "geom_size",
+    "geom_pos",
+    "geom_aabb",
+    "geom_rbound",
+    "geom_rgba",
+    "geom_group",
+    "geom_contype",
+    "geom_conaffinity",
+    "bvh_aabb",
+    "cam_pos",
+    "cam_quat",
+    "cam_fovy",
+)
+
+
+_IK_DAMPING = 1e-8 * np.eye(6)  # damped least squares: keeps J J^T invertible near singularities
+
 
 class IKError(RuntimeError):
     """Raised when inverse kinematics does not reach the requested pose."""
@@ -40,28 +107,42 @@ def _cylinder_bounds(radius: float, half_length: float) -> tuple[np.ndarray, flo
 
 @dataclass(frozen=True)
 class _BVHLayout:
-    """Index arrays to refresh one body's BVH: leaves, then inner nodes grouped by depth (deepest first)."""
+    """Index arrays to refresh one body's BVH.
+
+    Leaves are listed in depth-first order, so the leaves under any inner node are a contiguous
+    run of them: ``inner_ranges`` holds, per inner node, the start and end (exclusive) of its run,
+    interleaved as ``np.minimum.reduceat`` wants them.
+    """
 
     leaf_nodes: np.ndarray
     leaf_geoms: np.ndarray
     leaf_rotations: np.ndarray  # (n, 3, 3) geom frames in the body: geom_quat never changes at run time
-    inner_levels: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+    inner_nodes: np.ndarray
+    inner_ranges: np.ndarray
 
     @classmethod
     def of(cls, m: mujoco.MjModel, body: int) -> _BVHLayout:
-        adr, num = int(m.body_bvhadr[body]), int(m.body_bvhnum[body])
-        nodes = np.arange(adr, adr + num)
-        is_leaf = m.bvh_nodeid[nodes] >= 0
-        levels = []
-        inner = nodes[~is_leaf]
-        for depth in sorted(set(m.bvh_depth[inner].tolist()), reverse=True):
-            level = inner[m.bvh_depth[inner] == depth]
-            levels.append((level, adr + m.bvh_child[level, 0], adr + m.bvh_child[level, 1]))
-        geoms = m.bvh_nodeid[nodes[is_leaf]].astype(np.int64)
+        adr = int(m.body_bvhadr[body])
+        leaves: list[int] = []
+        inner: list[int] = []
+        ranges: list[int] = []
+        stack = [(0, -1)]  # (node relative to adr, start of its leaf run once its children are done)
+        while stack:
+            node, start = stack.pop()
+            if start >= 0:
+                inner.append(adr + node)
+                ranges += [start, len(leaves)]
+            elif m.bvh_nodeid[adr + node] >= 0:
+                leaves.append(adr + node)
+            else:
+                stack.append((node, len(leaves)))
+                stack.extend((int(c), -1) for c in reversed(m.bvh_child[adr + node]) if c >= 0)
+        geoms = m.bvh_nodeid[leaves].astype(np.int64)
         rotations = np.empty((len(geoms), 9))
         for k, g in enumerate(geoms):
             mujoco.mju_quat2Mat(rotations[k], m.geom_quat[g])
-        return cls(nodes[is_leaf], geoms, rotations.reshape(-1, 3, 3), tuple(levels))
+        return cls(np.array(leaves), geoms, rotations.reshape(-1, 3, 3), np.array(inner, dtype=np.int64),
+                   np.array(ranges, dtype=np.int64))
 
 
 @dataclass
@@ -85,6 +166,37 @@ class SliceGeometry:
     @property
     def thickness_m(self) -> float:
         return self.u_end - self.u_start
+
+
+_MAX_SPARE_DATA = 4
+
+
+def _copy_state(state: dict[str, Any]) -> dict[str, Any]:
+    """Copies a state dict deeply enough that later steps cannot change the copy.
+
+    ``copy.deepcopy`` costs ~0.4 ms here; this copies what steps mutate in place (arrays, lists,
+    sets, dicts of sets) and shares what they only replace (frozen dataclasses, the arrays held
+    by ``_supports``, numbers).
+    """
+    out: dict[str, Any] = {}
+    for name, value in state.items():
+        if isinstance(value, np.ndarray):
+            value = value.copy()
+        elif isinstance(value, (list, set)):
+            value = type(value)(value)
+        elif isinstance(value, dict):
+            value = {k: set(v) if isinstance(v, set) else v for k, v in value.items()}
+        out[name] = value
+    return out
+
+
+@dataclass(frozen=True)
+class PhysicsSnapshot:
+    """What ``SlicePhysics.snapshot`` saves (treat as opaque)."""
+
+    data: mujoco.MjData
+    model_fields: dict[str, np.ndarray]
+    state: dict[str, Any]
 
 
 class SlicePhysics:
@@ -127,6 +239,10 @@ class SlicePhysics:
         self.tongs_body = obj_id(mujoco.mjtObj.mjOBJ_BODY, names.tongs_body)
         self.jaw_geoms = np.array([obj_id(mujoco.mjtObj.mjOBJ_GEOM, g) for g in names.jaw_geoms])
         self.held_body = obj_id(mujoco.mjtObj.mjOBJ_BODY, names.held_body)
+        self.held_mocap = int(m.body_mocapid[self.held_body])
+        if self.held_mocap < 0:
+            raise ValueError("the held piece must be a mocap body (scene.build_mjcf): sleeping freezes static bodies")
+        self.board_geom = obj_id(mujoco.mjtObj.mjOBJ_GEOM, names.board_surface_geom)
         self.held_segments = np.array(
             [obj_id(mujoco.mjtObj.mjOBJ_GEOM, scene.held_segment_name(i)) for i in range(scene.NUM_HELD_SEGMENTS)]
         )
@@ -139,6 +255,33 @@ class SlicePhysics:
         )
         self.slice_qpos = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.slice_bodies])
         self.slice_dof = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.slice_bodies])
+        self.slice_colliders = self.slice_geoms[:, -1].copy()
+        self._slice_dofs6 = self.slice_dof[:, None] + np.arange(6)
+        self._slice_trees = m.body_treeid[self.slice_bodies].copy()
+        # The pool's free joints are consecutive: their velocities are one slice of qvel (a view,
+        # no gather, in the per-step checks).
+        self._pool_dof0 = int(self.slice_dof[0])
+        if not np.array_equal(self.slice_dof, self._pool_dof0 + 6 * np.arange(scene.NUM_SLICE_POOL)):
+            raise ValueError("the slice pool's free joints must be consecutive in qvel (scene.build_mjcf)")
+        self._slice_dof_length = m.dof_length[self._slice_dofs6].copy()  # compiled; MuJoCo's sleep uses the same
+        # Contact partner of each geom: its slice's index (colliders only), the board, or other.
+        self._partner_of_geom = np.full(m.ngeom, _OTHER, dtype=np.int64)
+        self._partner_of_geom[self.slice_colliders] = np.arange(scene.NUM_SLICE_POOL)
+        self._partner_of_geom[self.board_geom] = _BOARD
+        # A parked pool body gets back its compiled inertial properties, so that nothing an
+        # episode leaves behind reaches the next one.
+        b = self.slice_bodies
+        self._parked_inertials = {
+            "body_mass": m.body_mass[b].copy(),
+            "body_inertia": m.body_inertia[b].copy(),
+            "body_ipos": m.body_ipos[b].copy(),
+            "body_iquat": m.body_iquat[b].copy(),
+            "body_subtreemass": m.body_subtreemass[b].copy(),
+            "body_invweight0": m.body_invweight0[b].copy(),
+            "dof_armature": m.dof_armature[self._slice_dofs6].copy(),
+            "dof_M0": m.dof_M0[self._slice_dofs6].copy(),
+            "dof_invweight0": m.dof_invweight0[self._slice_dofs6].copy(),
+        }
         self.side_camera = obj_id(mujoco.mjtObj.mjOBJ_CAMERA, names.side_camera)
         # Geoms of the knife and tongs (for segmentation boxes): every geom under their bodies.
         self.knife_geoms = self._geoms_under(self.knife_mount_body)
@@ -151,9 +294,19 @@ class SlicePhysics:
         self.held_end_x = scene.FREE_END_X - 0.2
         self.num_active_slices = 0
         self.slices: list[SliceGeometry] = []
+        self.freezing_enabled = True
+        self._reset_rest_state()
         self._bvh_layout: dict[int, _BVHLayout] = {}
         self._jac_pos = np.zeros((3, m.nv))
         self._jac_rot = np.zeros((3, m.nv))
+        self._ik_jac, self._ik_error = np.zeros((6, 6)), np.zeros(6)
+        self._ik_view_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, slice]] = {}
+        # BVH nodes of the bodies whose geoms change at run time (a snapshot copies only these).
+        changing = [self.held_body, self.tongs_body, *self.slice_bodies]
+        self._runtime_bvh_nodes = np.concatenate(
+            [np.arange(m.body_bvhadr[b], m.body_bvhadr[b] + m.body_bvhnum[b]) for b in changing]
+        )
+        self._spare_data: list[mujoco.MjData] = []  # MjData of dropped snapshots, for reuse
 
     def _geoms_under(self, body: int) -> np.ndarray:
         m = self.model
@@ -193,36 +346,53 @@ class SlicePhysics:
         """
         m, d = self.model, self._scratch
         d.qpos[:] = self.data.qpos
+        d.mocap_pos[:] = self.data.mocap_pos
+        # Views and buffers made once per arm: this loop runs ~25 times an env step, and at a few
+        # microseconds per numpy call its Python overhead is most of its cost.
+        qpos, xpos, xmat, dofs = self._ik_views(arm)
+        jac, e = self._ik_jac, self._ik_error
         q = np.array(q_init, dtype=np.float64)
         err = np.inf
         cur_quat = np.zeros(4)
         rot_err = np.zeros(3)
         for _ in range(max_iters):
-            d.qpos[arm.qpos] = q
+            qpos[:] = q
             mujoco.mj_kinematics(m, d)
-            pos_err = target_pos - d.site_xpos[arm.site]
+            np.subtract(target_pos, xpos, out=e[:3])
             mujoco.mju_mat2Quat(cur_quat, d.site_xmat[arm.site])
             mujoco.mju_subQuat(rot_err, target_quat, cur_quat)
-            world_rot_err = d.site_xmat[arm.site].reshape(3, 3) @ rot_err
-            e = np.concatenate([pos_err, world_rot_err])
-            err = float(np.linalg.norm(e))
+            np.matmul(xmat, rot_err, out=e[3:])
+            err = math.sqrt(float(e.dot(e)))
             if err < tol:
                 return q
             mujoco.mj_comPos(m, d)
             mujoco.mj_jacSite(m, d, self._jac_pos, self._jac_rot, arm.site)
-            jac = np.vstack([self._jac_pos[:, arm.dof], self._jac_rot[:, arm.dof]])
-            dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-8 * np.eye(6), e)
+            jac[:3], jac[3:] = self._jac_pos[:, dofs], self._jac_rot[:, dofs]
+            dq = jac.T @ np.linalg.solve(jac @ jac.T + _IK_DAMPING, e)
             # Trust region: large steps jump between IK branches.
-            step = float(np.max(np.abs(dq)))
+            step = float(np.abs(dq).max())
             if step > 0.3:
                 dq *= 0.3 / step
             q = q + dq
         raise IKError(f"IK did not converge: pose error {err:.2e} for target {np.round(target_pos, 4)}")
 
+    def _ik_views(self, arm: ArmIds) -> tuple[np.ndarray, np.ndarray, np.ndarray, slice]:
+        """The scratch data's views of ``arm``: joint angles, site position and rotation, dof slice."""
+        views = self._ik_view_cache.get(arm.site)
+        if views is None:
+            d = self._scratch
+            q0, v0, n = int(arm.qpos[0]), int(arm.dof[0]), len(arm.qpos)
+            if not (np.array_equal(arm.qpos, np.arange(q0, q0 + n)) and np.array_equal(arm.dof, np.arange(v0, v0 + n))):
+                raise ValueError("an arm's joints must be consecutive in qpos and qvel (scene.build_mjcf)")
+            views = (d.qpos[q0 : q0 + n], d.site_xpos[arm.site], d.site_xmat[arm.site].reshape(3, 3), slice(v0, v0 + n))
+            self._ik_view_cache[arm.site] = views
+        return views
+
     def forward_sites(self, arm: ArmIds, q: np.ndarray) -> mujoco.MjData:
         """Scratch data with ``arm`` at ``q`` and kinematics computed (positions only)."""
         d = self._scratch
         d.qpos[:] = self.data.qpos
+        d.mocap_pos[:] = self.data.mocap_pos
         d.qpos[arm.qpos] = q
         mujoco.mj_kinematics(self.model, d)
         return d
@@ -230,35 +400,61 @@ class SlicePhysics:
     def refresh_bvh(self, body: int) -> None:
         """Recomputes ``body``'s collision bounding-volume hierarchy after its geoms moved or resized.
 
-        MuJoCo's midphase culls geom pairs with a per-body BVH (boxes in the body frame) built at
-        compile time; ``mj_forward`` does not refresh it, so resized geoms outside their compiled
-        boxes would never collide. Leaves are recomputed from the geoms, then inner nodes level by
-        level from the deepest up, each the union of its two children.
+        MuJoCo's midphase culls geom pairs with a per-body BVH built at compile time, its boxes in
+        the body's inertial frame (``body_ipos``/``body_iquat``: the tongs' centre of mass sits
+        10 cm from their frame, and boxes in the body frame left the jaws' boxes 10 cm off, up to
+        0.3.0); ``mj_forward`` does not refresh it, so resized geoms outside their compiled boxes
+        would never collide. Leaves are recomputed from the geoms, and each inner node is
+        the box around the leaves under it (two ``reduceat`` calls for all of them: a loop over
+        the tree's levels cost ~0.1 ms for the held piece's 41 geoms).
         """
         m = self.model
         layout = self._bvh_layout.get(body)
         if layout is None:
             layout = self._bvh_layout[body] = _BVHLayout.of(m, body)
-        geoms, r = layout.leaf_geoms, layout.leaf_rotations
+        geoms = layout.leaf_geoms
+        inertial = np.zeros(9)
+        mujoco.mju_quat2Mat(inertial, m.body_iquat[body])
+        # Geom frames in the inertial frame: R_i^T R_g (geom_quat never changes at run time).
+        r = np.einsum("ji,njk->nik", inertial.reshape(3, 3), layout.leaf_rotations)
         aabb = m.geom_aabb[geoms]
-        m.bvh_aabb[layout.leaf_nodes, :3] = m.geom_pos[geoms] + np.einsum("nij,nj->ni", r, aabb[:, :3])
-        m.bvh_aabb[layout.leaf_nodes, 3:] = np.einsum("nij,nj->ni", np.abs(r), aabb[:, 3:])
-        for nodes, left, right in layout.inner_levels:
-            a, b = m.bvh_aabb[left], m.bvh_aabb[right]
-            lo = np.minimum(a[:, :3] - a[:, 3:], b[:, :3] - b[:, 3:])
-            hi = np.maximum(a[:, :3] + a[:, 3:], b[:, :3] + b[:, 3:])
-            m.bvh_aabb[nodes, :3] = 0.5 * (lo + hi)
-            m.bvh_aabb[nodes, 3:] = 0.5 * (hi - lo)
+        centres = (m.geom_pos[geoms] - m.body_ipos[body]) @ inertial.reshape(3, 3) + np.einsum("nij,nj->ni", r, aabb[:, :3])
+        halves = np.einsum("nij,nj->ni", np.abs(r), aabb[:, 3:])
+        m.bvh_aabb[layout.leaf_nodes, :3], m.bvh_aabb[layout.leaf_nodes, 3:] = centres, halves
+        if layout.inner_nodes.size:
+            # One row of padding: reduceat's last range runs to the end of the array.
+            lo = np.minimum.reduceat(np.vstack([centres - halves, centres[-1:]]), layout.inner_ranges)[::2]
+            hi = np.maximum.reduceat(np.vstack([centres + halves, centres[-1:]]), layout.inner_ranges)[::2]
+            m.bvh_aabb[layout.inner_nodes, :3] = 0.5 * (lo + hi)
+            m.bvh_aabb[layout.inner_nodes, 3:] = 0.5 * (hi - lo)
 
     # ------------------------------------------------------------------ vegetable
+    def reset_episode(
+        self, shape: VegetableShape, knife_offset_m: np.ndarray, knife_yaw_rad: float, knife_pitch_rad: float
+    ) -> None:
+        """Starts an episode: the uncut ``shape`` held, every slice body parked, the knife mounted,
+        then ``mj_resetData`` (arms at ``qpos0``: the controller poses them).
+
+        The model edits come first: with sleeping on, MuJoCo computes static elements (the side
+        camera, framed per vegetable) only in ``mj_resetData``.
+        """
+        self.set_vegetable(shape)
+        self.set_knife_mount(knife_offset_m, knife_yaw_rad, knife_pitch_rad)
+        mujoco.mj_resetData(self.model, self.data)
+
     def set_vegetable(self, shape: VegetableShape) -> None:
-        """Shapes the held piece as the whole, uncut ``shape`` and parks every slice body."""
+        """Shapes the held piece as the whole, uncut ``shape`` and parks every slice body.
+
+        Model edits only; ``reset_episode`` calls it before ``mj_resetData``, which moves the held
+        piece (a mocap body) and the pool bodies to their new places.
+        """
         self.vegetable = shape
         self.axis_z = scene.BOARD_TOP_Z + shape.radius_m
         self.held_end_x = scene.FREE_END_X - shape.length_m
         self.model.body_pos[self.held_body] = [self.held_end_x, 0.0, self.axis_z]
         self.slices = []
         self.num_active_slices = 0
+        self._reset_rest_state()
         for i in range(scene.NUM_SLICE_POOL):
             self._park_slice(i)
         self.set_held_end(shape.length_m)
@@ -272,10 +468,12 @@ class SlicePhysics:
         """Moves the held piece along x so that its held end (u = 0) lies at ``held_end_x``.
 
         The tongs carry it: the caller moves the holding arm to the new ``tongs_grip_position``.
-        Slices already cut stay where they lie.
+        Slices already cut stay where they lie. The piece is a mocap body: ``data.mocap_pos`` moves
+        it, ``body_pos`` (where ``mj_resetData`` would put it) follows for consistency.
         """
         self.held_end_x = float(held_end_x)
         self.model.body_pos[self.held_body, 0] = self.held_end_x
+        self.data.mocap_pos[self.held_mocap, 0] = self.held_end_x
 
     def _place_jaws(self, shape: VegetableShape) -> None:
         from slice_env.task import GRIP_LENGTH_M
@@ -373,17 +571,40 @@ class SlicePhysics:
 
     # ------------------------------------------------------------------ slices
     def _park_slice(self, i: int) -> None:
-        m, d = self.model, self.data
+        """Hides pool body ``i`` and gives it back its compiled inertia (model only: ``mj_resetData``
+        puts it at its park position, ``qpos0``)."""
+        m = self.model
         body = self.slice_bodies[i]
         for g in self.slice_geoms[i]:
             self._hide_geom(g)
         m.body_gravcomp[body] = 1.0
-        qa, da = self.slice_qpos[i], self.slice_dof[i]
-        m.dof_damping[da : da + 6] = 0.0
-        d.qpos[qa : qa + 3] = scene.slice_park_position(i)
-        d.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
-        d.qvel[da : da + 6] = 0.0
+        m.dof_damping[self._slice_dofs6[i]] = 0.0
+        m.body_contype[body], m.body_conaffinity[body] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
+        for name, values in self._parked_inertials.items():
+            index = self._slice_dofs6[i] if name.startswith("dof_") else body
+            getattr(m, name)[index] = values[i]
         # No BVH refresh: hidden geoms keep their positions and shrink, so stale boxes still contain them.
+
+    def _set_free_body_constants(self, i: int) -> None:
+        """The derived constants ``mj_setConst`` would give pool body ``i`` after a change of its
+        mass, inertia or armature.
+
+        A pool body is a free body alone in its kinematic tree with its centre of mass at its
+        origin and principal axes along its frame, so at ``qpos0`` its mass matrix is diagonal,
+        ``(m, m, m, Ixx, Iyy, Izz)`` plus the joint's armature, and the constants have closed forms
+        (a test compares them with ``mj_setConst``). ``mj_setConst`` itself costs 0.24 ms, a third
+        of a spawn; the model-wide statistics it also refreshes (``stat.meaninertia``, ...) stay as
+        compiled.
+        """
+        m = self.model
+        body, dofs = self.slice_bodies[i], self._slice_dofs6[i]
+        diagonal = np.concatenate([np.full(3, m.body_mass[body]), m.body_inertia[body]]) + m.dof_armature[dofs]
+        m.body_subtreemass[body] = m.body_mass[body]
+        m.dof_M0[dofs] = diagonal
+        translation, rotation = float(np.mean(1.0 / diagonal[:3])), float(np.mean(1.0 / diagonal[3:]))
+        m.dof_invweight0[dofs[:3]] = translation
+        m.dof_invweight0[dofs[3:]] = rotation
+        m.body_invweight0[body] = [translation, rotation]
 
     def spawn_slice(self, geometry: SliceGeometry, kerf_m: float, push_velocity: np.ndarray) -> int:
         """Turns the span ``geometry`` of the vegetable into the next pool body and shrinks the held piece.
@@ -438,14 +659,18 @@ class SlicePhysics:
             self._set_cylinder(g, radius, 0.5 * (b - a), 0.5 * (a + b) - com_u, rgba)
         collider = geoms[-1]
         self._set_cylinder(collider, float(np.max(radii)), 0.5 * thickness, 0.5 * (u0 + u1) - com_u, (0, 0, 0, 0))
-        m.geom_contype[collider], m.geom_conaffinity[collider] = 2, 3  # stays in the hidden group
+        # The collider stays in the hidden group: it only collides.
+        m.geom_contype[collider], m.geom_conaffinity[collider] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
         body = self.slice_bodies[i]
         self.refresh_bvh(body)
+        m.body_contype[body], m.body_conaffinity[body] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
         m.body_mass[body] = total_mass
         m.body_inertia[body] = [ixx, iyy, iyy]
         m.body_ipos[body] = 0.0
         m.body_iquat[body] = [1.0, 0.0, 0.0, 0.0]
         m.body_gravcomp[body] = 0.0
+        # Derived constants (body_subtreemass, dof_invweight0, ...) follow the new mass.
+        self._set_free_body_constants(i)
         qa, da = self.slice_qpos[i], self.slice_dof[i]
         # Angular damping about the slice's own axis (free-joint angular dofs are body-local)
         # stands in for a wet slice's rolling resistance on wood: without it a disc pushed
@@ -459,10 +684,6 @@ class SlicePhysics:
         self.num_active_slices += 1
         self.slices.append(geometry)
         self.set_held_end(u0)
-        # Derived constants (body_subtreemass, dof_invweight0, ...) follow the new mass; mj_setConst
-        # overwrites the data it is given, hence the scratch data.
-        self._scratch.qpos[:] = d.qpos
-        mujoco.mj_setConst(m, self._scratch)
         return i
 
     def slice_extent_m(self, i: int) -> float:
@@ -475,6 +696,211 @@ class SlicePhysics:
             lo = min(lo, m.geom_pos[g][0] - m.geom_size[g][1])
             hi = max(hi, m.geom_pos[g][0] + m.geom_size[g][1])
         return float(hi - lo)
+
+    # ------------------------------------------------------------------ stepping, slices at rest
+    def step(self) -> None:
+        """One ``mj_step``, then the bookkeeping of slices at rest (module docstring).
+
+        Every physics step of the env goes through here. After each step, a frozen slice that a
+        slice faster than ``THAW_SPEED_M_S`` touches is thawed (frozen colliders touch nothing but
+        moving slices, so any contact of one is a touch; looking costs ~3 us). Every
+        ``REST_CHECK_STEPS`` steps, calm slices are frozen and slices whose support moved are thawed.
+        """
+        mujoco.mj_step(self.model, self.data)
+        if self._num_resting:
+            self._thaw_touched()
+        self._steps_to_check -= 1
+        if self._steps_to_check <= 0:
+            self._steps_to_check = REST_CHECK_STEPS
+            self._check_rest()
+
+    @property
+    def resting_slices(self) -> np.ndarray:
+        """Indices of the slices frozen at rest (sorted)."""
+        return np.flatnonzero(self._resting)
+
+    def thaw_all(self) -> None:
+        """Thaws every frozen slice (for tests and tools: the scene as it would be without freezing)."""
+        for i in self.resting_slices:
+            self._thaw(int(i))
+
+    def _reset_rest_state(self) -> None:
+        n = scene.NUM_SLICE_POOL
+        self._resting = np.zeros(n, dtype=bool)
+        self._num_resting = 0
+        self._resting_geom = np.zeros(self.model.ngeom, dtype=bool)  # the colliders of frozen slices
+        self._calm = np.zeros(n, dtype=np.int64)
+        # Per frozen slice: the slices it touched when it froze and their poses then (centre, axis);
+        # per slice, the frozen slices that rest on it; the frozen slices with a support that is
+        # not frozen (only these can lose their support).
+        self._supports: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._dependents: dict[int, set[int]] = {i: set() for i in range(n)}
+        self._watched: set[int] = set()
+        self._steps_to_check = REST_CHECK_STEPS
+
+    def _slice_speeds(self, n: int = scene.NUM_SLICE_POOL) -> np.ndarray:
+        """MuJoCo's sleep measure of the first ``n`` pool bodies: max |qvel * dof_length| (m/s)."""
+        a = self._pool_dof0
+        qvel = self.data.qvel[a : a + 6 * n].reshape(n, 6)
+        return np.max(np.abs(qvel * self._slice_dof_length[:n]), axis=1)
+
+    def _contact_pairs(self) -> np.ndarray:
+        """Contact partners as ``(ncon, 2)`` codes: slice index, ``_BOARD`` or ``_OTHER``."""
+        d = self.data
+        if d.ncon == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        return self._partner_of_geom[d.contact.geom[: d.ncon]]
+
+    def _thaw_touched(self) -> None:
+        """Thaws frozen slices touched by a slice faster than ``THAW_SPEED_M_S``."""
+        d = self.data
+        if d.ncon == 0:
+            return
+        geoms = d.contact.geom[: d.ncon]
+        touched = self._resting_geom[geoms]
+        if not touched.any():
+            return
+        rows, sides = np.nonzero(touched)
+        frozen = self._partner_of_geom[geoms[rows, sides]]
+        # Frozen colliders touch only moving slices' colliders: the other side is a slice index.
+        other = self._partner_of_geom[geoms[rows, 1 - sides]]
+        a = self._pool_dof0
+        qvel = self.data.qvel[a : a + 6 * scene.NUM_SLICE_POOL].reshape(-1, 6)[other]
+        fast = np.abs(qvel * self._slice_dof_length[other]).max(axis=1) > THAW_SPEED_M_S
+        if fast.any():
+            for i in np.unique(frozen[fast]):
+                self._thaw(int(i))
+
+    def _check_rest(self) -> None:
+        if self._watched:
+            self._thaw_unsupported()
+        n = self.num_active_slices
+        if not self.freezing_enabled or n == 0:
+            return
+        speeds = self._slice_speeds(n)
+        moving = ~self._resting[:n]
+        calm = np.where(moving & (speeds[:n] < FREEZE_SPEED_M_S), self._calm[:n] + 1, 0)
+        self._calm[:n] = calm
+        candidates = calm >= FREEZE_CHECKS
+        if not candidates.any():
+            return
+        # Freeze only slices that lie on the board or on other slices: none touched by anything
+        # else (the held piece and the tongs move) or by a slice fast enough to thaw it at once.
+        # A slice on the board alone must lie on a face: one on its rim or edge is slow only
+        # while it starts to topple.
+        pairs = self._contact_pairs()
+        for i in np.flatnonzero(candidates):
+            partners = np.concatenate([pairs[pairs[:, 0] == i, 1], pairs[pairs[:, 1] == i, 0]])
+            slices = partners[partners >= 0]
+            barred = partners.size == 0 or np.any(partners == _OTHER) or np.any(speeds[slices] > THAW_SPEED_M_S)
+            if barred or (slices.size == 0 and abs(self.data.xmat[self.slice_bodies[i], 6]) < LYING_MIN_AXIS_Z):
+                self._calm[i] = 0  # look again after FREEZE_CHECKS more calm checks, not at every one
+                continue
+            self._freeze(int(i), np.unique(slices))
+
+    def _thaw_unsupported(self) -> None:
+        """Thaws watched frozen slices one of whose supports (slices touched when freezing) moved."""
+        d = self.data
+        watched = sorted(self._watched)
+        records = [self._supports[i] for i in watched]
+        support = np.concatenate([r[0] for r in records])
+        bodies = self.slice_bodies[support]
+        moved2 = np.sum((d.xpos[bodies] - np.concatenate([r[1] for r in records])) ** 2, axis=1)
+        # The rim moves by about radius * |change of the axis| when the support tilts.
+        radius = self.model.geom_size[self.slice_colliders[support], 0]
+        tilt = d.xmat[bodies][:, [0, 3, 6]] - np.concatenate([r[2] for r in records])
+        tilted2 = radius**2 * np.sum(tilt**2, axis=1)
+        lost = np.maximum(moved2, tilted2) > SUPPORT_MOVE_M**2
+        owners = np.repeat(np.arange(len(watched)), [len(r[0]) for r in records])
+        lost_by_owner = np.zeros(len(watched), dtype=bool)
+        lost_by_owner[owners[lost]] = True
+        all_frozen = np.ones(len(watched), dtype=bool)
+        all_frozen[owners[~self._resting[support]]] = False
+        for k, i in enumerate(watched):
+            if lost_by_owner[k]:
+                self._thaw(i)
+            elif all_frozen[k]:
+                self._watched.discard(i)  # frozen again within reach: nothing can move them now
+
+    def _freeze(self, i: int, supports: np.ndarray) -> None:
+        m, d = self.model, self.data
+        body, dofs, collider = self.slice_bodies[i], self._slice_dofs6[i], self.slice_colliders[i]
+        m.dof_armature[dofs] = RESTING_ARMATURE_SCALE * m.dof_M0[dofs]
+        self._set_free_body_constants(i)
+        m.body_gravcomp[body] = 1.0
+        m.geom_contype[collider], m.geom_conaffinity[collider] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
+        m.body_contype[body], m.body_conaffinity[body] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
+        d.qvel[dofs] = 0.0
+        bodies = self.slice_bodies[supports]
+        self._supports[i] = (supports, d.xpos[bodies].copy(), d.xmat[bodies][:, [0, 3, 6]].copy())
+        for j in supports:
+            self._dependents[int(j)].add(i)
+        if not np.all(self._resting[supports]):
+            self._watched.add(i)
+        self._resting[i] = self._resting_geom[collider] = True
+        self._num_resting += 1
+        self._calm[i] = 0
+
+    def _thaw(self, i: int) -> None:
+        m, d = self.model, self.data
+        body, dofs, collider = self.slice_bodies[i], self._slice_dofs6[i], self.slice_colliders[i]
+        m.dof_armature[dofs] = 0.0
+        self._set_free_body_constants(i)
+        m.body_gravcomp[body] = 0.0
+        m.geom_contype[collider], m.geom_conaffinity[collider] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
+        m.body_contype[body], m.body_conaffinity[body] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
+        if d.tree_asleep[self._slice_trees[i]] >= 0:
+            # MuJoCo wakes a sleeping tree whose qvel was written with anything but +0.0 (it
+            # compares bytes); -0.0 is the same velocity.
+            d.qvel[dofs[0]] = -0.0
+        support, _, _ = self._supports.pop(i)
+        for j in support:
+            self._dependents[int(j)].discard(i)
+        self._watched.discard(i)
+        self._watched.update(self._dependents[i])  # what rests on this slice may lose its support
+        self._resting[i] = self._resting_geom[collider] = False
+        self._num_resting -= 1
+        self._calm[i] = 0
+
+    # ------------------------------------------------------------------ snapshots
+    def snapshot(self) -> PhysicsSnapshot:
+        """A deep copy of everything a step reads or writes: the whole ``MjData`` (with sleeping,
+        ``mj_getState`` is not enough), the model arrays changed at run time
+        (``RUNTIME_MODEL_FIELDS``; of ``bvh_aabb`` the nodes of the bodies that change) and the
+        Python-side state (vegetable, slices, slices at rest).
+
+        Allocating an ``MjData`` costs ~0.5 ms, so a dropped snapshot hands its ``MjData`` back
+        for the next one (copying into it costs ~10 us).
+        """
+        m = self.model
+        data = self._spare_data.pop() if self._spare_data else mujoco.MjData(m)
+        mujoco.mj_copyData(data, m, self.data)
+        fields = {name: getattr(m, name).copy() for name in RUNTIME_MODEL_FIELDS if name != "bvh_aabb"}
+        fields["bvh_aabb"] = m.bvh_aabb[self._runtime_bvh_nodes]
+        snap = PhysicsSnapshot(data, fields, self._copy_python_state())
+        spare = self._spare_data
+        weakref.finalize(snap, lambda: len(spare) < _MAX_SPARE_DATA and spare.append(data))
+        return snap
+
+    def restore(self, snap: PhysicsSnapshot) -> None:
+        """Puts the simulation back to ``snap`` (which stays valid for further restores)."""
+        m = self.model
+        mujoco.mj_copyData(self.data, m, snap.data)
+        for name, values in snap.model_fields.items():
+            if name == "bvh_aabb":
+                m.bvh_aabb[self._runtime_bvh_nodes] = values
+            else:
+                getattr(m, name)[...] = values
+        for name, value in _copy_state(snap.state).items():
+            setattr(self, name, value)
+
+    def _copy_python_state(self) -> dict[str, Any]:
+        names = (
+            "vegetable", "axis_z", "held_end_x", "num_active_slices", "slices", "_held_end_u", "freezing_enabled",
+            "_resting", "_num_resting", "_resting_geom", "_calm", "_supports", "_dependents", "_watched",
+            "_steps_to_check",
+        )  # fmt: skip
+        return _copy_state({name: getattr(self, name) for name in names if hasattr(self, name)})
 
     # ------------------------------------------------------------------ knife
     def set_knife_mount(self, offset_m: np.ndarray, yaw_rad: float, pitch_rad: float) -> None:

@@ -12,9 +12,16 @@ Geometry that changes during an episode (the held piece shrinking, slices appear
 primitives sized at run time (``physics.py``): meshes cannot be resized in MuJoCo.
 
 Collision groups (``contype``/``conaffinity`` bits): 1 = static scene (board, table, held piece,
-tongs), 2 = slices, 4 = knife blade. Slices touch the scene and each other; the blade touches only
+tongs), 2 = slices, 4 = knife blade, 8 = slices at rest (``physics.py`` freezes a settled slice:
+it then touches only moving slices). Slices touch the scene and each other; the blade touches only
 the held piece (its touch sensor finds the end) -- it passes through fallen slices, which a real
 knife would push aside. The arms do not collide: they move on planned paths away from everything.
+
+MuJoCo's sleeping is on: trees at rest (parked pool bodies, frozen slices) drop out of the
+pipeline until something touches them. Sleeping skips static bodies after ``mj_resetData``, so
+everything moved at run time is either in a moving tree or a mocap body: the held piece is a mocap
+body (moved through ``data.mocap_pos``), and the side camera, a static element posed per episode,
+is set before ``mj_resetData``.
 """
 
 from __future__ import annotations
@@ -38,8 +45,13 @@ BOARD_HALF_SIZE = (0.24, 0.13, 0.01)
 BOARD_CENTER_X = 0.02
 FREE_END_X = 0.02
 NUM_HELD_SEGMENTS = 40
-NUM_SLICE_POOL = 24  # = the episode's step limit; each parked free body costs ~1.5 us per mj_step
+NUM_SLICE_POOL = 24  # = the episode's step limit; parked pool bodies sleep (MuJoCo), so they cost ~nothing
 SLICE_SKIN_SEGMENTS = 3
+# Collision bits of a slice's collider: moving (it touches the scene, moving and resting slices)
+# and resting (frozen by physics.py: it touches only moving slices; the board and its resting
+# neighbours carried only its weight, which a frozen slice no longer has).
+SLICE_CONTYPE, SLICE_CONAFFINITY = 2, 3 | 8
+RESTING_SLICE_CONTYPE, RESTING_SLICE_CONAFFINITY = 8, 0
 CUT_FACE_THICKNESS_M = 0.001  # flesh-coloured disc that shows a cut face
 
 CUTTING_ARM_BASE = (0.30, 0.36, 0.0)
@@ -126,6 +138,7 @@ class SceneNames:
     tongs_grip_site: str = "holding_arm/tongs/grip"
     jaw_geoms: tuple[str, str] = ("holding_arm/tongs/jaw_left", "holding_arm/tongs/jaw_right")
     held_body: str = "held_piece"
+    board_surface_geom: str = "board_surface"
     held_cut_face_geom: str = "held_cut_face"
     side_camera: str = "side"
     cutting_camera: str = "cutting_arm/knife/wrist_camera"
@@ -281,12 +294,17 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     root.option.integrator = "implicitfast"
     root.option.cone = "elliptic"
     root.option.flag.multiccd = "enable"  # several contacts between touching slices, not one
+    # The arena holds contacts and constraints: a board of 24 moving slices used 0.3 MB (measured),
+    # MuJoCo's default is 23 MB, which an MjData copy (EnvSnapshot) has to allocate.
+    root.size.memory = "4M"
     # Software GL (llvmpipe) cost, measured at 64 px: shadows ~50 ms, 4x multisampling ~15 ms and
     # MuJoCo's default 28x16 cylinder/sphere tessellation ~4 ms per frame; this keeps a frame ~2 ms.
+    # Two stacks instead of four: the same pixels (at most 1 grey level in a few pixels, measured on
+    # a board of 18 slices at 64 px) for 1.1 ms less a frame there; one stack drops cylinder caps.
     root.visual.quality.shadowsize = 0
     root.visual.quality.offsamples = 0
     root.visual.quality.numslices = 20
-    root.visual.quality.numstacks = 4
+    root.visual.quality.numstacks = 2
     root.visual.map.znear = 0.01
     getattr(root.visual, "global").offwidth = 512
     getattr(root.visual, "global").offheight = 512
@@ -318,7 +336,8 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     wb.add("camera", name="side", pos=SIDE_CAMERA_POS, xyaxes=_look_at(SIDE_CAMERA_POS, default_view.target),
            fovy=default_view.fovy)
 
-    held = wb.add("body", name="held_piece", pos=[FREE_END_X - 0.2, 0, BOARD_TOP_Z + 0.02])
+    # A mocap body: the tongs move it (pull-back) and sleeping would freeze a static body's pose.
+    held = wb.add("body", name="held_piece", mocap=True, pos=[FREE_END_X - 0.2, 0, BOARD_TOP_Z + 0.02])
     for i in range(NUM_HELD_SEGMENTS):
         held.add("geom", name=held_segment_name(i), type="cylinder", size=[0.01, 0.002], quat=SKIN_SLAB_QUAT,
                  contype=1, conaffinity=6, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
@@ -334,8 +353,9 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
                      conaffinity=0, mass=0.001, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
         # One collision cylinder per slice, bounding its visual stack: every extra geom on the
         # board or against a neighbour multiplies the contacts, and the constraint solver's cost.
-        body.add("geom", name=collider, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT, contype=2,
-                 conaffinity=3, condim=3, friction=[0.6, 0.005, 0.0001], mass=0.001, group=GROUP_HIDDEN)
+        body.add("geom", name=collider, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT,
+                 contype=SLICE_CONTYPE, conaffinity=SLICE_CONAFFINITY, condim=3, friction=[0.6, 0.005, 0.0001],
+                 mass=0.001, group=GROUP_HIDDEN)
 
     cutting_arm = _prepare_arm("cutting_arm")
     cutting_arm.wrist_site.attach(_build_knife())
@@ -364,4 +384,7 @@ def compile_scene() -> tuple[mujoco.MjModel, SceneNames]:
     # PyMJCF refuses a conflicting value at merge time. libccd's box-cylinder distances are off by
     # millimetres, which the knife's contact search cannot afford: switch the native one back on.
     model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_NATIVECCD)
+    # Sleeping (see the module docstring). Set before any MjData is made: MuJoCo computes static
+    # elements only when the flag is on at initialisation.
+    model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
     return model, names

@@ -460,10 +460,12 @@ def test_segmentation_and_depth_info(make_env) -> None:
 
 
 # ----------------------------------------------------------------------------------- info schema
-def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
+def _check_info(info: dict, reset: bool, segmentation: bool, boxes: bool = True) -> None:
     expected = _documented_info_keys() - CONDITIONAL_INFO_KEYS
     if segmentation:
         expected |= {"segmentation", "depth"}
+    if not (boxes or segmentation):
+        expected -= {"boxes"}
     assert set(info) == expected, f"keys differ from the documented ones: {set(info) ^ expected}"
     kind = KINDS[info["vegetable"]]
 
@@ -506,6 +508,8 @@ def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
         assert np.isnan(info["actual_thickness_m"]) and info["slice_class"] == -1
         assert info["reward_slice"] == 0.0 and not info["on_class"]
     assert info["reward_stop"] == (RewardConfig().stop_penalty if info["stop"] else 0.0)
+    if not (boxes or segmentation):
+        return
     boxes = info["boxes"]
     assert isinstance(boxes, dict) and set(boxes) == BOX_KEYS
     for key in BOX_KEYS - {"slices"}:
@@ -520,21 +524,24 @@ def _check_info(info: dict, reset: bool, segmentation: bool) -> None:
         assert np.all(boxes["new_slice"] == -1)
 
 
-@pytest.mark.parametrize("segmentation", [False, True], ids=["plain", "segmentation"])
-def test_info_schema_and_reward_sum(make_env, log_uniform_actions, segmentation: bool) -> None:
-    env = make_env(render_segmentation=segmentation)
+@pytest.mark.parametrize(
+    ("segmentation", "boxes"), [(False, False), (False, True), (True, False)], ids=["default", "boxes", "segmentation"]
+)
+def test_info_schema_and_reward_sum(make_env, log_uniform_actions, segmentation: bool, boxes: bool) -> None:
+    # The default env has no boxes (segmentation_boxes=False); either option brings them.
+    env = make_env(render_segmentation=segmentation, **({"segmentation_boxes": True} if boxes else {}))
     n_steps = 0
     outcomes = set()
     for seed in range(5):
         _, info = env.reset(seed=seed)
-        _check_info(info, reset=True, segmentation=segmentation)
+        _check_info(info, reset=True, segmentation=segmentation, boxes=boxes)
         # Mostly thin cuts, and a high command now and then (a STOP on tomatoes, big slices on cucumbers).
         actions = log_uniform_actions(100 + seed, 24, high=0.03)
         actions[3] = 0.075
         for action in actions:
             _, reward, terminated, truncated, info = env.step(action)
             n_steps += 1
-            _check_info(info, reset=False, segmentation=segmentation)
+            _check_info(info, reset=False, segmentation=segmentation, boxes=boxes)
             assert isinstance(reward, float)
             assert reward == info["reward_slice"] + info["reward_stop"]
             assert info["commanded_thickness_m"] == float(action[0])
@@ -547,9 +554,9 @@ def test_info_schema_and_reward_sum(make_env, log_uniform_actions, segmentation:
 # --------------------------------------------------------------------------------- vectorisation
 def test_make_vec_sync_and_async_agree() -> None:
     actions = np.array([[0.005], [0.006]], dtype=np.float32)
-    sync = gym.make_vec("SliceVegetable-v0", num_envs=2, vectorization_mode="sync")
-    asyn = gym.make_vec("SliceVegetable-v0", num_envs=2, vectorization_mode="async")
-    single = gym.make("SliceVegetable-v0")
+    sync = gym.make_vec("SliceVegetable-v0", num_envs=2, vectorization_mode="sync", segmentation_boxes=True)
+    asyn = gym.make_vec("SliceVegetable-v0", num_envs=2, vectorization_mode="async", segmentation_boxes=True)
+    single = gym.make("SliceVegetable-v0", segmentation_boxes=True)
     try:
         assert isinstance(sync, gym.vector.SyncVectorEnv) and isinstance(asyn, gym.vector.AsyncVectorEnv)
         obs_s, info_s = sync.reset(seed=11)
@@ -584,7 +591,7 @@ def test_make_vec_sync_and_async_agree() -> None:
 def test_make_vec_survives_sub_envs_with_different_slice_counts() -> None:
     """Infos must keep their shapes across sub-envs and autoresets (regression: ``boxes["slices"]``
     used to be ``(num_slices, 4)``, and the vector env's info stacking raised ValueError)."""
-    envs = gym.make_vec("SliceTomato-v0", num_envs=2, vectorization_mode="sync")
+    envs = gym.make_vec("SliceTomato-v0", num_envs=2, vectorization_mode="sync", segmentation_boxes=True)
     try:
         envs.reset(seed=0)
         # Sub-env 0 asks for more than any tomato has (STOP, no slice); sub-env 1 cuts a slice.

@@ -367,7 +367,7 @@ def test_boxes_are_tight_and_inside_the_image(log_uniform_actions) -> None:
 # ------------------------------------------------------------------------------- episode ends
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_stop_on_a_tomato(seed: int) -> None:
-    env = SliceVegetableEnv(vegetable="tomato")
+    env = SliceVegetableEnv(vegetable="tomato", segmentation_boxes=True)
     try:
         _, info0 = env.reset(seed=seed)
         assert _cuttable(env, info0["remaining_length_m"]) < ACTION_HIGH_M
