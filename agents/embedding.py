@@ -44,9 +44,10 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from agents.modules import DirectTensorDictModule
 from slice_env.task import CLASS_BOUNDARY_FRACTIONS, NUM_REMAINING_CLASSES, NUM_SLICE_CLASSES
 
 NUM_VEGETABLES = 2
@@ -261,7 +262,7 @@ class _Cropper(nn.Module):
         )
 
 
-class CropBoxes(TensorDictModule):
+class CropBoxes(DirectTensorDictModule):
     """Crops one kind of box out of the images.
 
     in_keys:
@@ -406,14 +407,22 @@ class OrdinalSliceHead(nn.Module):
     def mean_and_scale(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``mu`` and ``sigma`` ``[B]`` of the log relative thickness."""
         out = self.linear(z)
-        return out[:, 0], F.softplus(out[:, 1]) + ORDINAL_MIN_SCALE
+        return out[:, 0], self.scale(out[:, 1])
+
+    def scale(self, raw: torch.Tensor) -> torch.Tensor:
+        """``sigma`` from the linear layer's second output."""
+        return F.softplus(raw) + ORDINAL_MIN_SCALE
+
+    def log_probs(self, mu: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        """Class log-probabilities ``[B, K]`` of ``N(mu, sigma^2)``, each class floored at ``ORDINAL_MIN_PROBABILITY``."""
+        # The floor bounds the loss of a confidently wrong crop at -log(1e-6) ~ 14 (the clipped
+        # exact log-probabilities go down to ~ -200), so a few such crops cannot dominate a
+        # batch's gradient.
+        return torch.logaddexp(ordinal_log_probs(mu, sigma, self.log_boundaries), _LOG_MIN_PROBABILITY)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         mu, sigma = self.mean_and_scale(z)
-        # A floor of ORDINAL_MIN_PROBABILITY per class bounds the loss of a confidently wrong
-        # crop at -log(1e-6) ~ 14 (the clipped exact log-probabilities go down to ~ -200), so a
-        # few such crops cannot dominate a batch's gradient.
-        return torch.logaddexp(ordinal_log_probs(mu, sigma, self.log_boundaries), _LOG_MIN_PROBABILITY)
+        return self.log_probs(mu, sigma)
 
 
 class _OrdinalMean(nn.Module):
@@ -477,7 +486,7 @@ class ThicknessModel(nn.Module):
         return out
 
 
-class EmbedCrops(TensorDictModule):
+class EmbedCrops(DirectTensorDictModule):
     """psi as a ``TensorDictModule`` for one box kind (the same psi serves every kind).
 
     in_keys:
@@ -502,7 +511,7 @@ class _Squeeze(nn.Module):
         return self.head(z).squeeze(-1)
 
 
-class Head(TensorDictModule):
+class Head(DirectTensorDictModule):
     """A head (classification logits or a regression) on one kind's embedding.
 
     in_keys:

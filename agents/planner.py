@@ -1,0 +1,507 @@
+"""The latent CEM planner agent (paper V): plan the next cut in the embedding space, every step.
+
+Every env step (model-predictive control)::
+
+    observation --Perception--> z° (held piece), vegetable --> plan with CEM over phi --> first action
+
+* ``LatentSlicingEnv`` is a TorchRL ``ModelBasedEnvBase`` whose state is the held piece's
+  embedding (plus the request: target thickness, class and the vegetable's nominal length); one
+  step applies phi (``ForwardModule``) and ``LatentReward`` (the env's own reward formula on the
+  thickness the heads read off the predicted slice, the STOP penalty weighted by the predicted
+  STOP probability); ``done`` is the predicted STOP. Actions are normalised to [-1, 1].
+* ``LatentCEMPlanner`` is TorchRL's ``CEMPlanner`` with what this task needs and it lacks: a warm
+  start from the previous plan shifted by one step, a minimum standard deviation, a first
+  iteration centred on the warm start with ``init_std``, and draws from its own seeded generator
+  (so a seed fixes the plan).
+* Online adaptation (paper IV.B, ``PlannerConfig.adaptation``): after each real step the observed
+  embeddings of the held piece and the new slice are compared with phi's prediction for the
+  action taken; a per-episode offset of phi's action input (``CorrectedForward.action_offset``,
+  reset at every episode start) takes a few gradient steps on that error over the episode's steps
+  so far. The knife's hidden mount error makes every slice thinner or thicker than commanded by
+  about the same amount: that offset is what it learns.
+
+``LatentCEMAgent`` exposes all of it as a plain ``act(obs) -> action`` object (``reset``,
+``save``/``load``), and ``policy_module()`` as a TorchRL policy for ``GymEnv.rollout``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs.model_based import ModelBasedEnvBase
+from torchrl.modules import CEMPlanner
+from torchrl.modules.planners.cem import _PrecomputedActionsSequentialSetter
+from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
+
+from agents.forward_model import ForwardModel, LatentReward, action_to_thickness_m
+from agents.perception import Perception
+from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
+from slice_env.task import DEFAULT_CLOSENESS_LOG_STD, nominal_thickness_m
+
+AGENT_FILE = "latent_cem_agent.json"
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The latent CEM planner's and the adaptation's settings."""
+
+    horizon: int = 5
+    """Steps of each imagined rollout (paper: multi-step predictions up to 5)."""
+    candidates: int = 256
+    """Action sequences sampled per CEM iteration."""
+    elites: int = 32
+    """Best sequences the Gaussian is refitted to each iteration."""
+    iterations: int = 10
+    """CEM iterations per decision."""
+    init_std: float = 0.5
+    """Standard deviation (normalised action units) of the first iteration's Gaussian."""
+    min_std: float = 0.02
+    """Floor of the refitted standard deviation, so a collapsed Gaussian still explores (~0.8 mm)."""
+    warm_start: bool = True
+    """Start each decision from the previous plan shifted by one step (its last step repeated)."""
+    rollout: str = "fused"
+    """How imagined rollouts run: ``"fused"`` (the world model's modules on plain tensors) or
+    ``"torchrl"`` (``LatentSlicingEnv.rollout``, 25x slower here); both give the same returns."""
+    objective: str = "reward"
+    """``"reward"``: the env's reward formula on the thickness read off each predicted slice;
+    ``"class_logprob"``: the target class's log-probability under the slice head."""
+    stop_penalty: float = -1.0
+    """Reward of a predicted STOP (the env's ``RewardConfig.stop_penalty``)."""
+    adaptation: bool = False
+    """Correct phi online from the observed embeddings (a per-episode action offset)."""
+    adaptation_steps: int = 25
+    """Gradient steps on the offset after each real step."""
+    adaptation_lr: float = 0.02
+    """Adam's learning rate for the offset (normalised action units)."""
+    adaptation_prior: float = 1.0
+    """Weight of the offset's L2 prior ``(offset / 0.05)^2`` against the mean prediction error."""
+    seed: int = 0
+    """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
+
+    def __post_init__(self) -> None:
+        for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < (0 if name == "adaptation_steps" else 1):
+                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
+        if self.elites > self.candidates or self.elites < 2:
+            raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
+        if not (self.init_std > 0 and self.min_std >= 0):
+            raise ValueError("init_std must be positive and min_std non-negative")
+        if self.rollout not in ("fused", "torchrl"):
+            raise ValueError(f"rollout must be 'fused' or 'torchrl', got {self.rollout!r}")
+        if self.objective not in LatentReward.OBJECTIVES:
+            raise ValueError(f"objective must be one of {LatentReward.OBJECTIVES}, got {self.objective!r}")
+        if not (self.adaptation_lr > 0 and self.adaptation_prior >= 0):
+            raise ValueError("adaptation_lr must be positive and adaptation_prior non-negative")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# ---------------------------------------------------------------------------------------- the latent env
+class CorrectedForward(nn.Module):
+    """phi with a per-episode offset of its action input (the online adaptation's correction)."""
+
+    def __init__(self, phi: ForwardModel) -> None:
+        super().__init__()
+        self.phi = phi
+        self.action_offset = nn.Parameter(torch.zeros(1), requires_grad=False)
+
+    def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.phi(held, action + self.action_offset)
+
+
+class _Reward(nn.Module):
+    def __init__(self, reward: LatentReward) -> None:
+        super().__init__()
+        self.reward = reward
+
+    def forward(self, slice_embedding, stop_logit, target_thickness_m, nominal_length_m, target_class):
+        reward, done = self.reward(slice_embedding, stop_logit, target_thickness_m, nominal_length_m, target_class)
+        return reward, done, done.clone()
+
+
+class LatentSlicingEnv(ModelBasedEnvBase):
+    """The slicing task imagined in the embedding space (a TorchRL model-based env, empty batch size).
+
+    Observation (= state) keys: ``"held_embedding"`` ``[D]``, ``"target_thickness_m"`` ``[1]``,
+    ``"nominal_length_m"`` ``[1]``, ``"target_class"`` ``[1]`` (float). Action: ``Bounded(-1, 1, (1,))``.
+    A step writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"stop_logit"``,
+    ``"reward"`` ``[1]`` and ``"done"``/``"terminated"`` ``[1]`` (the predicted STOP).
+
+    Args:
+        forward: phi with its correction.
+        reward: the latent reward.
+    """
+
+    STATE_KEYS = ("held_embedding", "target_thickness_m", "nominal_length_m", "target_class")
+
+    def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
+        world_model = TensorDictSequential(
+            TensorDictModule(
+                forward,
+                in_keys=["held_embedding", "action"],
+                out_keys=["held_embedding", "slice_embedding", "stop_logit"],
+            ),
+            TensorDictModule(
+                _Reward(reward),
+                in_keys=["slice_embedding", "stop_logit", "target_thickness_m", "nominal_length_m", "target_class"],
+                out_keys=["reward", "done", "terminated"],
+            ),
+        )
+        super().__init__(world_model, batch_size=torch.Size([]))
+        self.forward_model, self.reward_model = forward, reward
+        d = forward.phi.config.embedding_dim
+        self.observation_spec = Composite(
+            held_embedding=Unbounded((d,)),
+            target_thickness_m=Unbounded((1,)),
+            nominal_length_m=Unbounded((1,)),
+            target_class=Unbounded((1,)),
+            slice_embedding=Unbounded((d,)),
+            stop_logit=Unbounded(()),
+        )
+        self.state_spec = self.observation_spec.clone()
+        self.action_spec = Bounded(-1.0, 1.0, (1,))
+        self.reward_spec = Unbounded((1,))
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        # Planning starts from the observed state (rollout with auto_reset=False); a reset gives zeros.
+        return self.observation_spec.zero().update(self.full_done_spec.zero())
+
+
+def latent_state(
+    held_embedding: torch.Tensor, vegetable: int, target_class: int, dim: int | None = None
+) -> TensorDict:
+    """The ``LatentSlicingEnv`` state of an observation: z°, the requested thickness and class, ``l``."""
+    kind = VegetableType(int(vegetable))
+    d = held_embedding.shape[-1] if dim is None else dim
+    return TensorDict(
+        {
+            "held_embedding": held_embedding.reshape(d).float(),
+            "target_thickness_m": torch.tensor([nominal_thickness_m(kind, int(target_class))]),
+            "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]]),
+            "target_class": torch.tensor([float(target_class)]),
+            "slice_embedding": torch.zeros(d),
+            "stop_logit": torch.zeros(()),
+            "done": torch.zeros(1, dtype=torch.bool),
+            "terminated": torch.zeros(1, dtype=torch.bool),
+        },
+        batch_size=[],
+    )
+
+
+class FusedWorldModel(nn.Module):
+    """``LatentSlicingEnv``'s step on plain tensors, for the planner's inner loop.
+
+    The same computation as ``CorrectedForward`` followed by ``LatentReward``, with two changes
+    that only reorder float operations: the reward's linear reader of ẑˢ is folded into phi's
+    slice output (``reader(W h + b) = (R W) h + (R b + c)``), so the 128-wide slice embedding is
+    never formed, and the held and folded outputs share one matrix product. The weights are read
+    at construction: build a new one after changing phi (the adaptation's offset is read live).
+    """
+
+    def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
+        super().__init__()
+        phi, reader = forward.phi, reward.reader
+        self.forward_model, self.reward = forward, reward
+        d = phi.config.embedding_dim
+        linears = [m for m in phi.trunk if isinstance(m, nn.Linear)]
+        with torch.no_grad():
+            folded_w = reader.weight @ phi.slice_out.weight
+            folded_b = reader.weight @ phi.slice_out.bias + reader.bias
+            out_w = torch.cat([phi.held_out.weight, folded_w, phi.stop_out.weight])
+            out_b = torch.cat([phi.held_out.bias, folded_b, phi.stop_out.bias])
+            # The first layer reads [z, action features]: its action part is computed for every
+            # step at once, before the loop.
+            first = linears[0]
+            self.first_held_t = first.weight[:, :d].T.contiguous()
+            self.first_action_t = first.weight[:, d:].T.contiguous()
+            self.first_b = first.bias.clone()
+            self.layers_t = [(m.weight.T.contiguous(), m.bias.clone()) for m in linears[1:]]
+            self.out_t, self.out_b = out_w.T.contiguous(), out_b.clone()
+        self.dim, self.read_dim = d, reader.out_features
+
+    @torch.no_grad()
+    def forward(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
+        """Returns ``[N]`` of action sequences ``[N, H, 1]`` from one state (rewards after a predicted STOP ignored)."""
+        phi = self.forward_model.phi
+        residual = phi.config.residual_held
+        n, h = actions.shape[:2]
+        held = state["held_embedding"].expand(n, -1)
+        features = phi.action_features((actions + self.forward_model.action_offset).reshape(n * h, 1))
+        pre = torch.addmm(self.first_b, features, self.first_action_t).view(n, h, -1)
+        d, k = self.dim, self.read_dim
+        reads, stops = [], []
+        for t in range(h):
+            x = torch.addmm(pre[:, t], held, self.first_held_t).relu_()
+            for w_t, b in self.layers_t:
+                x = torch.addmm(b, x, w_t).relu_()
+            out = torch.addmm(self.out_b, x, self.out_t)
+            held = held + out[:, :d] if residual else out[:, :d]
+            reads.append(out[:, d : d + k])
+            stops.append(out[:, d + k])
+        request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
+        reward, done = self.reward.score(torch.cat(reads), torch.cat(stops), *request)
+        reward, done = reward.view(h, n).T, done.view(h, n).T.long()
+        after_done = done.cumsum(1) > done
+        return torch.where(after_done, torch.zeros_like(reward), reward).sum(1)
+
+
+# ---------------------------------------------------------------------------------------- CEM
+class LatentCEMPlanner(CEMPlanner):
+    """TorchRL's ``CEMPlanner`` with a warm start, a minimum std and seeded draws (see the module docstring).
+
+    Args:
+        env: the ``LatentSlicingEnv``.
+        config: horizon, candidates, elites, iterations, ``init_std``, ``min_std``, ``warm_start``, seed.
+    """
+
+    def __init__(self, env: LatentSlicingEnv, config: PlannerConfig) -> None:
+        super().__init__(env, config.horizon, config.iterations, config.candidates, config.elites)
+        self.config = config
+        self.fused = FusedWorldModel(env.forward_model, env.reward_model)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self._previous_mean: torch.Tensor | None = None
+        self.last_plan: dict[str, torch.Tensor] = {}
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forgets the previous plan (a new episode) and, with ``seed``, reseeds the draws."""
+        self._previous_mean = None
+        if seed is not None:
+            self.generator.manual_seed(int(seed))
+
+    def imagined_returns(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
+        """Return ``[N]`` of each action sequence ``[N, H, 1]`` from ``state``, rewards after a
+        predicted STOP ignored (as TorchRL's planners mask them).
+
+        ``rollout="torchrl"`` runs ``LatentSlicingEnv.rollout``; ``"fused"`` runs the same model
+        on plain tensors (``FusedWorldModel``): TorchRL's per-step TensorDict plumbing costs about
+        1.7 ms a step here, 85 ms a decision at the default settings, against ~0.4 ms of
+        arithmetic. Both give the same returns up to float rounding (tested).
+        """
+        if self.config.rollout == "torchrl":
+            rollout = self.env.rollout(
+                max_steps=actions.shape[1],
+                policy=_PrecomputedActionsSequentialSetter(actions),
+                auto_reset=False,
+                tensordict=state.clone(),
+                break_when_any_done=False,
+            )
+            return (
+                _mask_post_done_reward(rollout, reward_key=self.reward_key, done_key=_planning_done_keys(self.env), time_dim=1)
+                .sum(dim=1)
+                .squeeze(-1)
+            )
+        return self.fused(state, actions)
+
+    def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
+        if tensordict.batch_dims:
+            raise ValueError("LatentCEMPlanner plans for one state at a time (an empty batch size)")
+        cfg = self.config
+        h, n = cfg.horizon, cfg.candidates
+        mean = torch.zeros(h, 1)
+        if cfg.warm_start and self._previous_mean is not None:
+            mean = torch.cat([self._previous_mean[1:], self._previous_mean[-1:]])
+        std = torch.full((h, 1), cfg.init_std)
+        start = tensordict.expand(n).to_tensordict() if cfg.rollout == "torchrl" else tensordict
+        best_return = torch.tensor(-float("inf"))
+        for _ in range(cfg.iterations):
+            noise = torch.randn((n, h, 1), generator=self.generator)
+            actions = (mean + std * noise).clamp(-1.0, 1.0)
+            returns = self.imagined_returns(start, actions)
+            top = returns.topk(cfg.elites).indices
+            elites = actions[top]
+            mean = elites.mean(dim=0)
+            std = elites.std(dim=0).clamp_min(cfg.min_std)
+            best_return = torch.maximum(best_return, returns[top[0]])
+        self._previous_mean = mean.detach().clone()
+        self.last_plan = {"mean": mean.detach().clone(), "std": std.detach().clone(), "best_return": best_return}
+        return mean[0].clone()
+
+
+# ---------------------------------------------------------------------------------------- the agent
+class LatentCEMAgent:
+    """The paper's method as an agent: perception, the latent forward model, CEM, adaptation.
+
+    ``act`` takes the raw env's observation (``pixels`` uint8 HxWx3 at the models' image size and
+    the one-hot ``target``) and returns the command in metres (``action_units="metres"``, the raw
+    env's action space) or normalised to [-1, 1] (``action_units="normalized"``, for an env
+    wrapped in ``RescaleAction(env, -1, 1)``).
+
+    Args:
+        perception: the perception module (detector + psi).
+        phi: the forward model.
+        config: the planner's settings.
+        action_units: ``"metres"`` or ``"normalized"``.
+        checkpoint_dir: where the models came from (recorded by ``save``).
+    """
+
+    def __init__(
+        self,
+        perception: Perception,
+        phi: ForwardModel,
+        config: PlannerConfig | None = None,
+        action_units: str = "metres",
+        checkpoint_dir: str | Path | None = None,
+    ) -> None:
+        if action_units not in ("metres", "normalized"):
+            raise ValueError(f"action_units must be 'metres' or 'normalized', got {action_units!r}")
+        self.config = config = config or PlannerConfig()
+        self.perception = perception
+        self.forward = CorrectedForward(phi.eval())
+        self.reward = LatentReward(perception.model, config.objective, config.stop_penalty, DEFAULT_CLOSENESS_LOG_STD)
+        self.env = LatentSlicingEnv(self.forward, self.reward)
+        self.planner = LatentCEMPlanner(self.env, config)
+        self.action_units = action_units
+        self.checkpoint_dir = None if checkpoint_dir is None else str(checkpoint_dir)
+        self._history: list[dict[str, torch.Tensor]] = []
+        self._last: dict[str, torch.Tensor] | None = None
+        self.decision_times_ms: list[float] = []
+
+    # -------------------------------------------------------------- construction
+    @classmethod
+    def from_checkpoint(
+        cls, checkpoint_dir: str | Path, config: PlannerConfig | None = None, action_units: str = "metres"
+    ) -> LatentCEMAgent:
+        """The agent of a ``CKPT_DIR`` holding ``detector/``, ``embedding/`` and ``forward/``.
+
+        Raises:
+            agents.training.CheckpointError: a stage is missing or unreadable.
+        """
+        from agents.perception import load_perception
+        from agents.training.forward import load_forward_model
+
+        perception = load_perception(checkpoint_dir)
+        phi, finetuned = load_forward_model(checkpoint_dir)
+        if finetuned is not None:  # psi fine-tuned with phi: perception must embed with that psi
+            perception = Perception(finetuned, perception.detector, perception.image_size, perception.camera)
+        return cls(perception, phi, config, action_units, checkpoint_dir)
+
+    def save(self, path: str | Path) -> Path:
+        """Writes the agent's description (checkpoint directory, planner config, units) as JSON."""
+        from slice_env.atomic import atomic_write
+
+        if self.checkpoint_dir is None:
+            raise ValueError("this agent was not built from a checkpoint directory: nothing to point to")
+        payload = {"checkpoint_dir": self.checkpoint_dir, "planner": self.config.to_dict(), "action_units": self.action_units}
+        return atomic_write(Path(path), lambda f: f.write(json.dumps(payload, indent=2) + "\n"))
+
+    @classmethod
+    def load(cls, path: str | Path) -> LatentCEMAgent:
+        """The agent ``save`` described."""
+        payload = json.loads(Path(path).read_text(encoding="utf-8"))
+        return cls.from_checkpoint(payload["checkpoint_dir"], PlannerConfig(**payload["planner"]), payload["action_units"])
+
+    def hyperparameters(self) -> dict[str, Any]:
+        return {"planner": self.config.to_dict(), "action_units": self.action_units, "checkpoint_dir": self.checkpoint_dir}
+
+    # -------------------------------------------------------------- acting
+    def reset(self, seed: int | None = None) -> None:
+        """A new episode: the warm start, the adaptation's offset and its history are cleared."""
+        self.planner.reset(self.config.seed if seed is None else seed)
+        with torch.no_grad():
+            self.forward.action_offset.zero_()
+        self._history.clear()
+        self._last = None
+
+    @property
+    def action_offset(self) -> float:
+        """The adaptation's current correction of phi's action input (normalised units)."""
+        return float(self.forward.action_offset)
+
+    @torch.no_grad()
+    def perceive(self, obs: dict[str, Any]) -> TensorDict:
+        """The perception module's outputs for one raw observation."""
+        pixels = torch.as_tensor(np.asarray(obs["pixels"]))
+        return self.perception(TensorDict({"pixels": pixels}, batch_size=[]))
+
+    def act(self, obs: dict[str, Any]) -> np.ndarray:
+        """The command for a raw observation (image to action: perception, adaptation, planning)."""
+        t0 = time.perf_counter()
+        seen = self.perceive(obs)
+        if self.config.adaptation and self._last is not None:
+            self._history.append(
+                {
+                    **self._last,
+                    "next_held": seen["held_embedding"].clone(),
+                    "next_slice": seen["slice_embedding"].clone(),
+                    "has_slice": seen["has_new_slice"].clone(),
+                }
+            )
+            self._adapt()
+        target_class = int(np.argmax(np.asarray(obs["target"])))
+        state = latent_state(seen["held_embedding"], int(seen["vegetable"]), target_class)
+        with torch.no_grad():
+            action = self.planner.planning(state).clamp(-1.0, 1.0)
+        self._last = {"held": seen["held_embedding"].clone(), "action": action.clone()}
+        self.decision_times_ms.append((time.perf_counter() - t0) * 1e3)
+        if self.action_units == "normalized":
+            return action.numpy().astype(np.float32)
+        return action_to_thickness_m(action).numpy().astype(np.float32)
+
+    def _adapt(self) -> None:
+        """A few Adam steps on the action offset: phi's error on this episode's observed steps."""
+        offset = self.forward.action_offset
+        offset.requires_grad_(True)
+        opt = torch.optim.Adam([offset], lr=self.config.adaptation_lr)
+        held = torch.stack([h["held"] for h in self._history])
+        action = torch.stack([h["action"] for h in self._history]).view(-1, 1)
+        next_held = torch.stack([h["next_held"] for h in self._history])
+        next_slice = torch.stack([h["next_slice"] for h in self._history])
+        has_slice = torch.stack([h["has_slice"] for h in self._history]).view(-1)
+        try:
+            for _ in range(self.config.adaptation_steps):
+                pred_held, pred_slice, _ = self.forward(held, action)
+                err = ((pred_held - next_held) ** 2).mean(-1)
+                if has_slice.any():
+                    err = err + torch.where(has_slice, ((pred_slice - next_slice) ** 2).mean(-1), 0.0)
+                loss = err.mean() + self.config.adaptation_prior * (offset / 0.05).pow(2).sum() / max(len(self._history), 1)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        finally:
+            offset.requires_grad_(False)
+
+    def close(self) -> None:
+        self._history.clear()
+
+    def policy_module(self) -> LatentCEMPolicy:
+        """This agent as a TorchRL policy: reads ``"pixels"`` and ``"target"``, writes ``"action"``."""
+        return LatentCEMPolicy(self)
+
+
+class LatentCEMPolicy(TensorDictModuleBase):
+    """``LatentCEMAgent`` as a TorchRL policy module (e.g. ``GymEnv(...).rollout(n, policy)``).
+
+    in_keys: ``"pixels"`` uint8 ``[H, W, 3]``, ``"target"`` float ``[5]``; out_keys: ``"action"`` ``[1]``
+    (in the agent's ``action_units``). It plans one observation at a time. An episode starts
+    afresh (warm start, adaptation) after ``agent.reset()`` or where ``"is_init"`` is set (TorchRL's
+    ``InitTracker`` transform writes it).
+    """
+
+    def __init__(self, agent: LatentCEMAgent) -> None:
+        super().__init__()
+        self.agent = agent
+        self.in_keys = ["pixels", "target"]
+        self.out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_dims:
+            raise ValueError("LatentCEMPolicy acts on one observation at a time (an unbatched env)")
+        is_init = tensordict.get("is_init", None)
+        if is_init is not None and bool(torch.as_tensor(is_init).any()):
+            self.agent.reset()
+        obs = {"pixels": tensordict.get("pixels").numpy(), "target": tensordict.get("target").numpy()}
+        action = self.agent.act(obs)
+        tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
+        return tensordict
+
