@@ -12,6 +12,8 @@ Ray workers on other machines need no shared file system.
   the jobs in flight: they are recorded as failed and the pool is rebuilt for the rest.
 * :class:`RayExecutor`: one Ray task (``num_cpus=1``) per job on an existing cluster
   (``--address``) or on a local Ray instance it starts and stops. Ray is an optional extra.
+* :class:`InlineExecutor` (``--executor inline``): the jobs one after another in this process, for
+  a debugger and for quick tests; no isolation (a crash ends the run, GL state is shared).
 """
 
 from __future__ import annotations
@@ -140,6 +142,8 @@ class RayExecutor:
         if not jobs:
             return
         env_vars = {v: str(self.threads) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+        # No usage statistics sent anywhere (Ray would otherwise try at start).
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         started_here = not ray.is_initialized()
         if started_here:
             init_kwargs: dict[str, Any] = {
@@ -179,7 +183,25 @@ class RayExecutor:
                 ray.shutdown()
 
 
-def make_executor(config: RunConfig, workers: int, threads: int) -> LocalExecutor | RayExecutor:
+class InlineExecutor:
+    """Runs the jobs one after another in the calling process.
+
+    Args:
+        threads: torch/BLAS threads for the jobs.
+    """
+
+    def __init__(self, threads: int) -> None:
+        self.threads = max(1, int(threads))
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": "inline", "workers": 1, "threads": self.threads}
+
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        for job in jobs:
+            on_result(execute_job(job.to_dict()))
+
+
+def make_executor(config: RunConfig, workers: int, threads: int) -> LocalExecutor | RayExecutor | InlineExecutor:
     """The executor ``config.executor`` names.
 
     Raises:
@@ -187,4 +209,6 @@ def make_executor(config: RunConfig, workers: int, threads: int) -> LocalExecuto
     """
     if config.executor == "ray":
         return RayExecutor(config.address, workers, threads)
+    if config.executor == "inline":
+        return InlineExecutor(threads)
     return LocalExecutor(workers, threads)

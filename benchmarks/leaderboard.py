@@ -409,12 +409,31 @@ def _rows_of(board: Mapping[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
+OUTCOME_METRICS = (
+    "mean_return",
+    "std_return",
+    "on_class_rate",
+    "mean_abs_error_mm",
+    "stop_rate",
+    "mean_slices",
+    "env_steps",
+    "eval_env_steps",
+    "eval_episodes",
+)
+"""What a seed's evaluation found (timings and speeds aside): equal for a rerun of a deterministic job."""
+
+
+def _outcome(row: Mapping[str, Any]) -> tuple[Any, ...]:
+    return tuple(row["metrics"].get(k) for k in OUTCOME_METRICS)
+
+
 def merge(boards: Sequence[Mapping[str, Any]], sources: Sequence[str] = ()) -> dict[str, Any]:
     """Pools the seeds of several leaderboards into one.
 
     The same (agent, env, budget, seed) in several inputs is kept once (from the first input
-    that has it) and reported in ``duplicates`` (with whether its metrics were identical: a
-    re-merge of the same file, or a rerun elsewhere); it is never counted twice.
+    that has it) and reported in ``duplicates``, with whether its results (``OUTCOME_METRICS``)
+    were identical (a re-merge of the same file, or a rerun of a deterministic job elsewhere); it
+    is never counted twice.
 
     Args:
         boards: validated leaderboards.
@@ -445,7 +464,7 @@ def merge(boards: Sequence[Mapping[str, Any]], sources: Sequence[str] = ()) -> d
                         "seed": key[3],
                         "kept": {"source": origin[key], "run_id": first.get("run_id"), "job_id": first["job_id"]},
                         "dropped": {"source": name, "run_id": row.get("run_id"), "job_id": row["job_id"]},
-                        "identical_metrics": _hash(first["metrics"]) == _hash(row["metrics"]),
+                        "identical_results": _outcome(first) == _outcome(row),
                     }
                 )
                 continue
@@ -529,7 +548,7 @@ def format_table(board: Mapping[str, Any]) -> str:
     if board["duplicates"]:
         lines.append(f"{len(board['duplicates'])} duplicate seed result(s) kept once:")
         for d in board["duplicates"]:
-            same = "identical" if d["identical_metrics"] else "DIFFERENT metrics"
+            same = "identical" if d["identical_results"] else "DIFFERENT results"
             lines.append(
                 f"  {d['agent']} {d['env_id']} budget {d['budget']} seed {d['seed']}: kept {d['kept']['source']}, "
                 f"dropped {d['dropped']['source']} ({same})"

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
             if merged["duplicates"]:
                 print(f"{len(merged['duplicates'])} duplicate seed result(s) were kept once:")
                 for d in merged["duplicates"]:
-                    same = "identical metrics" if d["identical_metrics"] else "DIFFERENT metrics"
+                    same = "identical results" if d["identical_results"] else "DIFFERENT results"
                     print(
                         f"  {d['agent']} {d['env_id']} budget {d['budget']} seed {d['seed']}: kept from "
                         f"{d['kept']['source']}, dropped from {d['dropped']['source']} ({same})"

@@ -45,7 +45,7 @@ PROTOCOL_VERSION = 1
 """Bumped when the evaluation protocol (seeding, metrics) changes: old results then stop matching."""
 TRAIN_SEED_ROOT = 0x5EED_7A1B
 EVAL_SEED_ROOT = 0xE7A1_5EED
-EXECUTORS = ("local", "ray")
+EXECUTORS = ("local", "ray", "inline")
 
 
 class BenchmarkConfigError(ValueError):
@@ -83,7 +83,8 @@ class RunConfig:
     camera: str = "side"
     """Observation camera: side, cutting_wrist or holding_wrist."""
     executor: str = "local"
-    """local (a process pool on this machine) or ray (a Ray cluster, or a local Ray instance)."""
+    """local (a process pool on this machine), ray (a Ray cluster, or a local Ray instance), or inline
+    (one job after another in this process: for a debugger)."""
     address: str | None = None
     """Ray only: the address of an existing cluster (e.g. 10.0.0.5:6379 or auto); none starts a local instance."""
     workers: int = 0
@@ -197,7 +198,7 @@ def resolve_workers(config: RunConfig, n_jobs: int) -> tuple[int, int]:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:
         cores = os.cpu_count() or 1
-    workers = config.workers or max(1, min(cores, n_jobs))
+    workers = 1 if config.executor == "inline" else config.workers or max(1, min(cores, n_jobs))
     threads = config.threads_per_worker or max(1, cores // workers)
     return workers, threads
 
@@ -346,7 +347,7 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
     for episode_seed in episode_seeds:
         obs, _ = view.reset(seed=int(episode_seed))
         agent.reset(int(episode_seed))
-        total, steps, slices, on_class, stop, errors = 0.0, 0, 0, 0, False, []
+        total, steps, slices, on_class, stop, errors, error_steps = 0.0, 0, 0, 0, False, [], []
         while True:
             t0 = time.perf_counter()
             action = agent.act(obs)
@@ -359,6 +360,7 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
                 slices += 1
                 on_class += int(info["on_class"])
                 errors.append(abs(float(info["actual_thickness_m"]) - float(info["target_thickness_m"])) * 1000.0)
+                error_steps.append(steps - 1)
             stop = stop or bool(info["stop"])
             if terminated or truncated:
                 break
@@ -375,6 +377,7 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
                 "truncated": bool(truncated and not terminated),
                 "physics_error": info.get("physics_error"),
                 "sum_abs_error_mm": float(np.sum(errors)) if errors else 0.0,
+                "abs_error_mm_by_step": [[int(k), float(e)] for k, e in zip(error_steps, errors, strict=True)],
             }
         )
     wall = time.perf_counter() - start
@@ -558,14 +561,12 @@ def plan_jobs(config: RunConfig, store: ResultStore) -> tuple[list[JobSpec], lis
     pending, skipped, conflicts = [], [], []
     for job in jobs:
         existing = store.load(job.job_id)
-        if existing is None:
-            pending.append(job)
+        if existing is None or (existing.get("status") != "ok" and config.retry_failed):
+            pending.append(job)  # a failure holds no result: rerun it, whatever made it
         elif existing.get("fingerprint") != job.fingerprint():
             conflicts.append(job.job_id)
-        elif existing.get("status") == "ok" or not config.retry_failed:
-            skipped.append(job.job_id)
         else:
-            pending.append(job)
+            skipped.append(job.job_id)
     if conflicts:
         shown = ", ".join(conflicts[:5]) + (" ..." if len(conflicts) > 5 else "")
         raise ResultConflictError(

@@ -21,6 +21,18 @@ if [ -n "$missing" ]; then
   fi
 fi
 
+# Headless Chromium for the test that opens the leaderboard's HTML page (tests/test_benchmark_html.py);
+# optional: without it that test is skipped and says why.
+if ! dpkg-query -W -f='${Status}' chromium 2>/dev/null | grep -q "install ok installed"; then
+  if [ "$(id -u)" = "0" ]; then
+    echo "installing system packages: chromium (for the HTML page test)"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+  else
+    echo "note: chromium is not installed (apt-get install -y chromium, as root); the HTML page test will be skipped" >&2
+  fi
+fi
+
 PYTHON="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then
   # Debian's own python3 ships venv without ensurepip (package python3-venv).
@@ -39,4 +51,5 @@ fi
 # would make the resolver fetch a multi-GB CUDA build.
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[dev]"
+# The ray extra: `slice-bench run --executor ray` and its test against a local Ray instance.
+.venv/bin/python -m pip install -q -e ".[dev,ray]"

@@ -1,0 +1,134 @@
+"""The agent registry, the SB3 baselines' hyperparameters and training, the reference agents."""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import slice_env  # noqa: F401  (registers the envs)
+from agents import registry
+from agents.references import ConstantRatioPolicy, ReferenceAgent, make_benchmark_agent
+from agents.sb3 import ALGOS, HyperparameterError, SB3Agent, load_hyperparams, sb3_kwargs
+from benchmarks.cli import main
+
+# Small, fast env for training tests: 36 px (NatureCNN's minimum), primitive arms (cheaper to
+# draw, same physics), no segmentation render.
+SMALL_ENV = {"image_size": 36, "arm_visual": "primitive", "segmentation_boxes": False}
+
+
+def test_unknown_agent_lists_the_known_ones(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(registry.UnknownAgentError) as info:
+        registry.get_spec("latent_cme")
+    message = str(info.value)
+    assert "latent_cme" in message
+    for name in ("random", "naive", "oracle", "ppo", "sac", "td3", "a2c", "ddpg"):
+        assert name in message
+    assert main(["run", "--agents", "nope", "--out", "unused"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown agent 'nope'" in err and "known agents: random, naive, oracle, ppo" in err
+
+
+def test_registry_rules() -> None:
+    names = registry.agent_names()
+    assert names[:3] == ("random", "naive", "oracle") and set(ALGOS) <= set(names)
+    with pytest.raises(ValueError, match="already registered"):
+        registry.register(registry.get_spec("ppo"))
+    with pytest.raises(ValueError, match="only reference policies may read the privileged state"):
+        registry.AgentSpec("x", "m:f", "d", kind="model-free", trains=True, privileged_state=True)
+    with pytest.raises(ValueError, match="'module:attribute'"):
+        registry.AgentSpec("x", "no_colon", "d", kind="model-free", trains=True)
+    for name in names:
+        spec = registry.get_spec(name)
+        assert callable(registry.resolve_factory(spec))
+        assert spec.trains == (spec.kind != "reference")
+        assert spec.privileged_state == (name in ("naive", "oracle"))
+
+
+def test_hyperparameter_files_load_for_every_env() -> None:
+    for algo in ALGOS:
+        for env_id in ("SliceVegetable-v0", "SliceCucumber-v0", "SliceTomato-v0"):
+            params = load_hyperparams(algo, env_id)
+            assert params["policy"] == "MultiInputPolicy" and params["image_size"] >= 36
+    off = load_hyperparams("sac", "SliceVegetable-v0")
+    assert (off["batch_size"], off["train_freq"], off["gradient_steps"]) == (64, 4, 1)  # the CPU-budget settings
+
+
+def test_hyperparameter_errors_name_the_problem() -> None:
+    with pytest.raises(HyperparameterError, match="unknown hyperparameter.*'n_stepz'"):
+        load_hyperparams("ppo", "SliceVegetable-v0", {"n_stepz": 3})
+    with pytest.raises(HyperparameterError, match="no entry for env 'Pendulum-v1'"):
+        load_hyperparams("ppo", "Pendulum-v1")
+    with pytest.raises(HyperparameterError, match="image_size must be an int >= 36"):
+        load_hyperparams("sac", "SliceVegetable-v0", {"image_size": 32})
+    with pytest.raises(HyperparameterError, match="unknown SB3 algorithm 'trpo'"):
+        load_hyperparams("trpo", "SliceVegetable-v0")
+
+
+def test_off_policy_settings_follow_the_budget() -> None:
+    params = load_hyperparams("td3", "SliceVegetable-v0")
+    kwargs, effective = sb3_kwargs("td3", params, budget_env_steps=500)
+    assert effective == {"learning_starts": 50, "buffer_size": 500}  # 10 % of the budget; the budget
+    assert kwargs["action_noise"] is not None and kwargs["policy"] == "MultiInputPolicy"
+    kwargs, effective = sb3_kwargs("td3", params, budget_env_steps=50_000)
+    assert effective == {"learning_starts": 1000, "buffer_size": 20000}
+    schedule = sb3_kwargs("ppo", {**load_hyperparams("ppo", "SliceVegetable-v0"), "learning_rate": "lin_1e-3"}, 100)[0]
+    assert schedule["learning_rate"](1.0) == pytest.approx(1e-3) and schedule["learning_rate"](0.5) == pytest.approx(
+        5e-4
+    )
+
+
+def _train_and_act(seed: int) -> tuple[int, list[np.ndarray]]:
+    agent = SB3Agent("ppo", "SliceVegetable-v0", {"n_steps": 8, "batch_size": 16, "n_epochs": 1, "image_size": 36})
+    make_env = functools.partial(gym.make, "SliceVegetable-v0", **SMALL_ENV)
+    report = agent.train(make_env, budget_env_steps=64, seed=seed)
+    env = agent.wrap_eval_env(make_env())
+    obs, _ = env.reset(seed=123)
+    actions = []
+    for _ in range(4):
+        action = agent.act(obs)
+        actions.append(action)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    env.close()
+    agent.close()
+    return report.env_steps, actions
+
+
+def test_sb3_training_keeps_the_budget_and_is_seeded() -> None:
+    steps_a, actions_a = _train_and_act(seed=5)
+    steps_b, actions_b = _train_and_act(seed=5)
+    steps_c, actions_c = _train_and_act(seed=6)
+    assert steps_a == steps_b == steps_c == 64  # 4 envs x 8 steps x 2 rollouts: the budget, exactly
+    assert all(a.shape == (1,) and a.dtype == np.float32 and -1.0 <= a[0] <= 1.0 for a in actions_a)
+    np.testing.assert_array_equal(np.concatenate(actions_a), np.concatenate(actions_b))  # same seed, same policy
+    assert not np.array_equal(np.concatenate(actions_a), np.concatenate(actions_c))
+
+
+def test_sb3_agent_sees_pixels_and_target_only() -> None:
+    agent = SB3Agent("a2c", "SliceVegetable-v0", {"image_size": 40})
+    env = agent.wrap_eval_env(gym.make("SliceVegetable-v0", privileged_state=True, **{**SMALL_ENV, "image_size": 64}))
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"pixels", "target"} and obs["pixels"].shape == (40, 40, 3) and obs["pixels"].dtype == np.uint8
+    assert env.action_space.low[0] == -1.0 and env.action_space.high[0] == 1.0
+    info = env.step(np.array([1.0], dtype=np.float32))[4]
+    assert info["commanded_thickness_m"] == pytest.approx(0.08)  # +1 is the range's top, 8 cm
+    env.close()
+
+
+def test_reference_agents() -> None:
+    naive = make_benchmark_agent("SliceVegetable-v0", {}, policy="naive")
+    assert isinstance(naive, ReferenceAgent) and isinstance(naive.policy, ConstantRatioPolicy)
+    assert naive.policy.ratio == 1.0 and naive.hyperparameters()["ratio"] == 1.0
+    with pytest.raises(ValueError, match="has no setting \\['iterations'\\]; its settings: ratio"):
+        make_benchmark_agent("SliceVegetable-v0", {"iterations": 2}, policy="naive")
+    random_agent = registry.make_agent("random", "SliceVegetable-v0")
+    obs = {"target": np.eye(5, dtype=np.float32)[1]}
+    random_agent.reset(11)
+    first = [random_agent.act(obs)[0] for _ in range(3)]
+    random_agent.reset(11)
+    assert first == [random_agent.act(obs)[0] for _ in range(3)]  # each episode's draws from its seed
+    assert all(0.004 <= a <= 0.08 for a in first)

@@ -1,0 +1,69 @@
+"""The leaderboard's HTML page, opened from disk in headless Chromium."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from benchmarks import leaderboard
+from benchmarks.runner import RunConfig, run_benchmark
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="headless Chromium is not installed (/usr/bin/chromium, Debian package 'chromium': "
+    "scripts/install.sh installs it when run as root)",
+)
+def test_page_shows_the_table_and_plots_in_a_browser(tmp_path: Path) -> None:
+    config = RunConfig(
+        agents=("random", "naive"),
+        seeds=2,
+        eval_episodes=2,
+        image_size=16,
+        arm_visual="primitive",
+        executor="inline",
+        bootstrap_reps=100,
+        scale="smoke",
+        out=str(tmp_path / "run"),
+    )
+    outcome = run_benchmark(config)
+    page = outcome.html_path
+    assert not re.search(r"(src|href)=[\"']?(https?:|//)", page.read_text())  # nothing loaded from elsewhere
+    profile = tmp_path / "profile"
+    cmd = [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "--virtual-time-budget=5000", "--dump-dom", page.as_uri()]
+    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
+    n_plots = len(outcome.plot_paths)
+    assert n_plots >= 3
+    assert f'data-images-loaded="{n_plots}/{n_plots}"' in dom  # every embedded PNG decoded
+    assert "smoke-scale numbers" in dom
+    board = leaderboard.load(outcome.leaderboard_path)
+    ranked = [e["agent"] for e in leaderboard.ranked(board, "SliceVegetable-v0")]
+    cells = re.findall(r"<tr[^>]*><td[^>]*>(\d+)</td><td class=\"name\">(\w+)</td>", dom)
+    assert [agent for _, agent in cells[: len(ranked)]] == ranked  # the ranked table, in order
+    assert "provenance of each entry" in dom
+    for entry in board["entries"]:
+        assert f"{entry['agent']} · SliceVegetable-v0 · budget 0 · 2 seed(s)" in dom
+        commit = entry["seeds"][0]["provenance"]["git_commit"]
+        assert (commit or "unknown")[:12] in dom and entry["seeds"][0]["provenance"]["machine"]["hostname"] in dom
+    shot = tmp_path / "page.png"
+    subprocess.run(
+        [
+            CHROMIUM,
+            *FLAGS,
+            f"--user-data-dir={profile}",
+            "--window-size=1200,1600",
+            f"--screenshot={shot}",
+            page.as_uri(),
+        ],
+        capture_output=True,
+        timeout=120,
+        check=True,
+    )
+    assert shot.stat().st_size > 20_000  # a rendered page with plots, not a blank one

@@ -1,0 +1,119 @@
+"""The leaderboard JSON: schema validation (valid and invalid files), merging, duplicates, the table."""
+
+from __future__ import annotations
+
+import copy
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from benchmarks import leaderboard
+from benchmarks.cli import main
+from benchmarks.runner import RunConfig, run_benchmark
+
+REFS = {"agents": ("random", "naive"), "eval_episodes": 2, "image_size": 16, "arm_visual": "primitive"}
+
+
+@pytest.fixture(scope="module")
+def boards(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Real runs of the two cheap reference policies: seeds 0-1 and seeds 1-2 (seed 1 in both)."""
+    root = tmp_path_factory.mktemp("boards")
+    out = {}
+    for name, first in (("a", 0), ("b", 1)):
+        config = RunConfig(
+            **REFS, seeds=2, first_seed=first, executor="inline", bootstrap_reps=200, out=str(root / name)
+        )
+        outcome = run_benchmark(config)
+        assert not outcome.failed
+        out[name] = outcome.leaderboard_path
+    return out
+
+
+def test_written_leaderboards_validate(boards: dict[str, Path]) -> None:
+    board = leaderboard.load(boards["a"])
+    assert board["schema_version"] == leaderboard.SCHEMA_VERSION and board["format"] == "slice-bench-leaderboard"
+    entry = next(e for e in board["entries"] if e["agent"] == "naive")
+    assert [s["seed"] for s in entry["seeds"]] == [0, 1]
+    seed = entry["seeds"][0]
+    assert len(seed["provenance"]["git_commit"] or "x" * 40) == 40
+    assert "mujoco" in seed["provenance"]["package_versions"] and seed["provenance"]["machine"]["cpu_count"] >= 1
+    assert entry["hyperparameters"] == {"policy": "naive", "class": "ConstantRatioPolicy", "ratio": 1.0}
+    assert entry["env"]["version"] and entry["env"]["kwargs"]["image_size"] == 16
+    returns = [s["metrics"]["mean_return"] for s in entry["seeds"]]
+    agg = entry["aggregates"]["mean_return"]
+    assert agg["n"] == 2 and agg["mean"] == pytest.approx(sum(returns) / 2) and agg["iqm"] == pytest.approx(agg["mean"])
+    assert agg["iqm_ci95"][0] == pytest.approx(min(returns)) and agg["iqm_ci95"][1] == pytest.approx(max(returns))
+    assert board["runs"] and board["runs"][0]["timing"]["summed_job_wall_time_s"] > 0
+    comparison = board["comparisons"][0]
+    assert {comparison["x"]["agent"], comparison["y"]["agent"]} == {"naive", "random"}
+
+
+@pytest.mark.parametrize(
+    ("edit", "where"),
+    [
+        (lambda b: b.pop("entries"), "(top level)"),
+        (lambda b: b.update(scale="huge"), "scale"),
+        (
+            lambda b: b["entries"][0]["seeds"][0]["metrics"].update(on_class_rate=1.5),
+            "entries/0/seeds/0/metrics/on_class_rate",
+        ),
+        (lambda b: b["entries"][0].update(seeds=[]), "entries/0/seeds"),
+        (lambda b: b["entries"][0]["aggregates"]["mean_return"].pop("iqm_ci95"), "entries/0/aggregates/mean_return"),
+        (lambda b: b["entries"][0].update(surprise=1), "entries/0"),
+        (lambda b: b.update(schema_version="2.0.0"), "schema_version"),
+    ],
+)
+def test_invalid_leaderboards_are_refused(boards: dict[str, Path], tmp_path: Path, edit, where: str) -> None:
+    board = json.loads(boards["a"].read_text())
+    edit(board)
+    with pytest.raises(leaderboard.LeaderboardError, match=f"at {re.escape(where)}:"):
+        leaderboard.validate(board)
+    with pytest.raises(leaderboard.LeaderboardError):
+        leaderboard.write(board, tmp_path / "bad.json")
+    assert not (tmp_path / "bad.json").exists()
+    (tmp_path / "bad.json").write_text(json.dumps(board))
+    assert main(["leaderboard", "validate", str(tmp_path / "bad.json")]) == 2
+
+
+def test_merge_pools_seeds_and_reports_duplicates_once(boards: dict[str, Path], tmp_path: Path, capsys) -> None:
+    out = tmp_path / "merged.json"
+    assert main(["leaderboard", "merge", str(boards["a"]), str(boards["b"]), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    merged = leaderboard.load(out)
+    a, b = leaderboard.load(boards["a"]), leaderboard.load(boards["b"])
+    for entry in merged["entries"]:
+        assert [s["seed"] for s in entry["seeds"]] == [0, 1, 2]  # seed 1 once, not twice
+        seed1_a = next(s for e in a["entries"] if e["agent"] == entry["agent"] for s in e["seeds"] if s["seed"] == 1)
+        assert entry["seeds"][1]["job_id"] == seed1_a["job_id"] and entry["seeds"][1]["run_id"] == seed1_a["run_id"]
+        assert entry["aggregates"]["mean_return"]["n"] == 3
+    dups = merged["duplicates"]
+    assert sorted((d["agent"], d["seed"]) for d in dups) == [("naive", 1), ("random", 1)]
+    assert all(d["identical_results"] for d in dups)  # the same deterministic job, run twice
+    assert all(d["kept"]["source"] == str(boards["a"]) and d["dropped"]["source"] == str(boards["b"]) for d in dups)
+    assert "2 duplicate seed result(s) were kept once" in printed
+    assert {r["run_id"] for r in merged["runs"]} == {r["run_id"] for r in a["runs"] + b["runs"]}
+    # Merging the result again with one input adds nothing and reports the overlap.
+    again = leaderboard.merge([merged, b], sources=["merged", "b"])
+    assert [len(e["seeds"]) for e in again["entries"]] == [3, 3] and len(again["duplicates"]) == 2 + 4
+
+
+def test_merge_refuses_to_pool_different_settings(boards: dict[str, Path]) -> None:
+    a = leaderboard.load(boards["a"])
+    b = copy.deepcopy(leaderboard.load(boards["b"]))
+    for entry in b["entries"]:
+        for seed in entry["seeds"]:
+            seed["config_hash"] = "0" * 16  # as if made with other settings (episodes, image size...)
+    with pytest.raises(leaderboard.LeaderboardError, match="different settings.*cannot be pooled"):
+        leaderboard.merge([a, b])
+
+
+def test_show_prints_the_ranked_table(boards: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["leaderboard", "show", str(boards["a"])]) == 0
+    text = capsys.readouterr().out
+    rows = [line for line in text.splitlines() if line.startswith("| 1 ") or line.startswith("| 2 ")]
+    board = leaderboard.load(boards["a"])
+    best = max(board["entries"], key=lambda e: e["aggregates"]["mean_return"]["iqm"])["agent"]
+    assert rows[0].startswith(f"| 1 | {best} |") and len(rows) == 2
+    assert main(["leaderboard", "show", str(boards["a"].parent / "missing.json")]) == 2

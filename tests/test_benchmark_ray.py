@@ -1,0 +1,107 @@
+"""The Ray executor against a local Ray instance the test starts (``ray start --head``), and without Ray."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from benchmarks import leaderboard
+from benchmarks.cli import main
+from benchmarks.runner import RunConfig, run_benchmark
+
+CONFIG = {
+    "agents": ("random", "naive"),
+    "seeds": 2,
+    "eval_episodes": 2,
+    "image_size": 16,
+    "arm_visual": "primitive",
+    "bootstrap_reps": 100,
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def ray_cluster(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """A one-node Ray cluster on this machine; yields its address; stops every process it started."""
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]' (scripts/install.sh does)")
+    ray_cli = Path(sys.executable).with_name("ray")
+    # A short temp dir: Ray's unix socket paths must stay under 108 characters.
+    temp = tempfile.mkdtemp(prefix="sbray")
+    port = _free_port()
+    # Ray >= 2.5x clusters need an auth token; this one is made for this test and dies with it.
+    monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(16))
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    cmd = [str(ray_cli), "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=2"]
+    cmd += ["--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}", "--block"]
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=os.environ.copy()
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not any(Path(temp).glob("session_*/sockets/raylet")):
+            assert proc.poll() is None, f"ray start failed: {proc.stderr.read().decode()[-2000:]}"
+            assert time.monotonic() < deadline, "Ray did not start within 60 s"
+            time.sleep(0.2)
+        yield f"127.0.0.1:{port}"
+    finally:
+        # Only this cluster's processes: they all share the process group of `ray start`.
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        time.sleep(0.5)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # stragglers of the group, if any
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_ray_executor_gives_the_local_executors_results(ray_cluster: str, tmp_path: Path) -> None:
+    on_ray = run_benchmark(RunConfig(**CONFIG, executor="ray", address=ray_cluster, out=str(tmp_path / "ray")))
+    local = run_benchmark(RunConfig(**CONFIG, executor="inline", out=str(tmp_path / "local")))
+    assert not on_ray.failed and not local.failed
+    assert on_ray.run_record["executor"]["name"] == "ray" and on_ray.run_record["executor"]["cluster_cpus"] == 2
+    names = sorted(p.name for p in (tmp_path / "ray" / "jobs").glob("*.json"))
+    assert names == sorted(p.name for p in (tmp_path / "local" / "jobs").glob("*.json")) and len(names) == 4
+    for name in names:
+        a = json.loads((tmp_path / "ray" / "jobs" / name).read_text())
+        b = json.loads((tmp_path / "local" / "jobs" / name).read_text())
+        assert a.keys() == b.keys() and a["fingerprint"] == b["fingerprint"]
+        assert a["episodes"] == b["episodes"]  # the same deterministic episodes, whichever executor
+        assert a["provenance"]["pid"] != os.getpid()  # ran in a Ray worker, not in the driver
+    board = leaderboard.load(on_ray.leaderboard_path)
+    assert [len(e["seeds"]) for e in board["entries"]] == [2, 2]
+    # A rerun on Ray resumes like a local one: nothing left to do.
+    again = run_benchmark(RunConfig(**CONFIG, executor="ray", address=ray_cluster, out=str(tmp_path / "ray")))
+    assert again.ran == [] and len(again.skipped) == 4
+
+
+def test_without_ray_the_executor_says_how_to_install_it(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
+    args = ["run", "--agents", "random", "--seeds", "1", "--executor", "ray", "--out", str(tmp_path)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "--executor ray needs Ray" in err and "pip install -e '.[ray]'" in err
+    assert main(["run", "--agents", "random", "--address", "auto", "--out", str(tmp_path)]) == 2
+    assert "--address is for --executor ray" in capsys.readouterr().err
