@@ -3,16 +3,23 @@
 Targets (``PERF_TARGETS``; a new one, e.g. ``planner``, is one more entry there):
 
 * ``env``: ``SliceVegetable-v0`` steps/s per fidelity x image size x arm visual, single process
-  and as a 2-process async vector env; the bare-MuJoCo ceiling of each configuration; the
-  Gymnasium peer ``Reacher-v5``; the agreement of the execution error between the fidelities;
-  and a profile of one fast step.
+  and as a 2-process async vector env, under the cycling commands (``POLICY_THICKNESSES_M``:
+  short episodes, few slices); the loaded case (``LOADED_CONFIGS``: thin-slice episodes with up
+  to 24 slices on the board, each configuration run ``--repeats`` times); the bare-MuJoCo
+  ceiling of each configuration; the Gymnasium peer ``Reacher-v5``; the agreement of the
+  execution error between the fidelities; and profiles of a step (cycling and loaded).
+
+Timings on a shared machine are noisy: every run records the 1-minute load average at its start
+and end, and the loaded case reports the best of its repeats next to all of them.
 
 How the ceiling is counted: a probe episode per fidelity counts the ``mujoco.mj_step`` calls one
 env step makes (the module attribute is wrapped by a counter for the probe only; the advance of
 ``data.time`` over ``model.opt.timestep`` is recorded as a cross-check). The ceiling of a
 configuration is then a loop of exactly that many ``mj_step`` calls plus one RGB render of the
 same size, camera and geom groups, on a copy of the env's compiled scene (``scene.compile_scene``)
-as the probe left it after a few cuts -- vegetable and slices on the board -- with no env logic.
+and its whole ``MjData`` (sleeping state included) as the probe left it -- after a few cuts for
+the cycling commands, after ``LOADED_SNAPSHOT_CUTS`` cuts of a thin-slice episode for the loaded
+case -- with no env logic.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import cProfile
 import dataclasses
 import functools
 import math
+import os
 import pstats
 import sys
 import time
@@ -53,13 +61,35 @@ PROFILE_TOP = 15
 # Acceptance of the execution-error agreement between the fidelities (the issue's).
 AGREEMENT_MAX_MEAN_DIFF_MM = 0.5
 AGREEMENT_MAX_STD_REL_DIFF = 0.30
-# Speed targets; only measured and reported here, never enforced.
+# The loaded case (issue #14): thin-slice episodes, as an agent that obeys the task cuts them.
+# Commands are drawn uniformly from LOADED_COMMANDS_M with a generator seeded by --seed: about 17
+# cuts an episode and up to 24 slices on the board.
+LOADED_COMMANDS_M = (0.004, 0.012)
+LOADED_CONFIGS: tuple[tuple[str, int, str, bool], ...] = (
+    ("fast", 64, "mesh", False),  # the default env
+    ("fast", 64, "mesh", True),  # with info["boxes"]
+    ("fast", 128, "mesh", False),  # the latent agent's image size
+    ("fast", 64, "primitive", False),
+    ("full", 64, "mesh", False),
+)
+LOADED_SNAPSHOT_CUTS = 14
+LOADED_PROFILE_CONFIG = ("fast", 64, "mesh")
+SLICE_BINS = (0, 6, 12, 18, 25)  # step times are also reported by slices on the board
+# Speed targets; only measured and reported here, never enforced. Light = cycling commands.
 SPEED_TARGETS: tuple[tuple[str, tuple[str, int, str], str, float], ...] = (
-    ("fast+primitive 64 px steps/s", ("fast", 64, "primitive"), "steps_per_s", 200.0),
-    ("fast+primitive 64 px fraction of ceiling", ("fast", 64, "primitive"), "fraction_of_ceiling", 0.5),
-    ("fast+mesh 64 px steps/s", ("fast", 64, "mesh"), "steps_per_s", 50.0),
-    ("full+primitive 64 px steps/s", ("full", 64, "primitive"), "steps_per_s", 15.0),
-    ("full+mesh 64 px steps/s", ("full", 64, "mesh"), "steps_per_s", 15.0),
+    ("light fast+primitive 64 px steps/s", ("fast", 64, "primitive"), "steps_per_s", 200.0),
+    ("light fast+primitive 64 px fraction of ceiling", ("fast", 64, "primitive"), "fraction_of_ceiling", 0.5),
+    ("light fast+mesh 64 px steps/s", ("fast", 64, "mesh"), "steps_per_s", 50.0),
+    ("light full+primitive 64 px steps/s", ("full", 64, "primitive"), "steps_per_s", 15.0),
+    ("light full+mesh 64 px steps/s", ("full", 64, "mesh"), "steps_per_s", 15.0),
+)
+# Issue #14's targets, on the loaded case: (label, (fidelity, size, arm visual, boxes), metric, threshold).
+LOADED_TARGETS: tuple[tuple[str, tuple[str, int, str, bool], str, float], ...] = (
+    ("loaded default (fast, mesh, 64 px) steps/s", ("fast", 64, "mesh", False), "steps_per_s", 150.0),
+    ("loaded default fraction of ceiling", ("fast", 64, "mesh", False), "fraction_of_ceiling", 0.6),
+    ("loaded with boxes steps/s", ("fast", 64, "mesh", True), "steps_per_s", 100.0),
+    ("loaded 128 px steps/s", ("fast", 128, "mesh", False), "steps_per_s", 120.0),
+    ("loaded full fidelity steps/s", ("full", 64, "mesh", False), "steps_per_s", 15.0),
 )
 
 
@@ -103,6 +133,18 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
         default=10,
         help="episodes per vegetable and fidelity for the execution-error agreement (default: 10)",
     )
+    parser.add_argument(
+        "--loaded-steps",
+        type=_positive_int,
+        default=300,
+        help="timed env steps per fast loaded-case run (thin-slice episodes; full fidelity: a quarter) (default: 300)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=_positive_int,
+        default=3,
+        help="runs of each loaded-case configuration and of its ceiling; the best is reported with all (default: 3)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="first reset seed (default: 0)")
     parser.add_argument("--quick", action="store_true", help="a few steps of everything (for tests; numbers are noise)")
 
@@ -137,6 +179,8 @@ class EnvPerfSettings:
     episodes: int
     max_steps_per_episode: int | None
     profile_steps: int
+    loaded_steps: int
+    repeats: int
     seed: int
     quick: bool
 
@@ -153,6 +197,8 @@ class EnvPerfSettings:
                 episodes=1,
                 max_steps_per_episode=3,
                 profile_steps=3,
+                loaded_steps=3,
+                repeats=1,
                 seed=args.seed,
                 quick=True,
             )
@@ -167,6 +213,8 @@ class EnvPerfSettings:
             episodes=args.episodes,
             max_steps_per_episode=None,
             profile_steps=args.steps,
+            loaded_steps=args.loaded_steps,
+            repeats=args.repeats,
             seed=args.seed,
             quick=False,
         )
@@ -174,10 +222,13 @@ class EnvPerfSettings:
     def steps_for(self, fidelity: str) -> int:
         return self.full_steps if fidelity == "full" else self.steps
 
+    def loaded_steps_for(self, fidelity: str) -> int:
+        return max(2, self.loaded_steps // 4) if fidelity == "full" else self.loaded_steps
+
 
 # ---------------------------------------------------------------------- helpers
-def _config_name(fidelity: str, size: int, arm_visual: str) -> str:
-    return f"{fidelity}-{size}-{arm_visual}"
+def _config_name(fidelity: str, size: int, arm_visual: str, boxes: bool = False) -> str:
+    return f"{fidelity}-{size}-{arm_visual}" + ("-boxes" if boxes else "")
 
 
 def _make_env(fidelity: str, size: int, arm_visual: str, **env_kwargs: Any) -> Any:
@@ -188,6 +239,24 @@ def _make_env(fidelity: str, size: int, arm_visual: str, **env_kwargs: Any) -> A
 
 def _action(i: int) -> np.ndarray:
     return np.array([POLICY_THICKNESSES_M[i % len(POLICY_THICKNESSES_M)]], dtype=np.float32)
+
+
+def _policy(kind: str, seed: int) -> Callable[[int], np.ndarray]:
+    """The commands of a run: ``"cycle"`` (``POLICY_THICKNESSES_M``) or ``"loaded"`` (seeded thin slices)."""
+    if kind == "cycle":
+        return _action
+    if kind != "loaded":
+        raise ValueError(f"policy must be 'cycle' or 'loaded', got {kind!r}")
+    rng = np.random.default_rng(seed)
+    low, high = LOADED_COMMANDS_M
+    return lambda _i: np.array([rng.uniform(low, high)], dtype=np.float32)
+
+
+def _load_average() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
 
 
 def _ms_stats(seconds: list[float]) -> dict[str, float | None]:
@@ -233,19 +302,34 @@ def count_mj_steps() -> Iterator[list[int]]:
 
 
 # ---------------------------------------------------------------------- measurements
-def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str, Any], tuple[Any, np.ndarray]]:
+def _copy_scene(model: Any, data: Any) -> tuple[Any, Any]:
+    """A copy of the model and of the whole ``MjData`` (``mj_getState`` drops sleeping state)."""
+    import mujoco
+
+    model_copy = copy.deepcopy(model)
+    data_copy = mujoco.MjData(model_copy)
+    mujoco.mj_copyData(data_copy, model_copy, data)
+    return model_copy, data_copy
+
+
+def probe_physics_steps(
+    fidelity: str, steps: int, seed: int, policy: str = "cycle", snapshot_after: int = SNAPSHOT_AFTER_CUTS
+) -> tuple[dict[str, Any], tuple[Any, Any]]:
     """Physics steps per env step of ``fidelity``, and a scene snapshot for the ceiling.
 
     Args:
         fidelity: ``"fast"`` or ``"full"``.
-        steps: env steps to count over (at least ``SNAPSHOT_AFTER_CUTS`` are taken).
+        steps: env steps to count over (at least ``snapshot_after`` are taken).
         seed: the benchmark's seed (the timed runs reset with ``seed + 1`` after warm-up).
+        policy: the commands (``_policy``), as in the timed runs.
+        snapshot_after: env steps of the first episode after which the scene is copied.
 
     Returns:
-        The counts, and ``(model copy, full physics state)`` after ``SNAPSHOT_AFTER_CUTS`` steps
-        of the first episode (or its end, if sooner).
+        The counts, and ``(model copy, MjData copy)`` after ``snapshot_after`` steps of the first
+        episode (or its end, if sooner).
     """
     env = _make_env(fidelity, 64, "primitive")
+    act = _policy(policy, seed)
     try:
         # The timed runs' seed and command sequence, so the count is that of their first steps.
         env.reset(seed=seed + 1)
@@ -255,16 +339,18 @@ def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str,
         by_time: list[float] = []
         snapshot = None
         episode_steps = 0
-        for i in range(max(steps, SNAPSHOT_AFTER_CUTS)):
+        for i in range(max(steps, snapshot_after)):
             t_before = data.time
             with count_mj_steps() as counter:
-                _, _, terminated, truncated, _ = env.step(_action(i))
+                _, _, terminated, truncated, _ = env.step(act(i))
             counts.append(counter[0])
             by_time.append((data.time - t_before) / model.opt.timestep)
             episode_steps += 1
             done = terminated or truncated
-            if snapshot is None and (episode_steps >= SNAPSHOT_AFTER_CUTS or done):
-                snapshot = (copy.deepcopy(model), env.unwrapped.get_state())
+            if snapshot is None and (episode_steps >= snapshot_after or done):
+                snapshot = _copy_scene(model, data)
+                slices_at_snapshot = physics.num_active_slices
+                resting_at_snapshot = len(physics.resting_slices)
             if done:
                 env.reset()
                 episode_steps = 0
@@ -281,6 +367,9 @@ def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str,
         "used_for_ceiling": int(round(arr.mean())),
         "by_sim_time_mean": float(np.mean(by_time)),
         "timestep_s": float(model.opt.timestep),
+        "policy": policy,
+        "slices_at_snapshot": slices_at_snapshot,
+        "resting_slices_at_snapshot": resting_at_snapshot,
         "method": "mujoco.mj_step calls counted by a wrapper during env.step (resets excluded); "
         "by_sim_time_mean = data.time advance / model.opt.timestep",
     }
@@ -288,9 +377,21 @@ def probe_physics_steps(fidelity: str, steps: int, seed: int) -> tuple[dict[str,
 
 
 def measure_single(
-    fidelity: str, size: int, arm_visual: str, steps: int, warmup: int, seed: int, segmentation_boxes: bool = True
+    fidelity: str,
+    size: int,
+    arm_visual: str,
+    steps: int,
+    warmup: int,
+    seed: int,
+    segmentation_boxes: bool = False,
+    policy: str = "cycle",
 ) -> dict[str, Any]:
-    """Single-process env steps/s for one configuration (resets timed separately)."""
+    """Single-process env steps/s for one configuration (resets timed separately).
+
+    ``segmentation_boxes`` defaults to the env's default; ``policy`` picks the commands
+    (``_policy``). Step times are also given per number of slices on the board (``SLICE_BINS``).
+    """
+    load_start = _load_average()
     t0 = time.perf_counter()
     env = _make_env(fidelity, size, arm_visual, segmentation_boxes=segmentation_boxes)
     try:
@@ -302,29 +403,47 @@ def measure_single(
             if terminated or truncated:
                 env.reset()
         env.reset(seed=seed + 1)
+        act = _policy(policy, seed)
         step_s: list[float] = []
         reset_s: list[float] = []
+        slices: list[int] = []
+        episodes, cuts = 0, 0
         for i in range(steps):
-            a = _action(i)
+            a = act(i)
             t = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(a)
+            _, _, terminated, truncated, info = env.step(a)
             step_s.append(time.perf_counter() - t)
+            slices.append(int(info["num_slices"]))
+            cuts += bool(info["slice_created"])
             if terminated or truncated:
+                episodes += 1
                 t = time.perf_counter()
                 env.reset()
                 reset_s.append(time.perf_counter() - t)
     finally:
         env.close()
     total_step, total_reset = float(np.sum(step_s)), float(np.sum(reset_s))
+    by_slices = {}
+    for lo, hi in zip(SLICE_BINS[:-1], SLICE_BINS[1:], strict=True):
+        times = [t for t, n in zip(step_s, slices, strict=True) if lo <= n < hi]
+        by_slices[f"{lo}-{hi - 1}"] = {"steps": len(times), "mean_ms": _ms_stats(times)["mean"]}
     return {
-        "name": _config_name(fidelity, size, arm_visual) + ("" if segmentation_boxes else "-noboxes"),
+        "name": _config_name(fidelity, size, arm_visual, segmentation_boxes),
         "fidelity": fidelity,
         "image_size": size,
         "arm_visual": arm_visual,
         "segmentation_boxes": segmentation_boxes,
+        "policy": policy,
         "steps": steps,
         "warmup_steps": warmup,
         "resets": len(reset_s),
+        "episodes_finished": episodes,
+        "cuts_per_finished_episode": cuts / episodes if episodes else None,
+        "slices_on_board_mean": float(np.mean(slices)) if slices else None,
+        "slices_on_board_max": int(max(slices)) if slices else None,
+        "step_ms_by_slices_on_board": by_slices,
+        "load_average_1m_start": load_start,
+        "load_average_1m_end": _load_average(),
         "step_time_s": total_step,
         "reset_time_s": total_reset,
         "steps_per_s": _rate(steps, total_step),
@@ -336,12 +455,12 @@ def measure_single(
 
 
 def measure_ceiling(
-    snapshot: tuple[Any, np.ndarray], size: int, arm_visual: str, physics_steps: int, iterations: int
+    snapshot: tuple[Any, Any], size: int, arm_visual: str, physics_steps: int, iterations: int
 ) -> dict[str, Any]:
     """Bare MuJoCo: ``physics_steps`` x ``mj_step`` plus one RGB render per iteration, no env logic.
 
     Args:
-        snapshot: a model copy of the env's compiled scene and its full physics state.
+        snapshot: a model copy of the env's compiled scene and a copy of its ``MjData``.
         size: render size (square).
         arm_visual: which arm geom group to draw.
         physics_steps: ``mj_step`` calls per iteration (one env step's worth).
@@ -352,9 +471,8 @@ def measure_ceiling(
     from slice_env import scene
     from slice_env.rendering import SceneRenderer
 
-    model = copy.deepcopy(snapshot[0])
-    data = mujoco.MjData(model)
-    mujoco.mj_setState(model, data, snapshot[1], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    load_start = _load_average()
+    model, data = _copy_scene(*snapshot)
     data.ctrl[:] = 0.0  # the arms' velocity servos hold still
     mujoco.mj_forward(model, data)
     camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "side")
@@ -383,6 +501,46 @@ def measure_ceiling(
         "mj_step_us": 1e6 * physics_s / (iterations * physics_steps) if physics_steps else None,
         "render_ms": 1000.0 * render_s / iterations,
         "steps_per_s": _rate(iterations, physics_s + render_s),
+        "load_average_1m_start": load_start,
+        "load_average_1m_end": _load_average(),
+    }
+
+
+def measure_loaded(
+    config: tuple[str, int, str, bool],
+    snapshot: tuple[Any, Any],
+    physics_steps: int,
+    steps: int,
+    warmup: int,
+    seed: int,
+    repeats: int,
+) -> dict[str, Any]:
+    """One loaded-case configuration, ``repeats`` times: the env run, then its ceiling, in turn.
+
+    Each pair runs back to back, so a pair shares the machine's load; the record gives the best
+    env run, the best ceiling, their ratio, and every run with its load average.
+    """
+    fidelity, size, arm_visual, boxes = config
+    runs, ceilings = [], []
+    for _ in range(repeats):
+        runs.append(measure_single(fidelity, size, arm_visual, steps, warmup, seed, boxes, policy="loaded"))
+        ceilings.append(measure_ceiling(snapshot, size, arm_visual, physics_steps, steps))
+    best = max(runs, key=lambda r: r["steps_per_s"] or 0.0)
+    best_ceiling = max(ceilings, key=lambda c: c["steps_per_s"] or 0.0)
+    rate, ceiling_rate = best["steps_per_s"], best_ceiling["steps_per_s"]
+    return {
+        **best,
+        "name": _config_name(fidelity, size, arm_visual, boxes),
+        "repeats": repeats,
+        "steps_per_s_runs": [r["steps_per_s"] for r in runs],
+        "load_average_1m_runs": [r["load_average_1m_start"] for r in runs],
+        "ceiling": best_ceiling,
+        "ceiling_steps_per_s_runs": [c["steps_per_s"] for c in ceilings],
+        "fraction_of_ceiling": rate / ceiling_rate if rate and ceiling_rate else None,
+        "fraction_of_ceiling_runs": [
+            r["steps_per_s"] / c["steps_per_s"] if r["steps_per_s"] and c["steps_per_s"] else None
+            for r, c in zip(runs, ceilings, strict=True)
+        ],
     }
 
 
@@ -654,19 +812,38 @@ def _short_path(filename: str) -> str:
     return filename
 
 
-def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
-    """Where a fast + primitive 64 px step's time goes: a manual breakdown and cProfile's top functions."""
+def measure_profile(
+    steps: int,
+    warmup: int,
+    seed: int,
+    config: tuple[str, int, str] = PROFILE_CONFIG,
+    policy: str = "cycle",
+    segmentation_boxes: bool = False,
+) -> dict[str, Any]:
+    """Where a step's time goes (``config``, default env options): a manual breakdown and
+    cProfile's top functions.
+
+    The physics is split into the ``mj_step`` calls and the bookkeeping of slices at rest
+    (``SlicePhysics._check_rest`` and ``_thaw_touched``); the Python loop around them is in
+    ``other``.
+    """
+    import mujoco
+
     from slice_env import cutting, physics, rendering
     from slice_env import env as env_module
 
-    fidelity, size, arm_visual = PROFILE_CONFIG
+    fidelity, size, arm_visual = config
     parts = (
         (physics.SlicePhysics, "solve_ik", "ik"),
         (cutting.CuttingController, "_contact_by_geometry", "contact_search"),
         (cutting.CuttingController, "_stroke", "dmp_stroke"),
         (cutting.CuttingController, "_crossing_x", "cut_crossing"),
         (physics.SlicePhysics, "spawn_slice", "spawn_slice"),
-        (cutting.CuttingController, "_settle", "physics_settle"),
+        (mujoco, "mj_step", "physics_mj_step"),
+        (physics.SlicePhysics, "_check_rest", "slices_at_rest"),
+        (physics.SlicePhysics, "_thaw_touched", "slices_at_rest"),
+        (cutting, "physics_error", "physics_error_check"),
+        (env_module, "physics_error", "physics_error_check"),
         (rendering.SceneRenderer, "rgb", "render_rgb"),
         (rendering.SceneRenderer, "segmentation", "render_segmentation"),
         (env_module, "label_boxes", "label_boxes"),
@@ -679,9 +856,10 @@ def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
             if terminated or truncated:
                 env.reset()
         env.reset(seed=seed + 1)
+        act = _policy(policy, seed)
         total = 0.0
         for i in range(steps):
-            a = _action(i)
+            a = act(i)
             t = time.perf_counter()
             _, _, terminated, truncated, _ = on_step(functools.partial(env.step, a))
             total += time.perf_counter() - t
@@ -691,7 +869,7 @@ def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
 
     # Manual breakdown.
     breakdown = _StepBreakdown()
-    env = _make_env(fidelity, size, arm_visual)
+    env = _make_env(fidelity, size, arm_visual, segmentation_boxes=segmentation_boxes)
     try:
         for owner, attr, part in parts:
             breakdown.wrap(owner, attr, part)
@@ -718,14 +896,14 @@ def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
             part: (ms / (1000.0 * total / steps)) if total > 0 else None for part, ms in per_step_ms.items()
         },
         "calls_per_step": {part: n / steps for part, n in breakdown.calls.items()},
-        "wrapped": {part: f"{getattr(owner, '__name__', owner)}.{attr}" for owner, attr, part in parts},
-        "note": "other = env.step minus the parts: action checks, IK-free cut logic, arm placement, "
-        "observation/info assembly, TimeLimit and checker wrappers",
+        "wrapped": sorted({f"{getattr(owner, '__name__', owner)}.{attr} -> {part}" for owner, attr, part in parts}),
+        "note": "other = env.step minus the parts: action checks, IK-free cut logic, arm placement, the "
+        "physics step loop, observation/info assembly, TimeLimit and checker wrappers",
     }
 
     # cProfile (its overhead inflates many-call Python functions; the ranking is what matters).
     profiler = cProfile.Profile()
-    env = _make_env(fidelity, size, arm_visual)
+    env = _make_env(fidelity, size, arm_visual, segmentation_boxes=segmentation_boxes)
     try:
 
         def profiled_step(step: Callable[[], Any]) -> Any:
@@ -753,7 +931,9 @@ def measure_profile(steps: int, warmup: int, seed: int) -> dict[str, Any]:
         ]
 
     return {
-        "config": _config_name(fidelity, size, arm_visual),
+        "config": _config_name(fidelity, size, arm_visual, segmentation_boxes),
+        "policy": policy,
+        "load_average_1m": _load_average(),
         "manual_breakdown": manual,
         "cprofile": {
             "steps": steps,
@@ -775,6 +955,26 @@ def _speed_targets(single: list[dict[str, Any]]) -> list[dict[str, Any]]:
             {
                 "target": label,
                 "config": _config_name(*config),
+                "metric": metric,
+                "threshold": threshold,
+                "value": value,
+                "met": (value >= threshold) if value is not None else None,
+            }
+        )
+    return out
+
+
+def _loaded_targets(loaded: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    by_name = {r["name"]: r for r in loaded}
+    out = []
+    for label, config, metric, threshold in LOADED_TARGETS:
+        name = _config_name(*config)
+        record = by_name.get(name)
+        value = record.get(metric) if record else None
+        out.append(
+            {
+                "target": label,
+                "config": name,
                 "metric": metric,
                 "threshold": threshold,
                 "value": value,
@@ -816,6 +1016,25 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"peer {peer['env_id']}: unavailable: {peer['error']}")
     ps = result["physics_steps_per_env_step"]
     lines.append("physics steps per env step: " + ", ".join(f"{f} {ps[f]['mean']:.0f}" for f in ps))
+    loaded = result["loaded"]
+    low, high = (1000 * c for c in loaded["commands_m"])
+    lines.append(
+        f"loaded case: thin-slice episodes, commands U({low:g}, {high:g}) mm, seed {result['settings']['seed']}; "
+        f"best of {result['settings']['repeats']} runs (all runs and their load averages in the JSON)"
+    )
+    lines.append(
+        f"{'':8s} {'config':20s} {'steps':>6s} {'steps/s':>9s} {'ceiling':>9s} {'fraction':>8s} {'slices':>9s} "
+        f"{'ms by slices on board ' + '/'.join(loaded['runs'][0]['step_ms_by_slices_on_board']) if loaded['runs'] else '':s}"
+    )
+    for r in loaded["runs"]:
+        bins = "/".join(_fmt(b["mean_ms"], ".1f") for b in r["step_ms_by_slices_on_board"].values())
+        runs = ", ".join(_fmt(v) for v in r["steps_per_s_runs"])
+        loads = ", ".join(_fmt(v, ".2f") for v in r["load_average_1m_runs"])
+        lines.append(
+            f"{'loaded':8s} {r['name']:20s} {r['steps']:6d} {_fmt(r['steps_per_s']):>9s} "
+            f"{_fmt(r['ceiling']['steps_per_s']):>9s} {_fmt(r['fraction_of_ceiling'], '.2f'):>8s} "
+            f"{_fmt(r['slices_on_board_mean'], '.1f'):>5s}/{r['slices_on_board_max']!s:<3s} {bins}  (runs {runs}; load {loads})"
+        )
     ee = result["execution_error"]
     pf, ag = ee["per_fidelity"], ee["agreement"]
     lines.append(
@@ -826,13 +1045,14 @@ def format_table(result: dict[str, Any]) -> str:
         + f"; mean diff {_fmt(ag['mean_diff_mm'], '+.2f')} mm (ok: {ag['means_within_0_5_mm']}),"
         f" std ratio {_fmt(ag['std_ratio_full_over_fast'], '.2f')} (ok: {ag['stds_within_30_pct']})"
     )
-    mb = result["profile"]["manual_breakdown"]
-    parts = sorted(mb["parts_ms_per_step"].items(), key=lambda kv: -kv[1])
-    lines.append(
-        f"profile {result['profile']['config']} ({mb['step_ms']:.1f} ms/step): "
-        + ", ".join(f"{p} {ms:.2f}" for p, ms in parts)
-    )
-    for t in result["speed_targets"]:
+    for label, profile in (("profile", result["profile"]), ("loaded profile", loaded["profile"])):
+        mb = profile["manual_breakdown"]
+        parts = sorted(mb["parts_ms_per_step"].items(), key=lambda kv: -kv[1])
+        lines.append(
+            f"{label} {profile['config']} ({mb['step_ms']:.1f} ms/step, load {_fmt(profile['load_average_1m'], '.2f')}): "
+            + ", ".join(f"{p} {ms:.2f}" for p, ms in parts)
+        )
+    for t in result["speed_targets"] + loaded["targets"]:
         lines.append(
             f"target {t['target']} >= {t['threshold']:g}: {_fmt(t['value'], '.2f')} -> "
             f"{'met' if t['met'] else 'NOT met' if t['met'] is not None else 'n/a'}"
@@ -869,10 +1089,10 @@ def run_env(args: argparse.Namespace) -> int:
                 record["fraction_of_ceiling"] = env_rate / ceiling if env_rate and ceiling else None
                 single.append(record)
 
-    # The same fast configuration without info["boxes"] (no segmentation render): the env's
-    # throughput option, against the same ceiling.
+    # The same fast configuration with info["boxes"] (a second, segmentation render), against
+    # the same ceiling.
     base = next(r for r in single if r["name"] == _config_name("fast", 64, "primitive"))
-    record = measure_single("fast", 64, "primitive", settings.steps, settings.warmup_steps, settings.seed, False)
+    record = measure_single("fast", 64, "primitive", settings.steps, settings.warmup_steps, settings.seed, True)
     record["ceiling"] = base["ceiling"]
     ceiling = record["ceiling"]["steps_per_s"]
     record["fraction_of_ceiling"] = record["steps_per_s"] / ceiling if record["steps_per_s"] and ceiling else None
@@ -885,6 +1105,30 @@ def run_env(args: argparse.Namespace) -> int:
         base = singles[_config_name(fidelity, size, arm_visual)]["steps_per_s_incl_resets"]
         record["speedup_vs_single"] = record["env_steps_per_s"] / base if record["env_steps_per_s"] and base else None
         vector.append(record)
+
+    # The loaded case: thin-slice episodes, each configuration against the ceiling of a board
+    # that such an episode left.
+    loaded_probe: dict[str, Any] = {}
+    loaded_snapshots: dict[str, tuple[Any, Any]] = {}
+    for fidelity in dict.fromkeys(c[0] for c in LOADED_CONFIGS):
+        loaded_probe[fidelity], loaded_snapshots[fidelity] = probe_physics_steps(
+            fidelity, settings.probe_steps, settings.seed, policy="loaded", snapshot_after=LOADED_SNAPSHOT_CUTS
+        )
+    loaded_runs = [
+        measure_loaded(
+            config,
+            loaded_snapshots[config[0]],
+            loaded_probe[config[0]]["used_for_ceiling"],
+            settings.loaded_steps_for(config[0]),
+            settings.warmup_steps,
+            settings.seed,
+            settings.repeats,
+        )
+        for config in LOADED_CONFIGS
+    ]
+    loaded_profile = measure_profile(
+        settings.profile_steps, settings.warmup_steps, settings.seed, LOADED_PROFILE_CONFIG, policy="loaded"
+    )
 
     peer = measure_peers(IMAGE_SIZES, settings.peer_steps, settings.warmup_steps, settings.seed)
     execution_error = measure_execution_error(settings.episodes, settings.seed, settings.max_steps_per_episode)
@@ -914,6 +1158,15 @@ def run_env(args: argparse.Namespace) -> int:
         "execution_error": execution_error,
         "profile": profile,
         "speed_targets": _speed_targets(single),
+        "loaded": {
+            "commands_m": LOADED_COMMANDS_M,
+            "snapshot_after_cuts": LOADED_SNAPSHOT_CUTS,
+            "configs": [_config_name(*c) for c in LOADED_CONFIGS],
+            "physics_steps_per_env_step": loaded_probe,
+            "runs": loaded_runs,
+            "profile": loaded_profile,
+            "targets": _loaded_targets(loaded_runs),
+        },
     }
     result["wall_time_s"] = time.perf_counter() - wall0
     path = write_json_atomic(args.out, result)
@@ -925,8 +1178,8 @@ def run_env(args: argparse.Namespace) -> int:
 
 PERF_TARGETS: dict[str, PerfTarget] = {
     "env": PerfTarget(
-        help="SliceVegetable-v0 steps/s (single and async vector), bare-MuJoCo ceiling, Reacher-v5 peer, "
-        "fidelity agreement, step profile",
+        help="SliceVegetable-v0 steps/s (single and async vector; light and loaded case), bare-MuJoCo ceiling, "
+        "Reacher-v5 peer, fidelity agreement, step profiles",
         add_arguments=_add_env_arguments,
         run=run_env,
     ),

@@ -53,11 +53,17 @@ HIDDEN_GROUP = scene.GROUP_HIDDEN  # never rendered (the renderer shows groups 0
 FREEZE_SPEED_M_S = 1e-2  # leaning slices creep at 1-5 mm/s on soft contacts; a real one would not
 FREEZE_CHECKS = 3  # consecutive calm checks before a slice freezes (0.1 s at 5 ms steps)
 REST_CHECK_STEPS = 5  # physics steps between checks (the check costs ~20 us)
-THAW_SPEED_M_S = 3e-2  # a frozen slice touched by a slice moving faster than this thaws
+THAW_SPEED_M_S = 3e-2  # a frozen slice that a slice approaches faster than this thaws
 SUPPORT_MOVE_M = 1e-3  # ... and so does one whose support moved (centre, or rim by tilting) this far
 # A frozen slice's joint armature, in multiples of its own mass and inertia: a slice leaning on it
 # moves it a millionth as far as it would move a free slice.
 RESTING_ARMATURE_SCALE = 1e6
+# A frozen slice's collider reports contacts this far out without acting on them (MuJoCo 4's
+# ``gap``: detected below margin + gap, forces below margin = 0): a slice coming at it faster than
+# THAW_SPEED_M_S is seen a step before it touches, so the frozen slice is free again when the
+# impact begins (approach speeds up to 0.8 m/s at 5 ms steps; thawed only at the touch, it took
+# half the impulse it should, as if it were a wall).
+RESTING_CONTACT_GAP_M = 4e-3
 LYING_MIN_AXIS_Z = 0.9  # a slice's axis this close to vertical (26 deg) lies on a face
 _BOARD, _OTHER = -2, -3  # contact partners that are not slices
 
@@ -87,6 +93,8 @@ RUNTIME_MODEL_FIELDS = (
     "geom_group",
     "geom_contype",
     "geom_conaffinity",
+    "geom_margin",
+    "geom_gap",
     "bvh_aabb",
     "cam_pos",
     "cam_quat",
@@ -268,6 +276,7 @@ class SlicePhysics:
         self._partner_of_geom = np.full(m.ngeom, _OTHER, dtype=np.int64)
         self._partner_of_geom[self.slice_colliders] = np.arange(scene.NUM_SLICE_POOL)
         self._partner_of_geom[self.board_geom] = _BOARD
+        self._collider_margin_gap = (m.geom_margin[self.slice_colliders].copy(), m.geom_gap[self.slice_colliders].copy())
         # A parked pool body gets back its compiled inertial properties, so that nothing an
         # episode leaves behind reaches the next one.
         b = self.slice_bodies
@@ -579,6 +588,8 @@ class SlicePhysics:
             self._hide_geom(g)
         m.body_gravcomp[body] = 1.0
         m.dof_damping[self._slice_dofs6[i]] = 0.0
+        m.geom_margin[self.slice_colliders[i]] = self._collider_margin_gap[0][i]
+        m.geom_gap[self.slice_colliders[i]] = self._collider_margin_gap[1][i]
         m.body_contype[body], m.body_conaffinity[body] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
         for name, values in self._parked_inertials.items():
             index = self._slice_dofs6[i] if name.startswith("dof_") else body
@@ -752,7 +763,12 @@ class SlicePhysics:
         return self._partner_of_geom[d.contact.geom[: d.ncon]]
 
     def _thaw_touched(self) -> None:
-        """Thaws frozen slices touched by a slice faster than ``THAW_SPEED_M_S``."""
+        """Thaws frozen slices that a slice approaches faster than ``THAW_SPEED_M_S``.
+
+        The approach speed is the moving slice's velocity at the contact point along the contact
+        normal (a neighbour sliding past, or creeping against one, does not thaw it). Contacts
+        come from ``RESTING_CONTACT_GAP_M`` out, so this usually sees an impact a step early.
+        """
         d = self.data
         if d.ncon == 0:
             return
@@ -761,15 +777,24 @@ class SlicePhysics:
         if not touched.any():
             return
         rows, sides = np.nonzero(touched)
-        frozen = self._partner_of_geom[geoms[rows, sides]]
         # Frozen colliders touch only moving slices' colliders: the other side is a slice index.
         other = self._partner_of_geom[geoms[rows, 1 - sides]]
         a = self._pool_dof0
-        qvel = self.data.qvel[a : a + 6 * scene.NUM_SLICE_POOL].reshape(-1, 6)[other]
-        fast = np.abs(qvel * self._slice_dof_length[other]).max(axis=1) > THAW_SPEED_M_S
-        if fast.any():
-            for i in np.unique(frozen[fast]):
-                self._thaw(int(i))
+        qvel = d.qvel[a : a + 6 * scene.NUM_SLICE_POOL].reshape(-1, 6)[other]
+        # Cheap first look (most touches are creeps): the sleep measure of the other slice.
+        near = np.abs(qvel * self._slice_dof_length[other]).max(axis=1) > 0.5 * THAW_SPEED_M_S
+        if not near.any():
+            return
+        rows, sides, other, qvel = rows[near], sides[near], other[near], qvel[near]
+        bodies = self.slice_bodies[other]
+        # Point velocity: linear (world) plus angular (free joints: body frame) x lever arm.
+        omega = np.einsum("kij,kj->ki", d.xmat[bodies].reshape(-1, 3, 3), qvel[:, 3:])
+        point = qvel[:, :3] + np.cross(omega, d.contact.pos[rows] - d.xpos[bodies])
+        # The contact normal points from geom 1 to geom 2: towards the frozen slice if it is geom 2.
+        normal = d.contact.frame[rows, :3] * np.where(sides == 1, 1.0, -1.0)[:, None]
+        fast = np.einsum("ki,ki->k", point, normal) > THAW_SPEED_M_S
+        for i in np.unique(self._partner_of_geom[geoms[rows[fast], sides[fast]]]):
+            self._thaw(int(i))
 
     def _check_rest(self) -> None:
         if self._watched:
@@ -828,6 +853,7 @@ class SlicePhysics:
         m.dof_armature[dofs] = RESTING_ARMATURE_SCALE * m.dof_M0[dofs]
         self._set_free_body_constants(i)
         m.body_gravcomp[body] = 1.0
+        m.geom_gap[collider] = self._collider_margin_gap[1][i] + RESTING_CONTACT_GAP_M
         m.geom_contype[collider], m.geom_conaffinity[collider] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
         m.body_contype[body], m.body_conaffinity[body] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
         d.qvel[dofs] = 0.0
@@ -847,6 +873,8 @@ class SlicePhysics:
         m.dof_armature[dofs] = 0.0
         self._set_free_body_constants(i)
         m.body_gravcomp[body] = 0.0
+        m.geom_margin[collider] = self._collider_margin_gap[0][i]
+        m.geom_gap[collider] = self._collider_margin_gap[1][i]
         m.geom_contype[collider], m.geom_conaffinity[collider] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
         m.body_contype[body], m.body_conaffinity[body] = scene.SLICE_CONTYPE, scene.SLICE_CONAFFINITY
         if d.tree_asleep[self._slice_trees[i]] >= 0:

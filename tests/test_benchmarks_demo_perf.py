@@ -19,6 +19,7 @@ import pytest
 
 from benchmarks.cli import main
 from benchmarks.common import git_commit, write_json_atomic
+from benchmarks.perf import LOADED_CONFIGS, LOADED_TARGETS, SLICE_BINS
 from slice_env.cutting import FAST_SETTLE_S
 from slice_env.scene import TIMESTEP_S
 
@@ -174,10 +175,36 @@ def test_perf_env_quick_counts_physics_and_reports_the_rest(perf_result: tuple[P
     profile = result["profile"]
     assert profile["config"] == "fast-64-primitive"
     parts = profile["manual_breakdown"]["parts_ms_per_step"]
-    assert {"physics_settle", "render_rgb", "render_segmentation", "ik"} <= set(parts)
+    assert {"physics_mj_step", "slices_at_rest", "render_rgb", "render_segmentation", "ik"} <= set(parts)
     assert sum(parts.values()) == pytest.approx(profile["manual_breakdown"]["step_ms"], rel=1e-6)
     assert profile["cprofile"]["top_by_tottime"] and profile["cprofile"]["top_by_cumtime"]
     assert {t["config"] for t in result["speed_targets"]} >= {"fast-64-primitive", "fast-64-mesh"}
+
+
+def test_perf_env_quick_measures_the_loaded_case(perf_result: tuple[Path, dict[str, Any]]) -> None:
+    """The loaded case: thin-slice episodes per configuration, repeated, each run against the
+    ceiling of a board such an episode left, with load averages; its profile; issue #14's targets."""
+    _, result = perf_result
+    loaded = result["loaded"]
+    assert loaded["commands_m"] == [0.004, 0.012]
+    names = ["-".join(map(str, c[:3])) + ("-boxes" if c[3] else "") for c in LOADED_CONFIGS]
+    assert [r["name"] for r in loaded["runs"]] == loaded["configs"] == names
+    repeats = result["settings"]["repeats"]
+    for r in loaded["runs"]:
+        assert r["policy"] == "loaded" and r["repeats"] == repeats
+        assert _positive_finite(r["steps_per_s"]) and _positive_finite(r["ceiling"]["steps_per_s"]), r["name"]
+        assert r["fraction_of_ceiling"] == pytest.approx(r["steps_per_s"] / r["ceiling"]["steps_per_s"])
+        assert r["steps_per_s"] == max(r["steps_per_s_runs"]) and len(r["steps_per_s_runs"]) == repeats
+        assert len(r["ceiling_steps_per_s_runs"]) == len(r["load_average_1m_runs"]) == repeats
+        assert r["segmentation_boxes"] == r["name"].endswith("-boxes")
+        assert list(r["step_ms_by_slices_on_board"]) == [f"{a}-{b - 1}" for a, b in zip(SLICE_BINS[:-1], SLICE_BINS[1:], strict=True)]
+        assert r["slices_on_board_max"] >= 1
+    probe = loaded["physics_steps_per_env_step"]
+    assert probe["fast"]["max"] == round(FAST_SETTLE_S / TIMESTEP_S) and probe["fast"]["policy"] == "loaded"
+    assert probe["fast"]["slices_at_snapshot"] >= 1
+    assert loaded["profile"]["config"] == "fast-64-mesh" and loaded["profile"]["policy"] == "loaded"
+    assert [t["target"] for t in loaded["targets"]] == [t[0] for t in LOADED_TARGETS]
+    assert all(t["value"] is not None for t in loaded["targets"])
 
 
 @pytest.mark.parametrize("argv", [["perf"], ["perf", "planner-that-does-not-exist"]])
