@@ -129,10 +129,15 @@ class OraclePolicy:
     will) and commands the best one. Which thickness to aim for:
 
     * the target's nominal thickness ``T`` (the greedy choice, the most reward for this slice);
-    * with ``value_to_go=True``, also ``C / n*``: the thickness that splits the cuttable length
-      ``C`` into the ``n*`` equal slices earning the most (:func:`best_split`). When ``C`` is not a
-      whole number of target slices, ``n*`` slightly thinner (or thicker) slices beat ``n`` target
-      slices and a useless remainder.
+    * with ``value_to_go=True`` (default), also ``C / n*``: the thickness that splits the cuttable
+      length ``C`` into the ``n*`` equal slices earning the most (:func:`best_split`). When ``C`` is
+      not a whole number of target slices, ``n*`` slightly thinner (or thicker) slices beat ``n``
+      target slices and a useless remainder. Without it (the one-step greedy oracle), what is left
+      when that is less than ``1.5 T``, rather than a STOP.
+
+    Measured on 30 shared evaluation episodes of SliceVegetable-v0 (env 0.4.0): naive 6.32, greedy
+    oracle 7.17, this oracle 7.35 (on-class 0.89 / 0.95 / 1.00); ``iterations`` 3 instead of 2
+    changed nothing but the cost (46 instead of 31 simulated steps per episode).
 
     For each aim ``d`` it searches the command whose simulated actual thickness is ``d``: command
     ``d``, read the actual thickness ``a``, correct by the error (``command += d - a``), up to
@@ -144,12 +149,12 @@ class OraclePolicy:
     ``privileged_state=True``) and must be bound to its env (:meth:`bind`) before acting.
 
     Args:
-        iterations: simulated tries per aimed thickness (>= 1).
+        iterations: simulated tries per aimed thickness (>= 1; 2: one correction of the bias).
         value_to_go: also aim for the best equal split of the rest (a deeper plan); False is the
             one-step greedy oracle.
     """
 
-    def __init__(self, iterations: int = 3, value_to_go: bool = True) -> None:
+    def __init__(self, iterations: int = 2, value_to_go: bool = True) -> None:
         if not isinstance(iterations, (int, np.integer)) or iterations < 1:
             raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
         self.iterations = int(iterations)
@@ -159,6 +164,8 @@ class OraclePolicy:
         self._steps = 0
         self.simulated_steps = 0
         """Simulated (tried and undone) env steps since :meth:`bind`: the price of the lookahead."""
+        self.last_plan: dict[str, float] = {}
+        """The last decision: the command, its simulated reward and its score (reward + value-to-go)."""
 
     def bind(self, env: Any) -> None:
         """Attaches the env whose simulator the oracle plans on (the one it acts in).
@@ -199,8 +206,10 @@ class OraclePolicy:
             n, _ = best_split(cuttable, steps_left, target, sigma)
             if n >= 1:
                 aims.append(min(cuttable / n, ACTION_HIGH_M))
+        elif cuttable < 1.5 * target:
+            aims.append(cuttable - LAST_CUT_MARGIN_M)  # greedy: the rest, rather than a STOP
         snapshot = self._env.snapshot()
-        best_score, best_command = -np.inf, float(_action(target)[0])
+        best_score, best_command, best_reward = -np.inf, float(_action(target)[0]), float("nan")
         tried: set[float] = set()
         for aim in dict.fromkeys(round(a, 6) for a in aims):
             command = float(_action(aim)[0])
@@ -215,12 +224,13 @@ class OraclePolicy:
                     left = float(info["remaining_length_m"]) - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
                     score += best_split(left, steps_left - 1, target, sigma)[1]
                 if score > best_score:
-                    best_score, best_command = score, command
+                    best_score, best_command, best_reward = score, command, reward
                 if not info["slice_created"]:
                     command = float(_action(command - LAST_CUT_MARGIN_M)[0])  # a STOP: aim shorter
                     continue
                 command = float(_action(command + aim - float(info["actual_thickness_m"]))[0])
         self._steps += 1
+        self.last_plan = {"command_m": best_command, "score": best_score, "reward": best_reward}
         return _action(best_command)
 
     def config(self) -> dict[str, Any]:

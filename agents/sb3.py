@@ -26,8 +26,9 @@ SB3 then transposes the uint8 HxWx3 pixels to channels-first itself (``VecTransp
 ``MultiInputPolicy`` runs its ``NatureCNN`` on them (at least 36 px a side) and concatenates the
 target one-hot. Evaluation uses the same wrappers and ``predict(deterministic=True)``.
 
-Budgets are exact upper bounds: a callback stops training at ``budget`` env steps (counted over
-all ``n_envs``), so PPO/A2C's last partial rollout is collected but not learned from.
+Budgets are upper bounds: a callback stops training before the next vector step (``n_envs`` env
+steps) would pass the budget, so a budget that ``n_envs`` divides is used exactly; PPO/A2C's last
+partial rollout is collected but not learned from.
 """
 
 from __future__ import annotations
@@ -227,18 +228,15 @@ def agent_view(env: gym.Env, image_size: int) -> gym.Env:
     return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))
 
 
-class _StopAtBudget:
-    """An SB3 callback factory: stops ``learn`` once ``num_timesteps`` reaches the budget."""
+def _stop_at_budget(budget: int, n_envs: int) -> Any:
+    """An SB3 callback that stops ``learn`` before the next vector step would pass the budget."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    @staticmethod
-    def make(budget: int) -> Any:
-        from stable_baselines3.common.callbacks import BaseCallback
+    class StopAtBudget(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.num_timesteps + n_envs <= budget
 
-        class StopAtBudget(BaseCallback):
-            def _on_step(self) -> bool:
-                return self.num_timesteps < budget
-
-        return StopAtBudget()
+    return StopAtBudget()
 
 
 class SB3Agent:
@@ -292,7 +290,8 @@ class SB3Agent:
         # seed= seeds torch, numpy, the action space and the envs (env i gets seed + i at its first reset).
         self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
         if budget_env_steps > 0:
-            self.model.learn(total_timesteps=int(budget_env_steps), callback=_StopAtBudget.make(int(budget_env_steps)))
+            callback = _stop_at_budget(int(budget_env_steps), self.n_envs)
+            self.model.learn(total_timesteps=int(budget_env_steps), callback=callback)
         steps = int(self.model.num_timesteps)
         self._train_envs.close()
         self._train_envs = None

@@ -52,6 +52,10 @@ class BenchmarkConfigError(ValueError):
     """A run configuration that cannot be run; the message names the problem and the fix."""
 
 
+class BudgetExceededError(RuntimeError):
+    """An agent used more env steps than its budget (its job is recorded as failed)."""
+
+
 class ResultConflictError(RuntimeError):
     """``OUT`` holds results of the same job made with a different configuration."""
 
@@ -445,7 +449,13 @@ def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
 
         make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
         agent = make_agent(spec.agent, spec.env_id, spec.overrides)
-        report = agent.train(make_env, spec.budget if get_spec(spec.agent).trains else 0, train_seed(spec.seed))
+        budget = spec.budget if get_spec(spec.agent).trains else 0
+        report = agent.train(make_env, budget, train_seed(spec.seed))
+        if report.env_steps > budget:
+            raise BudgetExceededError(
+                f"agent {spec.agent!r} interacted for {report.env_steps} env steps, over its budget of {budget}: "
+                "every env step an agent takes (data collection included) counts against the budget"
+            )
         env = make_env()
         try:
             evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes))
