@@ -110,10 +110,15 @@ class DatasetVersionError(DatasetError):
 class CollectConfig:
     """How the slicing dataset is collected (defaults: the paper's dataset, III.C)."""
 
-    n_cucumber_demos: int = 50
-    """Number of cucumber demonstrations (paper: 50)."""
-    n_tomato_demos: int = 25
-    """Number of tomato demonstrations (paper: 25)."""
+    n_cucumber_demos: int = 100
+    """Number of cucumber demonstrations (paper: 50; see ``n_tomato_demos``)."""
+    n_tomato_demos: int = 150
+    """Number of tomato demonstrations (paper: 25, a real-robot budget; here a demonstration costs
+    a fraction of a second). With 25, psi read tomato slices at 0.77-0.80 accuracy on independent
+    collections (the target is 0.85): a tomato's thin classes differ by a pixel or two, and more
+    data was the one change that moved it (25 -> 75 -> 150 demonstrations: 0.79 -> 0.82 -> 0.88).
+    Training balances the vegetables within each epoch, so the cucumbers are raised from 50 to 100
+    at no cost in epoch time: with 50 the cucumbers' figures fell when the tomatoes grew to 150."""
     cucumber_slices: tuple[int, int] = (3, 7)
     """Inclusive range of the number of cuts planned per cucumber demonstration, drawn uniformly
     (mean 5, as in the paper); a STOP or an exhausted vegetable can end a demonstration sooner."""
@@ -138,6 +143,9 @@ class CollectConfig:
     """Env fidelity: "fast" (kinematic arm) or "full" (the DMP runs on the simulated arm)."""
     arm_visual: str = "mesh"
     """How the arms are drawn: "mesh" (the Jaco meshes) or "primitive" (cheaper stand-ins)."""
+    camera: str = "side"
+    """The env camera the images come from ("side", "cutting_wrist", "holding_wrist"); the models
+    trained on them refuse observations of another camera."""
     split_fractions: tuple[float, float, float] = (0.6, 0.15, 0.25)
     """Fractions of each vegetable's demonstrations in train / validation / test (sum 1). A quarter
     for testing: with the default 25 tomatoes (~2.6 slices each) 15 % left ~10 test slices, where one
@@ -188,6 +196,8 @@ class CollectConfig:
             raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
         if self.fidelity not in ("fast", "full"):
             raise ValueError(f"fidelity must be 'fast' or 'full', got {self.fidelity!r}")
+        if self.camera not in ("side", "cutting_wrist", "holding_wrist"):
+            raise ValueError(f"camera must be 'side', 'cutting_wrist' or 'holding_wrist', got {self.camera!r}")
         if self.arm_visual not in ("mesh", "primitive"):
             raise ValueError(f"arm_visual must be 'mesh' or 'primitive', got {self.arm_visual!r}")
         fr = self.split_fractions
@@ -304,6 +314,7 @@ def make_env(config: CollectConfig):
         image_size=config.image_size,
         fidelity=config.fidelity,
         arm_visual=config.arm_visual,
+        camera=config.camera,
         render_segmentation=True,
         segmentation_boxes=True,  # the rows store info["boxes"]; the env's default (RL use) has none
     )

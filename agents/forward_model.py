@@ -173,7 +173,14 @@ class LatentReward(nn.Module):
         nominal_length_m: torch.Tensor,
         target_class: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reward ``[B, 1]`` and done ``[B, 1]`` from the reader's output ``[B, k]`` on ẑˢ and the STOP logit ``[B]``."""
+        """Reward ``[B, 1]`` and done ``[B, 1]`` from the reader's output ``[B, k]`` on ẑˢ and the STOP logit ``[B]``.
+
+        Unbatched inputs (``[k]``, ``[]``, ``[1]``...) give unbatched outputs ``[1]``.
+        """
+        if read.dim() == 1:
+            batched = [t.unsqueeze(0) for t in (read, stop_logit, target_thickness_m, nominal_length_m, target_class)]
+            reward, done = self.score(*batched)
+            return reward[0], done[0]
         p_stop = torch.sigmoid(stop_logit)
         if self.objective == "reward":
             log_ratio = read[:, 0] + torch.log(nominal_length_m.squeeze(-1) / target_thickness_m.squeeze(-1))

@@ -84,7 +84,10 @@ class PlannerConfig:
     adaptation_lr: float = 0.02
     """Adam's learning rate for the offset (normalised action units)."""
     adaptation_prior: float = 1.0
-    """Weight of the offset's L2 prior ``(offset / 0.05)^2`` against the mean prediction error."""
+    """Weight of the offset's Gaussian prior (standard deviation 0.05 in normalised units, ~2 mm):
+    the adaptation minimises ``sum_i err_i / error_scale + prior * (offset / 0.05)^2`` over the
+    episode's observed steps, ``err_i`` the squared prediction error of the step and ``error_scale``
+    phi's one-step validation error (from its checkpoint), so 1 is the MAP estimate under that noise."""
     seed: int = 0
     """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
 
@@ -174,8 +177,11 @@ class LatentSlicingEnv(ModelBasedEnvBase):
         self.reward_spec = Unbounded((1,))
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
-        # Planning starts from the observed state (rollout with auto_reset=False); a reset gives zeros.
-        return self.observation_spec.zero().update(self.full_done_spec.zero())
+        # Planning starts from the observed state (rollout with auto_reset=False). A reset -- TorchRL
+        # resets the candidates an imagined STOP ended, whose later rewards are masked anyway --
+        # gives zeros of the input's batch shape.
+        shape = tensordict.batch_size if tensordict is not None else torch.Size([])
+        return self.observation_spec.zero(shape).update(self.full_done_spec.zero(shape))
 
 
 def latent_state(
@@ -363,6 +369,8 @@ class LatentCEMAgent:
         self.planner = LatentCEMPlanner(self.env, config)
         self.action_units = action_units
         self.checkpoint_dir = None if checkpoint_dir is None else str(checkpoint_dir)
+        self.error_scale = 1.0
+        """phi's one-step validation error (per embedding entry), the adaptation's noise level."""
         self._history: list[dict[str, torch.Tensor]] = []
         self._last: dict[str, torch.Tensor] | None = None
         self.decision_times_ms: list[float] = []
@@ -380,11 +388,18 @@ class LatentCEMAgent:
         from agents.perception import load_perception
         from agents.training.forward import load_forward_model
 
+        from agents.training import read_checkpoint
+        from agents.training.checkpoints import resolve_checkpoint
+
         perception = load_perception(checkpoint_dir)
         phi, finetuned = load_forward_model(checkpoint_dir)
         if finetuned is not None:  # psi fine-tuned with phi: perception must embed with that psi
             perception = Perception(finetuned, perception.detector, perception.image_size, perception.camera)
-        return cls(perception, phi, config, action_units, checkpoint_dir)
+        agent = cls(perception, phi, config, action_units, checkpoint_dir)
+        metrics = read_checkpoint(resolve_checkpoint(checkpoint_dir, "forward"), "forward", True).get("metrics", {})
+        if metrics.get("one_step_mse"):
+            agent.error_scale = float(metrics["one_step_mse"])
+        return agent
 
     def save(self, path: str | Path) -> Path:
         """Writes the agent's description (checkpoint directory, planner config, units) as JSON."""
@@ -464,7 +479,7 @@ class LatentCEMAgent:
                 err = ((pred_held - next_held) ** 2).mean(-1)
                 if has_slice.any():
                     err = err + torch.where(has_slice, ((pred_slice - next_slice) ** 2).mean(-1), 0.0)
-                loss = err.mean() + self.config.adaptation_prior * (offset / 0.05).pow(2).sum() / max(len(self._history), 1)
+                loss = err.sum() / self.error_scale + self.config.adaptation_prior * (offset / 0.05).pow(2).sum()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -505,3 +520,102 @@ class LatentCEMPolicy(TensorDictModuleBase):
         tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
         return tensordict
 
+
+
+# ---------------------------------------------------------------------------------------- benchmark
+class LatentCEMBenchmarkAgent:
+    """``LatentCEMAgent`` behind the benchmark's agent interface (``agents.registry.BenchmarkAgent``).
+
+    It plans with the trained models of ``checkpoint`` and reports the env steps of the dataset
+    they learned from as its training interaction (refused when they exceed the budget).
+
+    Args:
+        config: the planner's settings.
+        checkpoint: a ``CKPT_DIR`` with ``detector/``, ``embedding/`` and ``forward/``, or None.
+        name: the registry name (recorded).
+    """
+
+    def __init__(self, config: PlannerConfig, checkpoint: str | Path | None = None, name: str = "latent_cem") -> None:
+        self.config = config
+        self.checkpoint = None if checkpoint is None else Path(checkpoint)
+        self.name = name
+        self.agent: LatentCEMAgent | None = None
+
+    def hyperparameters(self) -> dict[str, Any]:
+        return {"agent": self.name, "planner": self.config.to_dict(), "checkpoint": None if self.checkpoint is None else str(self.checkpoint)}
+
+    def train(self, make_env: Any, budget_env_steps: int, seed: int) -> Any:
+        from agents.registry import TrainReport
+        from agents.training import checkpoint_dataset
+
+        if self.checkpoint is None:
+            raise ValueError(
+                f"{self.name}: give the trained models (--set {self.name}.checkpoint=CKPT_DIR, from "
+                "`slice-bench train-embedding` and `slice-bench train-forward`)"
+            )
+        t0 = time.perf_counter()
+        self.agent = LatentCEMAgent.from_checkpoint(self.checkpoint, self.config)
+        record = checkpoint_dataset(self.checkpoint, "forward")
+        rows = _dataset_rows(record.get("path"))
+        if rows is not None and rows > budget_env_steps:
+            raise ValueError(
+                f"{self.name}: its models learned from {rows} env steps (the dataset at {record.get('path')}), "
+                f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
+            )
+        return TrainReport(env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record})
+
+    def wrap_eval_env(self, env: Any) -> Any:
+        assert self.agent is not None, "train() first"
+        self.agent.perception.check_env(env)
+        return env
+
+    def reset(self, seed: int) -> None:
+        assert self.agent is not None, "train() first"
+        self.agent.reset(seed)
+
+    def act(self, obs: Any) -> np.ndarray:
+        assert self.agent is not None, "train() first"
+        return self.agent.act(obs)
+
+    def inference_details(self) -> dict[str, Any]:
+        """Decision latency (image to action) of the evaluation, median and p90 in ms."""
+        times = np.asarray(self.agent.decision_times_ms if self.agent else [])
+        if not times.size:
+            return {}
+        return {"decision_ms_median": float(np.median(times)), "decision_ms_p90": float(np.percentile(times, 90))}
+
+    def close(self) -> None:
+        if self.agent is not None:
+            self.agent.close()
+
+
+def _dataset_rows(path: str | None) -> int | None:
+    """Env steps (rows) of the dataset at ``path``, from its manifest, or None when it is gone."""
+    if not path:
+        return None
+    manifest = Path(path) / "manifest.json"
+    if not manifest.is_file():
+        return None
+    return int(json.loads(manifest.read_text(encoding="utf-8"))["counts"]["total"]["rows"])
+
+
+def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: bool = False) -> LatentCEMBenchmarkAgent:
+    """Registry factory of ``latent_cem`` and ``latent_cem_adaptive`` (``agents.registry``).
+
+    Args:
+        env_id: unused (the models know both vegetables).
+        overrides: ``checkpoint`` (a ``CKPT_DIR``) and any ``PlannerConfig`` field.
+        adaptation: the online adaptation on (``latent_cem_adaptive``).
+
+    Raises:
+        ValueError: an unknown setting.
+    """
+    del env_id
+    settings = dict(overrides)
+    checkpoint = settings.pop("checkpoint", None)
+    known = {f for f in PlannerConfig.__dataclass_fields__}
+    unknown = set(settings) - known
+    if unknown:
+        raise ValueError(f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, {', '.join(sorted(known))}")
+    config = PlannerConfig(**{"adaptation": adaptation, **settings})
+    return LatentCEMBenchmarkAgent(config, checkpoint, "latent_cem_adaptive" if adaptation else "latent_cem")

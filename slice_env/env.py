@@ -261,6 +261,7 @@ class SliceVegetableEnv(gym.Env):
         self.vegetable = vegetable
         self.fidelity = fidelity
         self.image_size = int(image_size)
+        self.camera = camera
         self.render_mode = render_mode
         self.arm_visual = arm_visual
         self.privileged_state = privileged_state

@@ -378,7 +378,15 @@ class ForwardStage(TrainingStage):
     """phi's part of the training loop (see ``agents.training.loop``)."""
 
     name = "forward"
-    log_fields = ("horizon", "teacher_forcing", "val_loss", "val_held_mse", "val_slice_mse", "val_stop_accuracy")
+    log_fields = (
+        "horizon",
+        "teacher_forcing",
+        "val_loss",
+        "val_one_step_mse",
+        "val_held_mse",
+        "val_slice_mse",
+        "val_stop_accuracy",
+    )
 
     def __init__(
         self, dataset: Any, config: ForwardTrainConfig, model: ThicknessModel, detector: SegmentationNet | None
@@ -441,8 +449,11 @@ class ForwardStage(TrainingStage):
         r = rollout_loss(model.forward_model, self.val_seq, self.config.max_horizon, held=held, slices=slices)
         loss = float(r.total(self.config))
         stop_acc = _stop_accuracy(model.forward_model, self.val_seq, held)
+        one = rollout_loss(model.forward_model, self.val_seq, 1, held=held, slices=slices)
         metrics = {
             "loss": loss,
+            # Per embedding entry, held piece and slice steps together: the online adaptation's noise level.
+            "one_step_mse": (float(one.held) + float(one.slice)) / max(one.n_held + one.n_slice, 1),
             "held_mse": float(r.held) / max(r.n_held, 1),
             "slice_mse": float(r.slice) / max(r.n_slice, 1),
             "stop_accuracy": stop_acc,

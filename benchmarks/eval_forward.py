@@ -1,0 +1,406 @@
+"""``slice-bench eval-forward``: the forward model's predictions (paper Fig. 7-9) and planning with it.
+
+Reads a dataset (``--data``; the test split, or ``--split all`` of an independent collection) and a
+``CKPT_DIR`` with ``detector/``, ``embedding/`` and ``forward/``, and writes to ``--out``:
+
+* ``forward_eval.json`` (atomically):
+
+  - ``prediction_error_by_horizon``: from each demonstration's first image, phi rolls the
+    demonstration's actions forward on its own predictions; per horizon k = 1..5, the mean squared
+    error of the predicted held-piece and slice embeddings against the ones psi computes from the
+    observed images (and the same divided by the embeddings' variance), over the steps that exist;
+  - ``heads_by_horizon``: the embedding model's heads applied to the predicted embeddings: slice-
+    class and held-piece-class accuracy, and the STOP accuracy, per horizon;
+  - ``planning``: per policy (``latent_cem``, ``latent_cem_adaptive``, ``random``, ``naive``,
+    ``oracle``) and vegetable, on the same ``--episodes`` seeded episodes: mean return, normalised
+    score ``(R - random) / (oracle - random)``, on-class slice rate, mean ``|actual - target|`` (mm),
+    STOP rate, episodes, and the thickness error by step of the episode;
+  - ``decision_latency_ms``: median and p90 of the latent agents' image-to-action time;
+
+* ``forward_pca.png`` (Fig. 7): computed vs one-step-predicted embeddings of new slices and held
+  pieces on the first two principal components of the computed ones, coloured by class;
+* ``forward_horizon.png``: the prediction error and the heads' accuracy against the horizon;
+* ``forward_trajectories.png`` (Fig. 8-9): for one cucumber and one tomato demonstration, the
+  held piece's predicted embedding trajectory (from the first image only) against the observed one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from slice_env.labels import VEGETABLES
+
+POLICIES = ("latent_cem", "latent_cem_adaptive", "random", "naive", "oracle")
+MAX_HORIZON = 5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``slice-bench eval-forward``."""
+    from benchmarks.overrides import add_override_arguments
+
+    parser.add_argument("--data", type=Path, required=True, help="dataset directory")
+    parser.add_argument("--checkpoint", type=Path, required=True, help="CKPT_DIR with detector/, embedding/, forward/")
+    parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
+    parser.add_argument(
+        "--split", choices=("train", "validation", "test", "all"), default="test", help="split to evaluate (default: test)"
+    )
+    parser.add_argument("--episodes", type=int, default=50, help="planning episodes per vegetable (default: 50)")
+    parser.add_argument("--seed", type=int, default=0, help="seed index of the planning episodes (default: 0)")
+    parser.add_argument(
+        "--policies", nargs="+", choices=POLICIES, default=list(POLICIES), help="policies to run (default: all)"
+    )
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: %(default)s)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_override_arguments(parser, roots=("planner",))
+
+
+# ---------------------------------------------------------------------------------------- predictions
+def multistep_predictions(phi: Any, seq: Any, horizon: int = MAX_HORIZON) -> dict[str, np.ndarray]:
+    """Open-loop rollouts from each demonstration's first embedding along its actions.
+
+    Returns:
+        ``held`` ``[N, horizon, D]``, ``slice`` ``[N, horizon, D]``, ``stop_prob`` ``[N, horizon]``
+        (predictions for steps 1..horizon), and ``one_step_held`` / ``one_step_slice`` ``[N, L, D]``
+        (each step predicted from the observed z° before it).
+    """
+    import torch
+
+    n, length = seq.mask.shape
+    h = min(horizon, length)
+    with torch.no_grad():
+        current = seq.held[:, 0]
+        held, slices, stops = [], [], []
+        for t in range(h):
+            current, slice_pred, stop_logit = phi(current, seq.action[:, t])
+            held.append(current)
+            slices.append(slice_pred)
+            stops.append(torch.sigmoid(stop_logit))
+        one_held, one_slice, _ = phi(seq.held[:, :length].reshape(n * length, -1), seq.action.reshape(n * length, 1))
+    d = seq.held.shape[-1]
+    return {
+        "held": torch.stack(held, 1).numpy(),
+        "slice": torch.stack(slices, 1).numpy(),
+        "stop_prob": torch.stack(stops, 1).numpy(),
+        "one_step_held": one_held.view(n, length, d).numpy(),
+        "one_step_slice": one_slice.view(n, length, d).numpy(),
+    }
+
+
+def prediction_figures(model: Any, seq: Any, pred: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Errors and head accuracies of the open-loop predictions per horizon."""
+    import torch
+
+    held_true = seq.held[:, 1:].numpy()
+    slice_true = seq.slice.numpy()
+    mask, has_slice = seq.mask.numpy(), seq.has_slice.numpy()
+    var_held = float(held_true[mask].var(axis=0).mean()) if mask.any() else float("nan")
+    var_slice = float(slice_true[has_slice].var(axis=0).mean()) if has_slice.any() else float("nan")
+    errors, heads = [], []
+    for k in range(pred["held"].shape[1]):
+        m, s = mask[:, k], has_slice[:, k]
+        e_held = ((pred["held"][:, k] - held_true[:, k]) ** 2).mean(-1)[m]
+        e_slice = ((pred["slice"][:, k] - slice_true[:, k]) ** 2).mean(-1)[s]
+        errors.append(
+            {
+                "horizon": k + 1,
+                "n_held": int(m.sum()),
+                "n_slice": int(s.sum()),
+                "held_mse": float(e_held.mean()) if e_held.size else None,
+                "slice_mse": float(e_slice.mean()) if e_slice.size else None,
+                "held_mse_relative": float(e_held.mean() / var_held) if e_held.size else None,
+                "slice_mse_relative": float(e_slice.mean() / var_slice) if e_slice.size else None,
+            }
+        )
+        with torch.no_grad():
+            slice_cls = model.slice_head(torch.from_numpy(pred["slice"][:, k])).argmax(-1).numpy()
+            held_cls = model.remaining_head(torch.from_numpy(pred["held"][:, k])).argmax(-1).numpy()
+        true_slice = seq.slice_class[:, k].numpy()
+        true_held = seq.remaining_class[:, k].numpy()
+        stop_pred = pred["stop_prob"][:, k] > 0.5
+        s_cls = s & (true_slice >= 0)
+        heads.append(
+            {
+                "horizon": k + 1,
+                "slice_class_accuracy": float((slice_cls == true_slice)[s_cls].mean()) if s_cls.any() else None,
+                "n_slices": int(s_cls.sum()),
+                "remaining_class_accuracy": float((held_cls == true_held)[m].mean()) if m.any() else None,
+                "stop_accuracy": float((stop_pred == seq.stop[:, k].numpy())[m].mean()) if m.any() else None,
+                "n_steps": int(m.sum()),
+            }
+        )
+    return {"prediction_error_by_horizon": errors, "heads_by_horizon": heads}
+
+
+# ---------------------------------------------------------------------------------------- planning
+def _reference(name: str) -> Any:
+    from agents.references import make_benchmark_agent
+
+    return make_benchmark_agent("SliceVegetable-v0", {}, name)
+
+
+def planning_figures(
+    checkpoint: Path,
+    planner_config: Any,
+    policies: list[str],
+    episodes: int,
+    seed: int,
+    image_size: int,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Every policy on the same seeded episodes of each vegetable (``benchmarks.runner.evaluate``)."""
+    import dataclasses
+
+    from agents.planner import LatentCEMBenchmarkAgent
+    from benchmarks.runner import eval_episode_seeds, evaluate
+    from slice_env import SliceVegetableEnv
+
+    results: dict[str, Any] = {}
+    latency: dict[str, Any] = {}
+    seeds = eval_episode_seeds(seed, episodes)
+    for vegetable in VEGETABLES:
+        results[vegetable] = {}
+        for name in policies:
+            if name.startswith("latent_cem"):
+                config = dataclasses.replace(planner_config, adaptation=name == "latent_cem_adaptive")
+                agent: Any = LatentCEMBenchmarkAgent(config, checkpoint, name)
+                agent.train(None, 10**9, seed)
+            else:
+                agent = _reference(name)
+            env = SliceVegetableEnv(
+                vegetable=vegetable, image_size=image_size, privileged_state=not name.startswith("latent_cem")
+            )
+            try:
+                out = evaluate(agent, env, seeds)
+            finally:
+                env.close()
+            metrics = out["metrics"]
+            by_step: dict[int, list[float]] = {}
+            for episode in out["episodes"]:
+                for step, err in episode["abs_error_mm_by_step"]:
+                    by_step.setdefault(int(step), []).append(float(err))
+            metrics["abs_error_mm_by_step"] = [
+                {"step": k + 1, "mean": float(np.mean(v)), "n": len(v)} for k, v in sorted(by_step.items())
+            ]
+            if name.startswith("latent_cem"):
+                details = agent.inference_details()
+                metrics["decision_latency_ms"] = details
+                latency.setdefault(name, []).extend(agent.agent.decision_times_ms)
+            results[vegetable][name] = metrics
+            agent.close()
+        if "random" in results[vegetable] and "oracle" in results[vegetable]:
+            low, high = results[vegetable]["random"]["mean_return"], results[vegetable]["oracle"]["mean_return"]
+            for metrics in results[vegetable].values():
+                metrics["normalised_score"] = (metrics["mean_return"] - low) / (high - low) if high > low else None
+    summary = {
+        name: {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "decisions": len(v)}
+        for name, v in latency.items()
+    }
+    return results, summary
+
+
+# ---------------------------------------------------------------------------------------- figures
+def _pca_basis(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mean = x.mean(axis=0)
+    _, _, vt = np.linalg.svd(x - mean, full_matrices=False)
+    return mean, vt[:2]
+
+
+def plot_pca(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
+    """Computed vs one-step-predicted embeddings (paper Fig. 7), per kind, coloured by class."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slice_env.labels import CLASS_NAMES, REMAINING_CLASS_NAMES
+
+    mask, has_slice = seq.mask.numpy(), seq.has_slice.numpy()
+    panels = [
+        ("new slice", seq.slice.numpy()[has_slice], pred["one_step_slice"][has_slice], seq.slice_class.numpy()[has_slice], CLASS_NAMES),
+        ("held piece", seq.held[:, 1:].numpy()[mask], pred["one_step_held"][mask], seq.remaining_class.numpy()[mask], REMAINING_CLASS_NAMES),
+    ]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 9), squeeze=False)
+    for row, (title, computed, predicted, labels, names) in enumerate(panels):
+        if computed.shape[0] < 2:
+            continue
+        mean, basis = _pca_basis(computed)
+        colors = plt.get_cmap("viridis")(np.linspace(0, 1, len(names)))
+        for col, (what, z) in enumerate((("computed by psi", computed), ("predicted by phi", predicted))):
+            ax = axes[row, col]
+            xy = (z - mean) @ basis.T
+            for k, name in enumerate(names):
+                sel = labels == k
+                if sel.any():
+                    ax.scatter(xy[sel, 0], xy[sel, 1], s=10, color=colors[k], alpha=0.7, label=name.replace("_", " "))
+            ax.set_title(f"{title}: {what}", fontsize=10)
+            ax.set_xlabel("PC 1 (of the computed)")
+            ax.set_ylabel("PC 2")
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_horizon(figures: dict[str, Any], path: Path) -> None:
+    """Prediction error and head accuracies against the horizon."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    errors, heads = figures["prediction_error_by_horizon"], figures["heads_by_horizon"]
+    k = [e["horizon"] for e in errors]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for key, label in (("held_mse_relative", "held piece"), ("slice_mse_relative", "new slice")):
+        a.plot(k, [e[key] if e[key] is not None else np.nan for e in errors], marker="o", label=label)
+    a.set_xlabel("horizon (steps from the first image)")
+    a.set_ylabel("MSE / variance of the computed embeddings")
+    a.legend()
+    for key, label in (
+        ("slice_class_accuracy", "slice class"),
+        ("remaining_class_accuracy", "held-piece class"),
+        ("stop_accuracy", "STOP"),
+    ):
+        b.plot(k, [h[key] if h[key] is not None else np.nan for h in heads], marker="o", label=label)
+    b.set_ylim(0, 1.02)
+    b.set_xlabel("horizon")
+    b.set_ylabel("accuracy of the heads on predicted embeddings")
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_trajectories(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
+    """One demonstration per vegetable: the held piece's predicted path (from the first image) vs observed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mask = seq.mask.numpy()
+    held = seq.held.numpy()
+    mean, basis = _pca_basis(held[:, 1:][mask]) if mask.any() else (None, None)
+    fig, axes = plt.subplots(1, len(VEGETABLES), figsize=(10, 4.5), squeeze=False)
+    for j, name in enumerate(VEGETABLES):
+        ax = axes[0, j]
+        candidates = [i for i in range(len(seq)) if int(seq.vegetable[i]) == j]
+        if not candidates or basis is None:
+            ax.set_title(f"{name}: no demonstration")
+            continue
+        i = max(candidates, key=lambda c: int(mask[c].sum()))  # the longest one
+        steps = min(int(mask[i].sum()), pred["held"].shape[1])
+        observed = (held[i, : steps + 1] - mean) @ basis.T
+        predicted = (np.concatenate([held[i, :1], pred["held"][i, :steps]]) - mean) @ basis.T
+        ax.plot(observed[:, 0], observed[:, 1], "o-", label="observed (psi on each image)")
+        ax.plot(predicted[:, 0], predicted[:, 1], "s--", label="predicted (phi from the first image)")
+        for t, (x, y) in enumerate(observed):
+            ax.annotate(str(t), (x, y), fontsize=8)
+        ax.set_title(f"{name}: held piece over {steps} cuts", fontsize=10)
+        ax.set_xlabel("PC 1")
+        ax.set_ylabel("PC 2")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------- command
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from agents.data import DatasetError, load_dataset
+    from agents.planner import PlannerConfig
+    from agents.training import (
+        CheckpointError,
+        checkpoint_dataset,
+        dataset_fingerprint,
+        load_detector,
+        load_thickness_model,
+    )
+    from agents.training.checkpoints import config_from_payload, read_checkpoint, resolve_checkpoint
+    from agents.training.forward import ForwardTrainConfig, forward_sequences, load_forward_model
+    from benchmarks.common import provenance, write_json_atomic
+    from benchmarks.overrides import ConfigError, resolve_configs
+
+    torch.set_num_threads(args.threads)
+    try:
+        planner_config = resolve_configs({"planner": PlannerConfig()}, args)["planner"]
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    except (ValueError, ConfigError) as err:
+        print(f"slice-bench eval-forward: invalid option: {err}", file=sys.stderr)
+        return 2
+    try:
+        dataset = load_dataset(args.data)
+        phi, finetuned = load_forward_model(args.checkpoint)
+        model = finetuned if finetuned is not None else load_thickness_model(args.checkpoint)
+        file = resolve_checkpoint(args.checkpoint, "forward")
+        forward_config = config_from_payload(read_checkpoint(file, "forward"), ForwardTrainConfig, file)
+        detector = load_detector(args.checkpoint) if forward_config.boxes == "detector" else None
+        record = checkpoint_dataset(args.checkpoint, "forward")
+    except (DatasetError, CheckpointError) as err:
+        print(f"slice-bench eval-forward: {err}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    rows = dataset.split(args.split)
+    seq = forward_sequences(rows, model, detector, forward_config.boxes)
+    pred = multistep_predictions(phi, seq)
+    results: dict[str, Any] = {
+        "split": args.split,
+        "demonstrations": len(seq),
+        "boxes": forward_config.boxes,
+        **prediction_figures(model, seq, pred),
+    }
+    planning, latency = planning_figures(
+        args.checkpoint, planner_config, list(args.policies), args.episodes, args.seed, int(record.get("image_size") or 128)
+    )
+    fingerprint = dataset_fingerprint(dataset)
+    results.update(
+        planning=planning,
+        decision_latency_ms=latency,
+        planner=planner_config.to_dict(),
+        episodes_per_vegetable=args.episodes,
+        data=str(args.data),
+        dataset_fingerprint=fingerprint,
+        same_dataset_as_training=fingerprint == record.get("fingerprint"),
+        checkpoint=str(args.checkpoint),
+        wall_time_s=time.perf_counter() - t0,
+        provenance=provenance(include_gl=False),
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = write_json_atomic(args.out / "forward_eval.json", results)
+    if not args.no_figures:
+        plot_pca(seq, pred, args.out / "forward_pca.png")
+        plot_horizon(results, args.out / "forward_horizon.png")
+        plot_trajectories(seq, pred, args.out / "forward_trajectories.png")
+    _print_summary(results, path)
+    return 0
+
+
+def _print_summary(results: dict[str, Any], path: Path) -> None:
+    def f(x: float | None, fmt: str = ".3f") -> str:
+        return "  -  " if x is None else format(x, fmt)
+
+    print(f"split {results['split']}: {results['demonstrations']} demonstrations ({results['boxes']} boxes)")
+    for e, h in zip(results["prediction_error_by_horizon"], results["heads_by_horizon"], strict=True):
+        print(
+            f"  horizon {e['horizon']}: relative MSE held {f(e['held_mse_relative'])} slice {f(e['slice_mse_relative'])}"
+            f" | heads on predictions: slice class {f(h['slice_class_accuracy'])} held class "
+            f"{f(h['remaining_class_accuracy'])} STOP {f(h['stop_accuracy'])}"
+        )
+    for vegetable, table in results["planning"].items():
+        for name, m in table.items():
+            print(
+                f"  {vegetable:<9} {name:<20} return {m['mean_return']:6.2f}  score {f(m.get('normalised_score'), '.2f')}  "
+                f"on-class {f(m['on_class_rate'], '.2f')}  |err| {f(m['mean_abs_error_mm'], '.2f')} mm  "
+                f"STOP {m['stop_rate']:.2f}  ({m['eval_episodes']} episodes)"
+            )
+    for name, lat in results["decision_latency_ms"].items():
+        print(f"  {name}: decision {lat['median']:.1f} ms median, {lat['p90']:.1f} ms p90 ({lat['decisions']} decisions)")
+    print(f"results: {path}")

@@ -1,0 +1,215 @@
+"""The forward model phi: keys and shapes, STOP learned on a synthetic set, the curriculum, the
+latent reward against the env's, and the training stage on a tiny dataset."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from agents.embedding import EmbeddingConfig, ThicknessModel
+from agents.forward_model import (
+    ForwardConfig,
+    ForwardModel,
+    ForwardModule,
+    LatentReward,
+    action_to_thickness_m,
+    thickness_to_action,
+)
+from agents.training.forward import (
+    FULL_SEQUENCE,
+    ForwardSequences,
+    ForwardTrainConfig,
+    curriculum_horizon,
+    rollout_loss,
+    teacher_forcing,
+)
+from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, slice_reward
+
+SMALL = EmbeddingConfig(crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=16)
+
+
+def test_forward_module_keys_and_shapes() -> None:
+    torch.manual_seed(0)
+    phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
+    module = ForwardModule(phi)
+    assert module.in_keys == ["held_embedding", "action"]
+    assert module.out_keys == ["held_embedding", "slice_embedding", "stop_logit"]
+    td = TensorDict({"held_embedding": torch.randn(7, 16), "action": torch.rand(7, 1) * 2 - 1}, batch_size=[7])
+    before = td["held_embedding"].clone()
+    out = module(td.clone())
+    assert out["held_embedding"].shape == (7, 16) and out["slice_embedding"].shape == (7, 16)
+    assert out["stop_logit"].shape == (7,)
+    assert not torch.equal(out["held_embedding"], before)  # it predicts the next z°
+    assert phi.stop_embedding.shape == (16,) and phi.stop_embedding.requires_grad
+
+
+def test_action_maps_are_rescale_actions() -> None:
+    a = torch.tensor([[-1.0], [0.0], [1.0]])
+    assert torch.allclose(action_to_thickness_m(a).squeeze(), torch.tensor([ACTION_LOW_M, (ACTION_LOW_M + ACTION_HIGH_M) / 2, ACTION_HIGH_M]))
+    assert torch.allclose(thickness_to_action(action_to_thickness_m(a)), a)
+
+
+def test_curriculum_schedule() -> None:
+    cfg = ForwardTrainConfig(epochs=40)
+    horizons = [curriculum_horizon(cfg, e) for e in range(40)]
+    assert horizons[:5] == [1] * 5 and horizons[5:10] == [2] * 5 and horizons[20:25] == [5] * 5
+    assert horizons[34] == 5 and horizons[35:] == [FULL_SEQUENCE] * 5  # the whole sequence at the end
+    assert teacher_forcing(cfg, 0) == 1.0 and teacher_forcing(cfg, 30) == 0.0
+    assert teacher_forcing(cfg, 15) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="boxes"):
+        ForwardTrainConfig(boxes="oracle")
+
+
+def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
+    """z°[0] is the remaining length; a command longer than it is a STOP (no slice, episode over)."""
+    g = torch.Generator().manual_seed(seed)
+    held = torch.zeros(n, length + 1, dim)
+    action = torch.zeros(n, length, 1)
+    stop = torch.zeros(n, length, dtype=torch.bool)
+    mask = torch.zeros(n, length, dtype=torch.bool)
+    slices = torch.zeros(n, length, dim)
+    remaining = torch.rand(n, generator=g) * 1.5 + 0.5
+    lengths = torch.randint(1, length + 1, (n,), generator=g)
+    for i in range(n):
+        r = float(remaining[i])
+        held[i, 0, 0] = r
+        for t in range(int(lengths[i])):
+            a = float(torch.rand((), generator=g)) * 2 - 1
+            cut = (a + 1) * 0.5  # in [0, 1]
+            mask[i, t], action[i, t, 0] = True, a
+            if cut > r:  # STOP: nothing changes, the demonstration ends
+                stop[i, t] = True
+                held[i, t + 1] = held[i, t]
+                break
+            r -= cut
+            held[i, t + 1, 0] = r
+            slices[i, t, 1] = cut
+    no_slice = stop.clone()
+    return ForwardSequences(
+        held=held,
+        action=action,
+        slice=slices,
+        has_slice=mask & ~stop,
+        no_slice=no_slice,
+        stop=stop,
+        mask=mask,
+        vegetable=torch.zeros(n, dtype=torch.int64),
+        slice_class=torch.full((n, length), -1),
+        remaining_class=torch.full((n, length), -1),
+        log_relative_thickness=torch.full((n, length), float("nan")),
+        held_crops=torch.zeros(n, length + 1, 1, 1, 1, dtype=torch.uint8),
+        held_geometry=torch.zeros(n, length + 1, 4),
+        slice_crops=torch.zeros(n, length, 1, 1, 1, dtype=torch.uint8),
+        slice_geometry=torch.zeros(n, length, 4),
+    )
+
+
+def test_stop_is_learned_on_a_tiny_synthetic_set() -> None:
+    torch.manual_seed(0)
+    train, test = _synthetic(200, 4, 4, seed=1), _synthetic(200, 4, 4, seed=2)
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=64))
+    opt = torch.optim.Adam(phi.parameters(), lr=3e-3)
+    cfg = ForwardTrainConfig()
+    for _ in range(400):
+        loss = rollout_loss(phi, train, horizon=1).total(cfg)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        n, length = test.mask.shape
+        _, slice_pred, logit = phi(test.held[:, :length].reshape(-1, 4), test.action.reshape(-1, 1))
+    m = test.mask.reshape(-1)
+    stop = test.stop.reshape(-1)
+    accuracy = float(((logit > 0) == stop)[m].float().mean())
+    base = max(float(stop[m].float().mean()), 1 - float(stop[m].float().mean()))
+    assert accuracy > 0.93 and accuracy > base + 0.1, (accuracy, base)
+    # A STOP's predicted slice sits at the learned STOP embedding, far from every real slice.
+    dist_stop = (slice_pred[m & stop] - phi.stop_embedding).norm(dim=-1).mean()
+    dist_slice = (slice_pred[m & ~stop] - phi.stop_embedding).norm(dim=-1).mean()
+    assert dist_stop < 0.5 * dist_slice
+
+
+def test_multistep_rollouts_use_short_sequences_masked() -> None:
+    torch.manual_seed(0)
+    seq = _synthetic(30, 6, 4, seed=3)
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=16))
+    one, five = rollout_loss(phi, seq, 1), rollout_loss(phi, seq, 5)
+    steps = int(seq.mask.sum())
+    assert one.n_stop == steps  # each step predicted once from the observed z°
+    expected = sum(min(5, int(seq.mask[i].sum()) - s) for i in range(30) for s in range(int(seq.mask[i].sum())))
+    assert five.n_stop == expected  # every start, up to 5 steps, sequences shorter than 5 included
+
+
+@torch.no_grad()
+def test_latent_reward_is_the_env_reward() -> None:
+    torch.manual_seed(0)
+    model = ThicknessModel(SMALL)
+    reward = LatentReward(model)
+    z = torch.randn(50, SMALL.embedding_dim)
+    target = torch.full((50, 1), 0.02)
+    length = torch.full((50, 1), 0.2)
+    r, done = reward(z, torch.full((50,), -30.0), target, length, torch.full((50, 1), 1.0))
+    thickness = reward.slice_thickness_m(z, 0.2)
+    expected = torch.tensor([slice_reward(float(t), 0.02) for t in thickness])
+    assert torch.allclose(r.squeeze(-1), expected, atol=1e-5) and not done.any()
+    # A sure STOP earns the env's penalty and ends the imagined episode.
+    r_stop, done_stop = reward(z, torch.full((50,), 30.0), target, length, torch.full((50, 1), 1.0))
+    assert torch.allclose(r_stop, torch.full_like(r_stop, -1.0)) and done_stop.all()
+    logprob = LatentReward(model, objective="class_logprob")
+    r_lp, _ = logprob(z, torch.full((50,), -30.0), target, length, torch.full((50, 1), 2.0))
+    expected_lp = torch.log_softmax(model.slice_head(z), -1)[:, 2]
+    assert torch.allclose(r_lp.squeeze(-1), expected_lp, atol=1e-5)
+
+
+def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
+    from agents.data import CollectConfig, collect_dataset, load_dataset
+    from agents.training import LAST_NAME, EmbeddingTrainConfig, read_checkpoint, train_embedding
+    from agents.training.forward import forward_sequences, load_forward_model, train_forward
+
+    torch.set_num_threads(2)
+    ds = load_dataset(collect_dataset(tmp_path / "ds", CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=3), progress=False))
+    ckpt = tmp_path / "ckpt"
+    train_embedding(ds, ckpt, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
+    cfg = ForwardTrainConfig(epochs=4, boxes="simulator", horizon_every=1, full_sequence_epochs=1, model=ForwardConfig(hidden=32))
+    result = train_forward(ds, ckpt, cfg, progress=False)
+    assert result.epochs_trained == 4 and (ckpt / "forward" / "log.csv").read_text().count("\n") == 5
+    log = (ckpt / "forward" / "log.csv").read_text().splitlines()
+    assert [r.split(",")[3] for r in log[1:]] == ["1", "2", "3", "all"]  # the curriculum's horizons
+    phi, finetuned = load_forward_model(ckpt)
+    assert finetuned is None and phi.config.embedding_dim == SMALL.embedding_dim
+    # Resume gives the uninterrupted run's weights.
+    other = tmp_path / "other"
+    train_embedding(ds, other, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
+    train_forward(ds, other, cfg, progress=False, max_epochs_this_call=2)
+    train_forward(ds, other, cfg, resume=True, progress=False)
+    a = read_checkpoint(ckpt / "forward" / LAST_NAME, "forward")["model_state"]
+    b = read_checkpoint(other / "forward" / LAST_NAME, "forward")["model_state"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # Every demonstration is used, the short ones too.
+    seq = forward_sequences(ds.split("train"), ThicknessModel(SMALL).eval(), None, "simulator")
+    assert len(seq) == len(ds.split_demos("train")) and int(seq.mask.sum()) == int(ds.split("train").batch_size[0])
+
+
+def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:
+    from agents.data import CollectConfig, collect_dataset, load_dataset
+    from agents.training import EmbeddingTrainConfig, load_thickness_model, train_embedding
+    from agents.training.forward import load_forward_model, train_forward
+
+    torch.set_num_threads(2)
+    ds = load_dataset(collect_dataset(tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=5), progress=False))
+    train_embedding(ds, tmp_path, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
+    cfg = ForwardTrainConfig(epochs=2, boxes="simulator", finetune_embedding=True, embedding_lr=1e-3, model=ForwardConfig(hidden=32))
+    train_forward(ds, tmp_path, cfg, progress=False)
+    _, finetuned = load_forward_model(tmp_path)
+    original = load_thickness_model(tmp_path)
+    assert finetuned is not None
+    moved = [k for k, v in original.state_dict().items() if not torch.equal(v, finetuned.state_dict()[k])]
+    assert any(k.startswith("psi.") for k in moved)
+    assert math.isfinite(float(next(finetuned.parameters()).sum()))
+    assert dataclasses.asdict(finetuned.config) == dataclasses.asdict(original.config)
+    assert np.isfinite(finetuned.psi.fc[-1].weight.detach().numpy()).all()

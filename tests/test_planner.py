@@ -1,0 +1,179 @@
+"""The latent CEM planner and agent: spec, purity, determinism, a known optimum, adaptation, and a
+whole episode from images."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from agents.embedding import EmbeddingConfig, ThicknessModel
+from agents.forward_model import ForwardConfig, ForwardModel, LatentReward, thickness_to_action
+from agents.planner import (
+    CorrectedForward,
+    LatentCEMAgent,
+    LatentCEMPlanner,
+    LatentSlicingEnv,
+    PlannerConfig,
+    latent_state,
+)
+from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
+from slice_env.task import nominal_thickness_m
+
+DIM = 8
+SMALL = EmbeddingConfig(crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=DIM)
+
+
+def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
+    """A phi whose slice embedding's first entry is exactly log(commanded thickness / l) of a
+    cucumber (plus ``bias`` in normalised action units), read by the ordinal head's mean; the held
+    piece never changes and no action is a STOP."""
+    torch.manual_seed(0)
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=4, layers=1))
+    model = ThicknessModel(SMALL)
+    with torch.no_grad():
+        for p in phi.parameters():
+            p.zero_()
+        # h_0 = relu(a + 2), h_1 = relu(log(d / 1 cm) + 10): both positive over the action range.
+        phi.trunk[0].weight[0, DIM] = 1.0
+        phi.trunk[0].bias[0] = 2.0
+        phi.trunk[0].weight[1, DIM + 1] = 1.0
+        phi.trunk[0].bias[1] = 10.0
+        phi.slice_out.weight[0, 1] = 1.0
+        phi.slice_out.bias[0] = -10.0 + math.log(0.01 / NOMINAL_LENGTH_M[VegetableType.CUCUMBER])
+        phi.stop_out.bias.fill_(-20.0)
+        phi.stop_embedding.fill_(5.0)
+        model.slice_head.linear.weight.zero_()
+        model.slice_head.linear.bias.zero_()
+        model.slice_head.linear.weight[0, 0] = 1.0  # mu = z[0]
+    return phi, model
+
+
+def _planner(phi, model, **kw) -> LatentCEMPlanner:
+    config = PlannerConfig(**{"horizon": 3, "candidates": 128, "elites": 16, "iterations": 8, **kw})
+    env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model))
+    return LatentCEMPlanner(env, config)
+
+
+def test_planner_finds_the_toy_optimum_inside_the_spec_without_touching_its_input() -> None:
+    phi, model = _toy_world()
+    planner = _planner(phi, model)
+    for target_class in (0, 1, 2):
+        state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, target_class)
+        before = state.clone()
+        action = planner.planning(state)
+        assert action.shape == (1,) and -1.0 <= float(action) <= 1.0
+        assert (state == before).all()  # the input tensordict is not changed
+        optimum = float(thickness_to_action(nominal_thickness_m(VegetableType.CUCUMBER, target_class)))
+        assert abs(float(action) - optimum) < 0.01, (target_class, float(action), optimum)  # 0.4 mm
+        planner.reset()
+
+
+def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
+    phi, model = _toy_world()
+    state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, 1)
+    a = _planner(phi, model, seed=3)
+    b = _planner(phi, model, seed=3)
+    c = _planner(phi, model, seed=4)
+    first = a.planning(state)
+    assert torch.equal(first, b.planning(state))
+    assert not torch.equal(first, c.planning(state))
+    # The warm start: the next decision begins from the previous plan shifted by one step.
+    previous = a.last_plan["mean"].clone()
+    a.planning(state)
+    assert a._previous_mean is not None and a.last_plan["std"].min() >= a.config.min_std
+    a.reset(3)
+    b.reset(3)
+    assert torch.equal(a.planning(state), b.planning(state))
+    assert previous.shape == (3, 1)
+
+
+def test_fused_rollout_equals_torchrl_rollout() -> None:
+    torch.manual_seed(1)
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16))
+    model = ThicknessModel(SMALL)
+    planner = _planner(phi, model)
+    state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2)
+    actions = torch.rand(32, 3, 1) * 2 - 1
+    fused = planner.imagined_returns(state, actions)
+    planner.config = PlannerConfig(horizon=3, candidates=32, elites=4, rollout="torchrl")
+    via_torchrl = planner.imagined_returns(state.expand(32).to_tensordict(), actions)
+    assert torch.allclose(fused, via_torchrl, atol=1e-5)
+    # The env is a proper TorchRL env: a rollout with random actions runs and stays in the spec.
+    rollout = planner.env.rollout(3, auto_reset=False, tensordict=state.clone(), break_when_any_done=False)
+    assert rollout["action"].abs().max() <= 1.0 and rollout["next", "reward"].shape == (3, 1)
+
+
+def test_adaptation_learns_a_hidden_action_bias() -> None:
+    """The real world cuts as if every command were 0.05 (normalised) thinner: the offset learns it."""
+    phi, model = _toy_world()
+    true_phi, _ = _toy_world()
+    true_world = CorrectedForward(true_phi)
+    with torch.no_grad():
+        true_world.action_offset.fill_(-0.05)
+    agent = LatentCEMAgent.__new__(LatentCEMAgent)  # the adaptation alone, without perception
+    agent.config = PlannerConfig(adaptation=True, adaptation_steps=200, adaptation_lr=0.01)
+    agent.forward = CorrectedForward(phi)
+    agent.error_scale = 1e-5  # a noiseless toy: the data outweigh the prior
+    agent._history = []
+    held = torch.zeros(DIM)
+    errors = []
+    for a in (-0.9, -0.7, -0.8):
+        action = torch.tensor([a])
+        with torch.no_grad():
+            next_held, next_slice, _ = true_world(held[None], action[None])
+            predicted = agent.forward(held[None], action[None])[1]
+        errors.append(float(((predicted - next_slice) ** 2).mean()))
+        agent._history.append(
+            {"held": held, "action": action, "next_held": next_held[0], "next_slice": next_slice[0], "has_slice": torch.tensor(True)}
+        )
+        agent._adapt()
+    assert abs(agent.action_offset - (-0.05)) < 0.01, agent.action_offset
+    with torch.no_grad():
+        after = float(((agent.forward(held[None], torch.tensor([[-0.85]]))[1] - true_world(held[None], torch.tensor([[-0.85]]))[1]) ** 2).mean())
+    assert after < 0.05 * errors[0]
+
+
+def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
+    from agents.data import CollectConfig, collect_dataset, load_dataset
+    from agents.detection import DetectorConfig
+    from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, train_detector, train_embedding
+    from agents.training.forward import ForwardTrainConfig, train_forward
+    from slice_env import SliceVegetableEnv
+
+    torch.set_num_threads(2)
+    ds = load_dataset(collect_dataset(tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=6), progress=False))
+    net = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 1, 1, 1))
+    train_detector(ds, tmp_path, DetectorTrainConfig(epochs=2, batch_size=8, model=net), progress=False)
+    train_embedding(ds, tmp_path, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
+    train_forward(ds, tmp_path, ForwardTrainConfig(epochs=2, model=ForwardConfig(hidden=16)), progress=False)
+    agent = LatentCEMAgent.from_checkpoint(tmp_path, PlannerConfig(candidates=32, elites=4, iterations=2, adaptation=True))
+    env = SliceVegetableEnv(image_size=64)
+    actions = []
+    try:
+        for _ in range(2):
+            obs, _ = env.reset(seed=11, options={"vegetable": "tomato"})
+            agent.reset(11)
+            steps = []
+            while True:
+                action = agent.act(obs)
+                assert env.action_space.contains(action)
+                obs, _, terminated, truncated, _ = env.step(action)
+                steps.append(action.copy())
+                if terminated or truncated:
+                    break
+            actions.append(np.stack(steps))
+    finally:
+        env.close()
+    assert np.array_equal(actions[0], actions[1])  # the same seed, the same episode
+    assert len(agent.decision_times_ms) == 2 * len(actions[0])
+    path = agent.save(tmp_path / "agent.json")
+    assert LatentCEMAgent.load(path).config == agent.config
+    policy = agent.policy_module()
+    td = TensorDict({"pixels": torch.from_numpy(obs["pixels"]), "target": torch.from_numpy(obs["target"])}, batch_size=[])
+    assert policy(td)["action"].shape == (1,)
+    with pytest.raises(ValueError, match="image_size=64"):
+        agent.perception.check_env(SliceVegetableEnv(image_size=32))
