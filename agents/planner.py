@@ -386,10 +386,9 @@ class LatentCEMAgent:
             agents.training.CheckpointError: a stage is missing or unreadable.
         """
         from agents.perception import load_perception
-        from agents.training.forward import load_forward_model
-
         from agents.training import read_checkpoint
         from agents.training.checkpoints import resolve_checkpoint
+        from agents.training.forward import load_forward_model
 
         perception = load_perception(checkpoint_dir)
         phi, finetuned = load_forward_model(checkpoint_dir)
