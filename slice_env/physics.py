@@ -539,9 +539,18 @@ class SlicePhysics:
         # All segments at once (this runs at every cut): visible ones get the profile's radius
         # at their middle, the rest are hidden.
         m = self.model
-        visible = ends - starts > 1e-6
+        visible = ends - starts > 1e-6  # a prefix of the segments
+        radius = shape.radius_at(0.5 * (starts + ends))
+        # A run of segments of one radius (a cucumber's straight middle) is drawn as one cylinder,
+        # the run's first geom: the same surface for ~0.4 ms less a frame at 64 px (36 segments).
+        first = visible.copy()
+        first[1:] &= ~(visible[:-1] & (radius[1:] == radius[:-1]))
+        heads = np.flatnonzero(first)
+        lasts = np.append(heads[1:] - 1, np.flatnonzero(visible)[-1]) if heads.size else heads
+        starts[heads], ends[heads] = starts[heads], ends[lasts]
+        visible = first
         segs, shown, hidden = self.held_segments, self.held_segments[visible], self.held_segments[~visible]
-        radius = np.where(visible, shape.radius_at(0.5 * (starts + ends)), 1e-4)
+        radius = np.where(visible, radius, 1e-4)
         half = np.where(visible, 0.5 * (ends - starts), 1e-4)
         m.geom_size[segs, 0], m.geom_size[segs, 1] = radius, half
         m.geom_pos[segs, 0] = np.where(visible, 0.5 * (starts + ends), m.geom_pos[segs, 0])
@@ -694,6 +703,7 @@ class SlicePhysics:
         d.qvel[da : da + 6] = push_velocity
         self.num_active_slices += 1
         self.slices.append(geometry)
+        self._fast_slice_possible = True  # the new slice flies off at the blade's push
         self.set_held_end(u0)
         return i
 
@@ -713,12 +723,14 @@ class SlicePhysics:
         """One ``mj_step``, then the bookkeeping of slices at rest (module docstring).
 
         Every physics step of the env goes through here. After each step, a frozen slice that a
-        slice faster than ``THAW_SPEED_M_S`` touches is thawed (frozen colliders touch nothing but
-        moving slices, so any contact of one is a touch; looking costs ~3 us). Every
-        ``REST_CHECK_STEPS`` steps, calm slices are frozen and slices whose support moved are thawed.
+        slice approaches faster than ``THAW_SPEED_M_S`` is thawed -- looked for while a slice may
+        be that fast: from a spawn or a thaw until a check finds every slice slower than half of
+        it (a Python call per physics step costs 10-40 us on a loaded 2-core machine, more than
+        the step of a quiet board). Every ``REST_CHECK_STEPS`` steps, calm slices are frozen and
+        slices whose support moved are thawed.
         """
         mujoco.mj_step(self.model, self.data)
-        if self._num_resting:
+        if self._fast_slice_possible and self._num_resting:
             self._thaw_touched()
         self._steps_to_check -= 1
         if self._steps_to_check <= 0:
@@ -748,6 +760,7 @@ class SlicePhysics:
         self._dependents: dict[int, set[int]] = {i: set() for i in range(n)}
         self._watched: set[int] = set()
         self._steps_to_check = REST_CHECK_STEPS
+        self._fast_slice_possible = False
 
     def _slice_speeds(self, n: int = scene.NUM_SLICE_POOL) -> np.ndarray:
         """MuJoCo's sleep measure of the first ``n`` pool bodies: max |qvel * dof_length| (m/s)."""
@@ -770,7 +783,8 @@ class SlicePhysics:
         come from ``RESTING_CONTACT_GAP_M`` out, so this usually sees an impact a step early.
         """
         d = self.data
-        if d.ncon == 0:
+        n = self.num_active_slices
+        if d.ncon == 0 or n == 0:
             return
         geoms = d.contact.geom[: d.ncon]
         touched = self._resting_geom[geoms]
@@ -780,12 +794,13 @@ class SlicePhysics:
         # Frozen colliders touch only moving slices' colliders: the other side is a slice index.
         other = self._partner_of_geom[geoms[rows, 1 - sides]]
         a = self._pool_dof0
-        qvel = d.qvel[a : a + 6 * scene.NUM_SLICE_POOL].reshape(-1, 6)[other]
+        qvel = d.qvel[a : a + 6 * n].reshape(n, 6)
         # Cheap first look (most touches are creeps): the sleep measure of the other slice.
-        near = np.abs(qvel * self._slice_dof_length[other]).max(axis=1) > 0.5 * THAW_SPEED_M_S
+        near = np.abs(qvel[other] * self._slice_dof_length[other]).max(axis=1) > 0.5 * THAW_SPEED_M_S
         if not near.any():
             return
-        rows, sides, other, qvel = rows[near], sides[near], other[near], qvel[near]
+        rows, sides, other = rows[near], sides[near], other[near]
+        qvel = qvel[other]
         bodies = self.slice_bodies[other]
         # Point velocity: linear (world) plus angular (free joints: body frame) x lever arm.
         omega = np.einsum("kij,kj->ki", d.xmat[bodies].reshape(-1, 3, 3), qvel[:, 3:])
@@ -800,9 +815,12 @@ class SlicePhysics:
         if self._watched:
             self._thaw_unsupported()
         n = self.num_active_slices
-        if not self.freezing_enabled or n == 0:
+        if n == 0:
             return
         speeds = self._slice_speeds(n)
+        self._fast_slice_possible = bool(speeds.max() > 0.5 * THAW_SPEED_M_S)
+        if not self.freezing_enabled:
+            return
         moving = ~self._resting[:n]
         calm = np.where(moving & (speeds[:n] < FREEZE_SPEED_M_S), self._calm[:n] + 1, 0)
         self._calm[:n] = calm
@@ -888,6 +906,7 @@ class SlicePhysics:
         self._watched.update(self._dependents[i])  # what rests on this slice may lose its support
         self._resting[i] = self._resting_geom[collider] = False
         self._num_resting -= 1
+        self._fast_slice_possible = True  # a thawed slice may be struck into motion
         self._calm[i] = 0
 
     # ------------------------------------------------------------------ snapshots
@@ -926,7 +945,7 @@ class SlicePhysics:
         names = (
             "vegetable", "axis_z", "held_end_x", "num_active_slices", "slices", "_held_end_u", "freezing_enabled",
             "_resting", "_num_resting", "_resting_geom", "_calm", "_supports", "_dependents", "_watched",
-            "_steps_to_check",
+            "_steps_to_check", "_fast_slice_possible",
         )  # fmt: skip
         return _copy_state({name: getattr(self, name) for name in names if hasattr(self, name)})
 
