@@ -525,43 +525,123 @@ class LatentCEMPolicy(TensorDictModuleBase):
 class LatentCEMBenchmarkAgent:
     """``LatentCEMAgent`` behind the benchmark's agent interface (``agents.registry.BenchmarkAgent``).
 
-    It plans with the trained models of ``checkpoint`` and reports the env steps of the dataset
-    they learned from as its training interaction (refused when they exceed the budget).
+    ``train`` runs the paper's pipeline (``agents.pipeline.train_pipeline``): it collects a
+    dataset within the budget -- every cut is one env step, and all of them count -- and trains
+    the detector, psi and phi on it. The dataset's size follows the budget: as many
+    demonstrations as fit when every one takes its most cuts (8 for a cucumber, 5 for a tomato),
+    at most the default collection's (100 cucumbers, 150 tomatoes), in the default's proportion
+    for the mixed env; ``pipeline`` settings replace any of it. With a ``checkpoint`` it plans with
+    those trained models instead and reports the env steps of the dataset they learned from.
 
     Args:
         config: the planner's settings.
+        pipeline: settings of the pipeline's configs, ``{"collect": {...}, "detector": {...},
+            "embedding": {...}, "forward": {...}}`` (``agents.pipeline.PipelineConfig`` fields).
         checkpoint: a ``CKPT_DIR`` with ``detector/``, ``embedding/`` and ``forward/``, or None.
+        workdir: where ``train`` writes its dataset and checkpoints (default: a temporary folder,
+            removed by ``close``).
+        env_id: the env it trains and is evaluated on.
         name: the registry name (recorded).
     """
 
-    def __init__(self, config: PlannerConfig, checkpoint: str | Path | None = None, name: str = "latent_cem") -> None:
+    def __init__(
+        self,
+        config: PlannerConfig,
+        pipeline: dict[str, Any] | None = None,
+        checkpoint: str | Path | None = None,
+        workdir: str | Path | None = None,
+        env_id: str = "SliceVegetable-v0",
+        name: str = "latent_cem",
+    ) -> None:
         self.config = config
+        self.pipeline = dict(pipeline or {})
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
+        self.workdir = None if workdir is None else Path(workdir)
+        self.env_id = env_id
         self.name = name
         self.agent: LatentCEMAgent | None = None
+        self._tmp: Any = None
+        self._trained: dict[str, Any] = {}
 
     def hyperparameters(self) -> dict[str, Any]:
-        return {"agent": self.name, "planner": self.config.to_dict(), "checkpoint": None if self.checkpoint is None else str(self.checkpoint)}
+        return {
+            "agent": self.name,
+            "planner": self.config.to_dict(),
+            "pipeline": self._trained.get("pipeline", self.pipeline),
+            "checkpoint": None if self.checkpoint is None else str(self.checkpoint),
+        }
+
+    def pipeline_config(self, budget_env_steps: int, seed: int, image_size: int, camera: str) -> Any:
+        """The pipeline's configs for a budget: the collection sized to it, everything seeded from ``seed``."""
+        import dataclasses
+
+        from agents.configs import apply_overrides
+        from agents.pipeline import PipelineConfig
+
+        default = PipelineConfig()
+        n_c, n_t = default.collect.n_cucumber_demos, default.collect.n_tomato_demos
+        worst_c, worst_t = default.collect.cucumber_slices[1] + 1, default.collect.tomato_slices[1] + 1
+        if self.env_id == "SliceCucumber-v0":
+            n_c, n_t = min(n_c, budget_env_steps // worst_c), 0
+        elif self.env_id == "SliceTomato-v0":
+            n_c, n_t = 0, min(n_t, budget_env_steps // worst_t)
+        else:  # the default's 2 : 3 proportion
+            units = min(budget_env_steps // (2 * worst_c + 3 * worst_t), n_c // 2)
+            n_c, n_t = 2 * units, 3 * units
+        collect = dataclasses.replace(
+            default.collect, n_cucumber_demos=n_c, n_tomato_demos=n_t, seed=seed, image_size=image_size, camera=camera
+        )
+        config = PipelineConfig(
+            collect=collect,
+            detector=dataclasses.replace(default.detector, seed=seed),
+            embedding=dataclasses.replace(default.embedding, seed=seed),
+            forward=dataclasses.replace(default.forward, seed=seed),
+        )
+        return apply_overrides(config, self.pipeline)
 
     def train(self, make_env: Any, budget_env_steps: int, seed: int) -> Any:
+        import tempfile
+
+        from agents.pipeline import train_pipeline
         from agents.registry import TrainReport
         from agents.training import checkpoint_dataset
 
-        if self.checkpoint is None:
-            raise ValueError(
-                f"{self.name}: give the trained models (--set {self.name}.checkpoint=CKPT_DIR, from "
-                "`slice-bench train-embedding` and `slice-bench train-forward`)"
-            )
         t0 = time.perf_counter()
-        self.agent = LatentCEMAgent.from_checkpoint(self.checkpoint, self.config)
-        record = checkpoint_dataset(self.checkpoint, "forward")
-        rows = _dataset_rows(record.get("path"))
-        if rows is not None and rows > budget_env_steps:
+        if self.checkpoint is not None:
+            record = checkpoint_dataset(self.checkpoint, "forward")
+            rows = _dataset_rows(record.get("path"))
+            if rows is not None and rows > budget_env_steps:
+                raise ValueError(
+                    f"{self.name}: its models learned from {rows} env steps (the dataset at {record.get('path')}), "
+                    f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
+                )
+            self.agent = LatentCEMAgent.from_checkpoint(self.checkpoint, self.config)
+            return TrainReport(env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record})
+        probe = make_env()
+        try:
+            image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)
+        finally:
+            probe.close()
+        config = self.pipeline_config(budget_env_steps, seed, image_size, camera)
+        if config.collect.n_demos == 0:
             raise ValueError(
-                f"{self.name}: its models learned from {rows} env steps (the dataset at {record.get('path')}), "
-                f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
+                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration "
+                f"(a cucumber takes up to {config.collect.cucumber_slices[1] + 1}): give it a larger budget"
             )
-        return TrainReport(env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record})
+        if self.workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
+            work = Path(self._tmp.name)
+        else:
+            work = self.workdir
+        result = train_pipeline(work, config)
+        self.agent = LatentCEMAgent.from_checkpoint(result.checkpoint_dir, self.config)
+        self._trained = {"pipeline": config.to_dict()}
+        details = {
+            "demonstrations": config.collect.n_demos,
+            "stages": {name: r.to_dict() for name, r in result.stages.items()},
+            "workdir": str(work) if self.workdir is not None else None,
+        }
+        return TrainReport(env_steps=result.env_steps, wall_time_s=time.perf_counter() - t0, details=details)
 
     def wrap_eval_env(self, env: Any) -> Any:
         assert self.agent is not None, "train() first"
@@ -586,6 +666,9 @@ class LatentCEMBenchmarkAgent:
     def close(self) -> None:
         if self.agent is not None:
             self.agent.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
 
 def _dataset_rows(path: str | None) -> int | None:
@@ -602,19 +685,26 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: boo
     """Registry factory of ``latent_cem`` and ``latent_cem_adaptive`` (``agents.registry``).
 
     Args:
-        env_id: unused (the models know both vegetables).
-        overrides: ``checkpoint`` (a ``CKPT_DIR``) and any ``PlannerConfig`` field.
+        env_id: the env it trains and is evaluated on.
+        overrides: ``checkpoint`` (a ``CKPT_DIR``: plan with it, train nothing), ``workdir``,
+            nested ``collect`` / ``detector`` / ``embedding`` / ``forward`` settings of the pipeline,
+            and any ``PlannerConfig`` field.
         adaptation: the online adaptation on (``latent_cem_adaptive``).
 
     Raises:
         ValueError: an unknown setting.
     """
-    del env_id
     settings = dict(overrides)
     checkpoint = settings.pop("checkpoint", None)
-    known = {f for f in PlannerConfig.__dataclass_fields__}
+    workdir = settings.pop("workdir", None)
+    pipeline = {k: settings.pop(k) for k in ("collect", "detector", "embedding", "forward") if k in settings}
+    known = set(PlannerConfig.__dataclass_fields__)
     unknown = set(settings) - known
     if unknown:
-        raise ValueError(f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, {', '.join(sorted(known))}")
+        raise ValueError(
+            f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, workdir, collect.*, detector.*, "
+            f"embedding.*, forward.*, {', '.join(sorted(known))}"
+        )
     config = PlannerConfig(**{"adaptation": adaptation, **settings})
-    return LatentCEMBenchmarkAgent(config, checkpoint, "latent_cem_adaptive" if adaptation else "latent_cem")
+    name = "latent_cem_adaptive" if adaptation else "latent_cem"
+    return LatentCEMBenchmarkAgent(config, pipeline, checkpoint, workdir, env_id, name)

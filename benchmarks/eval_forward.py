@@ -167,7 +167,7 @@ def planning_figures(
         for name in policies:
             if name.startswith("latent_cem"):
                 config = dataclasses.replace(planner_config, adaptation=name == "latent_cem_adaptive")
-                agent: Any = LatentCEMBenchmarkAgent(config, checkpoint, name)
+                agent: Any = LatentCEMBenchmarkAgent(config, checkpoint=checkpoint, name=name)
                 agent.train(None, 10**9, seed)
             else:
                 agent = _reference(name)

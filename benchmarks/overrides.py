@@ -13,15 +13,14 @@ the list of the known ones; each config's own checks then validate the values.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from agents.configs import ConfigError, apply_overrides, flatten
 
-class ConfigError(ValueError):
-    """A ``--set`` or ``--config`` names an unknown field, or its value is refused."""
+__all__ = ["ConfigError", "add_override_arguments", "parse_overrides", "read_config_file", "resolve_configs"]
 
 
 def add_override_arguments(parser: argparse.ArgumentParser, roots: Sequence[str]) -> None:
@@ -71,17 +70,6 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
-
-
 def read_config_file(path: str | Path) -> dict[str, Any]:
     """The flattened fields (``{"a.b": value}``) of a JSON config file.
 
@@ -95,53 +83,7 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"--config {path}: cannot read it as JSON ({err})") from err
     if not isinstance(tree, Mapping):
         raise ConfigError(f"--config {path}: the file must hold a JSON object of fields, got {type(tree).__name__}")
-    return _flatten(tree)
-
-
-def field_names(config: Any, prefix: str = "") -> list[str]:
-    """Every settable (dotted) field name of a config dataclass, nested ones included."""
-    names = []
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        if dataclasses.is_dataclass(value):
-            names += field_names(value, f"{prefix}{f.name}.")
-        else:
-            names.append(f"{prefix}{f.name}")
-    return names
-
-
-def _set(config: Any, path: list[str], value: Any, full: str) -> Any:
-    known = {f.name for f in dataclasses.fields(config)}
-    head = path[0]
-    if head not in known:
-        raise ConfigError(
-            f"{type(config).__name__} has no field {head!r} (in {full!r}); fields: {', '.join(field_names(config))}"
-        )
-    current = getattr(config, head)
-    if len(path) > 1:
-        if not dataclasses.is_dataclass(current):
-            raise ConfigError(f"{full!r}: {head!r} is a value, not a nested config")
-        value = _set(current, path[1:], value, full)
-    elif dataclasses.is_dataclass(current):
-        first = dataclasses.fields(current)[0].name
-        raise ConfigError(f"{full!r} is a nested config: set its fields, e.g. {full}.{first}=...")
-    elif isinstance(current, tuple) and isinstance(value, list):
-        value = tuple(value)
-    try:
-        return dataclasses.replace(config, **{head: value})
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{full}={value!r}: {err}") from err
-
-
-def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
-    """A copy of a frozen config dataclass with dotted fields replaced (nested configs rebuilt).
-
-    Raises:
-        ConfigError: an unknown field, or a value the config's checks refuse.
-    """
-    for key, value in overrides.items():
-        config = _set(config, key.split("."), value, key)
-    return config
+    return flatten(tree)
 
 
 def resolve_configs(configs: Mapping[str, Any], args: argparse.Namespace) -> dict[str, Any]:

@@ -1,0 +1,84 @@
+"""The paper's whole learning pipeline in one call: collect, detector, psi, phi.
+
+``slice-bench collect``, ``train-embedding`` and ``train-forward`` run these steps one command at a
+time; ``train_pipeline`` runs them in order into one folder (the benchmark's ``latent_cem`` agent
+trains itself with it, within its budget of env steps)::
+
+    WORK/data/            the dataset (agents.data)
+    WORK/ckpt/detector/   the detector          (agents.training.detector)
+    WORK/ckpt/embedding/  psi and its heads     (agents.training.embedding)
+    WORK/ckpt/forward/    phi                   (agents.training.forward)
+
+Each step resumes what an interrupted call left (the dataset through ``DIR.partial``, each stage
+from its ``last.pt``), so calling it again after a crash finishes the work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.data import CollectConfig, collect_dataset, load_dataset
+from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, StageResult, train_detector, train_embedding
+from agents.training.forward import ForwardTrainConfig, train_forward
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The configs of the four steps."""
+
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    """The dataset."""
+    detector: DetectorTrainConfig = field(default_factory=DetectorTrainConfig)
+    """The detector's training."""
+    embedding: EmbeddingTrainConfig = field(default_factory=EmbeddingTrainConfig)
+    """psi's training."""
+    forward: ForwardTrainConfig = field(default_factory=ForwardTrainConfig)
+    """phi's training."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "collect": self.collect.to_dict(),
+            "detector": self.detector.to_dict(),
+            "embedding": self.embedding.to_dict(),
+            "forward": self.forward.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """Where everything went and what each stage did."""
+
+    data_dir: Path
+    checkpoint_dir: Path
+    env_steps: int
+    """Env steps of the collection (one per cut): the pipeline's interaction with the env."""
+    stages: dict[str, StageResult]
+
+
+def train_pipeline(work_dir: str | Path, config: PipelineConfig | None = None, progress: bool = False) -> PipelineResult:
+    """Collects the dataset and trains the detector, psi and phi on it (resuming what exists).
+
+    Args:
+        work_dir: the folder of the dataset and the checkpoints.
+        config: the four configs.
+        progress: progress bars.
+
+    Returns:
+        A ``PipelineResult``.
+    """
+    config = config or PipelineConfig()
+    work = Path(work_dir)
+    data_dir, ckpt = work / "data", work / "ckpt"
+    if (data_dir / "manifest.json").is_file():
+        dataset = load_dataset(data_dir)
+    else:
+        dataset = load_dataset(collect_dataset(data_dir, config.collect, resume=True, progress=progress))
+    stages = {
+        "detector": train_detector(dataset, ckpt, config.detector, resume=True, progress=progress),
+        "embedding": train_embedding(dataset, ckpt, config.embedding, resume=True, progress=progress),
+        "forward": train_forward(dataset, ckpt, config.forward, resume=True, progress=progress),
+    }
+    rows = int(dataset.manifest["counts"]["total"]["rows"])
+    return PipelineResult(data_dir=data_dir, checkpoint_dir=ckpt, env_steps=rows, stages=stages)
