@@ -206,17 +206,20 @@ class SliceVegetableEnv(gym.Env):
 
     ## Speed
     A step's cost does not grow with the slices on the board: a slice that has come to rest is
-    frozen until a fast slice hits it or what it rests on moves (``slice_env.physics``), and
-    MuJoCo's sleeping then drops it from the simulation. ``snapshot()`` / ``restore()`` copy
+    frozen until a slice approaches it fast or what it rests on moves (``slice_env.physics``),
+    and MuJoCo's sleeping then drops it from the simulation. ``snapshot()`` / ``restore()`` copy
     and put back the whole env state for lookahead (~0.1 ms each).
 
     ## Version history
     ``slice_env.ENV_VERSION`` counts changes within the unreleased ``-v0`` id:
 
-    * 0.4.0: slices at rest freeze (they move again when a slice faster than 3 cm/s hits them
-      or what they rest on moves; MuJoCo's sleeping on, the held piece a mocap body); cylinders
-      drawn with 2 stacks instead of 4 (pixels within one grey level of 0.3.0's for the same
-      state); ``segmentation_boxes`` defaults to False; ``snapshot()`` / ``restore()``.
+    * 0.4.0: slices at rest freeze (they move again when a slice approaches them faster than
+      3 cm/s or what they rest on moves; MuJoCo's sleeping on, the held piece a mocap body); the
+      tongs' jaws collide with slices (their BVH boxes were 10 cm off); cylinders drawn with 2
+      stacks instead of 4 (pixels within one grey level of 0.3.0's for the same state), and a
+      straight stretch of the held piece or of a slice's skin as one cylinder; no
+      ``mj_setConst`` per slice (``stat.meaninertia`` stays as compiled); ``segmentation_boxes``
+      defaults to False; ``snapshot()`` / ``restore()``.
     * 0.3.0: the slice reward counts material cut to spec (see Rewards; it was
       ``clip(1 - |t - T| / T, -1, 1)``); ``info["on_class"]``. Observations and dynamics as 0.2.0.
     * 0.2.0: side camera framed per vegetable, a key light from the cutting side, paler tomato

@@ -51,8 +51,8 @@ HIDDEN_GROUP = scene.GROUP_HIDDEN  # never rendered (the renderer shows groups 0
 # Slices at rest (module docstring). Speeds are MuJoCo's sleep measure: the largest |qvel| of the
 # slice's free joint, angular components times the slice's size (``dof_length``), in m/s.
 FREEZE_SPEED_M_S = 1e-2  # leaning slices creep at 1-5 mm/s on soft contacts; a real one would not
-FREEZE_CHECKS = 3  # consecutive calm checks before a slice freezes (0.1 s at 5 ms steps)
-REST_CHECK_STEPS = 5  # physics steps between checks (the check costs ~20 us)
+FREEZE_CHECKS = 2  # consecutive calm checks before a slice freezes (the two span 50 ms at 5 ms steps)
+REST_CHECK_STEPS = 10  # physics steps between checks (a check costs 15-100 us, with other jobs on the machine)
 THAW_SPEED_M_S = 3e-2  # a frozen slice that a slice approaches faster than this thaws
 SUPPORT_MOVE_M = 1e-3  # ... and so does one whose support moved (centre, or rim by tilting) this far
 # A frozen slice's joint armature, in multiples of its own mass and inertia: a slice leaning on it
@@ -629,8 +629,9 @@ class SlicePhysics:
     def spawn_slice(self, geometry: SliceGeometry, kerf_m: float, push_velocity: np.ndarray) -> int:
         """Turns the span ``geometry`` of the vegetable into the next pool body and shrinks the held piece.
 
-        The body's cylinders follow the radius profile over the span (three skin segments plus
-        flesh-coloured cut faces), its mass and inertia are those of that solid at the vegetable's
+        The body's cylinders follow the radius profile over the span (up to three skin segments --
+        one where the profile is straight -- plus flesh-coloured cut faces), its mass and inertia
+        are those of that solid at the vegetable's
         density, and it starts where the material was, ``kerf_m`` further out, moving with
         ``push_velocity`` (linear xyz, angular xyz): the push of the blade's bevel.
 
@@ -654,8 +655,15 @@ class SlicePhysics:
         parts: list[tuple[float, float, float, tuple]] = []  # (radius, u_a, u_b, rgba)
         parts.append((float(shape.radius_at(u0)), u0, skin0, shape.flesh_rgba))
         edges = np.linspace(skin0, skin1, scene.SLICE_SKIN_SEGMENTS + 1)
-        for a, b in zip(edges[:-1], edges[1:], strict=True):
-            parts.append((float(shape.radius_at(0.5 * (a + b))), a, b, shape.skin_rgba))
+        skin_radii = shape.radius_at(0.5 * (edges[:-1] + edges[1:]))
+        n_skins = 0
+        for a, b, radius in zip(edges[:-1], edges[1:], skin_radii.tolist(), strict=True):
+            if n_skins and parts[-1][0] == radius:
+                # One cylinder for a straight stretch: the same solid, a draw call less a frame.
+                parts[-1] = (radius, parts[-1][1], b, shape.skin_rgba)
+            else:
+                parts.append((radius, a, b, shape.skin_rgba))
+                n_skins += 1
         if outer_face > 0:
             parts.append((float(shape.radius_at(u1)), skin1, u1, shape.flesh_rgba))
         radii = np.array([p[0] for p in parts])
@@ -668,7 +676,9 @@ class SlicePhysics:
         iyy = float(np.sum(masses * (3 * radii**2 + lengths**2) / 12 + masses * (centers - com_u) ** 2))
         geoms = self.slice_geoms[i]
         # Geom order: skins, inner face, outer face (scene.slice_geom_names).
-        order = [scene.SLICE_SKIN_SEGMENTS] + list(range(scene.SLICE_SKIN_SEGMENTS))
+        order = [scene.SLICE_SKIN_SEGMENTS] + list(range(n_skins))
+        for k in range(n_skins, scene.SLICE_SKIN_SEGMENTS):
+            self._hide_geom(geoms[k])
         if outer_face > 0:
             order.append(scene.SLICE_SKIN_SEGMENTS + 1)
         else:
@@ -703,7 +713,8 @@ class SlicePhysics:
         d.qvel[da : da + 6] = push_velocity
         self.num_active_slices += 1
         self.slices.append(geometry)
-        self._fast_slice_possible = True  # the new slice flies off at the blade's push
+        self._fast_slice_possible = self._fast_geom[collider] = True  # it flies off at the blade's push
+        self._touch_check_steps = self._steps_to_touch_check = 1
         self.set_held_end(u0)
         return i
 
@@ -726,12 +737,17 @@ class SlicePhysics:
         slice approaches faster than ``THAW_SPEED_M_S`` is thawed -- looked for while a slice may
         be that fast: from a spawn or a thaw until a check finds every slice slower than half of
         it (a Python call per physics step costs 10-40 us on a loaded 2-core machine, more than
-        the step of a quiet board). Every ``REST_CHECK_STEPS`` steps, calm slices are frozen and
-        slices whose support moved are thawed.
+        the step of a quiet board), every step while one may be faster than
+        ``RESTING_CONTACT_GAP_M`` in two steps (0.4 m/s), else every other step: either way the
+        gap shows it before it touches. Every ``REST_CHECK_STEPS`` steps, calm slices are frozen
+        and slices whose support moved are thawed.
         """
         mujoco.mj_step(self.model, self.data)
         if self._fast_slice_possible and self._num_resting:
-            self._thaw_touched()
+            self._steps_to_touch_check -= 1
+            if self._steps_to_touch_check <= 0:
+                self._steps_to_touch_check = self._touch_check_steps
+                self._thaw_touched()
         self._steps_to_check -= 1
         if self._steps_to_check <= 0:
             self._steps_to_check = REST_CHECK_STEPS
@@ -752,6 +768,7 @@ class SlicePhysics:
         self._resting = np.zeros(n, dtype=bool)
         self._num_resting = 0
         self._resting_geom = np.zeros(self.model.ngeom, dtype=bool)  # the colliders of frozen slices
+        self._fast_geom = np.zeros(self.model.ngeom, dtype=bool)  # colliders of slices fast at the last check
         self._calm = np.zeros(n, dtype=np.int64)
         # Per frozen slice: the slices it touched when it froze and their poses then (centre, axis);
         # per slice, the frozen slices that rest on it; the frozen slices with a support that is
@@ -761,6 +778,7 @@ class SlicePhysics:
         self._watched: set[int] = set()
         self._steps_to_check = REST_CHECK_STEPS
         self._fast_slice_possible = False
+        self._touch_check_steps = self._steps_to_touch_check = 1
 
     def _slice_speeds(self, n: int = scene.NUM_SLICE_POOL) -> np.ndarray:
         """MuJoCo's sleep measure of the first ``n`` pool bodies: max |qvel * dof_length| (m/s)."""
@@ -783,24 +801,20 @@ class SlicePhysics:
         come from ``RESTING_CONTACT_GAP_M`` out, so this usually sees an impact a step early.
         """
         d = self.data
-        n = self.num_active_slices
-        if d.ncon == 0 or n == 0:
+        if d.ncon == 0:
             return
+        # Cheap first look: a contact between a frozen collider and a slice that was fast at the
+        # last check (``_fast_geom``; most touches are neighbours creeping against each other).
         geoms = d.contact.geom[: d.ncon]
-        touched = self._resting_geom[geoms]
-        if not touched.any():
+        touched, fast_side = self._resting_geom[geoms], self._fast_geom[geoms]
+        hit = touched & fast_side[:, ::-1]
+        if not hit.any():
             return
-        rows, sides = np.nonzero(touched)
+        rows, sides = np.nonzero(hit)
         # Frozen colliders touch only moving slices' colliders: the other side is a slice index.
         other = self._partner_of_geom[geoms[rows, 1 - sides]]
         a = self._pool_dof0
-        qvel = d.qvel[a : a + 6 * n].reshape(n, 6)
-        # Cheap first look (most touches are creeps): the sleep measure of the other slice.
-        near = np.abs(qvel[other] * self._slice_dof_length[other]).max(axis=1) > 0.5 * THAW_SPEED_M_S
-        if not near.any():
-            return
-        rows, sides, other = rows[near], sides[near], other[near]
-        qvel = qvel[other]
+        qvel = d.qvel[a : a + 6 * scene.NUM_SLICE_POOL].reshape(-1, 6)[other]
         bodies = self.slice_bodies[other]
         # Point velocity: linear (world) plus angular (free joints: body frame) x lever arm.
         omega = np.einsum("kij,kj->ki", d.xmat[bodies].reshape(-1, 3, 3), qvel[:, 3:])
@@ -818,7 +832,14 @@ class SlicePhysics:
         if n == 0:
             return
         speeds = self._slice_speeds(n)
-        self._fast_slice_possible = bool(speeds.max() > 0.5 * THAW_SPEED_M_S)
+        # Slices that may approach a frozen one faster than THAW_SPEED_M_S before the next check:
+        # the sleep measure (largest velocity component) of a slice that fast is at least about
+        # half of it.
+        fast = speeds > 0.5 * THAW_SPEED_M_S
+        self._fast_geom[self.slice_colliders[:n]] = fast
+        self._fast_slice_possible = bool(fast.any())
+        step_m = self.model.opt.timestep * float(speeds.max()) * math.sqrt(3.0)  # |v| <= sqrt(3) max |v_i|
+        self._touch_check_steps = 2 if 2.0 * step_m < RESTING_CONTACT_GAP_M else 1
         if not self.freezing_enabled:
             return
         moving = ~self._resting[:n]
@@ -906,7 +927,9 @@ class SlicePhysics:
         self._watched.update(self._dependents[i])  # what rests on this slice may lose its support
         self._resting[i] = self._resting_geom[collider] = False
         self._num_resting -= 1
-        self._fast_slice_possible = True  # a thawed slice may be struck into motion
+        # Struck, it may strike the next one before the next check.
+        self._fast_slice_possible = self._fast_geom[collider] = True
+        self._touch_check_steps = self._steps_to_touch_check = 1
         self._calm[i] = 0
 
     # ------------------------------------------------------------------ snapshots
@@ -944,8 +967,8 @@ class SlicePhysics:
     def _copy_python_state(self) -> dict[str, Any]:
         names = (
             "vegetable", "axis_z", "held_end_x", "num_active_slices", "slices", "_held_end_u", "freezing_enabled",
-            "_resting", "_num_resting", "_resting_geom", "_calm", "_supports", "_dependents", "_watched",
-            "_steps_to_check", "_fast_slice_possible",
+            "_resting", "_num_resting", "_resting_geom", "_fast_geom", "_calm", "_supports", "_dependents",
+            "_watched", "_steps_to_check", "_fast_slice_possible", "_touch_check_steps", "_steps_to_touch_check",
         )  # fmt: skip
         return _copy_state({name: getattr(self, name) for name in names if hasattr(self, name)})
 
