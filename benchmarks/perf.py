@@ -19,7 +19,10 @@ configuration is then a loop of exactly that many ``mj_step`` calls plus one RGB
 same size, camera and geom groups, on a copy of the env's compiled scene (``scene.compile_scene``)
 and its whole ``MjData`` (sleeping state included) as the probe left it -- after a few cuts for
 the cycling commands, after ``LOADED_SNAPSHOT_CUTS`` cuts of a thin-slice episode for the loaded
-case -- with no env logic.
+case -- with no env logic: the slices the env had frozen at rest are thawed first, so they are
+the plain MuJoCo bodies they would be without the env (MuJoCo's own sleeping stays on). The
+loaded case also reports ``ceiling_frozen``, the same board with those slices left frozen: a
+stricter reference that already holds the env's freezing.
 """
 
 from __future__ import annotations
@@ -314,7 +317,7 @@ def _copy_scene(model: Any, data: Any) -> tuple[Any, Any]:
 
 def probe_physics_steps(
     fidelity: str, steps: int, seed: int, policy: str = "cycle", snapshot_after: int = SNAPSHOT_AFTER_CUTS
-) -> tuple[dict[str, Any], tuple[Any, Any]]:
+) -> tuple[dict[str, Any], dict[str, tuple[Any, Any]]]:
     """Physics steps per env step of ``fidelity``, and a scene snapshot for the ceiling.
 
     Args:
@@ -325,8 +328,9 @@ def probe_physics_steps(
         snapshot_after: env steps of the first episode after which the scene is copied.
 
     Returns:
-        The counts, and ``(model copy, MjData copy)`` after ``snapshot_after`` steps of the first
-        episode (or its end, if sooner).
+        The counts, and the scene after ``snapshot_after`` steps of the first episode (or its end,
+        if sooner) as ``(model copy, MjData copy)`` twice: ``"bare"``, its slices as plain MuJoCo
+        bodies (every frozen one thawed: no env logic), and ``"frozen"``, as the env left it.
     """
     env = _make_env(fidelity, 64, "primitive")
     act = _policy(policy, seed)
@@ -348,9 +352,13 @@ def probe_physics_steps(
             episode_steps += 1
             done = terminated or truncated
             if snapshot is None and (episode_steps >= snapshot_after or done):
-                snapshot = _copy_scene(model, data)
                 slices_at_snapshot = physics.num_active_slices
                 resting_at_snapshot = len(physics.resting_slices)
+                env_state = env.unwrapped.snapshot()
+                frozen = _copy_scene(model, data)
+                physics.thaw_all()
+                snapshot = {"bare": _copy_scene(model, data), "frozen": frozen}
+                env.unwrapped.restore(env_state)
             if done:
                 env.reset()
                 episode_steps = 0
@@ -508,39 +516,50 @@ def measure_ceiling(
 
 def measure_loaded(
     config: tuple[str, int, str, bool],
-    snapshot: tuple[Any, Any],
+    snapshots: dict[str, tuple[Any, Any]],
     physics_steps: int,
     steps: int,
     warmup: int,
     seed: int,
     repeats: int,
 ) -> dict[str, Any]:
-    """One loaded-case configuration, ``repeats`` times: the env run, then its ceiling, in turn.
+    """One loaded-case configuration, ``repeats`` times: the env run, then its two ceilings.
 
-    Each pair runs back to back, so a pair shares the machine's load; the record gives the best
-    env run, the best ceiling, their ratio, and every run with its load average.
+    The ceiling is that of the bare loaded board (``snapshots["bare"]``: its slices plain MuJoCo
+    bodies, MuJoCo's sleeping on); ``ceiling_frozen`` keeps the slices the env had frozen frozen,
+    a stricter reference that already contains the env's own freezing. Each triple runs back to
+    back, so it shares the machine's load; the record gives the best env run, the best ceilings,
+    their ratios, and every run with its load average.
     """
     fidelity, size, arm_visual, boxes = config
-    runs, ceilings = [], []
+    runs, ceilings, frozen_ceilings = [], [], []
     for _ in range(repeats):
         runs.append(measure_single(fidelity, size, arm_visual, steps, warmup, seed, boxes, policy="loaded"))
-        ceilings.append(measure_ceiling(snapshot, size, arm_visual, physics_steps, steps))
-    best = max(runs, key=lambda r: r["steps_per_s"] or 0.0)
-    best_ceiling = max(ceilings, key=lambda c: c["steps_per_s"] or 0.0)
-    rate, ceiling_rate = best["steps_per_s"], best_ceiling["steps_per_s"]
+        ceilings.append(measure_ceiling(snapshots["bare"], size, arm_visual, physics_steps, steps))
+        frozen_ceilings.append(measure_ceiling(snapshots["frozen"], size, arm_visual, physics_steps, steps))
+
+    def best_of(records: list[dict[str, Any]]) -> dict[str, Any]:
+        return max(records, key=lambda r: r["steps_per_s"] or 0.0)
+
+    def ratio(a: float | None, b: float | None) -> float | None:
+        return a / b if a and b else None
+
+    best, ceiling, frozen = best_of(runs), best_of(ceilings), best_of(frozen_ceilings)
     return {
         **best,
         "name": _config_name(fidelity, size, arm_visual, boxes),
         "repeats": repeats,
         "steps_per_s_runs": [r["steps_per_s"] for r in runs],
         "load_average_1m_runs": [r["load_average_1m_start"] for r in runs],
-        "ceiling": best_ceiling,
+        "ceiling": ceiling,
         "ceiling_steps_per_s_runs": [c["steps_per_s"] for c in ceilings],
-        "fraction_of_ceiling": rate / ceiling_rate if rate and ceiling_rate else None,
+        "fraction_of_ceiling": ratio(best["steps_per_s"], ceiling["steps_per_s"]),
         "fraction_of_ceiling_runs": [
-            r["steps_per_s"] / c["steps_per_s"] if r["steps_per_s"] and c["steps_per_s"] else None
-            for r, c in zip(runs, ceilings, strict=True)
+            ratio(r["steps_per_s"], c["steps_per_s"]) for r, c in zip(runs, ceilings, strict=True)
         ],
+        "ceiling_frozen": frozen,
+        "ceiling_frozen_steps_per_s_runs": [c["steps_per_s"] for c in frozen_ceilings],
+        "fraction_of_ceiling_frozen": ratio(best["steps_per_s"], frozen["steps_per_s"]),
     }
 
 
@@ -759,6 +778,49 @@ def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> 
             "by_vegetable": by_vegetable,
         },
         "paired_full_minus_fast": {**paired, "note": "same seed, vegetable and step, both made a slice"},
+    }
+
+
+def measure_snapshot(seed: int, repeats: int = 200) -> dict[str, Any]:
+    """Cost of ``snapshot()`` and ``restore()`` on a loaded board (the default env after
+    ``LOADED_SNAPSHOT_CUTS`` thin-slice cuts), and of one lookahead: restore plus a step."""
+    env = _make_env("fast", 64, "mesh")
+    base = env.unwrapped
+    act = _policy("loaded", seed)
+    try:
+        env.reset(seed=seed + 1)
+        for i in range(LOADED_SNAPSHOT_CUTS):
+            _, _, terminated, truncated, _ = base.step(act(i))
+            if terminated or truncated:
+                break
+        snap = base.snapshot()
+        t = time.perf_counter()
+        for _ in range(repeats):
+            base.snapshot()  # each dropped at once: its MjData is reused by the next
+        snapshot_s = (time.perf_counter() - t) / repeats
+        t = time.perf_counter()
+        for _ in range(repeats):
+            base.restore(snap)
+        restore_s = (time.perf_counter() - t) / repeats
+        lookahead = []
+        for k in range(min(repeats, 20)):
+            base.restore(snap)
+            t = time.perf_counter()
+            base.step(np.array([LOADED_COMMANDS_M[k % 2]], dtype=np.float32))
+            lookahead.append(time.perf_counter() - t)
+        slices, resting = base.physics.num_active_slices, len(base.physics.resting_slices)
+    finally:
+        env.close()
+    return {
+        "config": _config_name("fast", 64, "mesh"),
+        "after_cuts": LOADED_SNAPSHOT_CUTS,
+        "repeats": repeats,
+        "snapshot_us": 1e6 * snapshot_s,
+        "restore_us": 1e6 * restore_s,
+        "lookahead_step_ms": _ms_stats(lookahead),
+        "slices_on_board": slices,
+        "resting_slices": resting,
+        "load_average_1m": _load_average(),
     }
 
 
@@ -1023,7 +1085,8 @@ def format_table(result: dict[str, Any]) -> str:
         f"best of {result['settings']['repeats']} runs (all runs and their load averages in the JSON)"
     )
     lines.append(
-        f"{'':8s} {'config':20s} {'steps':>6s} {'steps/s':>9s} {'ceiling':>9s} {'fraction':>8s} {'slices':>9s} "
+        f"{'':8s} {'config':20s} {'steps':>6s} {'steps/s':>9s} {'ceiling':>9s} {'fraction':>8s} {'frozen c.':>9s} "
+        f"{'fraction':>8s} {'slices':>9s} "
         f"{'ms by slices on board ' + '/'.join(loaded['runs'][0]['step_ms_by_slices_on_board']) if loaded['runs'] else '':s}"
     )
     for r in loaded["runs"]:
@@ -1033,6 +1096,7 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(
             f"{'loaded':8s} {r['name']:20s} {r['steps']:6d} {_fmt(r['steps_per_s']):>9s} "
             f"{_fmt(r['ceiling']['steps_per_s']):>9s} {_fmt(r['fraction_of_ceiling'], '.2f'):>8s} "
+            f"{_fmt(r['ceiling_frozen']['steps_per_s']):>9s} {_fmt(r['fraction_of_ceiling_frozen'], '.2f'):>8s} "
             f"{_fmt(r['slices_on_board_mean'], '.1f'):>5s}/{r['slices_on_board_max']!s:<3s} {bins}  (runs {runs}; load {loads})"
         )
     ee = result["execution_error"]
@@ -1044,6 +1108,12 @@ def format_table(result: dict[str, Any]) -> str:
         )
         + f"; mean diff {_fmt(ag['mean_diff_mm'], '+.2f')} mm (ok: {ag['means_within_0_5_mm']}),"
         f" std ratio {_fmt(ag['std_ratio_full_over_fast'], '.2f')} (ok: {ag['stds_within_30_pct']})"
+    )
+    snap = loaded["snapshot"]
+    lines.append(
+        f"snapshot/restore on a loaded board ({snap['slices_on_board']} slices, {snap['resting_slices']} frozen): "
+        f"snapshot {snap['snapshot_us']:.0f} us, restore {snap['restore_us']:.0f} us, "
+        f"restore + step {_fmt(snap['lookahead_step_ms']['mean'], '.2f')} ms"
     )
     for label, profile in (("profile", result["profile"]), ("loaded profile", loaded["profile"])):
         mb = profile["manual_breakdown"]
@@ -1070,11 +1140,10 @@ def run_env(args: argparse.Namespace) -> int:
     header = provenance()
 
     physics_steps: dict[str, Any] = {}
-    snapshots: dict[str, tuple[Any, np.ndarray]] = {}
+    snapshots: dict[str, tuple[Any, Any]] = {}
     for fidelity in FIDELITIES:
-        physics_steps[fidelity], snapshots[fidelity] = probe_physics_steps(
-            fidelity, settings.probe_steps, settings.seed
-        )
+        physics_steps[fidelity], scenes = probe_physics_steps(fidelity, settings.probe_steps, settings.seed)
+        snapshots[fidelity] = scenes["bare"]
 
     single = []
     for fidelity in FIDELITIES:
@@ -1109,7 +1178,7 @@ def run_env(args: argparse.Namespace) -> int:
     # The loaded case: thin-slice episodes, each configuration against the ceiling of a board
     # that such an episode left.
     loaded_probe: dict[str, Any] = {}
-    loaded_snapshots: dict[str, tuple[Any, Any]] = {}
+    loaded_snapshots: dict[str, dict[str, tuple[Any, Any]]] = {}
     for fidelity in dict.fromkeys(c[0] for c in LOADED_CONFIGS):
         loaded_probe[fidelity], loaded_snapshots[fidelity] = probe_physics_steps(
             fidelity, settings.probe_steps, settings.seed, policy="loaded", snapshot_after=LOADED_SNAPSHOT_CUTS
@@ -1129,6 +1198,7 @@ def run_env(args: argparse.Namespace) -> int:
     loaded_profile = measure_profile(
         settings.profile_steps, settings.warmup_steps, settings.seed, LOADED_PROFILE_CONFIG, policy="loaded"
     )
+    snapshot_cost = measure_snapshot(settings.seed, repeats=5 if settings.quick else 200)
 
     peer = measure_peers(IMAGE_SIZES, settings.peer_steps, settings.warmup_steps, settings.seed)
     execution_error = measure_execution_error(settings.episodes, settings.seed, settings.max_steps_per_episode)
@@ -1166,6 +1236,7 @@ def run_env(args: argparse.Namespace) -> int:
             "runs": loaded_runs,
             "profile": loaded_profile,
             "targets": _loaded_targets(loaded_runs),
+            "snapshot": snapshot_cost,
         },
     }
     result["wall_time_s"] = time.perf_counter() - wall0

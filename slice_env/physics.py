@@ -51,8 +51,10 @@ HIDDEN_GROUP = scene.GROUP_HIDDEN  # never rendered (the renderer shows groups 0
 # Slices at rest (module docstring). Speeds are MuJoCo's sleep measure: the largest |qvel| of the
 # slice's free joint, angular components times the slice's size (``dof_length``), in m/s.
 FREEZE_SPEED_M_S = 1e-2  # leaning slices creep at 1-5 mm/s on soft contacts; a real one would not
-FREEZE_CHECKS = 2  # consecutive calm checks before a slice freezes (the two span 50 ms at 5 ms steps)
-REST_CHECK_STEPS = 10  # physics steps between checks (a check costs 15-100 us, with other jobs on the machine)
+FREEZE_CHECKS = 2  # consecutive calm checks before a slice freezes (50 ms apart at 5 ms steps)
+# Physics steps between checks, two per fast env step (a check costs 20-150 us, a few times a
+# quiet board's mj_step).
+REST_CHECK_STEPS = 10
 THAW_SPEED_M_S = 3e-2  # a frozen slice that a slice approaches faster than this thaws
 SUPPORT_MOVE_M = 1e-3  # ... and so does one whose support moved (centre, or rim by tilting) this far
 # A frozen slice's joint armature, in multiples of its own mass and inertia: a slice leaning on it
@@ -831,36 +833,50 @@ class SlicePhysics:
         n = self.num_active_slices
         if n == 0:
             return
-        speeds = self._slice_speeds(n)
-        # Slices that may approach a frozen one faster than THAW_SPEED_M_S before the next check:
-        # the sleep measure (largest velocity component) of a slice that fast is at least about
-        # half of it.
-        fast = speeds > 0.5 * THAW_SPEED_M_S
-        self._fast_geom[self.slice_colliders[:n]] = fast
-        self._fast_slice_possible = bool(fast.any())
-        step_m = self.model.opt.timestep * float(speeds.max()) * math.sqrt(3.0)  # |v| <= sqrt(3) max |v_i|
-        self._touch_check_steps = 2 if 2.0 * step_m < RESTING_CONTACT_GAP_M else 1
+        pool = scene.NUM_SLICE_POOL
+        a = self._pool_dof0
+        qvel = self.data.qvel[a : a + 6 * n].reshape(n, 6)
+        speeds = np.abs(qvel * self._slice_dof_length[:n]).max(axis=1)
+        # The fastest point of each slice, |v| + |w| r (r: the collider's bounding radius): a
+        # slice slower than this cannot approach a frozen one faster. Watched until the next check
+        # are the slices that might by then: all but the nearly still (a slice that starts to
+        # fall gains 3 cm/s in 3 ms).
+        radius = self.model.geom_rbound[self.slice_colliders[:n]]
+        reach = np.sqrt(np.sum(qvel[:, :3] ** 2, axis=1)) + np.sqrt(np.sum(qvel[:, 3:] ** 2, axis=1)) * radius
+        watched = reach > 0.3 * THAW_SPEED_M_S
+        self._fast_geom[self.slice_colliders[:n]] = watched
+        self._fast_slice_possible = bool(watched.any())
+        fast = np.zeros(pool + 1, dtype=bool)  # fast enough to thaw at once; the last entry: non-slices
+        fast[:n] = reach > THAW_SPEED_M_S
+        two_steps_m = 2.0 * self.model.opt.timestep * float(reach.max())
+        self._touch_check_steps = 2 if two_steps_m < RESTING_CONTACT_GAP_M else 1
         if not self.freezing_enabled:
             return
-        moving = ~self._resting[:n]
-        calm = np.where(moving & (speeds[:n] < FREEZE_SPEED_M_S), self._calm[:n] + 1, 0)
+        calm = np.where(~self._resting[:n] & (speeds < FREEZE_SPEED_M_S), self._calm[:n] + 1, 0)
         self._calm[:n] = calm
-        candidates = calm >= FREEZE_CHECKS
-        if not candidates.any():
+        candidates = np.flatnonzero(calm >= FREEZE_CHECKS)
+        if candidates.size == 0:
             return
         # Freeze only slices that lie on the board or on other slices: none touched by anything
         # else (the held piece and the tongs move) or by a slice fast enough to thaw it at once.
         # A slice on the board alone must lie on a face: one on its rim or edge is slow only
-        # while it starts to topple.
+        # while it starts to topple. All candidates at once: each contact seen from both sides.
         pairs = self._contact_pairs()
-        for i in np.flatnonzero(candidates):
-            partners = np.concatenate([pairs[pairs[:, 0] == i, 1], pairs[pairs[:, 1] == i, 0]])
-            slices = partners[partners >= 0]
-            barred = partners.size == 0 or np.any(partners == _OTHER) or np.any(speeds[slices] > THAW_SPEED_M_S)
-            if barred or (slices.size == 0 and abs(self.data.xmat[self.slice_bodies[i], 6]) < LYING_MIN_AXIS_Z):
+        both = np.concatenate([pairs, pairs[:, ::-1]])
+        mine, theirs = both[:, 0], both[:, 1]
+        theirs_slot = np.where(theirs >= 0, theirs, pool)
+        own = mine >= 0
+        mine_slot = np.where(own, mine, pool)
+        touching = np.bincount(mine_slot, minlength=pool + 1) > 0
+        bad = own & ((theirs == _OTHER) | fast[theirs_slot])
+        barred = np.bincount(mine_slot[bad], minlength=pool + 1) > 0
+        on_slices = np.bincount(mine_slot[own & (theirs >= 0)], minlength=pool + 1) > 0
+        axis_z = np.abs(self.data.xmat[self.slice_bodies[candidates], 6])
+        for i, lying in zip(candidates.tolist(), (axis_z >= LYING_MIN_AXIS_Z).tolist(), strict=True):
+            if not touching[i] or barred[i] or not (on_slices[i] or lying):
                 self._calm[i] = 0  # look again after FREEZE_CHECKS more calm checks, not at every one
                 continue
-            self._freeze(int(i), np.unique(slices))
+            self._freeze(i, np.unique(theirs[(mine == i) & (theirs >= 0)]))
 
     def _thaw_unsupported(self) -> None:
         """Thaws watched frozen slices one of whose supports (slices touched when freezing) moved."""

@@ -205,6 +205,12 @@ def test_perf_env_quick_measures_the_loaded_case(perf_result: tuple[Path, dict[s
     assert loaded["profile"]["config"] == "fast-64-mesh" and loaded["profile"]["policy"] == "loaded"
     assert [t["target"] for t in loaded["targets"]] == [t[0] for t in LOADED_TARGETS]
     assert all(t["value"] is not None for t in loaded["targets"])
+    for r in loaded["runs"]:
+        # Two ceilings: the bare board (its frozen slices thawed) and the board as the env left it.
+        assert _positive_finite(r["ceiling_frozen"]["steps_per_s"]) and _positive_finite(r["fraction_of_ceiling_frozen"])
+    snap = loaded["snapshot"]
+    assert _positive_finite(snap["snapshot_us"]) and _positive_finite(snap["restore_us"])
+    assert snap["slices_on_board"] >= 1 and _positive_finite(snap["lookahead_step_ms"]["mean"])
 
 
 @pytest.mark.parametrize("argv", [["perf"], ["perf", "planner-that-does-not-exist"]])
