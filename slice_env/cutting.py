@@ -447,8 +447,12 @@ class CuttingController:
                 raise ValueError("arm joints and actuators are expected to be contiguous")
 
             cut, hold = self.physics.cutting_arm, self.physics.holding_arm
-            self._views = (view(d.qpos, cut.qpos), view(d.ctrl, cut.actuators),
-                           view(d.qpos, hold.qpos), view(d.ctrl, hold.actuators))
+            self._views = (
+                view(d.qpos, cut.qpos),
+                view(d.ctrl, cut.actuators),
+                view(d.qpos, hold.qpos),
+                view(d.ctrl, hold.actuators),
+            )
         return self._views
 
     def _servo_step(self, q_ref: np.ndarray, qd_ref: np.ndarray) -> None:
@@ -576,4 +580,3 @@ def _main() -> None:
 
 if __name__ == "__main__":
     _main()
-

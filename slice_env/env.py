@@ -489,7 +489,11 @@ class SliceVegetableEnv(gym.Env):
             return None
         if self._needs_reset:
             raise RuntimeError("render() called before reset(): call env.reset() first")
-        frame = self._last_pixels.copy() if self._last_pixels is not None else self._renderer.rgb(self._physics.data, self._camera)
+        frame = (
+            self._last_pixels.copy()
+            if self._last_pixels is not None
+            else self._renderer.rgb(self._physics.data, self._camera)
+        )
         if self.render_mode == "rgb_array":
             return frame
         import matplotlib.pyplot as plt

@@ -9,17 +9,20 @@ Slices at rest (issue #14). A thin-slice episode leaves up to 24 slices on the b
 in one row leaning on each other, and each new slice lands on that row's end. MuJoCo's sleeping
 islands cannot put such a row to sleep: contacts join it into one island that the newest slice
 keeps awake, and soft contacts let leaning slices creep at 1-5 mm/s for seconds. So ``step``
-freezes slices one by one: a slice that moved slower than ``FREEZE_SPEED_M_S`` at
-``FREEZE_CHECKS`` checks in a row (every ``REST_CHECK_STEPS`` physics steps, i.e. for 0.1 s) while
-touching only the board and other slices is frozen. A frozen slice keeps its pose and its collision
-shape and mass, but its joint gets ``RESTING_ARMATURE_SCALE`` times its inertia as armature (an
-immovable body to the solver), gravity is compensated, and it touches only
-moving slices (``scene.RESTING_SLICE_CONTYPE``): the board and its resting neighbours carried only
-its weight. Untouched, MuJoCo puts it to sleep and it costs nothing; a moving slice leaning on it
-finds it as firm as the board. It thaws -- its own mass, gravity and contacts back, from the next
-physics step on -- when a slice moving faster than ``THAW_SPEED_M_S`` touches it (an impact, not a
-creep), or when a slice it rested on when it froze has moved more than ``SUPPORT_MOVE_M``. Every
-decision reads the simulation state only, so rollouts stay bitwise deterministic per seed.
+freezes slices one by one. Every ``REST_CHECK_STEPS`` physics steps it looks at the slices; one
+slower than ``FREEZE_SPEED_M_S`` at ``FREEZE_CHECKS`` checks in a row that touches only the board
+and other slices (none of them fast), and that lies on a face if it touches only the board, is
+frozen. A frozen slice keeps its pose, collision shape and mass, but its joint gets
+``RESTING_ARMATURE_SCALE`` times its inertia as armature (an immovable body to the solver),
+gravity is compensated, and it touches only moving slices (``scene.RESTING_SLICE_CONTYPE``): the
+board and its resting neighbours carried only its weight. Untouched, MuJoCo puts it to sleep and it
+costs nothing; a moving slice leaning on it finds it as firm as the board. It thaws -- its own
+inertia, gravity and contacts back from the next physics step on -- when a slice approaches it
+faster than ``THAW_SPEED_M_S`` along the contact normal (an impact, not a creep; contacts are
+reported ``RESTING_CONTACT_GAP_M`` early, so that happens before the touch), or when a slice it
+rested on when it froze has moved more than ``SUPPORT_MOVE_M``. Every decision reads the
+simulation state only, so rollouts stay bitwise deterministic per seed. ``freezing_enabled =
+False`` (for tests and tools) freezes no more slices; ``thaw_all`` thaws the frozen ones.
 """
 
 from __future__ import annotations
@@ -151,8 +154,13 @@ class _BVHLayout:
         rotations = np.empty((len(geoms), 9))
         for k, g in enumerate(geoms):
             mujoco.mju_quat2Mat(rotations[k], m.geom_quat[g])
-        return cls(np.array(leaves), geoms, rotations.reshape(-1, 3, 3), np.array(inner, dtype=np.int64),
-                   np.array(ranges, dtype=np.int64))
+        return cls(
+            np.array(leaves),
+            geoms,
+            rotations.reshape(-1, 3, 3),
+            np.array(inner, dtype=np.int64),
+            np.array(ranges, dtype=np.int64),
+        )
 
 
 @dataclass
@@ -261,7 +269,10 @@ class SlicePhysics:
             [obj_id(mujoco.mjtObj.mjOBJ_BODY, scene.slice_body_name(i)) for i in range(scene.NUM_SLICE_POOL)]
         )
         self.slice_geoms = np.array(
-            [[obj_id(mujoco.mjtObj.mjOBJ_GEOM, g) for g in scene.slice_geom_names(i)] for i in range(scene.NUM_SLICE_POOL)]
+            [
+                [obj_id(mujoco.mjtObj.mjOBJ_GEOM, g) for g in scene.slice_geom_names(i)]
+                for i in range(scene.NUM_SLICE_POOL)
+            ]
         )
         self.slice_qpos = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.slice_bodies])
         self.slice_dof = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.slice_bodies])
@@ -278,7 +289,10 @@ class SlicePhysics:
         self._partner_of_geom = np.full(m.ngeom, _OTHER, dtype=np.int64)
         self._partner_of_geom[self.slice_colliders] = np.arange(scene.NUM_SLICE_POOL)
         self._partner_of_geom[self.board_geom] = _BOARD
-        self._collider_margin_gap = (m.geom_margin[self.slice_colliders].copy(), m.geom_gap[self.slice_colliders].copy())
+        self._collider_margin_gap = (
+            m.geom_margin[self.slice_colliders].copy(),
+            m.geom_gap[self.slice_colliders].copy(),
+        )
         # A parked pool body gets back its compiled inertial properties, so that nothing an
         # episode leaves behind reaches the next one.
         b = self.slice_bodies
@@ -429,7 +443,9 @@ class SlicePhysics:
         # Geom frames in the inertial frame: R_i^T R_g (geom_quat never changes at run time).
         r = np.einsum("ji,njk->nik", inertial.reshape(3, 3), layout.leaf_rotations)
         aabb = m.geom_aabb[geoms]
-        centres = (m.geom_pos[geoms] - m.body_ipos[body]) @ inertial.reshape(3, 3) + np.einsum("nij,nj->ni", r, aabb[:, :3])
+        centres = (m.geom_pos[geoms] - m.body_ipos[body]) @ inertial.reshape(3, 3) + np.einsum(
+            "nij,nj->ni", r, aabb[:, :3]
+        )
         halves = np.einsum("nij,nj->ni", np.abs(r), aabb[:, 3:])
         m.bvh_aabb[layout.leaf_nodes, :3], m.bvh_aabb[layout.leaf_nodes, 3:] = centres, halves
         if layout.inner_nodes.size:
@@ -495,8 +511,11 @@ class SlicePhysics:
         for side, g in zip((1.0, -1.0), self.jaw_geoms, strict=True):
             # The jaws' frame is the hanging tongs (site y -> world -y), centred over the grip zone.
             m.geom_size[g] = [0.5 * grip, scene.JAW_HALF_SIZE[1], scene.JAW_HALF_SIZE[2]]
-            m.geom_pos[g] = [0.5 * grip - scene.JAW_HALF_SIZE[0], side * (width + scene.JAW_HALF_SIZE[1]),
-                             scene.TONGS_GRIP_OFFSET_M]
+            m.geom_pos[g] = [
+                0.5 * grip - scene.JAW_HALF_SIZE[0],
+                side * (width + scene.JAW_HALF_SIZE[1]),
+                scene.TONGS_GRIP_OFFSET_M,
+            ]
             m.geom_aabb[g] = np.array([0.0, 0.0, 0.0, *m.geom_size[g]])
             m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
         self.refresh_bvh(self.tongs_body)
@@ -565,8 +584,9 @@ class SlicePhysics:
         m.geom_contype[hidden], m.geom_conaffinity[hidden] = 0, 0
         if is_cut:
             self._show_geom(self.held_cut_face, 1, 6)
-            self._set_cylinder(self.held_cut_face, float(shape.radius_at(u_end)), 0.5 * face, u_end - 0.5 * face,
-                               shape.flesh_rgba)
+            self._set_cylinder(
+                self.held_cut_face, float(shape.radius_at(u_end)), 0.5 * face, u_end - 0.5 * face, shape.flesh_rgba
+            )
         else:
             self._hide_geom(self.held_cut_face)
         self.refresh_bvh(self.held_body)
@@ -581,7 +601,9 @@ class SlicePhysics:
 
     def tongs_grip_position(self) -> np.ndarray:
         """Where the holding arm's grip site goes: over the held end, jaws just above the board."""
-        return np.array([self.held_end_x + scene.JAW_HALF_SIZE[0], 0.0, scene.BOARD_TOP_Z + scene.JAW_HALF_SIZE[2] + 0.003])
+        return np.array(
+            [self.held_end_x + scene.JAW_HALF_SIZE[0], 0.0, scene.BOARD_TOP_Z + scene.JAW_HALF_SIZE[2] + 0.003]
+        )
 
     def u_to_world_x(self, u: float) -> float:
         return self.held_end_x + u
@@ -709,7 +731,9 @@ class SlicePhysics:
         # sideways rolls off the board (condim-6 rolling friction costs ~2x per step). Tipping
         # about the other axes is barely damped, so a slice on its rim falls over promptly.
         m.dof_damping[da : da + 3] = 0.0
-        m.dof_damping[da + 3 : da + 6] = np.array([ROLL_DAMPING_RATE * ixx, TIP_DAMPING_RATE * iyy, TIP_DAMPING_RATE * iyy])
+        m.dof_damping[da + 3 : da + 6] = np.array(
+            [ROLL_DAMPING_RATE * ixx, TIP_DAMPING_RATE * iyy, TIP_DAMPING_RATE * iyy]
+        )
         d.qpos[qa : qa + 3] = [self.u_to_world_x(com_u) + kerf_m, 0.0, self.axis_z]
         d.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
         d.qvel[da : da + 6] = push_velocity
@@ -909,7 +933,10 @@ class SlicePhysics:
         self._set_free_body_constants(i)
         m.body_gravcomp[body] = 1.0
         m.geom_gap[collider] = self._collider_margin_gap[1][i] + RESTING_CONTACT_GAP_M
-        m.geom_contype[collider], m.geom_conaffinity[collider] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
+        m.geom_contype[collider], m.geom_conaffinity[collider] = (
+            scene.RESTING_SLICE_CONTYPE,
+            scene.RESTING_SLICE_CONAFFINITY,
+        )
         m.body_contype[body], m.body_conaffinity[body] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
         d.qvel[dofs] = 0.0
         bodies = self.slice_bodies[supports]

@@ -165,27 +165,60 @@ def _build_knife() -> mjcf.RootElement:
     knife.worldbody.add("site", name="tool", pos=[0, 0, KNIFE_EDGE_OFFSET_M], size=[0.004], group=GROUP_SITES)
     knife.worldbody.add(
         # Looks down past the blade toward -x (the vegetable); axes in this hanging frame.
-        "camera", name="wrist_camera", pos=[0.06, 0.0, 0.02], xyaxes=[0, -1, 0, -0.894, 0, -0.447], fovy=70
+        "camera",
+        name="wrist_camera",
+        pos=[0.06, 0.0, 0.02],
+        xyaxes=[0, -1, 0, -0.894, 0, -0.447],
+        fovy=70,
     )
     mount = knife.worldbody.add("body", name="blade_mount", gravcomp=1)
     blade_center_z = KNIFE_EDGE_OFFSET_M - BLADE_HALF_SIZE[2]
     mount.add(
-        "geom", name="holder", type="box", size=[0.012, 0.015, 0.045], pos=[0, 0.045, 0.055],
-        rgba=[0.15, 0.15, 0.18, 1], contype=0, conaffinity=0, mass=0.2, group=GROUP_SCENE,
+        "geom",
+        name="holder",
+        type="box",
+        size=[0.012, 0.015, 0.045],
+        pos=[0, 0.045, 0.055],
+        rgba=[0.15, 0.15, 0.18, 1],
+        contype=0,
+        conaffinity=0,
+        mass=0.2,
+        group=GROUP_SCENE,
     )
     mount.add(
-        "geom", name="handle", type="box", size=[0.008, 0.012, 0.01], pos=[0, 0.045, blade_center_z - 0.02],
-        rgba=[0.25, 0.15, 0.08, 1], contype=0, conaffinity=0, mass=0.05, group=GROUP_SCENE,
+        "geom",
+        name="handle",
+        type="box",
+        size=[0.008, 0.012, 0.01],
+        pos=[0, 0.045, blade_center_z - 0.02],
+        rgba=[0.25, 0.15, 0.08, 1],
+        contype=0,
+        conaffinity=0,
+        mass=0.05,
+        group=GROUP_SCENE,
     )
     mount.add(
-        "geom", name="blade", type="box", size=list(BLADE_HALF_SIZE), pos=[0, 0, blade_center_z],
-        rgba=[0.78, 0.8, 0.84, 1], contype=4, conaffinity=0, mass=0.1, group=GROUP_SCENE,
-        solref=[0.004, 1], solimp=[0.95, 0.99, 0.001],
+        "geom",
+        name="blade",
+        type="box",
+        size=list(BLADE_HALF_SIZE),
+        pos=[0, 0, blade_center_z],
+        rgba=[0.78, 0.8, 0.84, 1],
+        contype=4,
+        conaffinity=0,
+        mass=0.1,
+        group=GROUP_SCENE,
+        solref=[0.004, 1],
+        solimp=[0.95, 0.99, 0.001],
     )
     touch = mount.add(
-        "site", name="blade_touch", type="box",
+        "site",
+        name="blade_touch",
+        type="box",
         size=[BLADE_HALF_SIZE[0] + 0.002, BLADE_HALF_SIZE[1] + 0.002, BLADE_HALF_SIZE[2] + 0.002],
-        pos=[0, 0, blade_center_z], group=GROUP_SITES, rgba=[1, 0, 0, 0.2],
+        pos=[0, 0, blade_center_z],
+        group=GROUP_SITES,
+        rgba=[1, 0, 0, 0.2],
     )
     mount.add("site", name="edge", pos=[0, 0, KNIFE_EDGE_OFFSET_M], size=[0.003], group=GROUP_SITES)
     knife.sensor.add("touch", name="blade_touch", site=touch)
@@ -198,23 +231,50 @@ def _build_tongs() -> mjcf.RootElement:
     body.add("site", name="grip", pos=[0, 0, TONGS_GRIP_OFFSET_M], size=[0.004], group=GROUP_SITES)
     body.add(
         # Looks down past the jaws toward +x (the cutting zone).
-        "camera", name="wrist_camera", pos=[-0.06, 0.0, 0.02], xyaxes=[0, 1, 0, 0.857, 0, -0.514], fovy=70
+        "camera",
+        name="wrist_camera",
+        pos=[-0.06, 0.0, 0.02],
+        xyaxes=[0, 1, 0, 0.857, 0, -0.514],
+        fovy=70,
     )
     metal = [0.55, 0.56, 0.6, 1]
     body.add(
-        "geom", name="bridge", type="box", size=[0.012, 0.04, 0.008], pos=[0, 0, 0.06], rgba=metal,
-        contype=0, conaffinity=0, mass=0.05, group=GROUP_SCENE,
+        "geom",
+        name="bridge",
+        type="box",
+        size=[0.012, 0.04, 0.008],
+        pos=[0, 0, 0.06],
+        rgba=metal,
+        contype=0,
+        conaffinity=0,
+        mass=0.05,
+        group=GROUP_SCENE,
     )
     for side, name in ((1.0, "jaw_left"), (-1.0, "jaw_right")):
         # y position and x size are set per episode to the vegetable's width (physics.py).
         body.add(
-            "geom", name=name, type="box", size=list(JAW_HALF_SIZE),
-            pos=[0, side * 0.03, TONGS_GRIP_OFFSET_M], rgba=metal, contype=1, conaffinity=2,
-            mass=0.02, group=GROUP_SCENE,
+            "geom",
+            name=name,
+            type="box",
+            size=list(JAW_HALF_SIZE),
+            pos=[0, side * 0.03, TONGS_GRIP_OFFSET_M],
+            rgba=metal,
+            contype=1,
+            conaffinity=2,
+            mass=0.02,
+            group=GROUP_SCENE,
         )
         body.add(
-            "geom", name=f"{name}_arm", type="capsule", fromto=[0, side * 0.03, 0.06, 0, side * 0.03, 0.12],
-            size=[0.003], rgba=metal, contype=0, conaffinity=0, mass=0.01, group=GROUP_SCENE,
+            "geom",
+            name=f"{name}_arm",
+            type="capsule",
+            fromto=[0, side * 0.03, 0.06, 0, side * 0.03, 0.12],
+            size=[0.003],
+            rgba=metal,
+            contype=0,
+            conaffinity=0,
+            mass=0.01,
+            group=GROUP_SCENE,
         )
     return tongs
 
@@ -249,8 +309,13 @@ def _add_primitive_arm_visuals(arm: kinova.JacoArm) -> None:
         center, quat, half = boxes[geom.name]
         axis = int(np.argmax(half))
         common = dict(
-            pos=center, contype=0, conaffinity=0, mass=0, group=GROUP_ARM_PRIMITIVE,
-            rgba=[0.12, 0.12, 0.13, 1], name=f"{geom.name}_primitive",
+            pos=center,
+            contype=0,
+            conaffinity=0,
+            mass=0,
+            group=GROUP_ARM_PRIMITIVE,
+            rgba=[0.12, 0.12, 0.13, 1],
+            name=f"{geom.name}_primitive",
         )
         others = [half[i] for i in range(3) if i != axis]
         if half[axis] > 1.5 * max(others):
@@ -260,8 +325,11 @@ def _add_primitive_arm_visuals(arm: kinova.JacoArm) -> None:
             rot = rot.reshape(3, 3)
             direction = rot[:, axis] * (half[axis] - float(np.mean(others)))
             geom.parent.add(
-                "geom", type="capsule", size=[float(np.mean(others))],
-                fromto=np.concatenate([center - direction, center + direction]), **{k: v for k, v in common.items() if k != "pos"},
+                "geom",
+                type="capsule",
+                size=[float(np.mean(others))],
+                fromto=np.concatenate([center - direction, center + direction]),
+                **{k: v for k, v in common.items() if k != "pos"},
             )
         else:
             geom.parent.add("geom", type="box", size=half, quat=quat, **common)
@@ -316,46 +384,130 @@ def build_mjcf() -> tuple[mjcf.RootElement, SceneNames]:
     root.asset.add("material", name="table", rgba=[0.82, 0.82, 0.8, 1])
 
     wb = root.worldbody
-    wb.add("light", name="top", pos=[0, -0.2, 1.2], dir=[0, 0.15, -1], directional=True, castshadow=False,
-           diffuse=[0.55, 0.55, 0.55])
+    wb.add(
+        "light",
+        name="top",
+        pos=[0, -0.2, 1.2],
+        dir=[0, 0.15, -1],
+        directional=True,
+        castshadow=False,
+        diffuse=[0.55, 0.55, 0.55],
+    )
     # A key light from the cutting side: cut faces (normal +x) stand vertical and the top light
     # grazes them, which left a standing slice's faces as dark as its skin.
-    wb.add("light", name="cutting_side", pos=[0.6, -0.3, 0.4], dir=[-0.8, 0.35, -0.45], directional=True,
-           castshadow=False, diffuse=[0.45, 0.45, 0.45])
-    wb.add("geom", name="table", type="box", size=[0.7, 0.55, 0.02], pos=[0, 0.15, -0.02], material="table",
-           contype=0, conaffinity=0, group=GROUP_SCENE)
-    wb.add("geom", name="board", type="box", size=list(BOARD_HALF_SIZE), pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z - BOARD_HALF_SIZE[2]],
-           material="board", contype=0, conaffinity=0, group=GROUP_SCENE)
+    wb.add(
+        "light",
+        name="cutting_side",
+        pos=[0.6, -0.3, 0.4],
+        dir=[-0.8, 0.35, -0.45],
+        directional=True,
+        castshadow=False,
+        diffuse=[0.45, 0.45, 0.45],
+    )
+    wb.add(
+        "geom",
+        name="table",
+        type="box",
+        size=[0.7, 0.55, 0.02],
+        pos=[0, 0.15, -0.02],
+        material="table",
+        contype=0,
+        conaffinity=0,
+        group=GROUP_SCENE,
+    )
+    wb.add(
+        "geom",
+        name="board",
+        type="box",
+        size=list(BOARD_HALF_SIZE),
+        pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z - BOARD_HALF_SIZE[2]],
+        material="board",
+        contype=0,
+        conaffinity=0,
+        group=GROUP_SCENE,
+    )
     # The board's top as a collision plane: MuJoCo's plane-cylinder contact is analytic and gives
     # several points, so slices rest flat instead of rocking on one general-convex contact.
-    wb.add("geom", name="board_surface", type="plane", size=[BOARD_HALF_SIZE[0], BOARD_HALF_SIZE[1], 0.01],
-           pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z], contype=1, conaffinity=2, friction=[0.8, 0.01, 0.001],
-           group=GROUP_HIDDEN, rgba=[0, 0, 0, 0])
+    wb.add(
+        "geom",
+        name="board_surface",
+        type="plane",
+        size=[BOARD_HALF_SIZE[0], BOARD_HALF_SIZE[1], 0.01],
+        pos=[BOARD_CENTER_X, 0, BOARD_TOP_Z],
+        contype=1,
+        conaffinity=2,
+        friction=[0.8, 0.01, 0.001],
+        group=GROUP_HIDDEN,
+        rgba=[0, 0, 0, 0],
+    )
     # Compiled with the cucumber framing; physics.set_vegetable switches it per episode.
     default_view = SIDE_CAMERA_FRAMING["cucumber"]
-    wb.add("camera", name="side", pos=SIDE_CAMERA_POS, xyaxes=_look_at(SIDE_CAMERA_POS, default_view.target),
-           fovy=default_view.fovy)
+    wb.add(
+        "camera",
+        name="side",
+        pos=SIDE_CAMERA_POS,
+        xyaxes=_look_at(SIDE_CAMERA_POS, default_view.target),
+        fovy=default_view.fovy,
+    )
 
     # A mocap body: the tongs move it (pull-back) and sleeping would freeze a static body's pose.
     held = wb.add("body", name="held_piece", mocap=True, pos=[FREE_END_X - 0.2, 0, BOARD_TOP_Z + 0.02])
     for i in range(NUM_HELD_SEGMENTS):
-        held.add("geom", name=held_segment_name(i), type="cylinder", size=[0.01, 0.002], quat=SKIN_SLAB_QUAT,
-                 contype=1, conaffinity=6, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
-    held.add("geom", name="held_cut_face", type="cylinder", size=[0.01, CUT_FACE_THICKNESS_M / 2], quat=SKIN_SLAB_QUAT,
-             contype=1, conaffinity=6, group=GROUP_SCENE, rgba=[0.8, 0.9, 0.6, 0])
+        held.add(
+            "geom",
+            name=held_segment_name(i),
+            type="cylinder",
+            size=[0.01, 0.002],
+            quat=SKIN_SLAB_QUAT,
+            contype=1,
+            conaffinity=6,
+            group=GROUP_SCENE,
+            rgba=[0.2, 0.4, 0.1, 1],
+        )
+    held.add(
+        "geom",
+        name="held_cut_face",
+        type="cylinder",
+        size=[0.01, CUT_FACE_THICKNESS_M / 2],
+        quat=SKIN_SLAB_QUAT,
+        contype=1,
+        conaffinity=6,
+        group=GROUP_SCENE,
+        rgba=[0.8, 0.9, 0.6, 0],
+    )
 
     for i in range(NUM_SLICE_POOL):
         body = wb.add("body", name=slice_body_name(i), pos=slice_park_position(i), gravcomp=1)
         body.add("freejoint", name=f"slice_{i}_free")  # damping is set per slice (physics.spawn_slice)
         *visual, collider = slice_geom_names(i)
         for gname in visual:
-            body.add("geom", name=gname, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT, contype=0,
-                     conaffinity=0, mass=0.001, group=GROUP_SCENE, rgba=[0.2, 0.4, 0.1, 1])
+            body.add(
+                "geom",
+                name=gname,
+                type="cylinder",
+                size=[0.01, 0.001],
+                quat=SKIN_SLAB_QUAT,
+                contype=0,
+                conaffinity=0,
+                mass=0.001,
+                group=GROUP_SCENE,
+                rgba=[0.2, 0.4, 0.1, 1],
+            )
         # One collision cylinder per slice, bounding its visual stack: every extra geom on the
         # board or against a neighbour multiplies the contacts, and the constraint solver's cost.
-        body.add("geom", name=collider, type="cylinder", size=[0.01, 0.001], quat=SKIN_SLAB_QUAT,
-                 contype=SLICE_CONTYPE, conaffinity=SLICE_CONAFFINITY, condim=3, friction=[0.6, 0.005, 0.0001],
-                 mass=0.001, group=GROUP_HIDDEN)
+        body.add(
+            "geom",
+            name=collider,
+            type="cylinder",
+            size=[0.01, 0.001],
+            quat=SKIN_SLAB_QUAT,
+            contype=SLICE_CONTYPE,
+            conaffinity=SLICE_CONAFFINITY,
+            condim=3,
+            friction=[0.6, 0.005, 0.0001],
+            mass=0.001,
+            group=GROUP_HIDDEN,
+        )
 
     cutting_arm = _prepare_arm("cutting_arm")
     cutting_arm.wrist_site.attach(_build_knife())

@@ -197,7 +197,9 @@ def test_perf_env_quick_measures_the_loaded_case(perf_result: tuple[Path, dict[s
         assert r["steps_per_s"] == max(r["steps_per_s_runs"]) and len(r["steps_per_s_runs"]) == repeats
         assert len(r["ceiling_steps_per_s_runs"]) == len(r["load_average_1m_runs"]) == repeats
         assert r["segmentation_boxes"] == r["name"].endswith("-boxes")
-        assert list(r["step_ms_by_slices_on_board"]) == [f"{a}-{b - 1}" for a, b in zip(SLICE_BINS[:-1], SLICE_BINS[1:], strict=True)]
+        assert list(r["step_ms_by_slices_on_board"]) == [
+            f"{a}-{b - 1}" for a, b in zip(SLICE_BINS[:-1], SLICE_BINS[1:], strict=True)
+        ]
         assert r["slices_on_board_max"] >= 1
     probe = loaded["physics_steps_per_env_step"]
     assert probe["fast"]["max"] == round(FAST_SETTLE_S / TIMESTEP_S) and probe["fast"]["policy"] == "loaded"
@@ -207,7 +209,9 @@ def test_perf_env_quick_measures_the_loaded_case(perf_result: tuple[Path, dict[s
     assert all(t["value"] is not None for t in loaded["targets"])
     for r in loaded["runs"]:
         # Two ceilings: the bare board (its frozen slices thawed) and the board as the env left it.
-        assert _positive_finite(r["ceiling_frozen"]["steps_per_s"]) and _positive_finite(r["fraction_of_ceiling_frozen"])
+        assert _positive_finite(r["ceiling_frozen"]["steps_per_s"]) and _positive_finite(
+            r["fraction_of_ceiling_frozen"]
+        )
     snap = loaded["snapshot"]
     assert _positive_finite(snap["snapshot_us"]) and _positive_finite(snap["restore_us"])
     assert snap["slices_on_board"] >= 1 and _positive_finite(snap["lookahead_step_ms"]["mean"])

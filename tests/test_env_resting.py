@@ -110,7 +110,10 @@ def test_frozen_slices_lie_on_the_board_or_on_slices(env) -> None:
         for _ in _loaded_episode(env, seed):
             for i in ph.resting_slices:
                 body, collider = ph.slice_bodies[i], ph.slice_colliders[i]
-                assert np.all(d.qvel[ph.slice_dof[i] : ph.slice_dof[i] + 6] == 0.0) or d.tree_asleep[ph._slice_trees[i]] < 0
+                assert (
+                    np.all(d.qvel[ph.slice_dof[i] : ph.slice_dof[i] + 6] == 0.0)
+                    or d.tree_asleep[ph._slice_trees[i]] < 0
+                )
                 assert m.body_gravcomp[body] == 1.0 and m.geom_contype[collider] == scene.RESTING_SLICE_CONTYPE
                 assert m.geom_conaffinity[collider] == scene.RESTING_SLICE_CONAFFINITY
                 supports = ph._supports[int(i)][0]
@@ -134,7 +137,11 @@ def test_a_struck_frozen_slice_moves_like_a_free_one(env) -> None:
     for seed in range(6):
         for _ in _loaded_episode(env, seed, max_steps=10):
             pass
-        lying = [int(i) for i in ph.resting_slices if abs(d.xmat[ph.slice_bodies[i], 6]) > 0.9 and not ph._supports[int(i)][0].size]
+        lying = [
+            int(i)
+            for i in ph.resting_slices
+            if abs(d.xmat[ph.slice_bodies[i], 6]) > 0.9 and not ph._supports[int(i)][0].size
+        ]
         if not lying:
             continue
         target, thrown = lying[0], ph.num_active_slices - 1
@@ -158,7 +165,9 @@ def test_a_struck_frozen_slice_moves_like_a_free_one(env) -> None:
             for _ in range(60):
                 ph.step()
                 if frozen and thawed_before_touch is None and not ph._resting[target]:
-                    dist = mujoco.mj_geomDistance(m, d, ph.slice_colliders[target], ph.slice_colliders[thrown], 0.05, None)
+                    dist = mujoco.mj_geomDistance(
+                        m, d, ph.slice_colliders[target], ph.slice_colliders[thrown], 0.05, None
+                    )
                     thawed_before_touch = dist > 0
             ph.freezing_enabled = True
             if frozen:
@@ -200,8 +209,15 @@ def test_free_body_constants_equal_mj_setConst(env) -> None:
         body, dofs = ph.slice_bodies[i], slice(ph.slice_dof[i], ph.slice_dof[i] + 6)
         if i >= ph.num_active_slices:
             continue  # parked: compiled values, which mj_setConst recomputes from the parked inertia too
-        for name, index in (("body_subtreemass", body), ("body_invweight0", body), ("dof_M0", dofs), ("dof_invweight0", dofs)):
-            np.testing.assert_allclose(getattr(m, name)[index], getattr(reference, name)[index], rtol=1e-12, err_msg=f"{name} {i}")
+        for name, index in (
+            ("body_subtreemass", body),
+            ("body_invweight0", body),
+            ("dof_M0", dofs),
+            ("dof_invweight0", dofs),
+        ):
+            np.testing.assert_allclose(
+                getattr(m, name)[index], getattr(reference, name)[index], rtol=1e-12, err_msg=f"{name} {i}"
+            )
 
 
 def test_bvh_boxes_hold_the_geoms_in_the_inertial_frame(env) -> None:

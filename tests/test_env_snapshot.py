@@ -44,7 +44,9 @@ def test_restore_replays_bitwise(vegetable: str, assert_same) -> None:
     """Mid-episode, with frozen and moving slices on the board: the continuation after a restore
     equals the original one (pixels, rewards, infos with boxes and segmentation, privileged state,
     ``mj_getState``), after branches with other commands and after restoring twice in a row."""
-    env = SliceVegetableEnv(vegetable=vegetable, privileged_state=True, render_segmentation=True, render_mode="rgb_array")
+    env = SliceVegetableEnv(
+        vegetable=vegetable, privileged_state=True, render_segmentation=True, render_mode="rgb_array"
+    )
     try:
         env.reset(seed=4)
         rng = np.random.default_rng(4)
