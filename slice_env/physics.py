@@ -71,6 +71,7 @@ RESTING_ARMATURE_SCALE = 1e6
 RESTING_CONTACT_GAP_M = 4e-3
 LYING_MIN_AXIS_Z = 0.9  # a slice's axis this close to vertical (26 deg) lies on a face
 _BOARD, _OTHER = -2, -3  # contact partners that are not slices
+_GRAVITY_M_S2 = 9.81
 
 # Model arrays the env writes at run time (``SlicePhysics.snapshot`` copies them; a test checks that
 # a restore brings back every array of the model).
@@ -759,14 +760,13 @@ class SlicePhysics:
     def step(self) -> None:
         """One ``mj_step``, then the bookkeeping of slices at rest (module docstring).
 
-        Every physics step of the env goes through here. After each step, a frozen slice that a
-        slice approaches faster than ``THAW_SPEED_M_S`` is thawed -- looked for while a slice may
-        be that fast: from a spawn or a thaw until a check finds every slice slower than half of
-        it (a Python call per physics step costs 10-40 us on a loaded 2-core machine, more than
-        the step of a quiet board), every step while one may be faster than
-        ``RESTING_CONTACT_GAP_M`` in two steps (0.4 m/s), else every other step: either way the
-        gap shows it before it touches. Every ``REST_CHECK_STEPS`` steps, calm slices are frozen
-        and slices whose support moved are thawed.
+        Every physics step of the env goes through here. A frozen slice that a slice approaches
+        faster than ``THAW_SPEED_M_S`` is thawed; touches are looked for only as often as needed
+        for no slice to cross the ``RESTING_CONTACT_GAP_M`` gap unseen (every step after a spawn
+        or a thaw, every few steps among creeping slices, never while all are nearly still): a
+        Python call per physics step costs 10-40 us on a loaded 2-core machine, more than the
+        ``mj_step`` of a quiet board. Every ``REST_CHECK_STEPS`` steps, calm slices are frozen,
+        slices whose support moved are thawed, and the touch interval is set anew.
         """
         mujoco.mj_step(self.model, self.data)
         if self._fast_slice_possible and self._num_resting:
@@ -872,8 +872,12 @@ class SlicePhysics:
         self._fast_slice_possible = bool(watched.any())
         fast = np.zeros(pool + 1, dtype=bool)  # fast enough to thaw at once; the last entry: non-slices
         fast[:n] = reach > THAW_SPEED_M_S
-        two_steps_m = 2.0 * self.model.opt.timestep * float(reach.max())
-        self._touch_check_steps = 2 if two_steps_m < RESTING_CONTACT_GAP_M else 1
+        # Look for touches as often as needed for a watched slice not to cross the gap unseen,
+        # even falling freely from its present speed: v t + g t^2 / 2 < gap.
+        v, g = float(reach[watched].max()) if watched.any() else 0.0, _GRAVITY_M_S2
+        t = (math.sqrt(v * v + 2.0 * g * RESTING_CONTACT_GAP_M) - v) / g
+        self._touch_check_steps = max(1, int(t / self.model.opt.timestep))
+        self._steps_to_touch_check = min(self._steps_to_touch_check, self._touch_check_steps)
         if not self.freezing_enabled:
             return
         calm = np.where(~self._resting[:n] & (speeds < FREEZE_SPEED_M_S), self._calm[:n] + 1, 0)

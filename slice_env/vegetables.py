@@ -19,8 +19,6 @@ import numpy as np
 from slice_env.labels import VEGETABLE_NAMES, VegetableType
 
 
-
-
 @dataclass(frozen=True)
 class VegetableShape:
     """One vegetable drawn for an episode.
