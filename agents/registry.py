@@ -233,13 +233,14 @@ register(
     )
 )
 # SB3 model-free baselines; hyperparameters in agents/hyperparams/<algo>.yml. The cost hints are
-# measured single-core training speeds on SliceVegetable-v0 (see agents/hyperparams).
+# the training speeds measured on SliceVegetable-v0 (128 px env, 64 px agent view, one thread per
+# job, two jobs at once on the 2-core machine; see the YAML files).
 for _algo, _cost, _description in (
-    ("ppo", 1 / 110, "Stable-Baselines3 PPO, MultiInputPolicy (CNN on the pixels)"),
-    ("a2c", 1 / 120, "Stable-Baselines3 A2C, MultiInputPolicy (CNN on the pixels)"),
-    ("sac", 1 / 45, "Stable-Baselines3 SAC, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
-    ("td3", 1 / 50, "Stable-Baselines3 TD3, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
-    ("ddpg", 1 / 50, "Stable-Baselines3 DDPG, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
+    ("ppo", 1 / 93, "Stable-Baselines3 PPO, MultiInputPolicy (CNN on the pixels)"),
+    ("a2c", 1 / 187, "Stable-Baselines3 A2C, MultiInputPolicy (CNN on the pixels)"),
+    ("sac", 1 / 24, "Stable-Baselines3 SAC, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
+    ("td3", 1 / 42, "Stable-Baselines3 TD3, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
+    ("ddpg", 1 / 25, "Stable-Baselines3 DDPG, MultiInputPolicy (CNN on the pixels), CPU-budget settings"),
 ):
     register(
         AgentSpec(

@@ -176,7 +176,7 @@ def render(board: Mapping[str, Any], plot_paths: Sequence[Path] = ()) -> str:
     parts.append(f"<h2>runs ({len(board['runs'])})</h2>")
     for run in board["runs"]:
         timing = run.get("timing", {})
-        wall = timing.get("run_wall_time_s")
+        wall = timing.get("run_wall_time_s") or timing.get("executor_wall_time_s")
         parts.append(
             f"<details><summary>{_e(run['run_id'])} · {_e(run.get('preset') or 'no preset')} · "
             f"{_e(run.get('executor', {}).get('name', '?'))} · {'-' if wall is None else f'{wall:.0f} s'}</summary>"

@@ -5,9 +5,16 @@ replaces that field (``--preset quick --seeds 3``).
 
 * ``quick``: every registered agent trained for real at smoke scale (tiny budgets, 2 seeds), the
   README's main command; its leaderboard and page say that its numbers are smoke-scale.
-* ``standard``: the leaderboard to cite: 5 seeds, budgets 5k and 20k env steps, 50 evaluation
-  episodes per seed, sized for the 150-minute aim on the 2-core development machine (the timing
-  and the extrapolation are in the run's ``runs/*.json`` and the README).
+* ``standard``: the leaderboard to cite: 5 seeds, budgets 2k and 20k env steps, 50 evaluation
+  episodes per seed, 128 px env images (the SB3 agents see 64 px). Sized for the 150-minute aim on
+  the 2-core development machine by a measured part: one seed of every current agent at 1.5k and
+  3k steps (``--preset standard --seeds 1 --budgets 1500 3000``, 2 workers) gave marginal
+  training speeds of 93 (PPO), 187 (A2C), 24 (SAC), 42 (TD3) and 25 (DDPG) env steps/s and 1-20 s
+  of evaluation per job, which extrapolate to about 127 minutes for the 8 agents registered
+  today (5k and 20k would take about 142). The three off-policy agents are 80 % of it; with
+  ``train_freq: 8`` (half the gradient steps) SAC runs at 43 steps/s and the whole at about 96
+  minutes. The latent agent must fit the remaining ~20 minutes, or the run be split over
+  machines (``--first-seed``) and merged (``slice-bench leaderboard merge``).
 * ``paper``: the paper's pipeline and figures in one command. Pending: it needs the forward model
   and the latent planner (the planner issue); asking for it says so and what to run instead.
 """
@@ -32,7 +39,7 @@ QUICK = RunConfig(
 )
 STANDARD = RunConfig(
     agents=(),
-    budgets=(5000, 20000),
+    budgets=(2000, 20000),
     seeds=5,
     eval_episodes=50,
     out="runs/standard",

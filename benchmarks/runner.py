@@ -69,7 +69,7 @@ class RunConfig:
     """Registered agent names (``slice-bench run --list-agents``); empty: every registered agent."""
     envs: tuple[str, ...] = ("SliceVegetable-v0",)
     """Gymnasium env ids (the slicing envs: SliceVegetable-v0, SliceCucumber-v0, SliceTomato-v0)."""
-    budgets: tuple[int, ...] = (5000, 20000)
+    budgets: tuple[int, ...] = (2000, 20000)
     """Training budgets in env steps; each is its own training run (a learning curve over budgets).
     Reference policies have nothing to train and run once per seed at budget 0."""
     seeds: int = 5

@@ -2,7 +2,9 @@
 # Read by agents/sb3.py; every value is recorded with the benchmark's results.
 #
 # SB3's DDPG is TD3 with one critic, no policy delay and no target smoothing. CPU budget as for
-# SAC (sac.yml): batch 64, one gradient step every 4 env steps. Gaussian exploration noise 0.1.
+# SAC (sac.yml): batch 64, one gradient step every 4 env steps; measured in the benchmark (one
+# thread per job, two jobs at once): 25 env steps/s past learning_starts. Gaussian exploration
+# noise 0.1.
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1

@@ -5,7 +5,8 @@
 # Why these values: an episode is 5-24 cuts (one cut per step) and the benchmark's budgets are
 # 1e3-2e4 env steps on a 2-core CPU. SB3's default rollout (n_steps 2048 x 4 envs = 8192 steps)
 # would leave a 16k-step run two policy updates; 128 steps x 4 envs = 512 steps per update gives 32.
-# Four epochs instead of ten keep the CNN's gradient work per env step near the env's own cost
+# Four epochs instead of ten keep the CNN's gradient work per env step near the env's own cost:
+# 93 env steps/s in the benchmark (128 px env, 64 px view, one thread per job, two jobs at once).
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 4                   # DummyVecEnv inside the job's process

@@ -3,8 +3,12 @@
 #
 # CPU budget: SB3's defaults (batch 256, one gradient step per env step) train at about 7 env
 # steps/s on this 2-core machine, so a 20k-step seed would take 45-50 minutes. One gradient step of
-# batch 64 every 4 env steps (16x less gradient work per env step) runs at about 55 env steps/s
-# (measured on SliceVegetable-v0). The replay buffer holds the whole budget (64 px uint8 obs and next obs: 25 kB a transition, 0.5 GB at 20k).
+# batch 64 every 4 env steps (16x less gradient work per env step) ran at 55 env steps/s with two
+# threads and a 64 px env; in the benchmark (128 px env, this 64 px view, one thread per job, two
+# jobs at once) it trains at 24 env steps/s past learning_starts (measured 2026-12-15, load 1.3-3):
+# 15 minutes per 20k-step seed. train_freq 8 would give 43 steps/s (learning quality unmeasured).
+# The replay buffer holds the whole budget (64 px uint8 obs and next obs: 25 kB a transition,
+# 0.5 GB at 20k).
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1

@@ -2,8 +2,9 @@
 # Read by agents/sb3.py; every value is recorded with the benchmark's results.
 #
 # CPU budget as for SAC (sac.yml): batch 64, one gradient step every 4 env steps instead of SB3's
-# batch 256 at every step (about 9 env steps/s). Gaussian exploration noise of 0.1 in the [-1, 1]
-# action space (the zoo's usual TD3 setting).
+# batch 256 at every step (about 9 env steps/s). Measured in the benchmark (one thread per job, two
+# jobs at once): 42 env steps/s past learning_starts (the actor updates every second step).
+# Gaussian exploration noise of 0.1 in the [-1, 1] action space (the zoo's usual TD3 setting).
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1
