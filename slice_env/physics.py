@@ -286,10 +286,15 @@ class SlicePhysics:
         if not np.array_equal(self.slice_dof, self._pool_dof0 + 6 * np.arange(scene.NUM_SLICE_POOL)):
             raise ValueError("the slice pool's free joints must be consecutive in qvel (scene.build_mjcf)")
         self._slice_dof_length = m.dof_length[self._slice_dofs6].copy()  # compiled; MuJoCo's sleep uses the same
+        if not np.all(self._slice_dof_length[:, 3:] == self._slice_dof_length[:, 3:4]):
+            raise ValueError("a free joint's rotational dofs are expected to share one dof_length")
+        self._rot_length = self._slice_dof_length[:, 3].tolist()
+        self._collider_list = self.slice_colliders.tolist()
         # Contact partner of each geom: its slice's index (colliders only), the board, or other.
         self._partner_of_geom = np.full(m.ngeom, _OTHER, dtype=np.int64)
         self._partner_of_geom[self.slice_colliders] = np.arange(scene.NUM_SLICE_POOL)
         self._partner_of_geom[self.board_geom] = _BOARD
+        self._partner_list = self._partner_of_geom.tolist()
         self._collider_margin_gap = (
             m.geom_margin[self.slice_colliders].copy(),
             m.geom_gap[self.slice_colliders].copy(),
@@ -795,11 +800,11 @@ class SlicePhysics:
         self._num_resting = 0
         self._resting_geom = np.zeros(self.model.ngeom, dtype=bool)  # the colliders of frozen slices
         self._fast_geom = np.zeros(self.model.ngeom, dtype=bool)  # colliders of slices fast at the last check
-        self._calm = np.zeros(n, dtype=np.int64)
+        self._calm = [0] * n
         # Per frozen slice: the slices it touched when it froze and their poses then (centre, axis);
         # per slice, the frozen slices that rest on it; the frozen slices with a support that is
         # not frozen (only these can lose their support).
-        self._supports: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._supports: dict[int, tuple[tuple[int, ...], tuple[tuple[float, ...], ...]]] = {}
         self._dependents: dict[int, set[int]] = {i: set() for i in range(n)}
         self._watched: set[int] = set()
         self._steps_to_check = REST_CHECK_STEPS
@@ -812,13 +817,16 @@ class SlicePhysics:
         qvel = self.data.qvel[a : a + 6 * n].reshape(n, 6)
         return np.max(np.abs(qvel * self._slice_dof_length[:n]), axis=1)
 
-    def _contact_pairs(self) -> np.ndarray:
-        """Contact partners as ``(ncon, 2)`` codes: slice index, ``_BOARD`` or ``_OTHER``."""
+    def _contact_pairs(self) -> list[list[int]]:
+        """Contact partners, per contact: slice index, ``_BOARD`` or ``_OTHER`` for each side."""
         d = self.data
         if d.ncon == 0:
-            return np.zeros((0, 2), dtype=np.int64)
-        return self._partner_of_geom[d.contact.geom[: d.ncon]]
+            return []
+        return self._partner_of_geom[d.contact.geom[: d.ncon]].tolist()
 
+    # The bookkeeping below loops in Python over the few slices that move and the few contacts
+    # that matter: numpy calls on arrays this small cost 2-4 us each, and a vectorised check
+    # (~30 calls) cost more than the mj_step of a quiet board.
     def _thaw_touched(self) -> None:
         """Thaws frozen slices that a slice approaches faster than ``THAW_SPEED_M_S``.
 
@@ -829,27 +837,32 @@ class SlicePhysics:
         d = self.data
         if d.ncon == 0:
             return
-        # Cheap first look: a contact between a frozen collider and a slice that was fast at the
-        # last check (``_fast_geom``; most touches are neighbours creeping against each other).
+        # Cheap first look: a contact between a frozen collider and a slice watched at the last
+        # check (``_fast_geom``; most contacts of frozen slices are with still neighbours).
         geoms = d.contact.geom[: d.ncon]
-        touched, fast_side = self._resting_geom[geoms], self._fast_geom[geoms]
-        hit = touched & fast_side[:, ::-1]
+        hit = self._resting_geom[geoms] & self._fast_geom[geoms][:, ::-1]
         if not hit.any():
             return
         rows, sides = np.nonzero(hit)
-        # Frozen colliders touch only moving slices' colliders: the other side is a slice index.
-        other = self._partner_of_geom[geoms[rows, 1 - sides]]
-        a = self._pool_dof0
-        qvel = d.qvel[a : a + 6 * scene.NUM_SLICE_POOL].reshape(-1, 6)[other]
-        bodies = self.slice_bodies[other]
-        # Point velocity: linear (world) plus angular (free joints: body frame) x lever arm.
-        omega = np.einsum("kij,kj->ki", d.xmat[bodies].reshape(-1, 3, 3), qvel[:, 3:])
-        point = qvel[:, :3] + np.cross(omega, d.contact.pos[rows] - d.xpos[bodies])
-        # The contact normal points from geom 1 to geom 2: towards the frozen slice if it is geom 2.
-        normal = d.contact.frame[rows, :3] * np.where(sides == 1, 1.0, -1.0)[:, None]
-        fast = np.einsum("ki,ki->k", point, normal) > THAW_SPEED_M_S
-        for i in np.unique(self._partner_of_geom[geoms[rows[fast], sides[fast]]]):
-            self._thaw(int(i))
+        partner, a = self._partner_list, self._pool_dof0
+        for row, side in zip(rows.tolist(), sides.tolist(), strict=True):
+            frozen, other = partner[int(geoms[row, side])], partner[int(geoms[row, 1 - side])]
+            if not self._resting[frozen]:
+                continue  # thawed by an earlier row
+            # Frozen colliders touch only moving slices' colliders: ``other`` is a slice index.
+            vx, vy, vz, wx, wy, wz = d.qvel[a + 6 * other : a + 6 * other + 6].tolist()
+            body = self.slice_bodies[other]
+            r = d.xmat[body].tolist()
+            # Angular velocity of a free joint is in the body frame: to the world, then x lever arm.
+            ox, oy, oz = (r[0] * wx + r[1] * wy + r[2] * wz, r[3] * wx + r[4] * wy + r[5] * wz,
+                          r[6] * wx + r[7] * wy + r[8] * wz)  # fmt: skip
+            px, py, pz = (d.contact.pos[row] - d.xpos[body]).tolist()
+            ux, uy, uz = vx + oy * pz - oz * py, vy + oz * px - ox * pz, vz + ox * py - oy * px
+            nx, ny, nz = d.contact.frame[row, :3].tolist()
+            # The contact normal points from geom 1 to geom 2: towards the frozen slice if it is geom 2.
+            approach = (ux * nx + uy * ny + uz * nz) * (1.0 if side == 1 else -1.0)
+            if approach > THAW_SPEED_M_S:
+                self._thaw(frozen)
 
     def _check_rest(self) -> None:
         if self._watched:
@@ -857,80 +870,89 @@ class SlicePhysics:
         n = self.num_active_slices
         if n == 0:
             return
-        pool = scene.NUM_SLICE_POOL
+        m, d = self.model, self.data
         a = self._pool_dof0
-        qvel = self.data.qvel[a : a + 6 * n].reshape(n, 6)
-        speeds = np.abs(qvel * self._slice_dof_length[:n]).max(axis=1)
-        # The fastest point of each slice, |v| + |w| r (r: the collider's bounding radius): a
-        # slice slower than this cannot approach a frozen one faster. Watched until the next check
-        # are the slices that might by then: all but the nearly still (a slice that starts to
-        # fall gains 3 cm/s in 3 ms).
-        radius = self.model.geom_rbound[self.slice_colliders[:n]]
-        reach = np.sqrt(np.sum(qvel[:, :3] ** 2, axis=1)) + np.sqrt(np.sum(qvel[:, 3:] ** 2, axis=1)) * radius
-        watched = reach > 0.3 * THAW_SPEED_M_S
-        self._fast_geom[self.slice_colliders[:n]] = watched
-        self._fast_slice_possible = bool(watched.any())
-        fast = np.zeros(pool + 1, dtype=bool)  # fast enough to thaw at once; the last entry: non-slices
-        fast[:n] = reach > THAW_SPEED_M_S
+        qvel = d.qvel[a : a + 6 * n].tolist()
+        resting, calm, colliders = self._resting.tolist(), self._calm, self._collider_list
+        rbound, fast_geom = m.geom_rbound, self._fast_geom
+        freezing, watched_reach, fast, candidates = self.freezing_enabled, 0.0, set(), []
+        any_watched = False
+        for i in range(n):
+            if resting[i]:
+                continue
+            vx, vy, vz, wx, wy, wz = qvel[6 * i : 6 * i + 6]
+            # The fastest point, |v| + |w| r (r: the collider's bounding radius): a slice slower
+            # than this cannot approach a frozen one faster. Watched for touches until the next
+            # check are all but the nearly still (a slice that starts to fall gains 3 cm/s in 3 ms).
+            reach = math.sqrt(vx * vx + vy * vy + vz * vz) + math.sqrt(wx * wx + wy * wy + wz * wz) * float(
+                rbound[colliders[i]]
+            )
+            watched = reach > 0.3 * THAW_SPEED_M_S
+            fast_geom[colliders[i]] = watched
+            if watched:
+                any_watched, watched_reach = True, max(watched_reach, reach)
+            if reach > THAW_SPEED_M_S:
+                fast.add(i)  # would thaw a frozen neighbour at once
+            # MuJoCo's sleep measure: the largest velocity component, angular ones times the size.
+            speed = max(abs(vx), abs(vy), abs(vz), self._rot_length[i] * max(abs(wx), abs(wy), abs(wz)))
+            calm[i] = calm[i] + 1 if freezing and speed < FREEZE_SPEED_M_S else 0
+            if calm[i] >= FREEZE_CHECKS:
+                candidates.append(i)
+        self._fast_slice_possible = any_watched
         # Look for touches as often as needed for a watched slice not to cross the gap unseen,
         # even falling freely from its present speed: v t + g t^2 / 2 < gap.
-        v, g = float(reach[watched].max()) if watched.any() else 0.0, _GRAVITY_M_S2
+        v, g = watched_reach, _GRAVITY_M_S2
         t = (math.sqrt(v * v + 2.0 * g * RESTING_CONTACT_GAP_M) - v) / g
-        self._touch_check_steps = max(1, int(t / self.model.opt.timestep))
+        self._touch_check_steps = max(1, int(t / m.opt.timestep))
         self._steps_to_touch_check = min(self._steps_to_touch_check, self._touch_check_steps)
-        if not self.freezing_enabled:
-            return
-        calm = np.where(~self._resting[:n] & (speeds < FREEZE_SPEED_M_S), self._calm[:n] + 1, 0)
-        self._calm[:n] = calm
-        candidates = np.flatnonzero(calm >= FREEZE_CHECKS)
-        if candidates.size == 0:
+        if not candidates:
             return
         # Freeze only slices that lie on the board or on other slices: none touched by anything
         # else (the held piece and the tongs move) or by a slice fast enough to thaw it at once.
         # A slice on the board alone must lie on a face: one on its rim or edge is slow only
-        # while it starts to topple. All candidates at once: each contact seen from both sides.
-        pairs = self._contact_pairs()
-        both = np.concatenate([pairs, pairs[:, ::-1]])
-        mine, theirs = both[:, 0], both[:, 1]
-        theirs_slot = np.where(theirs >= 0, theirs, pool)
-        own = mine >= 0
-        mine_slot = np.where(own, mine, pool)
-        touching = np.bincount(mine_slot, minlength=pool + 1) > 0
-        bad = own & ((theirs == _OTHER) | fast[theirs_slot])
-        barred = np.bincount(mine_slot[bad], minlength=pool + 1) > 0
-        on_slices = np.bincount(mine_slot[own & (theirs >= 0)], minlength=pool + 1) > 0
-        axis_z = np.abs(self.data.xmat[self.slice_bodies[candidates], 6])
-        for i, lying in zip(candidates.tolist(), (axis_z >= LYING_MIN_AXIS_Z).tolist(), strict=True):
-            if not touching[i] or barred[i] or not (on_slices[i] or lying):
-                self._calm[i] = 0  # look again after FREEZE_CHECKS more calm checks, not at every one
+        # while it starts to topple.
+        partners: dict[int, list[int]] = {i: [] for i in candidates}
+        for first, second in self._contact_pairs():
+            if first in partners:
+                partners[first].append(second)
+            if second in partners:
+                partners[second].append(first)
+        for i in candidates:
+            found = partners[i]
+            slices = sorted({p for p in found if p >= 0})
+            lying = abs(float(d.xmat[self.slice_bodies[i], 6])) >= LYING_MIN_AXIS_Z
+            if not found or _OTHER in found or any(p in fast for p in slices) or not (slices or lying):
+                calm[i] = 0  # look again after FREEZE_CHECKS more calm checks, not at every one
                 continue
-            self._freeze(i, np.unique(theirs[(mine == i) & (theirs >= 0)]))
+            self._freeze(i, tuple(slices))
+
+    def _support_pose(self, j: int) -> tuple[float, ...]:
+        """Centre and axis (body x) of slice ``j``, as recorded for what rests on it."""
+        d, body = self.data, self.slice_bodies[j]
+        r = d.xmat[body].tolist()
+        return (*d.xpos[body].tolist(), r[0], r[3], r[6])
 
     def _thaw_unsupported(self) -> None:
         """Thaws watched frozen slices one of whose supports (slices touched when freezing) moved."""
-        d = self.data
-        watched = sorted(self._watched)
-        records = [self._supports[i] for i in watched]
-        support = np.concatenate([r[0] for r in records])
-        bodies = self.slice_bodies[support]
-        moved2 = np.sum((d.xpos[bodies] - np.concatenate([r[1] for r in records])) ** 2, axis=1)
-        # The rim moves by about radius * |change of the axis| when the support tilts.
-        radius = self.model.geom_size[self.slice_colliders[support], 0]
-        tilt = d.xmat[bodies][:, [0, 3, 6]] - np.concatenate([r[2] for r in records])
-        tilted2 = radius**2 * np.sum(tilt**2, axis=1)
-        lost = np.maximum(moved2, tilted2) > SUPPORT_MOVE_M**2
-        owners = np.repeat(np.arange(len(watched)), [len(r[0]) for r in records])
-        lost_by_owner = np.zeros(len(watched), dtype=bool)
-        lost_by_owner[owners[lost]] = True
-        all_frozen = np.ones(len(watched), dtype=bool)
-        all_frozen[owners[~self._resting[support]]] = False
-        for k, i in enumerate(watched):
-            if lost_by_owner[k]:
+        limit2 = SUPPORT_MOVE_M**2
+        for i in sorted(self._watched):
+            supports, poses = self._supports[i]
+            lost = False
+            for j, (x, y, z, ax, ay, az) in zip(supports, poses, strict=True):
+                bx, by, bz, cx, cy, cz = self._support_pose(j)
+                # The rim moves by about radius * |change of the axis| when the support tilts.
+                radius = float(self.model.geom_size[self.slice_colliders[j], 0])
+                moved2 = (bx - x) ** 2 + (by - y) ** 2 + (bz - z) ** 2
+                tilted2 = radius * radius * ((cx - ax) ** 2 + (cy - ay) ** 2 + (cz - az) ** 2)
+                if max(moved2, tilted2) > limit2:
+                    lost = True
+                    break
+            if lost:
                 self._thaw(i)
-            elif all_frozen[k]:
+            elif all(self._resting[j] for j in supports):
                 self._watched.discard(i)  # frozen again within reach: nothing can move them now
 
-    def _freeze(self, i: int, supports: np.ndarray) -> None:
+    def _freeze(self, i: int, supports: tuple[int, ...]) -> None:
         m, d = self.model, self.data
         body, dofs, collider = self.slice_bodies[i], self._slice_dofs6[i], self.slice_colliders[i]
         m.dof_armature[dofs] = RESTING_ARMATURE_SCALE * m.dof_M0[dofs]
@@ -943,13 +965,13 @@ class SlicePhysics:
         )
         m.body_contype[body], m.body_conaffinity[body] = scene.RESTING_SLICE_CONTYPE, scene.RESTING_SLICE_CONAFFINITY
         d.qvel[dofs] = 0.0
-        bodies = self.slice_bodies[supports]
-        self._supports[i] = (supports, d.xpos[bodies].copy(), d.xmat[bodies][:, [0, 3, 6]].copy())
+        self._supports[i] = (supports, tuple(self._support_pose(j) for j in supports))
         for j in supports:
-            self._dependents[int(j)].add(i)
-        if not np.all(self._resting[supports]):
+            self._dependents[j].add(i)
+        if not all(self._resting[j] for j in supports):
             self._watched.add(i)
         self._resting[i] = self._resting_geom[collider] = True
+        self._fast_geom[collider] = False
         self._num_resting += 1
         self._calm[i] = 0
 
@@ -967,9 +989,9 @@ class SlicePhysics:
             # MuJoCo wakes a sleeping tree whose qvel was written with anything but +0.0 (it
             # compares bytes); -0.0 is the same velocity.
             d.qvel[dofs[0]] = -0.0
-        support, _, _ = self._supports.pop(i)
-        for j in support:
-            self._dependents[int(j)].discard(i)
+        supports, _ = self._supports.pop(i)
+        for j in supports:
+            self._dependents[j].discard(i)
         self._watched.discard(i)
         self._watched.update(self._dependents[i])  # what rests on this slice may lose its support
         self._resting[i] = self._resting_geom[collider] = False

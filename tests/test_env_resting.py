@@ -117,7 +117,7 @@ def test_frozen_slices_lie_on_the_board_or_on_slices(env) -> None:
                 assert m.body_gravcomp[body] == 1.0 and m.geom_contype[collider] == scene.RESTING_SLICE_CONTYPE
                 assert m.geom_conaffinity[collider] == scene.RESTING_SLICE_CONAFFINITY
                 supports = ph._supports[int(i)][0]
-                if supports.size == 0:
+                if len(supports) == 0:
                     assert abs(d.xmat[body, 6]) >= 0.9, f"seed {seed}: slice {i} frozen on its rim"
                 frozen_seen += 1
             # Moving slices are ordinary slices again.
@@ -140,7 +140,7 @@ def test_a_struck_frozen_slice_moves_like_a_free_one(env) -> None:
         lying = [
             int(i)
             for i in ph.resting_slices
-            if abs(d.xmat[ph.slice_bodies[i], 6]) > 0.9 and not ph._supports[int(i)][0].size
+            if abs(d.xmat[ph.slice_bodies[i], 6]) > 0.9 and not ph._supports[int(i)][0]
         ]
         if not lying:
             continue
