@@ -254,6 +254,7 @@ class ReferenceAgent:
         self.policy = policy
 
     def hyperparameters(self) -> dict[str, Any]:
+        """The policy's name, class and settings."""
         config = self.policy.config() if hasattr(self.policy, "config") else {}
         if isinstance(self.policy, ConstantRatioPolicy):
             config = {"ratio": self.policy.ratio}

@@ -260,6 +260,7 @@ class SB3Agent:
         self._train_envs: Any = None
 
     def hyperparameters(self) -> dict[str, Any]:
+        """The YAML values, the overrides, the values used (budget-capped), the observation pipeline."""
         import stable_baselines3
 
         out: dict[str, Any] = {
@@ -282,6 +283,7 @@ class SB3Agent:
         return out
 
     def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
+        """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget."""
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         start = time.perf_counter()
@@ -302,12 +304,14 @@ class SB3Agent:
         return TrainReport(env_steps=steps, wall_time_s=time.perf_counter() - start, details=details)
 
     def wrap_eval_env(self, env: gym.Env) -> gym.Env:
+        """The training wrappers (:func:`agent_view`)."""
         return agent_view(env, self.image_size)
 
     def reset(self, seed: int) -> None:
         del seed  # deterministic policy, no recurrent state
 
     def act(self, obs: Any) -> np.ndarray:
+        """The policy's deterministic action (its mode), in [-1, 1]."""
         if self.model is None:
             raise RuntimeError(f"{self.algo}: act() before train()")
         action, _ = self.model.predict(obs, deterministic=True)

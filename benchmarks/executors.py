@@ -58,6 +58,7 @@ class LocalExecutor:
         self.threads = max(1, int(threads))
 
     def describe(self) -> dict[str, Any]:
+        """What ran the jobs (recorded in the run record)."""
         return {"name": "local", "start_method": "spawn", "workers": self.workers, "threads": self.threads}
 
     def _pool(self) -> ProcessPoolExecutor:
@@ -124,6 +125,7 @@ class RayExecutor:
         self._cluster: dict[str, Any] = {}
 
     def describe(self) -> dict[str, Any]:
+        """What ran the jobs: Ray's version, the address, the cluster's CPUs and nodes."""
         import ray
 
         return {
@@ -194,9 +196,11 @@ class InlineExecutor:
         self.threads = max(1, int(threads))
 
     def describe(self) -> dict[str, Any]:
+        """What ran the jobs."""
         return {"name": "inline", "workers": 1, "threads": self.threads}
 
     def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        """Runs each job in turn; ``on_result`` gets each record."""
         for job in jobs:
             on_result(execute_job(job.to_dict()))
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The actions ``show``, ``merge``, ``html`` and ``validate`` and their options."""
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     show = sub.add_parser("show", help="print the ranked table")
     show.add_argument("file", type=Path, help="leaderboard.json")
@@ -33,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Runs the chosen action; 2 (and the reason on stderr) for an invalid or unreadable leaderboard."""
     from benchmarks import html, leaderboard, plots
 
     try:

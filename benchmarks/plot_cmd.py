@@ -8,11 +8,13 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``FILE`` and ``--out``."""
     parser.add_argument("file", type=Path, help="leaderboard.json")
     parser.add_argument("--out", type=Path, default=None, help="folder for the PNGs (default: plots/ beside FILE)")
 
 
 def run(args: argparse.Namespace) -> int:
+    """Writes the PNGs and prints their paths; 2 for an invalid leaderboard."""
     from benchmarks import leaderboard, plots
 
     try:

@@ -20,6 +20,7 @@ import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``slice-bench run``: ``--preset``, ``--list-agents``, ``--dry-run`` and one flag per ``RunConfig`` field."""
     from benchmarks.flags import add_dataclass_arguments
     from benchmarks.presets import PRESETS
     from benchmarks.runner import EXECUTORS, RunConfig
@@ -48,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _list_agents() -> int:
+    """Prints the registry: name, kind, whether it trains, description."""
     from agents.registry import agent_names, get_spec
 
     for name in agent_names():
@@ -58,6 +60,7 @@ def _list_agents() -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Runs (or resumes) the benchmark; 0 if every job succeeded, 1 if some failed, 2 for a bad command line."""
     from agents.registry import UnknownAgentError
     from benchmarks.executors import ExecutorUnavailable
     from benchmarks.flags import given_overrides

@@ -271,10 +271,12 @@ class JobSpec:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain data (what crosses process and machine boundaries); :meth:`from_dict` inverts it."""
         return to_jsonable(dataclasses.asdict(self))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> JobSpec:
+        """The job of :meth:`to_dict`'s output."""
         return cls(**dict(d))
 
 
@@ -527,15 +529,18 @@ class ResultStore:
         self.jobs_dir = self.out / "jobs"
 
     def path(self, job_id: str) -> Path:
+        """Where the job's result lives."""
         return self.jobs_dir / f"{job_id}.json"
 
     def load(self, job_id: str) -> dict[str, Any] | None:
+        """The job's result record, or ``None`` when it has none yet."""
         path = self.path(job_id)
         if not path.is_file():
             return None
         return json.loads(path.read_text(encoding="utf-8"))
 
     def write(self, record: Mapping[str, Any]) -> Path:
+        """Writes (or replaces) a result atomically."""
         return write_json_atomic(self.path(str(record["job_id"])), record)
 
     def records(self) -> list[dict[str, Any]]:
