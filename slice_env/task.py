@@ -119,8 +119,14 @@ class RewardConfig:
             raise ValueError(f"stop_penalty must be finite, got {self.stop_penalty!r}")
 
 
-def slice_reward(actual_m: float, target_m: float, closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD) -> float:
-    """Reward of one slice of thickness ``t = actual_m`` for the target thickness ``T = target_m``.
+def slice_reward(
+    actual_m: float | np.ndarray, target_m: float, closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD
+) -> float | np.ndarray:
+    """Reward of a slice of thickness ``t = actual_m`` for the target thickness ``T = target_m``.
+
+    A float for a float; an array of thicknesses gives the array of their rewards (the oracle
+    scores candidate splits with it). ``agents.forward_model.LatentReward`` computes the same
+    formula on tensors, for the planner (a test holds the two equal).
 
     ``reward = min(t / T, 1) * exp(-log(t / T)^2 / (2 sigma^2))``, in ``[0, 1]``, 1 only at ``t = T``.
 
@@ -138,8 +144,9 @@ def slice_reward(actual_m: float, target_m: float, closeness_log_std: float = DE
     class boundaries ``T / sqrt(2)`` and ``T sqrt(2)``, so a slice there earns 0.35 (thin side)
     or 0.5 (thick side).
     """
-    if not (target_m > 0 and np.isfinite(actual_m) and actual_m > 0):
+    actual = np.asarray(actual_m, dtype=float)
+    if not (target_m > 0 and np.all(np.isfinite(actual)) and np.all(actual > 0)):
         raise ValueError(f"slice_reward needs positive finite thicknesses, got actual {actual_m!r}, target {target_m!r}")
-    ratio = actual_m / target_m
-    closeness = np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
-    return float(min(ratio, 1.0) * closeness)
+    ratio = actual / target_m
+    reward = np.minimum(ratio, 1.0) * np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
+    return float(reward) if reward.ndim == 0 else reward
