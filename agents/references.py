@@ -12,7 +12,14 @@ from typing import Any
 import numpy as np
 
 from slice_env.env import PRIVILEGED_STATE_FIELDS
-from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, GRIP_LENGTH_M, TONG_CLEARANCE_M, nominal_thickness_m
+from slice_env.task import (
+    ACTION_HIGH_M,
+    ACTION_LOW_M,
+    GRIP_LENGTH_M,
+    TONG_CLEARANCE_M,
+    nominal_thickness_m,
+    slice_reward,
+)
 from slice_env.vegetables import VegetableType
 
 _IS_TOMATO = PRIVILEGED_STATE_FIELDS.index("is_tomato")
@@ -87,12 +94,6 @@ class ConstantRatioPolicy:
         return _action(min(wanted, cuttable_length_m(obs) - LAST_CUT_MARGIN_M))
 
 
-def _slice_rewards(thickness_m: np.ndarray, target_m: float, closeness_log_std: float) -> np.ndarray:
-    """``slice_env.task.slice_reward`` for an array of thicknesses (all positive)."""
-    ratio = np.asarray(thickness_m, dtype=float) / target_m
-    return np.minimum(ratio, 1.0) * np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
-
-
 def best_split(cuttable_m: float, steps_left: int, target_m: float, closeness_log_std: float) -> tuple[int, float]:
     """The most reward a length can still give if it is cut into equal slices, and how many.
 
@@ -115,7 +116,7 @@ def best_split(cuttable_m: float, steps_left: int, target_m: float, closeness_lo
     if n_max < 1:
         return 0, 0.0
     n = np.arange(1, n_max + 1)
-    values = n * _slice_rewards(np.minimum(cuttable_m / n, ACTION_HIGH_M), target_m, closeness_log_std)
+    values = n * slice_reward(np.minimum(cuttable_m / n, ACTION_HIGH_M), target_m, closeness_log_std)
     best = int(np.argmax(values))
     return int(n[best]), float(values[best])
 
