@@ -51,11 +51,16 @@ class LocalExecutor:
     Args:
         workers: parallel jobs (processes).
         threads: torch/BLAS threads per worker.
+        function: what a worker runs per job (a module-level function, so that it pickles);
+            :func:`benchmarks.runner.execute_job` unless a test stands in for it.
     """
 
-    def __init__(self, workers: int, threads: int) -> None:
+    def __init__(
+        self, workers: int, threads: int, function: Callable[[dict[str, Any]], dict[str, Any]] = execute_job
+    ) -> None:
         self.workers = max(1, int(workers))
         self.threads = max(1, int(threads))
+        self.function = function
 
     def describe(self) -> dict[str, Any]:
         """What ran the jobs (recorded in the run record)."""
@@ -80,7 +85,7 @@ class LocalExecutor:
             while pending or in_flight:
                 while pending and len(in_flight) < self.workers:
                     job = pending.pop(0)
-                    in_flight[pool.submit(execute_job, job.to_dict())] = job
+                    in_flight[pool.submit(self.function, job.to_dict())] = job
                 done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
                 broken = False
                 for future in done:

@@ -167,3 +167,27 @@ def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert "budgets must be positive" in capsys.readouterr().err
     assert main(["run", "--agents", "ppo", "--set", "ppo.n_steps", "--out", str(tmp_path)]) == 2
     assert "AGENT.KEY=VALUE" in capsys.readouterr().err
+
+
+def _dies_on_seed_1(job: dict) -> dict:
+    """Stands in for execute_job in a pool worker: the worker process dies on the seed-1 job."""
+    if job["seed"] == 1:
+        os._exit(3)
+    from benchmarks.runner import execute_job
+
+    return execute_job(job)
+
+
+def test_a_dead_worker_costs_only_its_job(tmp_path: Path) -> None:
+    from benchmarks.executors import LocalExecutor
+    from benchmarks.runner import expand_jobs
+
+    config = RunConfig(agents=("random",), seeds=3, eval_episodes=1, image_size=16, arm_visual="primitive")
+    records: list[dict] = []
+    LocalExecutor(workers=1, threads=1, function=_dies_on_seed_1).run(
+        sorted(expand_jobs(config), key=lambda j: j.seed), records.append
+    )
+    status = {r["spec"]["seed"]: r["status"] for r in records}
+    assert status == {0: "ok", 1: "failed", 2: "ok"}  # the pool was rebuilt for the job after it
+    failed = next(r for r in records if r["status"] == "failed")
+    assert "worker process died" in failed["error"]["message"]
