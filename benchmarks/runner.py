@@ -168,8 +168,12 @@ def validate_config(config: RunConfig) -> None:
 def parse_overrides(items: Sequence[str], agents: Sequence[str]) -> dict[str, dict[str, Any]]:
     """``["ppo.n_steps=64", "sac.policy_kwargs.net_arch=[64, 64]"]`` -> ``{"ppo": {"n_steps": 64, ...}}``.
 
+    Items for registered agents that are not in ``agents`` are left out (a preset's overrides
+    stay valid when ``--agents`` picks a few).
+
     Raises:
-        BenchmarkConfigError: a malformed item, or one naming an agent that is not in the run.
+        BenchmarkConfigError: a malformed item.
+        agents.registry.UnknownAgentError: an item naming an agent that is not registered.
     """
     import yaml
 
@@ -183,7 +187,7 @@ def parse_overrides(items: Sequence[str], agents: Sequence[str]) -> dict[str, di
             raise BenchmarkConfigError(f"--set {item!r}: write AGENT.KEY=VALUE, e.g. ppo.n_steps=64")
         get_spec(agent)
         if agent not in agents:
-            raise BenchmarkConfigError(f"--set {item!r}: agent {agent!r} is not in this run ({', '.join(agents)})")
+            continue
         try:
             value = yaml.safe_load(text)
         except yaml.YAMLError as err:

@@ -167,6 +167,11 @@ def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert "budgets must be positive" in capsys.readouterr().err
     assert main(["run", "--agents", "ppo", "--set", "ppo.n_steps", "--out", str(tmp_path)]) == 2
     assert "AGENT.KEY=VALUE" in capsys.readouterr().err
+    assert main(["run", "--agents", "ppo", "--set", "pop.n_steps=3", "--out", str(tmp_path)]) == 2
+    assert "unknown agent 'pop'; known agents: random" in capsys.readouterr().err
+    # The quick preset's PPO override does not stand in the way of a run without PPO.
+    assert main(["run", "--preset", "quick", "--agents", "naive", "--dry-run", "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith("2 jobs, 2 to run")
 
 
 def _dies_on_seed_1(job: dict) -> dict:
