@@ -208,7 +208,7 @@ class SliceVegetableEnv(gym.Env):
     A step's cost does not grow with the slices on the board: a slice that has come to rest is
     frozen until a slice approaches it fast or what it rests on moves (``slice_env.physics``),
     and MuJoCo's sleeping then drops it from the simulation. ``snapshot()`` / ``restore()`` copy
-    and put back the whole env state for lookahead (~0.1 ms each).
+    and put back the whole env state for lookahead (50-70 us each on a board of 15 slices).
 
     ## Version history
     ``slice_env.ENV_VERSION`` counts changes within the unreleased ``-v0`` id:
@@ -521,12 +521,13 @@ class SliceVegetableEnv(gym.Env):
 
         It holds what a step reads or writes: the ``MjData`` (all of it: sleeping islands keep
         state ``mj_getState`` does not have), every model field changed at run time (slice and
-        held-piece geom sizes, bounds and BVH boxes, masses, inertias and derived constants,
-        collision bits, damping, the knife mount, the camera), the controller's beliefs, the slice
+        held-piece geom sizes, bounds and BVH boxes, masses, inertias, armatures and derived
+        constants, collision bits and gaps, damping, the knife mount, the camera), the controller's beliefs, the slice
         bookkeeping and slices at rest, the ``np_random`` state, the episode flags and the last
         frame. After ``restore(snap)``, ``step(a)`` returns bitwise the same ``(obs, reward,
         terminated, truncated, info)`` as right after ``snap`` was taken (tested), however often
-        it is restored. Costs ~0.1 ms (``README``, Speed).
+        it is restored. Costs 50-70 us, and a restore as much (``slice-bench perf env`` measures
+        both on a loaded board).
 
         Only this env is copied: wrappers keep their own state. ``gymnasium.make`` adds
         ``TimeLimit`` (24 steps), whose step count goes on through lookahead steps; step
