@@ -522,9 +522,9 @@ class SliceVegetableEnv(gym.Env):
         It holds what a step reads or writes: the ``MjData`` (all of it: sleeping islands keep
         state ``mj_getState`` does not have), every model field changed at run time (slice and
         held-piece geom sizes, bounds and BVH boxes, masses, inertias, armatures and derived
-        constants, collision bits and gaps, damping, the knife mount, the camera), the controller's beliefs, the slice
-        bookkeeping and slices at rest, the ``np_random`` state, the episode flags and the last
-        frame. After ``restore(snap)``, ``step(a)`` returns bitwise the same ``(obs, reward,
+        constants, collision bits and gaps, damping, the knife mount, the camera), the
+        controller's beliefs, the slice bookkeeping and slices at rest, the ``np_random`` state,
+        the episode flags and the last frame. After ``restore(snap)``, ``step(a)`` returns bitwise the same ``(obs, reward,
         terminated, truncated, info)`` as right after ``snap`` was taken (tested), however often
         it is restored. Costs 50-70 us, and a restore as much (``slice-bench perf env`` measures
         both on a loaded board).
