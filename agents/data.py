@@ -429,7 +429,8 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     return rows, record
 
 
-# key -> (dtype, per-row shape given the image side); boxes are nested, see _BOX_SCHEMA
+# The flat per-row keys (dtypes in _DTYPES, shapes in row_schema); the boxes are nested groups
+# boxes_before / boxes_after with one (4,) int32 box per BOX_KEYS entry.
 _ROW_KEYS = (
     "pixels_before",
     "pixels_after",
