@@ -11,7 +11,11 @@ Seeding. For seed index ``k``, training uses ``train_seed(k)`` and evaluation th
 ``eval_episode_seeds(k, E)``, drawn from two different ``numpy.random.SeedSequence`` roots, so
 training and evaluation envs never share a seed, while every agent is evaluated on the same
 episodes for the same ``k`` (common random numbers). The episode seeds are a prefix-stable stream:
-the first 50 of 100 episodes are the 50 episodes of an ``E = 50`` run.
+the first 50 of 100 episodes are the 50 episodes of an ``E = 50`` run. A job's result is bitwise
+reproducible for the same code and the same torch thread count (``JobSpec.threads``, recorded in
+the result; torch's reductions depend on it: the same A2C job trained with 1 and 2 threads ends
+0.0007 apart in return). The thread count is not part of a job's fingerprint: results made with
+different counts are statistically the same experiment.
 
 One job, in its worker process (:func:`execute_job`): build the agent from the registry, train it
 within the budget on envs made by ``gymnasium.make(env_id, **env_kwargs)`` (the renderer is made

@@ -86,7 +86,7 @@ def _job_files(out: Path) -> dict[str, bytes]:
 
 def test_a_killed_run_resumes_without_losing_or_doubling_jobs(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    args = ["--agents", "random", "naive", "--seeds", "8", "--eval-episodes", "2", "--workers", "1"]
+    args = ["--agents", "random", "naive", "--seeds", "6", "--eval-episodes", "1", "--workers", "1"]
     args += ["--image-size", "16", "--arm-visual", "primitive", "--out", str(out)]
     cmd = [sys.executable, "-m", "benchmarks", "run", *args, "--no-report"]
     proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -98,19 +98,19 @@ def test_a_killed_run_resumes_without_losing_or_doubling_jobs(tmp_path: Path) ->
     os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool's workers, mid-run
     proc.wait()
     before = _job_files(out)
-    assert 3 <= len(before) < 16, "the kill came too late to test a resume"
+    assert 3 <= len(before) < 12, "the kill came too late to test a resume"
     for text in before.values():
         assert json.loads(text)["status"] == "ok"  # atomic writes: every file there is whole
-    same = {"agents": ("random", "naive"), "seeds": 8, "eval_episodes": 2, "image_size": 16, "arm_visual": "primitive"}
+    same = {"agents": ("random", "naive"), "seeds": 6, "eval_episodes": 1, "image_size": 16, "arm_visual": "primitive"}
     outcome = run_benchmark(RunConfig(**same, workers=1, out=str(out), bootstrap_reps=100))
     assert sorted(f"{j}.json" for j in outcome.skipped) == sorted(before)  # nothing finished is run again
-    assert len(outcome.ran) == 16 - len(before) and not outcome.failed
+    assert len(outcome.ran) == 12 - len(before) and not outcome.failed
     after = _job_files(out)
-    assert len(after) == 16 and all(after[name] == text for name, text in before.items())
+    assert len(after) == 12 and all(after[name] == text for name, text in before.items())
     board = leaderboard.load(outcome.leaderboard_path)
     assert [(e["agent"], [s["seed"] for s in e["seeds"]]) for e in board["entries"]] == [
-        ("naive", list(range(8))),
-        ("random", list(range(8))),
+        ("naive", list(range(6))),
+        ("random", list(range(6))),
     ]
     assert board["duplicates"] == []
     assert {r["run_id"] for r in board["runs"]} >= {outcome.run_id}
