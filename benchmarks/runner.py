@@ -13,8 +13,8 @@ training and evaluation envs never share a seed, while every agent is evaluated 
 episodes for the same ``k`` (common random numbers). The episode seeds are a prefix-stable stream:
 the first 50 of 100 episodes are the 50 episodes of an ``E = 50`` run. A job's result is bitwise
 reproducible for the same code and the same torch thread count (``JobSpec.threads``, recorded in
-the result; torch's reductions depend on it: the same A2C job trained with 1 and 2 threads ends
-0.0007 apart in return). The thread count is not part of a job's fingerprint: results made with
+the result; torch's reductions depend on it: an A2C job trained with 1 and with 2 threads gives
+episode returns that differ in the third decimal). The thread count is not part of a job's fingerprint: results made with
 different counts are statistically the same experiment.
 
 One job, in its worker process (:func:`execute_job`): build the agent from the registry, train it
