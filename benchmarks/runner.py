@@ -14,8 +14,8 @@ episodes for the same ``k`` (common random numbers). The episode seeds are a pre
 the first 50 of 100 episodes are the 50 episodes of an ``E = 50`` run. A job's result is bitwise
 reproducible for the same code and the same torch thread count (``JobSpec.threads``, recorded in
 the result; torch's reductions depend on it: an A2C job trained with 1 and with 2 threads gives
-episode returns that differ in the third decimal). The thread count is not part of a job's fingerprint: results made with
-different counts are statistically the same experiment.
+episode returns that differ in the third decimal). The thread count is not part of a job's
+fingerprint: results made with different counts are statistically the same experiment.
 
 One job, in its worker process (:func:`execute_job`): build the agent from the registry, train it
 within the budget on envs made by ``gymnasium.make(env_id, **env_kwargs)`` (the renderer is made
