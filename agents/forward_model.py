@@ -155,7 +155,9 @@ class LatentReward(nn.Module):
             reader = model.slice_head.linear
         elif objective == "reward":
             if model.thickness_head is None:
-                raise ValueError("objective 'reward' needs a thickness estimate: a model with the ordinal slice head or a thickness head")
+                raise ValueError(
+                    "objective 'reward' needs a thickness estimate: a model with the ordinal slice head or a thickness head"
+                )
             reader = model.thickness_head
         else:
             reader = model.slice_head
@@ -184,7 +186,9 @@ class LatentReward(nn.Module):
         p_stop = torch.sigmoid(stop_logit)
         if self.objective == "reward":
             log_ratio = read[:, 0] + torch.log(nominal_length_m.squeeze(-1) / target_thickness_m.squeeze(-1))
-            slice_term = torch.exp(log_ratio.clamp(max=0.0)) * torch.exp(-(log_ratio**2) / (2.0 * self.closeness_log_std**2))
+            slice_term = torch.exp(log_ratio.clamp(max=0.0)) * torch.exp(
+                -(log_ratio**2) / (2.0 * self.closeness_log_std**2)
+            )
         else:
             if self.ordinal:
                 log_probs = self.slice_head.log_probs(read[:, 0], self.slice_head.scale(read[:, 1]))

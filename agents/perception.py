@@ -83,7 +83,9 @@ def evaluation_images(rows: TensorDictBase) -> TensorDict:
             TRUE_LABELS: labels,
             "new_slice_label": new_label_all,
             "has_new_slice": torch.cat([created, torch.zeros(k, dtype=torch.bool)]),
-            "slice_class": torch.cat([torch.where(created, torch.as_tensor(rows["slice_class"]).long(), -1), torch.full((k,), -1)]),
+            "slice_class": torch.cat(
+                [torch.where(created, torch.as_tensor(rows["slice_class"]).long(), -1), torch.full((k,), -1)]
+            ),
             "remaining_class": both(rows["remaining_class_after"], rows["remaining_class_before"]).long(),
             "log_relative_thickness": torch.cat([log_t, torch.full((k,), float("nan"))]),
             "new_slice_pixels": torch.where(new_label_all >= 0, pixels_of_new, 0),
@@ -206,7 +208,9 @@ def classification_scores(
             is_slice, veg, lambda m: classification_metrics(slice_true[m], p["slice_pred"][m], num_slice_classes)
         ),
         "remaining_class": _per_vegetable(
-            everything, veg, lambda m: classification_metrics(held_true[m], p["remaining_pred"][m], num_remaining_classes)
+            everything,
+            veg,
+            lambda m: classification_metrics(held_true[m], p["remaining_pred"][m], num_remaining_classes),
         ),
     }
     nll = np.concatenate([p["slice_nll"][is_slice], p["remaining_nll"]])
@@ -244,9 +248,7 @@ def detector_scores(
     for name, mask in [*((n, veg == v) for v, n in enumerate(VEGETABLES)), ("all", np.ones_like(after))]:
         m = mask & after
         result[name] = {
-            kind: detection_metrics(
-                outputs["boxes", kind].numpy()[m], np.asarray(images[TRUE_BOXES, kind])[m]
-            )
+            kind: detection_metrics(outputs["boxes", kind].numpy()[m], np.asarray(images[TRUE_BOXES, kind])[m])
             for kind in kinds
             if ("boxes", kind) in outputs.keys(include_nested=True)
         }
@@ -374,4 +376,3 @@ def load_perception(checkpoint_dir: str | Path, allow_version_mismatch: bool = F
     detector = load_detector(checkpoint_dir, allow_version_mismatch)
     record = checkpoint_dataset(checkpoint_dir, "embedding")
     return Perception(model, detector, record.get("image_size"), record.get("camera"))
-

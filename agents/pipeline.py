@@ -57,7 +57,9 @@ class PipelineResult:
     stages: dict[str, StageResult]
 
 
-def train_pipeline(work_dir: str | Path, config: PipelineConfig | None = None, progress: bool = False) -> PipelineResult:
+def train_pipeline(
+    work_dir: str | Path, config: PipelineConfig | None = None, progress: bool = False
+) -> PipelineResult:
     """Collects the dataset and trains the detector, psi and phi on it (resuming what exists).
 
     Args:

@@ -93,7 +93,9 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < (0 if name == "adaptation_steps" else 1):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < (
+                0 if name == "adaptation_steps" else 1
+            ):
                 raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
         if self.elites > self.candidates or self.elites < 2:
             raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
@@ -184,9 +186,7 @@ class LatentSlicingEnv(ModelBasedEnvBase):
         return self.observation_spec.zero(shape).update(self.full_done_spec.zero(shape))
 
 
-def latent_state(
-    held_embedding: torch.Tensor, vegetable: int, target_class: int, dim: int | None = None
-) -> TensorDict:
+def latent_state(held_embedding: torch.Tensor, vegetable: int, target_class: int, dim: int | None = None) -> TensorDict:
     """The ``LatentSlicingEnv`` state of an observation: z°, the requested thickness and class, ``l``."""
     kind = VegetableType(int(vegetable))
     d = held_embedding.shape[-1] if dim is None else dim
@@ -303,7 +303,9 @@ class LatentCEMPlanner(CEMPlanner):
                 break_when_any_done=False,
             )
             return (
-                _mask_post_done_reward(rollout, reward_key=self.reward_key, done_key=_planning_done_keys(self.env), time_dim=1)
+                _mask_post_done_reward(
+                    rollout, reward_key=self.reward_key, done_key=_planning_done_keys(self.env), time_dim=1
+                )
                 .sum(dim=1)
                 .squeeze(-1)
             )
@@ -406,17 +408,27 @@ class LatentCEMAgent:
 
         if self.checkpoint_dir is None:
             raise ValueError("this agent was not built from a checkpoint directory: nothing to point to")
-        payload = {"checkpoint_dir": self.checkpoint_dir, "planner": self.config.to_dict(), "action_units": self.action_units}
+        payload = {
+            "checkpoint_dir": self.checkpoint_dir,
+            "planner": self.config.to_dict(),
+            "action_units": self.action_units,
+        }
         return atomic_write(Path(path), lambda f: f.write(json.dumps(payload, indent=2) + "\n"))
 
     @classmethod
     def load(cls, path: str | Path) -> LatentCEMAgent:
         """The agent ``save`` described."""
         payload = json.loads(Path(path).read_text(encoding="utf-8"))
-        return cls.from_checkpoint(payload["checkpoint_dir"], PlannerConfig(**payload["planner"]), payload["action_units"])
+        return cls.from_checkpoint(
+            payload["checkpoint_dir"], PlannerConfig(**payload["planner"]), payload["action_units"]
+        )
 
     def hyperparameters(self) -> dict[str, Any]:
-        return {"planner": self.config.to_dict(), "action_units": self.action_units, "checkpoint_dir": self.checkpoint_dir}
+        return {
+            "planner": self.config.to_dict(),
+            "action_units": self.action_units,
+            "checkpoint_dir": self.checkpoint_dir,
+        }
 
     # -------------------------------------------------------------- acting
     def reset(self, seed: int | None = None) -> None:
@@ -520,7 +532,6 @@ class LatentCEMPolicy(TensorDictModuleBase):
         return tensordict
 
 
-
 # ---------------------------------------------------------------------------------------- benchmark
 class LatentCEMBenchmarkAgent:
     """``LatentCEMAgent`` behind the benchmark's agent interface (``agents.registry.BenchmarkAgent``).
@@ -616,7 +627,9 @@ class LatentCEMBenchmarkAgent:
                     f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
                 )
             self.agent = LatentCEMAgent.from_checkpoint(self.checkpoint, self.config)
-            return TrainReport(env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record})
+            return TrainReport(
+                env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record}
+            )
         probe = make_env()
         try:
             image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)

@@ -253,3 +253,28 @@ for _algo, _cost, _description in (
             cost_hint_s_per_step=_cost,
         )
     )
+# The paper's method: it collects its dataset within the budget (each cut one env step) and trains
+# the detector, psi and phi on it before planning (agents.planner, agents.pipeline).
+for _name, _adaptive, _description in (
+    (
+        "latent_cem",
+        False,
+        "latent CEM planner over the learned forward model (paper V), trained on a dataset it collects",
+    ),
+    (
+        "latent_cem_adaptive",
+        True,
+        "latent_cem with online adaptation of the forward model during each episode (paper IV.B)",
+    ),
+):
+    register(
+        AgentSpec(
+            name=_name,
+            factory="agents.planner:make_benchmark_agent",
+            kwargs={"adaptation": _adaptive},
+            description=_description,
+            kind="model-based",
+            trains=True,
+            cost_hint_s_per_step=1.0,
+        )
+    )

@@ -18,8 +18,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("benchmarks.collect", "collect the slicing dataset (images before/after each cut, labels)"),
     "train-embedding": ("benchmarks.train_embedding", "train the thickness embedding network"),
     "eval-embedding": ("benchmarks.eval_embedding", "evaluate detector and embeddings (paper Fig. 5-6)"),
-    "train-forward": ("benchmarks.train_forward", "train the latent forward model with its STOP embedding (paper IV.B)"),
-    "eval-forward": ("benchmarks.eval_forward", "forward-model predictions (paper Fig. 7-9) and planning with the latent CEM agent"),
+    "train-forward": (
+        "benchmarks.train_forward",
+        "train the latent forward model with its STOP embedding (paper IV.B)",
+    ),
+    "eval-forward": (
+        "benchmarks.eval_forward",
+        "forward-model predictions (paper Fig. 7-9) and planning with the latent CEM agent",
+    ),
     "reward-sweep": ("benchmarks.reward_sweep", "return of constant-ratio policies per vegetable, class and ratio"),
     "run": ("benchmarks.run", "the benchmark: agents x envs x budgets x seeds -> leaderboard JSON, plots, HTML page"),
     "leaderboard": ("benchmarks.leaderboard_cmd", "show, merge, validate a leaderboard, or write its HTML page"),

@@ -48,7 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True, help="CKPT_DIR with detector/, embedding/, forward/")
     parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
     parser.add_argument(
-        "--split", choices=("train", "validation", "test", "all"), default="test", help="split to evaluate (default: test)"
+        "--split",
+        choices=("train", "validation", "test", "all"),
+        default="test",
+        help="split to evaluate (default: test)",
     )
     parser.add_argument("--episodes", type=int, default=50, help="planning episodes per vegetable (default: 50)")
     parser.add_argument("--seed", type=int, default=0, help="seed index of the planning episodes (default: 0)")
@@ -221,8 +224,20 @@ def plot_pca(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
 
     mask, has_slice = seq.mask.numpy(), seq.has_slice.numpy()
     panels = [
-        ("new slice", seq.slice.numpy()[has_slice], pred["one_step_slice"][has_slice], seq.slice_class.numpy()[has_slice], CLASS_NAMES),
-        ("held piece", seq.held[:, 1:].numpy()[mask], pred["one_step_held"][mask], seq.remaining_class.numpy()[mask], REMAINING_CLASS_NAMES),
+        (
+            "new slice",
+            seq.slice.numpy()[has_slice],
+            pred["one_step_slice"][has_slice],
+            seq.slice_class.numpy()[has_slice],
+            CLASS_NAMES,
+        ),
+        (
+            "held piece",
+            seq.held[:, 1:].numpy()[mask],
+            pred["one_step_held"][mask],
+            seq.remaining_class.numpy()[mask],
+            REMAINING_CLASS_NAMES,
+        ),
     ]
     fig, axes = plt.subplots(2, 2, figsize=(10, 9), squeeze=False)
     for row, (title, computed, predicted, labels, names) in enumerate(panels):
@@ -358,7 +373,12 @@ def run(args: argparse.Namespace) -> int:
         **prediction_figures(model, seq, pred),
     }
     planning, latency = planning_figures(
-        args.checkpoint, planner_config, list(args.policies), args.episodes, args.seed, int(record.get("image_size") or 128)
+        args.checkpoint,
+        planner_config,
+        list(args.policies),
+        args.episodes,
+        args.seed,
+        int(record.get("image_size") or 128),
     )
     fingerprint = dataset_fingerprint(dataset)
     results.update(
@@ -402,5 +422,7 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
                 f"STOP {m['stop_rate']:.2f}  ({m['eval_episodes']} episodes)"
             )
     for name, lat in results["decision_latency_ms"].items():
-        print(f"  {name}: decision {lat['median']:.1f} ms median, {lat['p90']:.1f} ms p90 ({lat['decisions']} decisions)")
+        print(
+            f"  {name}: decision {lat['median']:.1f} ms median, {lat['p90']:.1f} ms p90 ({lat['decisions']} decisions)"
+        )
     print(f"results: {path}")

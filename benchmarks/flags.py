@@ -91,7 +91,9 @@ def add_dataclass_arguments(
             continue
         kwargs["type"] = kind if kind in (int, float, str) else str
         if is_tuple:
-            kwargs["nargs"] = "*"
+            # Repeating a flag adds to it (--set a=1 --set b=2), as one flag with several values does.
+            kwargs["action"] = "extend"
+            kwargs["nargs"] = "+"
             kwargs["metavar"] = f.metadata.get("metavar", f.name.upper().rstrip("S") or "X")
         else:
             kwargs["metavar"] = f.metadata.get("metavar", kind.__name__.upper() if kind in (int, float) else "VALUE")

@@ -108,7 +108,9 @@ def resolve_configs(configs: Mapping[str, Any], args: argparse.Namespace) -> dic
     for key, value in flat.items():
         root, _, rest = key.partition(".")
         if root not in out or not rest:
-            raise ConfigError(f"{key!r}: keys start with the config's name, one of {sorted(out)} (e.g. {sorted(out)[0]}.seed)")
+            raise ConfigError(
+                f"{key!r}: keys start with the config's name, one of {sorted(out)} (e.g. {sorted(out)[0]}.seed)"
+            )
         grouped.setdefault(root, {})[rest] = value
     for root, fields in grouped.items():
         out[root] = apply_overrides(out[root], fields)

@@ -43,7 +43,11 @@ def add_planner_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=Path("perf_planner.json"), help="result file (default: perf_planner.json)"
     )
     parser.add_argument(
-        "--settings", nargs="+", choices=tuple(PLANNER_SETTINGS), default=list(PLANNER_SETTINGS), help="planner settings"
+        "--settings",
+        nargs="+",
+        choices=tuple(PLANNER_SETTINGS),
+        default=list(PLANNER_SETTINGS),
+        help="planner settings",
     )
     _common_arguments(parser)
 
@@ -167,7 +171,9 @@ def run_planner(args: argparse.Namespace) -> int:
             observations = live_observations(size, args.observations, args.seed)
         agent.reset(args.seed)
         for threads in args.threads:
-            results.append({"setting": name, **PLANNER_SETTINGS[name], **measure(agent.act, observations, args.repeats, threads)})
+            results.append(
+                {"setting": name, **PLANNER_SETTINGS[name], **measure(agent.act, observations, args.repeats, threads)}
+            )
     payload = {
         "target": "planner",
         "checkpoint": str(args.checkpoint),

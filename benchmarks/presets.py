@@ -15,8 +15,8 @@ replaces that field (``--preset quick --seeds 3``).
   ``train_freq: 8`` (half the gradient steps) SAC runs at 43 steps/s and the whole at about 96
   minutes. The latent agent must fit the remaining ~20 minutes, or the run be split over
   machines (``--first-seed``) and merged (``slice-bench leaderboard merge``).
-* ``paper``: the paper's pipeline and figures in one command. Pending: it needs the forward model
-  and the latent planner (the planner issue); asking for it says so and what to run instead.
+* ``paper``: the paper's pipeline and figures in one command (``benchmarks.paper``): the default
+  dataset and an independent collection, detector, psi, phi, and eval-embedding / eval-forward.
 """
 
 from __future__ import annotations
@@ -32,8 +32,22 @@ QUICK = RunConfig(
     seeds=2,
     eval_episodes=20,
     out="runs/quick",
-    # PPO's rollout of 128 steps x 4 envs would leave a 400-step budget no update at all.
-    overrides=("ppo.n_steps=32",),
+    # PPO's rollout of 128 steps x 4 envs would leave a 400-step budget no update at all. The latent
+    # agents train their three networks for a few epochs on what their budget collects.
+    overrides=(
+        "ppo.n_steps=32",
+        *(
+            f"{agent}.{key}"
+            for agent in ("latent_cem", "latent_cem_adaptive")
+            for key in (
+                "detector.epochs=4",
+                "embedding.epochs=6",
+                "forward.epochs=8",
+                "forward.horizon_every=2",
+                "forward.full_sequence_epochs=2",
+            )
+        ),
+    ),
     preset="quick",
     scale="smoke",
 )
@@ -47,11 +61,11 @@ STANDARD = RunConfig(
     scale="standard",
 )
 PRESETS: dict[str, RunConfig | None] = {"quick": QUICK, "standard": STANDARD, "paper": None}
+"""``paper`` is not a run of agents x seeds: ``slice-bench run --preset paper`` runs the paper's
+pipeline and figures (``benchmarks.paper``) instead."""
 PAPER_PENDING = (
-    "the paper preset (dataset, embedding, forward model and the paper's figures in one command) is "
-    "pending: it needs the latent forward model and planner, which do not exist yet. Until then run "
-    "`slice-bench collect`, `slice-bench train-embedding` and `slice-bench eval-embedding` (README, "
-    "'The paper's pipeline'), and `slice-bench run --preset standard` for the model-free baselines"
+    "the paper preset runs the paper's pipeline (benchmarks.paper), not a RunConfig: "
+    "use `slice-bench run --preset paper [--out DIR]`"
 )
 
 

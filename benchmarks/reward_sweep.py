@@ -59,7 +59,11 @@ def executed_ratio(vegetable: str, target_class: int, ratio: float) -> float:
     kind = VegetableType.CUCUMBER if vegetable == "cucumber" else VegetableType.TOMATO
     nominal = nominal_thickness_m(kind, target_class)
     command = ratio * nominal
-    return float(ratio) if ACTION_LOW_M <= command <= ACTION_HIGH_M else float(np.clip(command, ACTION_LOW_M, ACTION_HIGH_M) / nominal)
+    return (
+        float(ratio)
+        if ACTION_LOW_M <= command <= ACTION_HIGH_M
+        else float(np.clip(command, ACTION_LOW_M, ACTION_HIGH_M) / nominal)
+    )
 
 
 def run_episode(env: SliceVegetableEnv, policy: ConstantRatioPolicy, seed: int, options: dict) -> dict[str, float]:

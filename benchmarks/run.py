@@ -30,7 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=tuple(PRESETS),
         default=None,
         help="start from a named configuration (quick: smoke scale, every agent, <10 min; standard: the "
-        "leaderboard; paper: pending); the other flags replace its fields",
+        "leaderboard); the other flags replace its fields. paper: the paper's pipeline and figures "
+        "(collect, train-embedding, eval-embedding, train-forward, eval-forward; --out, --first-seed and "
+        "--eval-episodes apply)",
     )
     parser.add_argument("--list-agents", action="store_true", help="print the registered agents and exit")
     parser.add_argument("--dry-run", action="store_true", help="print the jobs (and which are done) and exit")
@@ -55,7 +57,7 @@ def _list_agents() -> int:
     for name in agent_names():
         spec = get_spec(name)
         budget = "trains within the budget" if spec.trains else "nothing to train (budget 0)"
-        print(f"{name:<8} {spec.kind:<12} {budget:<26} {spec.description}")
+        print(f"{name:<20} {spec.kind:<12} {budget:<26} {spec.description}")
     return 0
 
 
@@ -77,6 +79,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.list_agents:
         return _list_agents()
+    if args.preset == "paper":
+        from benchmarks.paper import run_paper
+
+        out = args.out if getattr(args, "out", None) else "runs/paper"
+        seed = args.first_seed if getattr(args, "first_seed", None) is not None else 0
+        episodes = args.eval_episodes if getattr(args, "eval_episodes", None) else 50
+        return run_paper(out, seed=seed, episodes=episodes)
     try:
         config = resolve(args.preset, given_overrides(args, RunConfig))
         if args.dry_run:

@@ -61,7 +61,12 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         result = train_forward(
-            dataset, args.checkpoint, config, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
+            dataset,
+            args.checkpoint,
+            config,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            progress=not args.no_progress,
         )
     except (CheckpointError, TrainingError) as err:
         print(f"slice-bench train-forward: {err}", file=sys.stderr)

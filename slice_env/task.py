@@ -146,7 +146,9 @@ def slice_reward(
     """
     actual = np.asarray(actual_m, dtype=float)
     if not (target_m > 0 and np.all(np.isfinite(actual)) and np.all(actual > 0)):
-        raise ValueError(f"slice_reward needs positive finite thicknesses, got actual {actual_m!r}, target {target_m!r}")
+        raise ValueError(
+            f"slice_reward needs positive finite thicknesses, got actual {actual_m!r}, target {target_m!r}"
+        )
     ratio = actual / target_m
     reward = np.minimum(ratio, 1.0) * np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
     return float(reward) if reward.ndim == 0 else reward

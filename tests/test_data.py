@@ -353,8 +353,14 @@ def test_stop_row_is_kept(tmp_path):
 
 def test_cuts_fit_the_held_piece(tmp_path):
     # Planned cuts draw from the part of the range that still fits: no STOP without stop_probability.
-    cfg = CollectConfig(n_cucumber_demos=1, n_tomato_demos=1, cucumber_slices=(7, 7), tomato_slices=(4, 4),
-                        stop_probability=0.0, image_size=32)
+    cfg = CollectConfig(
+        n_cucumber_demos=1,
+        n_tomato_demos=1,
+        cucumber_slices=(7, 7),
+        tomato_slices=(4, 4),
+        stop_probability=0.0,
+        image_size=32,
+    )
     env = data_mod.make_env(cfg)
     try:
         for demo in range(2):

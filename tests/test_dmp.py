@@ -76,7 +76,9 @@ def _reference_rollout(
 
     # Hoffmann et al. 2009: the spring's pull is faded in with the canonical phase x(s).
     phase = np.exp(-cfg.alpha_x * np.linspace(0.0, 1.0, 2 * n_fine + 1))
-    onset = -(cfg.alpha_z * cfg.beta_z) * np.outer(phase, amplitude) if hoffmann else np.zeros((2 * n_fine + 1, len(y0)))
+    onset = (
+        -(cfg.alpha_z * cfg.beta_z) * np.outer(phase, amplitude) if hoffmann else np.zeros((2 * n_fine + 1, len(y0)))
+    )
     drive = forcing + onset
 
     def deriv(y: np.ndarray, z: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -129,8 +131,9 @@ def test_generalises_to_new_start_and_goal(dmp: JointDMP) -> None:
     assert np.max(np.abs(velocities[-1])) < 1e-3
     # The velocities are the time derivative of the positions.
     dt = 1.0 / 99
-    np.testing.assert_allclose(np.gradient(positions, dt, axis=0)[1:-1], velocities[1:-1],
-                               atol=0.02 * np.abs(velocities).max())
+    np.testing.assert_allclose(
+        np.gradient(positions, dt, axis=0)[1:-1], velocities[1:-1], atol=0.02 * np.abs(velocities).max()
+    )
 
 
 def test_duration_only_rescales_velocities(dmp: JointDMP) -> None:
@@ -171,8 +174,7 @@ def test_zero_weights_give_the_critically_damped_step_response() -> None:
     omega = config.alpha_z / 2  # beta_z = alpha_z / 4: double root at -alpha_z / 2 per unit phase
     step = 1 - (1 + omega * s) * np.exp(-omega * s)
     np.testing.assert_allclose(positions, y0 + step * (goal - y0), rtol=0, atol=1e-10)
-    np.testing.assert_allclose(velocities, omega**2 * s * np.exp(-omega * s) * (goal - y0) / 0.8,
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(velocities, omega**2 * s * np.exp(-omega * s) * (goal - y0) / 0.8, rtol=0, atol=1e-9)
 
 
 def test_joint_returning_to_its_start_is_reproduced() -> None:

@@ -237,7 +237,9 @@ def test_classification_metrics() -> None:
     z = 1.959964
     half = z * np.sqrt(1 / 32 + z * z / 256) / (1 + z * z / 8)
     assert m["accuracy_ci95"] == pytest.approx([0.5 - half, 0.5 + half])
-    assert wilson_interval(10, 10)[1] == pytest.approx(1.0) and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0) and wilson_interval(10, 10)[0] == pytest.approx(
+        0.7225, abs=1e-4
+    )
     assert wilson_interval(0, 0) is None
 
 
@@ -413,7 +415,17 @@ def test_train_and_eval_commands(dataset, tmp_path) -> None:
     assert result["same_dataset_as_training"] is True and result["split"] == "test"
     assert result["slice_class"]["simulator"]["all"]["n"] == int(dataset.split("test")["slice_created"].sum())
     every = tmp_path / "eval_all"
-    argv_all = ["--data", str(dataset.path), "--checkpoint", str(ckpt), "--out", str(every), "--split", "all", "--no-figures"]
+    argv_all = [
+        "--data",
+        str(dataset.path),
+        "--checkpoint",
+        str(ckpt),
+        "--out",
+        str(every),
+        "--split",
+        "all",
+        "--no-figures",
+    ]
     assert main(["eval-embedding", *argv_all]) == 0
     result_all = json.loads((every / "embedding_eval.json").read_text())
     assert result_all["slice_class"]["simulator"]["all"]["n"] == int(dataset.data["slice_created"].sum())

@@ -30,7 +30,9 @@ from agents.training.forward import (
 )
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, slice_reward
 
-SMALL = EmbeddingConfig(crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=16)
+SMALL = EmbeddingConfig(
+    crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=16
+)
 
 
 def test_forward_module_keys_and_shapes() -> None:
@@ -50,7 +52,10 @@ def test_forward_module_keys_and_shapes() -> None:
 
 def test_action_maps_are_rescale_actions() -> None:
     a = torch.tensor([[-1.0], [0.0], [1.0]])
-    assert torch.allclose(action_to_thickness_m(a).squeeze(), torch.tensor([ACTION_LOW_M, (ACTION_LOW_M + ACTION_HIGH_M) / 2, ACTION_HIGH_M]))
+    assert torch.allclose(
+        action_to_thickness_m(a).squeeze(),
+        torch.tensor([ACTION_LOW_M, (ACTION_LOW_M + ACTION_HIGH_M) / 2, ACTION_HIGH_M]),
+    )
     assert torch.allclose(thickness_to_action(action_to_thickness_m(a)), a)
 
 
@@ -172,10 +177,16 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     from agents.training.forward import forward_sequences, load_forward_model, train_forward
 
     torch.set_num_threads(2)
-    ds = load_dataset(collect_dataset(tmp_path / "ds", CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=3), progress=False))
+    ds = load_dataset(
+        collect_dataset(
+            tmp_path / "ds", CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=3), progress=False
+        )
+    )
     ckpt = tmp_path / "ckpt"
     train_embedding(ds, ckpt, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
-    cfg = ForwardTrainConfig(epochs=4, boxes="simulator", horizon_every=1, full_sequence_epochs=1, model=ForwardConfig(hidden=32))
+    cfg = ForwardTrainConfig(
+        epochs=4, boxes="simulator", horizon_every=1, full_sequence_epochs=1, model=ForwardConfig(hidden=32)
+    )
     result = train_forward(ds, ckpt, cfg, progress=False)
     assert result.epochs_trained == 4 and (ckpt / "forward" / "log.csv").read_text().count("\n") == 5
     log = (ckpt / "forward" / "log.csv").read_text().splitlines()
@@ -201,9 +212,15 @@ def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:
     from agents.training.forward import load_forward_model, train_forward
 
     torch.set_num_threads(2)
-    ds = load_dataset(collect_dataset(tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=5), progress=False))
+    ds = load_dataset(
+        collect_dataset(
+            tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=5), progress=False
+        )
+    )
     train_embedding(ds, tmp_path, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
-    cfg = ForwardTrainConfig(epochs=2, boxes="simulator", finetune_embedding=True, embedding_lr=1e-3, model=ForwardConfig(hidden=32))
+    cfg = ForwardTrainConfig(
+        epochs=2, boxes="simulator", finetune_embedding=True, embedding_lr=1e-3, model=ForwardConfig(hidden=32)
+    )
     train_forward(ds, tmp_path, cfg, progress=False)
     _, finetuned = load_forward_model(tmp_path)
     original = load_thickness_model(tmp_path)

@@ -26,7 +26,9 @@ from slice_env import SliceVegetableEnv
 
 TINY = CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=4, split_fractions=(0.5, 0.25, 0.25))
 SMALL_NET = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 1, 1, 1))
-SMALL = EmbeddingConfig(crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=32)
+SMALL = EmbeddingConfig(
+    crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=32
+)
 
 
 @pytest.fixture(scope="module")

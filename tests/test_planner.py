@@ -24,7 +24,9 @@ from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 from slice_env.task import nominal_thickness_m
 
 DIM = 8
-SMALL = EmbeddingConfig(crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=DIM)
+SMALL = EmbeddingConfig(
+    crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=DIM
+)
 
 
 def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
@@ -128,12 +130,26 @@ def test_adaptation_learns_a_hidden_action_bias() -> None:
             predicted = agent.forward(held[None], action[None])[1]
         errors.append(float(((predicted - next_slice) ** 2).mean()))
         agent._history.append(
-            {"held": held, "action": action, "next_held": next_held[0], "next_slice": next_slice[0], "has_slice": torch.tensor(True)}
+            {
+                "held": held,
+                "action": action,
+                "next_held": next_held[0],
+                "next_slice": next_slice[0],
+                "has_slice": torch.tensor(True),
+            }
         )
         agent._adapt()
     assert abs(agent.action_offset - (-0.05)) < 0.01, agent.action_offset
     with torch.no_grad():
-        after = float(((agent.forward(held[None], torch.tensor([[-0.85]]))[1] - true_world(held[None], torch.tensor([[-0.85]]))[1]) ** 2).mean())
+        after = float(
+            (
+                (
+                    agent.forward(held[None], torch.tensor([[-0.85]]))[1]
+                    - true_world(held[None], torch.tensor([[-0.85]]))[1]
+                )
+                ** 2
+            ).mean()
+        )
     assert after < 0.05 * errors[0]
 
 
@@ -145,12 +161,18 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     from slice_env import SliceVegetableEnv
 
     torch.set_num_threads(2)
-    ds = load_dataset(collect_dataset(tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=6), progress=False))
+    ds = load_dataset(
+        collect_dataset(
+            tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=6), progress=False
+        )
+    )
     net = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 1, 1, 1))
     train_detector(ds, tmp_path, DetectorTrainConfig(epochs=2, batch_size=8, model=net), progress=False)
     train_embedding(ds, tmp_path, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
     train_forward(ds, tmp_path, ForwardTrainConfig(epochs=2, model=ForwardConfig(hidden=16)), progress=False)
-    agent = LatentCEMAgent.from_checkpoint(tmp_path, PlannerConfig(candidates=32, elites=4, iterations=2, adaptation=True))
+    agent = LatentCEMAgent.from_checkpoint(
+        tmp_path, PlannerConfig(candidates=32, elites=4, iterations=2, adaptation=True)
+    )
     env = SliceVegetableEnv(image_size=64)
     actions = []
     try:
@@ -173,7 +195,9 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     path = agent.save(tmp_path / "agent.json")
     assert LatentCEMAgent.load(path).config == agent.config
     policy = agent.policy_module()
-    td = TensorDict({"pixels": torch.from_numpy(obs["pixels"]), "target": torch.from_numpy(obs["target"])}, batch_size=[])
+    td = TensorDict(
+        {"pixels": torch.from_numpy(obs["pixels"]), "target": torch.from_numpy(obs["target"])}, batch_size=[]
+    )
     assert policy(td)["action"].shape == (1,)
     with pytest.raises(ValueError, match="image_size=64"):
         agent.perception.check_env(SliceVegetableEnv(image_size=32))

@@ -34,7 +34,7 @@ def _clean_clone(tmp_path: Path) -> Path:
 def test_ci_runs_the_readme_test_command() -> None:
     commands = _readme_commands()
     test_commands = [c for c in commands if "pytest" in c]
-    main_commands = [c for c in commands if "slice-bench demo" in c]
+    main_commands = [c for c in commands if "slice-bench run --preset quick" in c]
     assert len(test_commands) == 1 and len(main_commands) == 1
     ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert test_commands[0] in ci_lines, "the last command of .ci/run must be the README's test command"
@@ -48,7 +48,23 @@ def test_ci_runs_the_readme_test_command() -> None:
 
 
 def test_main_command_runs_from_a_clean_clone(tmp_path: Path) -> None:
-    """The demo runs from a fresh clone (with this environment's packages; install is covered below)."""
+    """The main job (the quick preset, cut to two references and a few episodes) runs from a fresh
+    clone and writes a valid leaderboard, its plots and its page (this environment's packages;
+    install is covered below)."""
+    clone = _clean_clone(tmp_path)
+    out = tmp_path / "quick"
+    env = {"PYTHONPATH": str(clone), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    cmd = [sys.executable, "-m", "benchmarks", "run", "--preset", "quick", "--agents", "random", "naive"]
+    cmd += ["--seeds", "1", "--eval-episodes", "2", "--workers", "1", "--out", str(out)]
+    result = subprocess.run(cmd, cwd=clone, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    board = json.loads((out / "leaderboard.json").read_text())
+    assert {e["agent"] for e in board["entries"]} == {"random", "naive"}
+    assert (out / "leaderboard.html").stat().st_size > 0 and list((out / "plots").glob("*.png"))
+
+
+def test_demo_runs_from_a_clean_clone(tmp_path: Path) -> None:
+    """The demo runs from a fresh clone (with this environment's packages)."""
     clone = _clean_clone(tmp_path)
     out = tmp_path / "demo"
     env = {"PYTHONPATH": str(clone), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
@@ -67,4 +83,4 @@ def test_install_script_from_a_clean_clone(tmp_path: Path) -> None:
     result = subprocess.run(["bash", "scripts/install.sh"], cwd=clone, capture_output=True, text=True, timeout=1800)
     assert result.returncode == 0, result.stderr[-2000:]
     check = subprocess.run([str(clone / ".venv/bin/slice-bench"), "--help"], capture_output=True, text=True)
-    assert check.returncode == 0 and "demo" in check.stdout
+    assert check.returncode == 0 and "run" in check.stdout and "demo" in check.stdout

@@ -77,7 +77,9 @@ def _returns(rows, vegetable: str, target: int) -> dict[float, float]:
 
 
 def _clipped(rows, vegetable: str, target: int) -> set[float]:
-    return {r.ratio for r in rows if r.vegetable == vegetable and r.target_class == target and r.executed_ratio != r.ratio}
+    return {
+        r.ratio for r in rows if r.vegetable == vegetable and r.target_class == target and r.executed_ratio != r.ratio
+    }
 
 
 def test_constant_ratio_sweep_peaks_at_the_target() -> None:

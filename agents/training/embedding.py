@@ -423,8 +423,6 @@ def selects_epoch(epoch: int, score: list[float], best: Mapping[str, Any], confi
     return tuple(score) > tuple(best["score"])
 
 
-
-
 class EmbeddingStage(TrainingStage):
     """psi's part of the training loop (see ``agents.training.loop``)."""
 

@@ -409,7 +409,12 @@ class ForwardStage(TrainingStage):
     def build_optimizer(self, model: ForwardBundle) -> torch.optim.Optimizer:
         groups: list[dict[str, Any]] = [{"params": list(model.forward_model.parameters())}]
         if model.thickness_model is not None:
-            groups.append({"params": list(model.thickness_model.parameters()), "lr_scale": self.config.embedding_lr / self.config.lr})
+            groups.append(
+                {
+                    "params": list(model.thickness_model.parameters()),
+                    "lr_scale": self.config.embedding_lr / self.config.lr,
+                }
+            )
         return torch.optim.Adam(groups, lr=self.config.lr, weight_decay=self.config.weight_decay)
 
     def train_epoch(self, model: ForwardBundle, optimizer, epoch: int, rng: Randomness) -> EpochStats:
@@ -512,7 +517,9 @@ def train_forward(
     return run_stage(stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call)
 
 
-def load_forward_model(path: str | Path, allow_version_mismatch: bool = False) -> tuple[ForwardModel, ThicknessModel | None]:
+def load_forward_model(
+    path: str | Path, allow_version_mismatch: bool = False
+) -> tuple[ForwardModel, ThicknessModel | None]:
     """phi (eval mode) and, when it was fine-tuned with phi, psi, from a ``CKPT_DIR`` or a file."""
     file = resolve_checkpoint(path, "forward")
     payload = read_checkpoint(file, "forward", allow_version_mismatch)
@@ -521,7 +528,9 @@ def load_forward_model(path: str | Path, allow_version_mismatch: bool = False) -
     if config.finetune_embedding:
         from agents.training.embedding import load_thickness_model
 
-        thickness = load_thickness_model(Path(path) if Path(path).is_dir() else file.parent.parent, allow_version_mismatch)
+        thickness = load_thickness_model(
+            Path(path) if Path(path).is_dir() else file.parent.parent, allow_version_mismatch
+        )
     bundle = ForwardBundle(ForwardModel(config.model), thickness)
     load_state(bundle, payload["model_state"], file)
     return bundle.forward_model.eval(), None if thickness is None else bundle.thickness_model.eval()

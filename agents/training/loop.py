@@ -250,9 +250,7 @@ def _resume_payload(last: Path, stage: TrainingStage, fingerprint: str) -> dict[
     payload = read_checkpoint(last, stage.name)
     stored = config_from_payload(payload, type(stage.config), last)
     diffs = [
-        d
-        for d in config_diff(stored.to_dict(), stage.config.to_dict())
-        if d.split(":", 1)[0] not in RESUMABLE_CHANGES
+        d for d in config_diff(stored.to_dict(), stage.config.to_dict()) if d.split(":", 1)[0] not in RESUMABLE_CHANGES
     ]
     if diffs:
         raise CheckpointError(
@@ -336,7 +334,9 @@ def run_stage(
             _set_rng_state(payload["rng_state"], rng)
             start_epoch, best = int(payload["epoch"]), dict(payload["best"])
         log = _CsvLog(stage_dir / LOG_NAME, ["epoch", "lr", "train_loss", *stage.log_fields, "wall_s"], start_epoch)
-        end_epoch = config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)
+        end_epoch = (
+            config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)
+        )
         n_seen = 0
         bar = tqdm(
             range(start_epoch, end_epoch),
