@@ -1,10 +1,11 @@
 """The latent forward model phi (Sharma, Zhang, Kroemer 2019, IV.B) and what the planner reads off it.
 
-``phi(z°_t, a_t) -> (ẑ°_{t+1}, ẑˢ_{t+1}, STOP)``: from the held piece's embedding and a cutting
+``phi(z°_t, a_t) -> (ẑ°_{t+1}, ẑˢ_{t+1}, end)``: from the held piece's embedding and a cutting
 action it predicts the held piece's next embedding and the new slice's embedding. An action the
 set-up cannot execute makes no slice; a learned STOP embedding (``ForwardModel.stop_embedding``)
-stands for that outcome, and a STOP probability comes with every prediction: the planner ends an
-imagined episode where it exceeds one half, as the env ends one at a STOP.
+stands for that outcome. Two probabilities come with every prediction, for the two ways the env
+ends an episode: STOP (the command exceeded what is left: no slice, a penalty) and *last* (the
+slice was cut, and less than the smallest slice is left: the episode ends without a penalty).
 
 Architecture: the action enters as two features, the normalised command ``a`` in [-1, 1]
 (``gymnasium.wrappers.RescaleAction``'s map onto 0.4-8 cm) and ``log`` of the commanded
@@ -67,8 +68,12 @@ class ForwardConfig:
         return asdict(self)
 
 
+END_EVENTS: tuple[str, ...] = ("stop", "last")
+"""The columns of phi's ``end_logits``: STOP (no slice, penalised) and last (the final slice)."""
+
+
 class ForwardModel(nn.Module):
-    """phi: ``(z°_t, a_t) -> (ẑ°_{t+1}, ẑˢ_{t+1}, STOP logit)``.
+    """phi: ``(z°_t, a_t) -> (ẑ°_{t+1}, ẑˢ_{t+1}, end logits)``.
 
     Attributes:
         stop_embedding: the learned embedding of "no slice" (the training target of ẑˢ when an
@@ -87,7 +92,7 @@ class ForwardModel(nn.Module):
         self.trunk = nn.Sequential(*layers)
         self.held_out = nn.Linear(width, d)
         self.slice_out = nn.Linear(width, d)
-        self.stop_out = nn.Linear(width, 1)
+        self.end_out = nn.Linear(width, len(END_EVENTS))
         self.stop_embedding = nn.Parameter(torch.zeros(d))
 
     @staticmethod
@@ -97,7 +102,7 @@ class ForwardModel(nn.Module):
         return torch.cat([action.clamp(-1.0, 1.0), torch.log(thickness) - _LOG_CM], dim=-1)
 
     def hidden(self, held: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The trunk's output ``[B, hidden]`` (what the three outputs read)."""
+        """The trunk's output ``[B, hidden]`` (what the outputs read)."""
         return self.trunk(torch.cat([held, self.action_features(action.to(held.dtype))], dim=-1))
 
     def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -108,26 +113,31 @@ class ForwardModel(nn.Module):
             action: ``[B, 1]`` the normalised command a_t in [-1, 1].
 
         Returns:
-            ``(next_held [B, D], slice [B, D], stop_logit [B])``.
+            ``(next_held [B, D], slice [B, D], end_logits [B, 2])``, the logits of ``END_EVENTS``.
         """
         h = self.hidden(held, action)
         delta = self.held_out(h)
         next_held = held + delta if self.config.residual_held else delta
-        return next_held, self.slice_out(h), self.stop_out(h).squeeze(-1)
+        return next_held, self.slice_out(h), self.end_out(h)
 
 
 class LatentReward(nn.Module):
-    """The env's reward, computed on a predicted step.
+    """The env's reward, computed on a predicted step, weighted by the chance the episode still runs.
 
-    ``reward = (1 - p_stop) * slice_reward(t̂, T) + p_stop * stop_penalty`` where ``t̂`` is the
-    thickness the embedding model reads off ẑˢ (``exp(mu) * l`` with ``mu`` its log relative
-    thickness and ``l`` the nominal length of the vegetable) and ``T`` the requested thickness;
-    ``done = p_stop > 0.5``. With ``objective="class_logprob"`` the slice term is instead the
-    log-probability of the requested class under the slice head.
+    One step's expected reward is ``r = (1 - p_stop) * slice_reward(t̂, T) + p_stop * stop_penalty``
+    where ``t̂`` is the thickness the embedding model reads off ẑˢ (``exp(mu) * l``, ``mu`` its log
+    relative thickness and ``l`` the nominal length of the vegetable) and ``T`` the requested
+    thickness. An imagined rollout earns ``sum_t s_t r_t`` with the survival
+    ``s_t = prod_{u<t} (1 - p_stop_u)(1 - p_last_u)``: a plan is worth what it earns while the
+    episode lasts, and a STOP or the last slice ends it, as in the env. ``done`` is the predicted
+    STOP or last slice (probability above 1/2): TorchRL's planners ignore the rewards after it.
+    With ``objective="class_logprob"`` the slice term is the probability of the requested class
+    under the slice head instead (in [0, 1] like the reward: a log-probability, always negative,
+    would make an early STOP the cheapest plan).
 
     What it reads off ẑˢ goes through one linear layer of the embedding model (``reader``: the
     ordinal head's ``(mu, sigma)`` layer, or the linear model's thickness or class layer) and then
-    ``score``; the planner folds that layer into phi's slice output (``FusedWorldModel``).
+    ``step``; the planner folds that layer into phi's slice output (``FusedWorldModel``).
 
     Args:
         model: the trained psi and heads (``agents.embedding.ThicknessModel``).
@@ -167,25 +177,24 @@ class LatentReward(nn.Module):
         self.stop_penalty = stop_penalty
         self.closeness_log_std = closeness_log_std
 
-    def score(
+    def step(
         self,
         read: torch.Tensor,
-        stop_logit: torch.Tensor,
+        end_logits: torch.Tensor,
         target_thickness_m: torch.Tensor,
         nominal_length_m: torch.Tensor,
         target_class: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reward ``[B, 1]`` and done ``[B, 1]`` from the reader's output ``[B, k]`` on ẑˢ and the STOP logit ``[B]``.
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step: expected reward ``[B]``, the chance the episode goes on ``[B]`` and done ``[B]``.
 
-        Unbatched inputs (``[k]``, ``[]``, ``[1]``...) give unbatched outputs ``[1]``.
+        Args:
+            read: ``[B, k]`` the reader's output on ẑˢ.
+            end_logits: ``[B, 2]`` phi's STOP and last-slice logits.
+            target_thickness_m, nominal_length_m, target_class: ``[B]`` or ``[B, 1]`` the request.
         """
-        if read.dim() == 1:
-            batched = [t.unsqueeze(0) for t in (read, stop_logit, target_thickness_m, nominal_length_m, target_class)]
-            reward, done = self.score(*batched)
-            return reward[0], done[0]
-        p_stop = torch.sigmoid(stop_logit)
+        p_stop, p_last = torch.sigmoid(end_logits[:, 0]), torch.sigmoid(end_logits[:, 1])
         if self.objective == "reward":
-            log_ratio = read[:, 0] + torch.log(nominal_length_m.squeeze(-1) / target_thickness_m.squeeze(-1))
+            log_ratio = read[:, 0] + torch.log(nominal_length_m.reshape(-1) / target_thickness_m.reshape(-1))
             slice_term = torch.exp(log_ratio.clamp(max=0.0)) * torch.exp(
                 -(log_ratio**2) / (2.0 * self.closeness_log_std**2)
             )
@@ -194,9 +203,9 @@ class LatentReward(nn.Module):
                 log_probs = self.slice_head.log_probs(read[:, 0], self.slice_head.scale(read[:, 1]))
             else:
                 log_probs = torch.log_softmax(read, dim=-1)
-            slice_term = log_probs.gather(-1, target_class.long().view(-1, 1)).squeeze(-1)
+            slice_term = log_probs.gather(-1, target_class.long().reshape(-1, 1)).squeeze(-1).exp()
         reward = (1.0 - p_stop) * slice_term + p_stop * self.stop_penalty
-        return reward.unsqueeze(-1), (p_stop > 0.5).unsqueeze(-1)
+        return reward, (1.0 - p_stop) * (1.0 - p_last), (p_stop > 0.5) | (p_last > 0.5)
 
     def slice_thickness_m(self, slice_embedding: torch.Tensor, nominal_length_m: torch.Tensor) -> torch.Tensor:
         """The thickness (m) the embedding model reads off slice embeddings ``[B, D]`` (needs a thickness reader)."""
@@ -205,12 +214,22 @@ class LatentReward(nn.Module):
     def forward(
         self,
         slice_embedding: torch.Tensor,
-        stop_logit: torch.Tensor,
+        end_logits: torch.Tensor,
         target_thickness_m: torch.Tensor,
         nominal_length_m: torch.Tensor,
         target_class: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.score(self.reader(slice_embedding), stop_logit, target_thickness_m, nominal_length_m, target_class)
+        survival: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The env step's ``(reward [B, 1], done [B, 1], next survival [B, 1])`` (unbatched inputs: ``[1]`` each)."""
+        if slice_embedding.dim() == 1:
+            args = (slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival)
+            reward, done, survival_next = self.forward(*(t.unsqueeze(0) for t in args))
+            return reward[0], done[0], survival_next[0]
+        r, go_on, done = self.step(
+            self.reader(slice_embedding), end_logits, target_thickness_m, nominal_length_m, target_class
+        )
+        s = survival.reshape(-1)
+        return (s * r).unsqueeze(-1), done.unsqueeze(-1), (s * go_on).unsqueeze(-1)
 
 
 class ForwardModule(TensorDictModule):
@@ -221,10 +240,10 @@ class ForwardModule(TensorDictModule):
 
     out_keys:
         ``"held_embedding"``: ẑ°_{t+1} (it replaces z°_t, so the module can be applied repeatedly);
-        ``"slice_embedding"``: ẑˢ_{t+1}; ``"stop_logit"``: float32 ``[B]``.
+        ``"slice_embedding"``: ẑˢ_{t+1}; ``"end_logits"``: float32 ``[B, 2]`` (``END_EVENTS``).
     """
 
     def __init__(self, model: ForwardModel) -> None:
         super().__init__(
-            model, in_keys=["held_embedding", "action"], out_keys=["held_embedding", "slice_embedding", "stop_logit"]
+            model, in_keys=["held_embedding", "action"], out_keys=["held_embedding", "slice_embedding", "end_logits"]
         )

@@ -75,6 +75,11 @@ def train_pipeline(
     data_dir, ckpt = work / "data", work / "ckpt"
     if (data_dir / "manifest.json").is_file():
         dataset = load_dataset(data_dir)
+        if dataset.config.fingerprint() != config.collect.fingerprint():
+            raise ValueError(
+                f"{data_dir} holds a dataset collected with another configuration than this pipeline's "
+                f"(seed {dataset.config.seed}, {dataset.config.n_demos} demonstrations): use another work folder"
+            )
     else:
         dataset = load_dataset(collect_dataset(data_dir, config.collect, resume=True, progress=progress))
     stages = {

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -43,12 +44,14 @@ from torchrl.modules import CEMPlanner
 from torchrl.modules.planners.cem import _PrecomputedActionsSequentialSetter
 from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
 
-from agents.forward_model import ForwardModel, LatentReward, action_to_thickness_m
+from agents.forward_model import ForwardModel, LatentReward, action_to_thickness_m, thickness_to_action
 from agents.perception import Perception
 from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 from slice_env.task import DEFAULT_CLOSENESS_LOG_STD, nominal_thickness_m
 
 AGENT_FILE = "latent_cem_agent.json"
+ADAPTATION_PRIOR_STD = 0.05
+"""Standard deviation of the adaptation's prior on the action offset (normalised units; 1.9 mm)."""
 
 
 @dataclass(frozen=True)
@@ -84,10 +87,12 @@ class PlannerConfig:
     adaptation_lr: float = 0.02
     """Adam's learning rate for the offset (normalised action units)."""
     adaptation_prior: float = 1.0
-    """Weight of the offset's Gaussian prior (standard deviation 0.05 in normalised units, ~2 mm):
-    the adaptation minimises ``sum_i err_i / error_scale + prior * (offset / 0.05)^2`` over the
-    episode's observed steps, ``err_i`` the squared prediction error of the step and ``error_scale``
-    phi's one-step validation error (from its checkpoint), so 1 is the MAP estimate under that noise."""
+    """Weight of the offset's Gaussian prior (standard deviation ``ADAPTATION_PRIOR_STD`` = 0.05 in
+    normalised units, 1.9 mm). The adaptation minimises ``sum sq / (2 error_scale) + prior * 0.5 *
+    (offset / 0.05)^2`` over the episode's observed steps (``sq`` the squared errors of phi's
+    predictions, every embedding entry, ``error_scale`` phi's one-step validation error per entry,
+    from its checkpoint): 1 is the MAP estimate if the entries' errors were independent. They
+    are correlated, so the data count for less than that; raise the prior to trust them less."""
     seed: int = 0
     """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
 
@@ -118,7 +123,7 @@ class CorrectedForward(nn.Module):
 
     def __init__(self, phi: ForwardModel) -> None:
         super().__init__()
-        self.phi = phi
+        self.phi = phi.requires_grad_(False)  # only the offset ever learns here
         self.action_offset = nn.Parameter(torch.zeros(1), requires_grad=False)
 
     def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -130,18 +135,22 @@ class _Reward(nn.Module):
         super().__init__()
         self.reward = reward
 
-    def forward(self, slice_embedding, stop_logit, target_thickness_m, nominal_length_m, target_class):
-        reward, done = self.reward(slice_embedding, stop_logit, target_thickness_m, nominal_length_m, target_class)
-        return reward, done, done.clone()
+    def forward(self, slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival):
+        reward, done, survival = self.reward(
+            slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival
+        )
+        return reward, done, done.clone(), survival
 
 
 class LatentSlicingEnv(ModelBasedEnvBase):
     """The slicing task imagined in the embedding space (a TorchRL model-based env, empty batch size).
 
     Observation (= state) keys: ``"held_embedding"`` ``[D]``, ``"target_thickness_m"`` ``[1]``,
-    ``"nominal_length_m"`` ``[1]``, ``"target_class"`` ``[1]`` (float). Action: ``Bounded(-1, 1, (1,))``.
-    A step writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"stop_logit"``,
-    ``"reward"`` ``[1]`` and ``"done"``/``"terminated"`` ``[1]`` (the predicted STOP).
+    ``"nominal_length_m"`` ``[1]``, ``"target_class"`` ``[1]`` (float), ``"survival"`` ``[1]`` (the
+    chance the imagined episode still runs, 1 at the start). Action: ``Bounded(-1, 1, (1,))``. A
+    step writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"end_logits"`` ``[2]``,
+    ``"survival"``, ``"reward"`` ``[1]`` (survival times the step's expected reward) and
+    ``"done"``/``"terminated"`` ``[1]`` (a predicted STOP or last slice).
 
     Args:
         forward: phi with its correction.
@@ -155,12 +164,19 @@ class LatentSlicingEnv(ModelBasedEnvBase):
             TensorDictModule(
                 forward,
                 in_keys=["held_embedding", "action"],
-                out_keys=["held_embedding", "slice_embedding", "stop_logit"],
+                out_keys=["held_embedding", "slice_embedding", "end_logits"],
             ),
             TensorDictModule(
                 _Reward(reward),
-                in_keys=["slice_embedding", "stop_logit", "target_thickness_m", "nominal_length_m", "target_class"],
-                out_keys=["reward", "done", "terminated"],
+                in_keys=[
+                    "slice_embedding",
+                    "end_logits",
+                    "target_thickness_m",
+                    "nominal_length_m",
+                    "target_class",
+                    "survival",
+                ],
+                out_keys=["reward", "done", "terminated", "survival"],
             ),
         )
         super().__init__(world_model, batch_size=torch.Size([]))
@@ -171,8 +187,9 @@ class LatentSlicingEnv(ModelBasedEnvBase):
             target_thickness_m=Unbounded((1,)),
             nominal_length_m=Unbounded((1,)),
             target_class=Unbounded((1,)),
+            survival=Unbounded((1,)),
             slice_embedding=Unbounded((d,)),
-            stop_logit=Unbounded(()),
+            end_logits=Unbounded((2,)),
         )
         self.state_spec = self.observation_spec.clone()
         self.action_spec = Bounded(-1.0, 1.0, (1,))
@@ -196,8 +213,9 @@ def latent_state(held_embedding: torch.Tensor, vegetable: int, target_class: int
             "target_thickness_m": torch.tensor([nominal_thickness_m(kind, int(target_class))]),
             "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]]),
             "target_class": torch.tensor([float(target_class)]),
+            "survival": torch.ones(1),
             "slice_embedding": torch.zeros(d),
-            "stop_logit": torch.zeros(()),
+            "end_logits": torch.zeros(2),
             "done": torch.zeros(1, dtype=torch.bool),
             "terminated": torch.zeros(1, dtype=torch.bool),
         },
@@ -224,8 +242,8 @@ class FusedWorldModel(nn.Module):
         with torch.no_grad():
             folded_w = reader.weight @ phi.slice_out.weight
             folded_b = reader.weight @ phi.slice_out.bias + reader.bias
-            out_w = torch.cat([phi.held_out.weight, folded_w, phi.stop_out.weight])
-            out_b = torch.cat([phi.held_out.bias, folded_b, phi.stop_out.bias])
+            out_w = torch.cat([phi.held_out.weight, folded_w, phi.end_out.weight])
+            out_b = torch.cat([phi.held_out.bias, folded_b, phi.end_out.bias])
             # The first layer reads [z, action features]: its action part is computed for every
             # step at once, before the loop.
             first = linears[0]
@@ -246,7 +264,7 @@ class FusedWorldModel(nn.Module):
         features = phi.action_features((actions + self.forward_model.action_offset).reshape(n * h, 1))
         pre = torch.addmm(self.first_b, features, self.first_action_t).view(n, h, -1)
         d, k = self.dim, self.read_dim
-        reads, stops = [], []
+        reads, ends = [], []
         for t in range(h):
             x = torch.addmm(pre[:, t], held, self.first_held_t).relu_()
             for w_t, b in self.layers_t:
@@ -254,12 +272,14 @@ class FusedWorldModel(nn.Module):
             out = torch.addmm(self.out_b, x, self.out_t)
             held = held + out[:, :d] if residual else out[:, :d]
             reads.append(out[:, d : d + k])
-            stops.append(out[:, d + k])
+            ends.append(out[:, d + k :])
         request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
-        reward, done = self.reward.score(torch.cat(reads), torch.cat(stops), *request)
-        reward, done = reward.view(h, n).T, done.view(h, n).T.long()
+        reward, go_on, done = self.reward.step(torch.cat(reads), torch.cat(ends), *request)
+        reward, go_on, done = reward.view(h, n).T, go_on.view(h, n).T, done.view(h, n).T.long()
+        # Survival before each step (1, then the running product), as the env's "survival" state.
+        survival = torch.cat([state["survival"].expand(n, 1), go_on[:, :-1]], dim=1).cumprod(dim=1)
         after_done = done.cumsum(1) > done
-        return torch.where(after_done, torch.zeros_like(reward), reward).sum(1)
+        return torch.where(after_done, torch.zeros_like(reward), survival * reward).sum(1)
 
 
 # ---------------------------------------------------------------------------------------- CEM
@@ -316,9 +336,13 @@ class LatentCEMPlanner(CEMPlanner):
             raise ValueError("LatentCEMPlanner plans for one state at a time (an empty batch size)")
         cfg = self.config
         h, n = cfg.horizon, cfg.candidates
-        mean = torch.zeros(h, 1)
+        # Without a previous plan, every step starts at the command of the target thickness (the
+        # action range is linear in millimetres: a 5 mm target sits at -0.97 of [-1, 1]); a warm
+        # start appends that command after the shifted plan.
+        at_target = thickness_to_action(tensordict["target_thickness_m"].reshape(1, 1))
+        mean = at_target.expand(h, 1).clone()
         if cfg.warm_start and self._previous_mean is not None:
-            mean = torch.cat([self._previous_mean[1:], self._previous_mean[-1:]])
+            mean = torch.cat([self._previous_mean[1:], at_target])
         std = torch.full((h, 1), cfg.init_std)
         start = tensordict.expand(n).to_tensordict() if cfg.rollout == "torchrl" else tensordict
         best_return = torch.tensor(-float("inf"))
@@ -375,6 +399,7 @@ class LatentCEMAgent:
         """phi's one-step validation error (per embedding entry), the adaptation's noise level."""
         self._history: list[dict[str, torch.Tensor]] = []
         self._last: dict[str, torch.Tensor] | None = None
+        self._vegetable_log_probs: torch.Tensor | None = None
         self.decision_times_ms: list[float] = []
 
     # -------------------------------------------------------------- construction
@@ -391,15 +416,26 @@ class LatentCEMAgent:
         from agents.training import read_checkpoint
         from agents.training.checkpoints import resolve_checkpoint
         from agents.training.forward import load_forward_model
+        from agents.training.loop import check_upstream, model_fingerprint
 
         perception = load_perception(checkpoint_dir)
-        phi, finetuned = load_forward_model(checkpoint_dir)
+        phi, finetuned, upstream = load_forward_model(checkpoint_dir)
+        current = {"embedding": model_fingerprint(perception.model.state_dict())}
+        if "detector" in upstream:
+            current["detector"] = model_fingerprint(perception.detector.state_dict())
+        check_upstream(resolve_checkpoint(checkpoint_dir, "forward"), upstream, current, "forward")
         if finetuned is not None:  # psi fine-tuned with phi: perception must embed with that psi
             perception = Perception(finetuned, perception.detector, perception.image_size, perception.camera)
         agent = cls(perception, phi, config, action_units, checkpoint_dir)
         metrics = read_checkpoint(resolve_checkpoint(checkpoint_dir, "forward"), "forward", True).get("metrics", {})
         if metrics.get("one_step_mse"):
             agent.error_scale = float(metrics["one_step_mse"])
+        elif agent.config.adaptation:
+            warnings.warn(
+                f"{checkpoint_dir}: phi's checkpoint has no validation error (no validation split?): the "
+                "adaptation assumes an error of 1.0 per embedding entry; set agent.error_scale to phi's error",
+                stacklevel=2,
+            )
         return agent
 
     def save(self, path: str | Path) -> Path:
@@ -438,6 +474,7 @@ class LatentCEMAgent:
             self.forward.action_offset.zero_()
         self._history.clear()
         self._last = None
+        self._vegetable_log_probs = None
 
     @property
     def action_offset(self) -> float:
@@ -454,48 +491,69 @@ class LatentCEMAgent:
         """The command for a raw observation (image to action: perception, adaptation, planning)."""
         t0 = time.perf_counter()
         seen = self.perceive(obs)
+        held = seen["held_embedding"]
         if self.config.adaptation and self._last is not None:
             self._history.append(
                 {
                     **self._last,
-                    "next_held": seen["held_embedding"].clone(),
+                    "next_held": held.clone(),
+                    "held_found": seen["held_found"].clone(),
                     "next_slice": seen["slice_embedding"].clone(),
                     "has_slice": seen["has_new_slice"].clone(),
                 }
             )
             self._adapt()
+        if not bool(seen["held_found"]) and self._last is not None:
+            # The detector missed the held piece: plan from phi's prediction of it instead.
+            with torch.no_grad():
+                held = self.forward(self._last["held"][None], self._last["action"].view(1, 1))[0][0]
+        # The vegetable does not change within an episode: the evidence of every image adds up.
+        log_probs = torch.log(seen["vegetable_probs"].clamp_min(1e-6))
+        self._vegetable_log_probs = (
+            log_probs if self._vegetable_log_probs is None else self._vegetable_log_probs + log_probs
+        )
+        vegetable = int(self._vegetable_log_probs.argmax())
         target_class = int(np.argmax(np.asarray(obs["target"])))
-        state = latent_state(seen["held_embedding"], int(seen["vegetable"]), target_class)
+        state = latent_state(held, vegetable, target_class)
         with torch.no_grad():
             action = self.planner.planning(state).clamp(-1.0, 1.0)
-        self._last = {"held": seen["held_embedding"].clone(), "action": action.clone()}
+        self._last = {"held": held.clone(), "action": action.clone()}
         self.decision_times_ms.append((time.perf_counter() - t0) * 1e3)
         if self.action_units == "normalized":
             return action.numpy().astype(np.float32)
         return action_to_thickness_m(action).numpy().astype(np.float32)
 
     def _adapt(self) -> None:
-        """A few Adam steps on the action offset: phi's error on this episode's observed steps."""
+        """Adam steps on the action offset: the MAP estimate from this episode's observed steps.
+
+        The negative log-posterior is ``sum_steps sum_entries sq / (2 error_scale) + prior * 0.5 *
+        (offset / 0.05)^2`` over the observed held-piece entries, and the slice entries where a
+        slice was found (``sq`` the squared error of phi's prediction for the action taken).
+        """
         offset = self.forward.action_offset
-        offset.requires_grad_(True)
+        history = self._history
+        held = torch.stack([h["held"] for h in history])
+        action = torch.stack([h["action"] for h in history]).view(-1, 1)
+        next_held = torch.stack([h["next_held"] for h in history])
+        next_slice = torch.stack([h["next_slice"] for h in history])
+        use_held = torch.stack([h["held_found"] for h in history]).view(-1)
+        use_slice = torch.stack([h["has_slice"] for h in history]).view(-1)
         opt = torch.optim.Adam([offset], lr=self.config.adaptation_lr)
-        held = torch.stack([h["held"] for h in self._history])
-        action = torch.stack([h["action"] for h in self._history]).view(-1, 1)
-        next_held = torch.stack([h["next_held"] for h in self._history])
-        next_slice = torch.stack([h["next_slice"] for h in self._history])
-        has_slice = torch.stack([h["has_slice"] for h in self._history]).view(-1)
-        try:
-            for _ in range(self.config.adaptation_steps):
-                pred_held, pred_slice, _ = self.forward(held, action)
-                err = ((pred_held - next_held) ** 2).mean(-1)
-                if has_slice.any():
-                    err = err + torch.where(has_slice, ((pred_slice - next_slice) ** 2).mean(-1), 0.0)
-                loss = err.sum() / self.error_scale + self.config.adaptation_prior * (offset / 0.05).pow(2).sum()
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-        finally:
-            offset.requires_grad_(False)
+        # act() may run under torch.no_grad() (a TorchRL collector, a benchmark): the fit needs gradients.
+        with torch.enable_grad():
+            offset.requires_grad_(True)
+            try:
+                for _ in range(self.config.adaptation_steps):
+                    pred_held, pred_slice, _ = self.forward(held, action)
+                    sq = torch.where(use_held, ((pred_held - next_held) ** 2).sum(-1), 0.0)
+                    sq = sq + torch.where(use_slice, ((pred_slice - next_slice) ** 2).sum(-1), 0.0)
+                    prior = self.config.adaptation_prior * 0.5 * (offset / ADAPTATION_PRIOR_STD).pow(2).sum()
+                    loss = sq.sum() / (2.0 * self.error_scale) + prior
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+            finally:
+                offset.requires_grad_(False)
 
     def close(self) -> None:
         self._history.clear()
@@ -637,9 +695,11 @@ class LatentCEMBenchmarkAgent:
             probe.close()
         config = self.pipeline_config(budget_env_steps, seed, image_size, camera)
         if config.collect.n_demos == 0:
+            c, t = config.collect.cucumber_slices[1] + 1, config.collect.tomato_slices[1] + 1
             raise ValueError(
-                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration "
-                f"(a cucumber takes up to {config.collect.cucumber_slices[1] + 1}): give it a larger budget"
+                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration (a cucumber takes "
+                f"up to {c} env steps, a tomato {t}, and the mixed env collects them 2 : 3, {2 * c + 3 * t} at "
+                "a time): give it a larger budget"
             )
         if self.workdir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")

@@ -5,16 +5,17 @@ Reads a dataset (``--data``; the test split, or ``--split all`` of an independen
 
 * ``forward_eval.json`` (atomically):
 
-  - ``prediction_error_by_horizon``: from each demonstration's first image, phi rolls the
-    demonstration's actions forward on its own predictions; per horizon k = 1..5, the mean squared
-    error of the predicted held-piece and slice embeddings against the ones psi computes from the
-    observed images (and the same divided by the embeddings' variance), over the steps that exist;
+  - ``prediction_error_by_horizon``: from every step of every demonstration, phi rolls the
+    demonstration's actions forward on its own predictions; per horizon k = 1..5 and vegetable,
+    the mean squared error of the predicted held-piece and slice embeddings against the ones psi
+    computes from the observed images (and divided by the embeddings' variance), with counts;
   - ``heads_by_horizon``: the embedding model's heads applied to the predicted embeddings: slice-
-    class and held-piece-class accuracy, and the STOP accuracy, per horizon;
+    class and held-piece-class accuracy, STOP and last-slice accuracy, per horizon and vegetable;
   - ``planning``: per policy (``latent_cem``, ``latent_cem_adaptive``, ``random``, ``naive``,
     ``oracle``) and vegetable, on the same ``--episodes`` seeded episodes: mean return, normalised
     score ``(R - random) / (oracle - random)``, on-class slice rate, mean ``|actual - target|`` (mm),
-    STOP rate, episodes, and the thickness error by step of the episode;
+    STOP rate, episodes, and the thickness error by step of the episode (cuts with a target slice
+    left); ``adaptation_gain_mm_by_step``: adaptive minus plain error, paired by episode seed;
   - ``decision_latency_ms``: median and p90 of the latent agents' image-to-action time;
 
 * ``forward_pca.png`` (Fig. 7): computed vs one-step-predicted embeddings of new slices and held
@@ -64,79 +65,114 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ---------------------------------------------------------------------------------------- predictions
-def multistep_predictions(phi: Any, seq: Any, horizon: int = MAX_HORIZON) -> dict[str, np.ndarray]:
-    """Open-loop rollouts from each demonstration's first embedding along its actions.
+def collect_predictions(phi: Any, seq: Any, horizon: int = MAX_HORIZON) -> dict[str, Any]:
+    """phi's k-step predictions from every start step (``agents.training.forward.rollouts``).
 
     Returns:
-        ``held`` ``[N, horizon, D]``, ``slice`` ``[N, horizon, D]``, ``stop_prob`` ``[N, horizon]``
-        (predictions for steps 1..horizon), and ``one_step_held`` / ``one_step_slice`` ``[N, L, D]``
-        (each step predicted from the observed z° before it).
+        ``by_horizon``: per horizon k (0-based), lists of ``(i, t, next_held, slice, end_logits)``
+        for the valid sequences; ``one_step_held`` / ``one_step_slice`` ``[N, L, D]`` (each step
+        from the observed z° before it); ``from_first`` ``[N, horizon, D]`` held-piece predictions
+        rolled from each demonstration's first image.
     """
     import torch
 
+    from agents.training.forward import rollouts
+
     n, length = seq.mask.shape
-    h = min(horizon, length)
-    with torch.no_grad():
-        current = seq.held[:, 0]
-        held, slices, stops = [], [], []
-        for t in range(h):
-            current, slice_pred, stop_logit = phi(current, seq.action[:, t])
-            held.append(current)
-            slices.append(slice_pred)
-            stops.append(torch.sigmoid(stop_logit))
-        one_held, one_slice, _ = phi(seq.held[:, :length].reshape(n * length, -1), seq.action.reshape(n * length, 1))
     d = seq.held.shape[-1]
-    return {
-        "held": torch.stack(held, 1).numpy(),
-        "slice": torch.stack(slices, 1).numpy(),
-        "stop_prob": torch.stack(stops, 1).numpy(),
-        "one_step_held": one_held.view(n, length, d).numpy(),
-        "one_step_slice": one_slice.view(n, length, d).numpy(),
-    }
+    by_horizon: dict[int, list[tuple]] = {k: [] for k in range(horizon)}
+    one_held, one_slice = torch.zeros(n, length, d), torch.zeros(n, length, d)
+    from_first = torch.full((n, horizon, d), float("nan"))
+
+    def step(start, k, t, valid, next_held, slice_pred, end_logits) -> None:
+        idx = torch.nonzero(valid).flatten()
+        by_horizon[k].append((idx, t, next_held[idx], slice_pred[idx], end_logits[idx]))
+        if k == 0:
+            one_held[idx, t], one_slice[idx, t] = next_held[idx], slice_pred[idx]
+        if start == 0:
+            from_first[idx, k] = next_held[idx]
+
+    with torch.no_grad():
+        rollouts(phi, seq, horizon, step=step)
+    return {"by_horizon": by_horizon, "one_step_held": one_held, "one_step_slice": one_slice, "from_first": from_first}
 
 
-def prediction_figures(model: Any, seq: Any, pred: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Errors and head accuracies of the open-loop predictions per horizon."""
+def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, Any]:
+    """Errors and head accuracies of the k-step predictions, per horizon and vegetable."""
     import torch
 
-    held_true = seq.held[:, 1:].numpy()
-    slice_true = seq.slice.numpy()
-    mask, has_slice = seq.mask.numpy(), seq.has_slice.numpy()
-    var_held = float(held_true[mask].var(axis=0).mean()) if mask.any() else float("nan")
-    var_slice = float(slice_true[has_slice].var(axis=0).mean()) if has_slice.any() else float("nan")
+    held_true, slice_true = seq.held[:, 1:], seq.slice
+    mask, has_slice, found = seq.mask, seq.has_slice, seq.held_found[:, 1:]
+    var_held = float(held_true[mask & found].var(dim=0).mean()) if bool((mask & found).any()) else float("nan")
+    var_slice = float(slice_true[has_slice].var(dim=0).mean()) if bool(has_slice.any()) else float("nan")
     errors, heads = [], []
-    for k in range(pred["held"].shape[1]):
-        m, s = mask[:, k], has_slice[:, k]
-        e_held = ((pred["held"][:, k] - held_true[:, k]) ** 2).mean(-1)[m]
-        e_slice = ((pred["slice"][:, k] - slice_true[:, k]) ** 2).mean(-1)[s]
-        errors.append(
-            {
-                "horizon": k + 1,
-                "n_held": int(m.sum()),
-                "n_slice": int(s.sum()),
-                "held_mse": float(e_held.mean()) if e_held.size else None,
-                "slice_mse": float(e_slice.mean()) if e_slice.size else None,
-                "held_mse_relative": float(e_held.mean() / var_held) if e_held.size else None,
-                "slice_mse_relative": float(e_slice.mean() / var_slice) if e_slice.size else None,
-            }
-        )
-        with torch.no_grad():
-            slice_cls = model.slice_head(torch.from_numpy(pred["slice"][:, k])).argmax(-1).numpy()
-            held_cls = model.remaining_head(torch.from_numpy(pred["held"][:, k])).argmax(-1).numpy()
-        true_slice = seq.slice_class[:, k].numpy()
-        true_held = seq.remaining_class[:, k].numpy()
-        stop_pred = pred["stop_prob"][:, k] > 0.5
-        s_cls = s & (true_slice >= 0)
-        heads.append(
-            {
-                "horizon": k + 1,
-                "slice_class_accuracy": float((slice_cls == true_slice)[s_cls].mean()) if s_cls.any() else None,
-                "n_slices": int(s_cls.sum()),
-                "remaining_class_accuracy": float((held_cls == true_held)[m].mean()) if m.any() else None,
-                "stop_accuracy": float((stop_pred == seq.stop[:, k].numpy())[m].mean()) if m.any() else None,
-                "n_steps": int(m.sum()),
-            }
-        )
+    for k, parts in pred["by_horizon"].items():
+        if not parts:
+            continue
+        rows: dict[str, list] = {
+            key: []
+            for key in (
+                "veg",
+                "held_err",
+                "held_ok",
+                "slice_err",
+                "slice_ok",
+                "slice_cls",
+                "held_cls",
+                "stop",
+                "last",
+                "not_stop",
+                "cls_ok",
+            )
+        }
+        for idx, t, next_held, slice_pred, end_logits in parts:
+            use_held = found[idx, t]
+            use_slice = has_slice[idx, t]
+            with torch.no_grad():
+                slice_cls = model.slice_head(slice_pred).argmax(-1)
+                held_cls = model.remaining_head(next_held).argmax(-1)
+            rows["veg"].append(seq.vegetable[idx])
+            rows["held_err"].append(((next_held - held_true[idx, t]) ** 2).mean(-1))
+            rows["held_ok"].append(use_held)
+            rows["slice_err"].append(((slice_pred - slice_true[idx, t]) ** 2).mean(-1))
+            rows["slice_ok"].append(use_slice & (seq.slice_class[idx, t] >= 0))
+            rows["slice_cls"].append(slice_cls == seq.slice_class[idx, t])
+            rows["held_cls"].append(held_cls == seq.remaining_class[idx, t])
+            rows["stop"].append((end_logits[:, 0] > 0) == seq.stop[idx, t])
+            rows["last"].append((end_logits[:, 1] > 0) == seq.last[idx, t])
+            rows["not_stop"].append(~seq.stop[idx, t])
+        cat = {key: torch.cat(v) for key, v in rows.items() if v}
+        for name, sel in (("all", None), *((v, i) for i, v in enumerate(VEGETABLES))):
+            keep = torch.ones_like(cat["veg"], dtype=torch.bool) if sel is None else cat["veg"] == sel
+            h, sl = keep & cat["held_ok"], keep & cat["slice_ok"]
+
+            def mean(x: Any, m: Any) -> float | None:
+                return float(x[m].float().mean()) if bool(m.any()) else None
+
+            errors.append(
+                {
+                    "horizon": k + 1,
+                    "vegetable": name,
+                    "n_held": int(h.sum()),
+                    "n_slice": int(sl.sum()),
+                    "held_mse": mean(cat["held_err"], h),
+                    "slice_mse": mean(cat["slice_err"], sl),
+                    "held_mse_relative": None if not bool(h.any()) else mean(cat["held_err"], h) / var_held,
+                    "slice_mse_relative": None if not bool(sl.any()) else mean(cat["slice_err"], sl) / var_slice,
+                }
+            )
+            heads.append(
+                {
+                    "horizon": k + 1,
+                    "vegetable": name,
+                    "slice_class_accuracy": mean(cat["slice_cls"], sl),
+                    "n_slices": int(sl.sum()),
+                    "remaining_class_accuracy": mean(cat["held_cls"], keep),
+                    "stop_accuracy": mean(cat["stop"], keep),
+                    "last_accuracy": mean(cat["last"], keep & cat["not_stop"]),
+                    "n_steps": int(keep.sum()),
+                }
+            )
     return {"prediction_error_by_horizon": errors, "heads_by_horizon": heads}
 
 
@@ -145,6 +181,38 @@ def _reference(name: str) -> Any:
     from agents.references import make_benchmark_agent
 
     return make_benchmark_agent("SliceVegetable-v0", {}, name)
+
+
+def _shaped_cuts(episode: dict[str, Any]) -> dict[int, float]:
+    """Step -> |error| (mm) of the episode's cuts with at least a target slice left before them
+    (the last cut of an episode takes what is left and is off target by construction)."""
+    return {int(step): float(err) for step, err, cuttable_mm, target_mm in episode["cuts"] if cuttable_mm >= target_mm}
+
+
+def error_by_step(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean ``|actual - target|`` (mm) by step of the episode, over the cuts with a target slice left."""
+    by_step: dict[int, list[float]] = {}
+    for episode in episodes:
+        for step, err in _shaped_cuts(episode).items():
+            by_step.setdefault(step, []).append(err)
+    return [{"step": k + 1, "mean": float(np.mean(v)), "n": len(v)} for k, v in sorted(by_step.items())]
+
+
+def paired_error_difference(adaptive: list[dict[str, Any]], plain: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """By step: mean of (adaptive - plain) |error| (mm) over the same episode seeds where both cut a shaped slice."""
+    plain_by_seed = {e["seed"]: _shaped_cuts(e) for e in plain}
+    diffs: dict[int, list[float]] = {}
+    for episode in adaptive:
+        other = plain_by_seed.get(episode["seed"], {})
+        for step, err in _shaped_cuts(episode).items():
+            if step in other:
+                diffs.setdefault(step, []).append(err - other[step])
+    out = []
+    for k, v in sorted(diffs.items()):
+        arr = np.asarray(v)
+        sem = float(arr.std(ddof=1) / np.sqrt(arr.size)) if arr.size > 1 else None
+        out.append({"step": k + 1, "mean": float(arr.mean()), "sem": sem, "n": int(arr.size)})
+    return out
 
 
 def planning_figures(
@@ -164,6 +232,7 @@ def planning_figures(
 
     results: dict[str, Any] = {}
     latency: dict[str, Any] = {}
+    episodes_by_policy: dict[str, dict[str, list]] = {}
     seeds = eval_episode_seeds(seed, episodes)
     for vegetable in VEGETABLES:
         results[vegetable] = {}
@@ -182,22 +251,24 @@ def planning_figures(
             finally:
                 env.close()
             metrics = out["metrics"]
-            by_step: dict[int, list[float]] = {}
-            for episode in out["episodes"]:
-                for step, err in episode["abs_error_mm_by_step"]:
-                    by_step.setdefault(int(step), []).append(float(err))
-            metrics["abs_error_mm_by_step"] = [
-                {"step": k + 1, "mean": float(np.mean(v)), "n": len(v)} for k, v in sorted(by_step.items())
-            ]
+            metrics["abs_error_mm_by_step"] = error_by_step(out["episodes"])
+            episodes_by_policy.setdefault(vegetable, {})[name] = out["episodes"]
             if name.startswith("latent_cem"):
                 details = agent.inference_details()
                 metrics["decision_latency_ms"] = details
                 latency.setdefault(name, []).extend(agent.agent.decision_times_ms)
             results[vegetable][name] = metrics
             agent.close()
+        pair = episodes_by_policy.get(vegetable, {})
+        if "latent_cem" in pair and "latent_cem_adaptive" in pair:
+            results[vegetable]["adaptation_gain_mm_by_step"] = paired_error_difference(
+                pair["latent_cem_adaptive"], pair["latent_cem"]
+            )
         if "random" in results[vegetable] and "oracle" in results[vegetable]:
             low, high = results[vegetable]["random"]["mean_return"], results[vegetable]["oracle"]["mean_return"]
-            for metrics in results[vegetable].values():
+            for name_, metrics in results[vegetable].items():
+                if name_ == "adaptation_gain_mm_by_step":
+                    continue
                 metrics["normalised_score"] = (metrics["mean_return"] - low) / (high - low) if high > low else None
     summary = {
         name: {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "decisions": len(v)}
@@ -222,7 +293,8 @@ def plot_pca(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
 
     from slice_env.labels import CLASS_NAMES, REMAINING_CLASS_NAMES
 
-    mask, has_slice = seq.mask.numpy(), seq.has_slice.numpy()
+    mask, has_slice = (seq.mask & seq.held_found[:, 1:]).numpy(), seq.has_slice.numpy()
+    pred = {key: np.asarray(pred[key]) for key in ("one_step_held", "one_step_slice")}
     panels = [
         (
             "new slice",
@@ -262,30 +334,39 @@ def plot_pca(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
 
 
 def plot_horizon(figures: dict[str, Any], path: Path) -> None:
-    """Prediction error and head accuracies against the horizon."""
+    """Prediction error and head accuracies against the horizon, per vegetable."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    errors, heads = figures["prediction_error_by_horizon"], figures["heads_by_horizon"]
-    k = [e["horizon"] for e in errors]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    for key, label in (("held_mse_relative", "held piece"), ("slice_mse_relative", "new slice")):
-        a.plot(k, [e[key] if e[key] is not None else np.nan for e in errors], marker="o", label=label)
-    a.set_xlabel("horizon (steps from the first image)")
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for vegetable, style in (("cucumber", "-"), ("tomato", "--")):
+        errors = [e for e in figures["prediction_error_by_horizon"] if e["vegetable"] == vegetable]
+        heads = [h for h in figures["heads_by_horizon"] if h["vegetable"] == vegetable]
+        k = [e["horizon"] for e in errors]
+        for key, label in (("held_mse_relative", "held piece"), ("slice_mse_relative", "new slice")):
+            values = [e[key] if e[key] is not None else np.nan for e in errors]
+            a.plot(k, values, style, marker="o", label=f"{label}, {vegetable}")
+        for key, label in (
+            ("slice_class_accuracy", "slice class"),
+            ("remaining_class_accuracy", "held class"),
+            ("stop_accuracy", "STOP"),
+        ):
+            b.plot(
+                [h["horizon"] for h in heads],
+                [h[key] if h[key] is not None else np.nan for h in heads],
+                style,
+                marker="o",
+                label=f"{label}, {vegetable}",
+            )
+    a.set_xlabel("horizon (steps predicted on phi's own predictions)")
     a.set_ylabel("MSE / variance of the computed embeddings")
-    a.legend()
-    for key, label in (
-        ("slice_class_accuracy", "slice class"),
-        ("remaining_class_accuracy", "held-piece class"),
-        ("stop_accuracy", "STOP"),
-    ):
-        b.plot(k, [h[key] if h[key] is not None else np.nan for h in heads], marker="o", label=label)
+    a.legend(fontsize=7)
     b.set_ylim(0, 1.02)
     b.set_xlabel("horizon")
     b.set_ylabel("accuracy of the heads on predicted embeddings")
-    b.legend()
+    b.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -309,9 +390,10 @@ def plot_trajectories(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None
             ax.set_title(f"{name}: no demonstration")
             continue
         i = max(candidates, key=lambda c: int(mask[c].sum()))  # the longest one
-        steps = min(int(mask[i].sum()), pred["held"].shape[1])
+        first = np.asarray(pred["from_first"])
+        steps = min(int(mask[i].sum()), first.shape[1])
         observed = (held[i, : steps + 1] - mean) @ basis.T
-        predicted = (np.concatenate([held[i, :1], pred["held"][i, :steps]]) - mean) @ basis.T
+        predicted = (np.concatenate([held[i, :1], first[i, :steps]]) - mean) @ basis.T
         ax.plot(observed[:, 0], observed[:, 1], "o-", label="observed (psi on each image)")
         ax.plot(predicted[:, 0], predicted[:, 1], "s--", label="predicted (phi from the first image)")
         for t, (x, y) in enumerate(observed):
@@ -353,7 +435,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         dataset = load_dataset(args.data)
-        phi, finetuned = load_forward_model(args.checkpoint)
+        phi, finetuned, _ = load_forward_model(args.checkpoint)
         model = finetuned if finetuned is not None else load_thickness_model(args.checkpoint)
         file = resolve_checkpoint(args.checkpoint, "forward")
         forward_config = config_from_payload(read_checkpoint(file, "forward"), ForwardTrainConfig, file)
@@ -365,7 +447,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = dataset.split(args.split)
     seq = forward_sequences(rows, model, detector, forward_config.boxes)
-    pred = multistep_predictions(phi, seq)
+    pred = collect_predictions(phi, seq)
     results: dict[str, Any] = {
         "split": args.split,
         "demonstrations": len(seq),
@@ -409,6 +491,8 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
 
     print(f"split {results['split']}: {results['demonstrations']} demonstrations ({results['boxes']} boxes)")
     for e, h in zip(results["prediction_error_by_horizon"], results["heads_by_horizon"], strict=True):
+        if e["vegetable"] != "all":
+            continue
         print(
             f"  horizon {e['horizon']}: relative MSE held {f(e['held_mse_relative'])} slice {f(e['slice_mse_relative'])}"
             f" | heads on predictions: slice class {f(h['slice_class_accuracy'])} held class "
@@ -416,6 +500,8 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
         )
     for vegetable, table in results["planning"].items():
         for name, m in table.items():
+            if name == "adaptation_gain_mm_by_step":
+                continue
             print(
                 f"  {vegetable:<9} {name:<20} return {m['mean_return']:6.2f}  score {f(m.get('normalised_score'), '.2f')}  "
                 f"on-class {f(m['on_class_rate'], '.2f')}  |err| {f(m['mean_abs_error_mm'], '.2f')} mm  "

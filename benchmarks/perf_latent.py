@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
-PLANNER_SETTINGS: dict[str, dict[str, int]] = {
+PLANNER_SETTINGS: dict[str, dict[str, int | bool]] = {
     "default": {"horizon": 5, "candidates": 256, "elites": 32, "iterations": 10},
+    "adaptive": {"horizon": 5, "candidates": 256, "elites": 32, "iterations": 10, "adaptation": True},
     "planet": {"horizon": 12, "candidates": 1000, "elites": 100, "iterations": 10},
 }
 """The planner settings ``perf planner`` times (PlaNet: Hafner et al. 2019)."""
@@ -185,7 +186,7 @@ def run_planner(args: argparse.Namespace) -> int:
     print("latent CEM decision latency (image to action):")
     for r in results:
         print(
-            f"  {r['setting']:<8} H={r['horizon']:<2} N={r['candidates']:<4} top {r['elites']:<3} x{r['iterations']}, "
+            f"  {r['setting']:<9} H={r['horizon']:<2} N={r['candidates']:<4} top {r['elites']:<3} x{r['iterations']}, "
             f"{r['threads']} thread(s): median {r['median_ms']:.1f} ms, p90 {r['p90_ms']:.1f} ms"
         )
     print(f"results: {path}")

@@ -42,6 +42,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import git_commit, machine_info, package_versions, to_jsonable, utc_now, write_json_atomic
+from slice_env.labels import VegetableType
+from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
 
 JOB_FORMAT = "slice-bench-job"
 JOB_FORMAT_VERSION = 1
@@ -351,7 +353,9 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
     Returns:
         ``{"metrics": ..., "episodes": [...]}``: mean return, on-class slice rate (on-class slices
         over slices), mean ``|actual - target|`` in mm over slices, STOP rate (episodes ending in a
-        STOP), mean slices, steps, the time spent deciding and the decisions per second.
+        STOP), mean slices, steps, the time spent deciding and the decisions per second. Each
+        episode lists its ``cuts``: ``[step, |actual - target| mm, cuttable length before the cut
+        mm, target mm]`` per slice (a cut with less than a target slice left is the remainder).
     """
     view = agent.wrap_eval_env(env)
     episodes = []
@@ -359,9 +363,11 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
     decisions = 0
     start = time.perf_counter()
     for episode_seed in episode_seeds:
-        obs, _ = view.reset(seed=int(episode_seed))
+        obs, info = view.reset(seed=int(episode_seed))
         agent.reset(int(episode_seed))
         total, steps, slices, on_class, stop, errors, error_steps = 0.0, 0, 0, 0, False, [], []
+        cut_records = []
+        remaining = float(info["remaining_length_m"])
         while True:
             t0 = time.perf_counter()
             action = agent.act(obs)
@@ -375,6 +381,12 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
                 on_class += int(info["on_class"])
                 errors.append(abs(float(info["actual_thickness_m"]) - float(info["target_thickness_m"])) * 1000.0)
                 error_steps.append(steps - 1)
+                kind = VegetableType.TOMATO if info["vegetable"] == "tomato" else VegetableType.CUCUMBER
+                cuttable = remaining - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
+                cut_records.append(
+                    [steps - 1, errors[-1], cuttable * 1000.0, float(info["target_thickness_m"]) * 1000.0]
+                )
+            remaining = float(info["remaining_length_m"])
             stop = stop or bool(info["stop"])
             if terminated or truncated:
                 break
@@ -391,7 +403,7 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
                 "truncated": bool(truncated and not terminated),
                 "physics_error": info.get("physics_error"),
                 "sum_abs_error_mm": float(np.sum(errors)) if errors else 0.0,
-                "abs_error_mm_by_step": [[int(k), float(e)] for k, e in zip(error_steps, errors, strict=True)],
+                "cuts": cut_records,
             }
         )
     wall = time.perf_counter() - start

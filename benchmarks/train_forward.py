@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from agents.data import DatasetError, load_dataset
-    from agents.training import CheckpointError, TrainingError, dataset_fingerprint
+    from agents.training import CheckpointError, TrainingError, dataset_fingerprint, read_checkpoint
     from agents.training.forward import ForwardTrainConfig, train_forward
     from benchmarks.common import provenance, write_json_atomic
     from benchmarks.overrides import ConfigError, resolve_configs
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "train-forward",
         "data": str(args.data),
         "dataset_fingerprint": dataset_fingerprint(dataset),
-        "config": config.to_dict(),
+        "config": read_checkpoint(result.best_path, "forward")["config"],
         "stage": result.to_dict(),
         "wall_time_s": wall,
         "peak_memory_mib": peak_memory_mib(),

@@ -40,12 +40,12 @@ def test_forward_module_keys_and_shapes() -> None:
     phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
     module = ForwardModule(phi)
     assert module.in_keys == ["held_embedding", "action"]
-    assert module.out_keys == ["held_embedding", "slice_embedding", "stop_logit"]
+    assert module.out_keys == ["held_embedding", "slice_embedding", "end_logits"]
     td = TensorDict({"held_embedding": torch.randn(7, 16), "action": torch.rand(7, 1) * 2 - 1}, batch_size=[7])
     before = td["held_embedding"].clone()
     out = module(td.clone())
     assert out["held_embedding"].shape == (7, 16) and out["slice_embedding"].shape == (7, 16)
-    assert out["stop_logit"].shape == (7,)
+    assert out["end_logits"].shape == (7, 2)  # STOP and last slice
     assert not torch.equal(out["held_embedding"], before)  # it predicts the next z°
     assert phi.stop_embedding.shape == (16,) and phi.stop_embedding.requires_grad
 
@@ -95,6 +95,7 @@ def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
             held[i, t + 1, 0] = r
             slices[i, t, 1] = cut
     no_slice = stop.clone()
+    last = torch.zeros(n, length, dtype=torch.bool)
     return ForwardSequences(
         held=held,
         action=action,
@@ -102,6 +103,8 @@ def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
         has_slice=mask & ~stop,
         no_slice=no_slice,
         stop=stop,
+        last=last,
+        held_found=torch.ones(n, length + 1, dtype=torch.bool),
         mask=mask,
         vegetable=torch.zeros(n, dtype=torch.int64),
         slice_class=torch.full((n, length), -1),
@@ -127,7 +130,8 @@ def test_stop_is_learned_on_a_tiny_synthetic_set() -> None:
         opt.step()
     with torch.no_grad():
         n, length = test.mask.shape
-        _, slice_pred, logit = phi(test.held[:, :length].reshape(-1, 4), test.action.reshape(-1, 1))
+        _, slice_pred, logits = phi(test.held[:, :length].reshape(-1, 4), test.action.reshape(-1, 1))
+    logit = logits[:, 0]
     m = test.mask.reshape(-1)
     stop = test.stop.reshape(-1)
     accuracy = float(((logit > 0) == stop)[m].float().mean())
@@ -145,9 +149,15 @@ def test_multistep_rollouts_use_short_sequences_masked() -> None:
     phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=16))
     one, five = rollout_loss(phi, seq, 1), rollout_loss(phi, seq, 5)
     steps = int(seq.mask.sum())
-    assert one.n_stop == steps  # each step predicted once from the observed z°
+    assert one.n_end == steps  # each step predicted once from the observed z°
     expected = sum(min(5, int(seq.mask[i].sum()) - s) for i in range(30) for s in range(int(seq.mask[i].sum())))
-    assert five.n_stop == expected  # every start, up to 5 steps, sequences shorter than 5 included
+    assert five.n_end == expected  # every start, up to 5 steps, sequences shorter than 5 included
+    # A held piece the detector missed is neither a target nor a start.
+    seq.held_found[:, 1] = False
+    missed = rollout_loss(phi, seq, 1)
+    at_0, at_1 = int(seq.mask[:, 0].sum()), int(seq.mask[:, 1].sum())
+    assert missed.n_end == steps - at_1  # no rollout starts from step 1
+    assert missed.n_held == steps - at_0 - at_1  # ... and step 0's prediction of it is no target
 
 
 @torch.no_grad()
@@ -158,22 +168,40 @@ def test_latent_reward_is_the_env_reward() -> None:
     z = torch.randn(50, SMALL.embedding_dim)
     target = torch.full((50, 1), 0.02)
     length = torch.full((50, 1), 0.2)
-    r, done = reward(z, torch.full((50,), -30.0), target, length, torch.full((50, 1), 1.0))
+    cls, alive = torch.full((50, 1), 1.0), torch.ones(50, 1)
+    neither = torch.full((50, 2), -30.0)
+    r, done, survival = reward(z, neither, target, length, cls, alive)
     thickness = reward.slice_thickness_m(z, 0.2)
     expected = torch.tensor([slice_reward(float(t), 0.02) for t in thickness])
     assert torch.allclose(r.squeeze(-1), expected, atol=1e-5) and not done.any()
+    assert torch.allclose(survival, alive)
     # A sure STOP earns the env's penalty and ends the imagined episode.
-    r_stop, done_stop = reward(z, torch.full((50,), 30.0), target, length, torch.full((50, 1), 1.0))
-    assert torch.allclose(r_stop, torch.full_like(r_stop, -1.0)) and done_stop.all()
+    stop = torch.tensor([[30.0, -30.0]]).expand(50, 2)
+    r_stop, done_stop, survival_stop = reward(z, stop, target, length, cls, alive)
+    assert torch.allclose(r_stop, torch.full_like(r_stop, -1.0)) and done_stop.all() and survival_stop.max() < 1e-6
+    # The last slice earns its reward, then nothing more: the episode ends without a penalty.
+    last = torch.tensor([[-30.0, 30.0]]).expand(50, 2)
+    r_last, done_last, survival_last = reward(z, last, target, length, cls, alive)
+    assert torch.allclose(r_last, r) and done_last.all() and survival_last.max() < 1e-6
+    # Rewards are weighted by the chance the episode still runs.
+    half = torch.full((50, 1), 0.5)
+    assert torch.allclose(reward(z, neither, target, length, cls, half)[0], 0.5 * r)
     logprob = LatentReward(model, objective="class_logprob")
-    r_lp, _ = logprob(z, torch.full((50,), -30.0), target, length, torch.full((50, 1), 2.0))
-    expected_lp = torch.log_softmax(model.slice_head(z), -1)[:, 2]
-    assert torch.allclose(r_lp.squeeze(-1), expected_lp, atol=1e-5)
+    r_lp, _, _ = logprob(z, neither, target, length, torch.full((50, 1), 2.0), alive)
+    expected_p = torch.softmax(model.slice_head(z), -1)[:, 2]  # a probability, never below a STOP's -1
+    assert torch.allclose(r_lp.squeeze(-1), expected_p, atol=1e-5)
 
 
 def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     from agents.data import CollectConfig, collect_dataset, load_dataset
-    from agents.training import LAST_NAME, EmbeddingTrainConfig, read_checkpoint, train_embedding
+    from agents.training import (
+        LAST_NAME,
+        CheckpointError,
+        EmbeddingTrainConfig,
+        TrainingError,
+        read_checkpoint,
+        train_embedding,
+    )
     from agents.training.forward import forward_sequences, load_forward_model, train_forward
 
     torch.set_num_threads(2)
@@ -191,8 +219,9 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     assert result.epochs_trained == 4 and (ckpt / "forward" / "log.csv").read_text().count("\n") == 5
     log = (ckpt / "forward" / "log.csv").read_text().splitlines()
     assert [r.split(",")[3] for r in log[1:]] == ["1", "2", "3", "all"]  # the curriculum's horizons
-    phi, finetuned = load_forward_model(ckpt)
+    phi, finetuned, upstream = load_forward_model(ckpt)
     assert finetuned is None and phi.config.embedding_dim == SMALL.embedding_dim
+    assert set(upstream) == {"embedding"}  # simulator boxes: phi builds on psi only
     # Resume gives the uninterrupted run's weights.
     other = tmp_path / "other"
     train_embedding(ds, other, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
@@ -201,6 +230,19 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     a = read_checkpoint(ckpt / "forward" / LAST_NAME, "forward")["model_state"]
     b = read_checkpoint(other / "forward" / LAST_NAME, "forward")["model_state"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # phi learns from psi's dataset only, and refuses to go on with a retrained psi.
+    other_ds = load_dataset(
+        collect_dataset(
+            tmp_path / "other_ds",
+            CollectConfig(n_cucumber_demos=3, n_tomato_demos=2, image_size=64, seed=9),
+            progress=False,
+        )
+    )
+    with pytest.raises(TrainingError, match="not the dataset psi .* was trained on"):
+        train_forward(other_ds, ckpt, cfg, progress=False)
+    train_embedding(ds, ckpt, EmbeddingTrainConfig(epochs=3, model=SMALL), overwrite=True, progress=False)
+    with pytest.raises(CheckpointError, match="trained on another embedding.*--overwrite"):
+        train_forward(ds, ckpt, dataclasses.replace(cfg, epochs=5), resume=True, progress=False)
     # Every demonstration is used, the short ones too.
     seq = forward_sequences(ds.split("train"), ThicknessModel(SMALL).eval(), None, "simulator")
     assert len(seq) == len(ds.split_demos("train")) and int(seq.mask.sum()) == int(ds.split("train").batch_size[0])
@@ -222,11 +264,11 @@ def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:
         epochs=2, boxes="simulator", finetune_embedding=True, embedding_lr=1e-3, model=ForwardConfig(hidden=32)
     )
     train_forward(ds, tmp_path, cfg, progress=False)
-    _, finetuned = load_forward_model(tmp_path)
+    _, finetuned, _ = load_forward_model(tmp_path)
     original = load_thickness_model(tmp_path)
     assert finetuned is not None
     moved = [k for k, v in original.state_dict().items() if not torch.equal(v, finetuned.state_dict()[k])]
     assert any(k.startswith("psi.") for k in moved)
-    assert math.isfinite(float(next(finetuned.parameters()).sum()))
+    assert math.isfinite(float(next(finetuned.parameters()).detach().sum()))
     assert dataclasses.asdict(finetuned.config) == dataclasses.asdict(original.config)
     assert np.isfinite(finetuned.psi.fc[-1].weight.detach().numpy()).all()

@@ -46,7 +46,7 @@ def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
         phi.trunk[0].bias[1] = 10.0
         phi.slice_out.weight[0, 1] = 1.0
         phi.slice_out.bias[0] = -10.0 + math.log(0.01 / NOMINAL_LENGTH_M[VegetableType.CUCUMBER])
-        phi.stop_out.bias.fill_(-20.0)
+        phi.end_out.bias.fill_(-20.0)
         phi.stop_embedding.fill_(5.0)
         model.slice_head.linear.weight.zero_()
         model.slice_head.linear.bias.zero_()
@@ -134,12 +134,15 @@ def test_adaptation_learns_a_hidden_action_bias() -> None:
                 "held": held,
                 "action": action,
                 "next_held": next_held[0],
+                "held_found": torch.tensor(True),
                 "next_slice": next_slice[0],
                 "has_slice": torch.tensor(True),
             }
         )
-        agent._adapt()
+        with torch.no_grad():  # act() may run under no_grad (a TorchRL collector): the fit still works
+            agent._adapt()
     assert abs(agent.action_offset - (-0.05)) < 0.01, agent.action_offset
+    assert all(p.grad is None for p in phi.parameters())  # only the offset learns
     with torch.no_grad():
         after = float(
             (

@@ -4,11 +4,14 @@ Each stage writes its own folder of the checkpoint directory ``CKPT_DIR``::
 
     CKPT_DIR/detector/{last.pt, best.pt, log.csv}     SegmentationNet (agents.detection)   detector.py
     CKPT_DIR/embedding/{last.pt, best.pt, log.csv}    ThicknessModel (agents.embedding)    embedding.py
+    CKPT_DIR/forward/{last.pt, best.pt, log.csv}      ForwardModel (agents.forward_model)  forward.py
 
 * ``last.pt`` after every epoch (model, optimizer, RNG states, config, versions, the dataset's
   fingerprint): ``resume=True`` continues from it with the weights of an uninterrupted run;
 * ``best.pt``: the epoch the stage's validation rule picks; inference loads it
-  (``load_detector``, ``load_thickness_model``, ``agents.perception.load_perception``);
+  (``load_detector``, ``load_thickness_model``, ``forward.load_forward_model``,
+  ``agents.perception.load_perception``); a stage built on another stage's model records that
+  model's fingerprint and refuses to resume or load beside a retrained one;
 * ``log.csv``: one row per epoch.
 
 Checkpoints are written atomically and read with checks (``checkpoints.py``): a bad one raises
@@ -22,6 +25,7 @@ Typical use::
     ds = load_dataset("data/slicing")
     train_detector(ds, "runs/emb")                  # CKPT_DIR/detector/
     train_embedding(ds, "runs/emb")                 # CKPT_DIR/embedding/
+    train_forward(ds, "runs/emb")                   # CKPT_DIR/forward/ (agents.training.forward)
 """
 
 from agents.training.checkpoints import (
@@ -45,6 +49,7 @@ from agents.training.embedding import (
     load_thickness_model,
     train_embedding,
 )
+from agents.training.forward import ForwardTrainConfig, load_forward_model, train_forward
 from agents.training.loop import StageResult, TrainingError, balanced_epoch_order
 
 __all__ = [
@@ -57,6 +62,7 @@ __all__ = [
     "CropSamples",
     "DetectorTrainConfig",
     "EmbeddingTrainConfig",
+    "ForwardTrainConfig",
     "StageResult",
     "TrainingError",
     "balanced_epoch_order",
@@ -65,9 +71,11 @@ __all__ = [
     "crop_samples",
     "dataset_fingerprint",
     "load_detector",
+    "load_forward_model",
     "load_thickness_model",
     "read_checkpoint",
     "save_checkpoint",
     "train_detector",
     "train_embedding",
+    "train_forward",
 ]

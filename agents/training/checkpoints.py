@@ -23,7 +23,18 @@ from slice_env.atomic import atomic_write
 CHECKPOINT_FORMAT = "slice-bench/checkpoint"
 CHECKPOINT_VERSION = 1
 LAST_NAME, BEST_NAME, LOG_NAME = "last.pt", "best.pt", "log.csv"
-RETRAIN_HINT = "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR`"
+RETRAIN_HINTS: dict[str, str] = {
+    "detector": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage detector`",
+    "embedding": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage embedding`",
+    "forward": "retrain it with `slice-bench train-forward --data DIR --checkpoint CKPT_DIR`",
+}
+"""The command that writes each stage's checkpoints, for error messages."""
+
+
+def retrain_hint(kind: str) -> str:
+    """How to (re)write a stage's checkpoint."""
+    return RETRAIN_HINTS.get(kind, "retrain it")
+
 
 ConfigT = TypeVar("ConfigT")
 
@@ -96,25 +107,26 @@ def read_checkpoint(path: str | Path, kind: str, allow_version_mismatch: bool = 
             project, of another stage, or of another format or project version.
     """
     path = Path(path)
+    hint = retrain_hint(kind)
     if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file; {RETRAIN_HINT}, or give the right --checkpoint")
+        raise CheckpointError(f"{path}: no such checkpoint file; {hint}, or give the right --checkpoint")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - zip, pickle and EOF errors all mean the same here
         raise CheckpointError(
             f"{path}: unreadable, the file is corrupt or truncated ({type(err).__name__}: {err}); "
-            f"delete it and {RETRAIN_HINT} (with --resume a corrupt last.pt cannot be continued)"
+            f"delete it and {hint} (with --resume a corrupt last.pt cannot be continued)"
         ) from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(
             f"{path}: not a slice-bench checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r}); "
-            f"point to a CKPT_DIR written by train-embedding, or {RETRAIN_HINT}"
+            f"point to a CKPT_DIR written by slice-bench's training commands, or {hint}"
         )
     if payload.get("format_version") != CHECKPOINT_VERSION:
         raise CheckpointError(
             f"{path}: checkpoint format version {payload.get('format_version')!r}, this code reads "
-            f"{CHECKPOINT_VERSION}; {RETRAIN_HINT} with this version"
+            f"{CHECKPOINT_VERSION}; {hint} with this version"
         )
     if payload.get("kind") != kind:
         raise CheckpointError(
@@ -123,12 +135,12 @@ def read_checkpoint(path: str | Path, kind: str, allow_version_mismatch: bool = 
         )
     for key in ("config", "versions", "epoch", "model_state"):
         if key not in payload:
-            raise CheckpointError(f"{path}: incomplete checkpoint, no {key!r}; {RETRAIN_HINT}")
+            raise CheckpointError(f"{path}: incomplete checkpoint, no {key!r}; {hint}")
     ours = versions()["slice-bench"]
     theirs = payload["versions"].get("slice-bench") if isinstance(payload["versions"], dict) else None
     if theirs != ours and not allow_version_mismatch:
         raise CheckpointError(
-            f"{path}: written by slice-bench {theirs!r}, this is {ours!r}; {RETRAIN_HINT}, "
+            f"{path}: written by slice-bench {theirs!r}, this is {ours!r}; {hint}, "
             "or load with allow_version_mismatch=True if the model code did not change"
         )
     return payload

@@ -42,7 +42,9 @@ from agents.training.loop import (
     balanced_epoch_order,
     check_common_config,
     check_finite,
+    model_fingerprint,
     run_stage,
+    selects_after,
 )
 from slice_env.labels import LABEL_HELD_PIECE, NOMINAL_LENGTH_M, VEGETABLES, VegetableType
 
@@ -415,12 +417,7 @@ def embedding_loss(
 
 def selects_epoch(epoch: int, score: list[float], best: Mapping[str, Any], config: EmbeddingTrainConfig) -> bool:
     """Whether ``epoch`` (1-based) becomes the best: see ``EmbeddingTrainConfig.select_after``."""
-    first_eligible = math.floor(config.select_after * config.epochs) + 1
-    if epoch < first_eligible:
-        return True  # a stand-in until the eligible epochs begin
-    if best["epoch"] < first_eligible:
-        return True  # the first eligible epoch replaces the stand-in whatever its score
-    return tuple(score) > tuple(best["score"])
+    return selects_after(epoch, score, best, config.select_after, config.epochs)
 
 
 class EmbeddingStage(TrainingStage):
@@ -499,6 +496,9 @@ class EmbeddingStage(TrainingStage):
 
     def initial_best(self) -> list[float]:
         return [-math.inf, -math.inf, -math.inf]
+
+    def upstream(self) -> dict[str, str]:
+        return {} if self.detector is None else {"detector": model_fingerprint(self.detector.state_dict())}
 
     def selects(self, epoch: int, score: list[float], best: Mapping[str, Any]) -> bool:
         return selects_epoch(epoch, score, best, self.config)

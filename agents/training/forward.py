@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,11 +41,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from agents.detection import SegmentationNet
-from agents.embedding import ThicknessModel, make_embedding_pipeline
+from agents.embedding import EmbeddingConfig, ThicknessModel, make_embedding_pipeline
 from agents.forward_model import ForwardConfig, ForwardModel, thickness_to_action
 from agents.perception import BOX_SOURCES, box_source, evaluation_images, predict
-from agents.training.checkpoints import config_from_payload, load_state, read_checkpoint, resolve_checkpoint
-from agents.training.embedding import soft_slice_targets
+from agents.training.checkpoints import (
+    CheckpointError,
+    config_from_payload,
+    load_state,
+    read_checkpoint,
+    resolve_checkpoint,
+)
+from agents.training.embedding import HELD_PIECE_SAMPLE, SLICE_SAMPLE, EmbeddingTrainConfig, embedding_loss
 from agents.training.loop import (
     EpochStats,
     Randomness,
@@ -56,8 +61,12 @@ from agents.training.loop import (
     Validation,
     check_common_config,
     check_finite,
+    model_fingerprint,
     run_stage,
+    selects_after,
 )
+from slice_env.labels import VegetableType
+from slice_env.task import ACTION_LOW_M, GRIP_LENGTH_M, TONG_CLEARANCE_M
 
 
 @dataclass(frozen=True)
@@ -162,6 +171,10 @@ class ForwardSequences:
         has_slice: bool ``[N, L]`` a slice was made and its box found: the slice target exists.
         no_slice: bool ``[N, L]`` no slice was made (the target is the STOP embedding).
         stop: bool ``[N, L]`` the STOP outcome (the command could not be executed).
+        last: bool ``[N, L]`` the step's slice was the last one: less than the smallest slice is
+            left (the env ends the episode there, without a penalty).
+        held_found: bool ``[N, L + 1]`` the held piece's box was found in that image (its
+            embedding is a real target and a start; a missed one is neither).
         mask: bool ``[N, L]`` the step exists.
         vegetable: int64 ``[N]``.
         slice_class / remaining_class: int64 ``[N, L]`` true classes after step t (-1 without a slice).
@@ -176,6 +189,8 @@ class ForwardSequences:
     has_slice: torch.Tensor
     no_slice: torch.Tensor
     stop: torch.Tensor
+    last: torch.Tensor
+    held_found: torch.Tensor
     mask: torch.Tensor
     vegetable: torch.Tensor
     slice_class: torch.Tensor
@@ -224,6 +239,8 @@ def forward_sequences(
         has_slice=torch.zeros(n, length, dtype=torch.bool),
         no_slice=torch.zeros(n, length, dtype=torch.bool),
         stop=torch.zeros(n, length, dtype=torch.bool),
+        last=torch.zeros(n, length, dtype=torch.bool),
+        held_found=torch.zeros(n, length + 1, dtype=torch.bool),
         mask=torch.zeros(n, length, dtype=torch.bool),
         vegetable=torch.zeros(n, dtype=torch.int64),
         slice_class=torch.full((n, length), -1, dtype=torch.int64),
@@ -240,6 +257,11 @@ def forward_sequences(
     created = torch.as_tensor(rows["slice_created"]).bool()
     stop = torch.as_tensor(rows["stop"]).bool()
     found = out["box_valid", "new_slice"]
+    held_found = out["box_valid", "held_piece"]
+    # The env ends an episode when less than the smallest command fits past the tongs.
+    veg = torch.as_tensor(rows["vegetable"]).long()
+    min_cut = torch.tensor([GRIP_LENGTH_M[VegetableType(int(v))] + TONG_CLEARANCE_M for v in veg])
+    last = created & (torch.as_tensor(rows["remaining_length_after_m"]).double() - min_cut < ACTION_LOW_M)
     for r in range(n_rows):
         i, t = index_of[int(demo[r])], int(step[r])
         if t == 0:
@@ -247,12 +269,15 @@ def forward_sequences(
             seq.held[i, 0] = out["embedding", "held_piece"][j]
             seq.held_crops[i, 0] = out["crops", "held_piece"][j]
             seq.held_geometry[i, 0] = out["box_geometry", "held_piece"][j]
+            seq.held_found[i, 0] = held_found[j]
+        seq.held_found[i, t + 1] = held_found[r]
         seq.held[i, t + 1] = out["embedding", "held_piece"][r]
         seq.held_crops[i, t + 1] = out["crops", "held_piece"][r]
         seq.held_geometry[i, t + 1] = out["box_geometry", "held_piece"][r]
         seq.action[i, t, 0] = thickness_to_action(commanded[r])
         seq.mask[i, t] = True
         seq.stop[i, t] = stop[r]
+        seq.last[i, t] = last[r]
         seq.no_slice[i, t] = ~created[r]
         seq.has_slice[i, t] = created[r] & found[r]
         seq.slice[i, t] = out["embedding", "new_slice"][r]
@@ -281,17 +306,61 @@ class RolloutLoss:
 
     held: torch.Tensor
     slice: torch.Tensor
-    stop: torch.Tensor
+    end: torch.Tensor
     n_held: int
     n_slice: int
-    n_stop: int
+    n_end: int
 
     def total(self, config: ForwardTrainConfig) -> torch.Tensor:
         return (
             config.held_loss_weight * self.held / max(self.n_held, 1)
             + config.slice_loss_weight * self.slice / max(self.n_slice, 1)
-            + config.stop_loss_weight * self.stop / max(self.n_stop, 1)
+            + config.stop_loss_weight * self.end / max(self.n_end, 1)
         )
+
+
+def rollouts(
+    phi: ForwardModel,
+    seq: ForwardSequences,
+    horizon: int,
+    tf_prob: float = 0.0,
+    rng: torch.Generator | None = None,
+    held: torch.Tensor | None = None,
+    step: Any = None,
+) -> None:
+    """Rolls phi ``horizon`` steps (fewer where a sequence ends) from every start step with a found held piece.
+
+    Calls ``step(start, k, t, valid, next_held, slice_pred, end_logits)`` for every predicted step:
+    ``k`` its horizon (0-based), ``t`` the sequence step it predicts, ``valid`` bool ``[N]`` the
+    sequences where that step exists and the rollout started.
+
+    Args:
+        phi: the forward model.
+        seq: the sequences.
+        horizon: rollout length (longer than a sequence: the rest of it).
+        tf_prob: chance of feeding the observed z° instead of the prediction (scheduled sampling).
+        rng: draws the scheduled-sampling choices.
+        held: embeddings to use instead of ``seq.held`` (fine-tuning).
+        step: the callback.
+    """
+    held = seq.held if held is None else held
+    n, length = seq.mask.shape
+    for start in range(length):
+        started = seq.mask[:, start] & seq.held_found[:, start]
+        if not bool(started.any()):
+            continue
+        current = held[:, start]
+        for k in range(min(horizon, length - start)):
+            t = start + k
+            valid = started & seq.mask[:, t]
+            if not bool(valid.any()):
+                break
+            next_held, slice_pred, end_logits = phi(current, seq.action[:, t])
+            step(start, k, t, valid, next_held, slice_pred, end_logits)
+            current = next_held
+            if tf_prob > 0:
+                use_true = (torch.rand(n, generator=rng) < tf_prob) & seq.held_found[:, t + 1]
+                current = torch.where(use_true[:, None], held[:, t + 1], next_held)
 
 
 def rollout_loss(
@@ -303,75 +372,93 @@ def rollout_loss(
     held: torch.Tensor | None = None,
     slices: torch.Tensor | None = None,
 ) -> RolloutLoss:
-    """Loss of ``horizon``-step rollouts from every start step of every sequence.
+    """Loss of ``horizon``-step rollouts from every start step of every sequence (``rollouts``).
+
+    Terms: MSE of ẑ° where the next held piece was found; MSE of ẑˢ against the observed slice,
+    or the STOP embedding where no slice was made; binary cross-entropy of the STOP logit and,
+    on steps that are not a STOP, of the last-slice logit.
 
     Args:
-        phi: the forward model.
-        seq: the sequences.
-        horizon: rollout length (longer than a sequence: the rest of it).
-        tf_prob: chance of feeding the observed z° instead of the prediction (scheduled sampling).
-        rng: draws the scheduled-sampling choices.
+        phi, seq, horizon, tf_prob, rng: as ``rollouts``.
         held / slices: embeddings to use instead of ``seq.held`` / ``seq.slice`` (fine-tuning).
-
-    Returns:
-        The summed loss terms.
     """
-    held = seq.held if held is None else held
+    held_all = seq.held if held is None else held
     slices = seq.slice if slices is None else slices
-    n, length = seq.mask.shape
-    dim = held.shape[-1]
-    total = {"held": held.new_zeros(()), "slice": held.new_zeros(()), "stop": held.new_zeros(())}
-    counts = {"held": 0, "slice": 0, "stop": 0}
+    n, dim = seq.mask.shape[0], held_all.shape[-1]
+    total = {"held": held_all.new_zeros(()), "slice": held_all.new_zeros(()), "end": held_all.new_zeros(())}
+    counts = {"held": 0, "slice": 0, "end": 0}
     stop_target = phi.stop_embedding.expand(n, dim)
-    for start in range(length):
-        if not bool(seq.mask[:, start].any()):
-            break
-        current = held[:, start]
-        for k in range(min(horizon, length - start)):
-            t = start + k
-            m = seq.mask[:, t]
-            if not bool(m.any()):
-                break
-            next_held, slice_pred, stop_logit = phi(current, seq.action[:, t])
-            sq_held = ((next_held - held[:, t + 1]) ** 2).mean(-1)
-            total["held"] = total["held"] + sq_held[m].sum()
-            counts["held"] += int(m.sum())
-            target = torch.where(seq.no_slice[:, t, None], stop_target, slices[:, t])
-            has_target = m & (seq.has_slice[:, t] | seq.no_slice[:, t])
-            sq_slice = ((slice_pred - target) ** 2).mean(-1)
-            total["slice"] = total["slice"] + sq_slice[has_target].sum()
-            counts["slice"] += int(has_target.sum())
-            bce = F.binary_cross_entropy_with_logits(stop_logit, seq.stop[:, t].float(), reduction="none")
-            total["stop"] = total["stop"] + bce[m].sum()
-            counts["stop"] += int(m.sum())
-            current = next_held
-            if tf_prob > 0:
-                use_true = torch.rand(n, generator=rng) < tf_prob
-                current = torch.where(use_true[:, None], held[:, t + 1], next_held)
-    return RolloutLoss(total["held"], total["slice"], total["stop"], counts["held"], counts["slice"], counts["stop"])
+
+    def step(start, k, t, valid, next_held, slice_pred, end_logits) -> None:
+        use_held = valid & seq.held_found[:, t + 1]
+        total["held"] = total["held"] + ((next_held - held_all[:, t + 1]) ** 2).mean(-1)[use_held].sum()
+        counts["held"] += int(use_held.sum())
+        target = torch.where(seq.no_slice[:, t, None], stop_target, slices[:, t])
+        has_target = valid & (seq.has_slice[:, t] | seq.no_slice[:, t])
+        total["slice"] = total["slice"] + ((slice_pred - target) ** 2).mean(-1)[has_target].sum()
+        counts["slice"] += int(has_target.sum())
+        stop = seq.stop[:, t]
+        bce_stop = F.binary_cross_entropy_with_logits(end_logits[:, 0], stop.float(), reduction="none")
+        bce_last = F.binary_cross_entropy_with_logits(end_logits[:, 1], seq.last[:, t].float(), reduction="none")
+        total["end"] = total["end"] + bce_stop[valid].sum() + bce_last[valid & ~stop].sum()
+        counts["end"] += int(valid.sum())
+
+    rollouts(phi, seq, horizon, tf_prob, rng, held_all, step)
+    return RolloutLoss(total["held"], total["slice"], total["end"], counts["held"], counts["slice"], counts["end"])
 
 
-def _finetuned_embeddings(model: ThicknessModel, seq: ForwardSequences) -> tuple[torch.Tensor, torch.Tensor, dict]:
-    """psi (train mode off: BatchNorm statistics and dropout frozen) on the stored crops, with gradients."""
+def end_accuracy(phi: ForwardModel, seq: ForwardSequences, held: torch.Tensor | None = None) -> dict[str, float | None]:
+    """One-step accuracy of the STOP and last-slice predictions (probability above 1/2) over the steps."""
+    held = seq.held if held is None else held
+    m = seq.mask
+    if not bool(m.any()):
+        return {"stop_accuracy": None, "last_accuracy": None}
+    n, length = m.shape
+    _, _, logits = phi(held[:, :length].reshape(n * length, -1), seq.action.reshape(n * length, 1))
+    logits = logits.view(n, length, 2)
+    stop_ok = ((logits[..., 0] > 0) == seq.stop)[m]
+    not_stop = m & ~seq.stop
+    last_ok = ((logits[..., 1] > 0) == seq.last)[not_stop]
+    return {
+        "stop_accuracy": float(stop_ok.float().mean()),
+        "last_accuracy": float(last_ok.float().mean()) if last_ok.numel() else None,
+    }
+
+
+def _finetuned_embeddings(model: ThicknessModel, seq: ForwardSequences) -> tuple[torch.Tensor, torch.Tensor]:
+    """psi on the stored crops, with gradients (BatchNorm statistics and dropout frozen: eval mode)."""
     n, l1 = seq.held_geometry.shape[:2]
-    crops = seq.held_crops.flatten(0, 1)
-    held = model.psi(crops, seq.held_geometry.flatten(0, 1)).view(n, l1, -1)
+    held = model.psi(seq.held_crops.flatten(0, 1), seq.held_geometry.flatten(0, 1)).view(n, l1, -1)
     slices = model.psi(seq.slice_crops.flatten(0, 1), seq.slice_geometry.flatten(0, 1)).view(n, l1 - 1, -1)
-    return held, slices, {"held": held, "slice": slices}
+    return held, slices
 
 
-def _aux_loss(model: ThicknessModel, seq: ForwardSequences, held: torch.Tensor, slices: torch.Tensor) -> torch.Tensor:
-    """psi's class losses on the fine-tuned embeddings (soft slice targets, as the embedding stage trains)."""
-    loss = held.new_zeros(())
+def _aux_loss(
+    model: ThicknessModel, seq: ForwardSequences, held: torch.Tensor, slices: torch.Tensor, config: EmbeddingTrainConfig
+) -> torch.Tensor:
+    """psi's own training loss (``embedding_loss``, with its config) on the fine-tuned embeddings.
+
+    Slices where one was found, held pieces where found (after-images), so the heads -- the
+    vegetable's and the thickness estimate the planner reads included -- stay trained.
+    """
     s = seq.has_slice & (seq.slice_class >= 0)
-    if s.any():
-        logits = model.slice_head(slices[s])
-        target = soft_slice_targets(seq.slice_class[s], seq.log_relative_thickness[s], 0.15, logits.shape[1])
-        loss = loss + F.cross_entropy(logits, target)
-    r = seq.mask & (seq.remaining_class >= 0)
-    if r.any():
-        loss = loss + F.cross_entropy(model.remaining_head(held[:, 1:][r]), seq.remaining_class[r])
-    return loss
+    r = seq.mask & (seq.remaining_class >= 0) & seq.held_found[:, 1:]
+    z = torch.cat([slices[s], held[:, 1:][r]])
+    if z.shape[0] == 0:
+        return held.new_zeros(())
+    out = {"slice_logits": model.slice_head(z), "remaining_logits": model.remaining_head(z)}
+    if model.vegetable_head is not None:
+        out["vegetable_logits"] = model.vegetable_head(z)
+    estimator = model.thickness_estimator()
+    if estimator is not None:
+        out["log_relative_thickness"] = estimator(z)
+    n_s, n_r = int(s.sum()), int(r.sum())
+    kind = torch.cat([torch.full((n_s,), SLICE_SAMPLE), torch.full((n_r,), HELD_PIECE_SAMPLE)])
+    label = torch.cat([seq.slice_class[s], seq.remaining_class[r]])
+    veg = seq.vegetable[:, None].expand_as(seq.mask)
+    vegetable = torch.cat([veg[s], veg[r]])
+    log_t = torch.cat([seq.log_relative_thickness[s], torch.full((n_r,), float("nan"))])
+    return embedding_loss(out, kind, label, vegetable, log_t, config)
 
 
 class ForwardStage(TrainingStage):
@@ -386,10 +473,17 @@ class ForwardStage(TrainingStage):
         "val_held_mse",
         "val_slice_mse",
         "val_stop_accuracy",
+        "val_last_accuracy",
+        "val_aux_loss",
     )
 
     def __init__(
-        self, dataset: Any, config: ForwardTrainConfig, model: ThicknessModel, detector: SegmentationNet | None
+        self,
+        dataset: Any,
+        config: ForwardTrainConfig,
+        model: ThicknessModel,
+        detector: SegmentationNet | None,
+        embedding_config: EmbeddingTrainConfig,
     ) -> None:
         if config.model.embedding_dim != model.config.embedding_dim:
             config = dataclasses.replace(
@@ -397,10 +491,18 @@ class ForwardStage(TrainingStage):
             )
         self.config = config
         self.thickness_model = model
+        self.detector = detector
+        self.embedding_config = embedding_config
         self.train_seq = forward_sequences(dataset.split("train"), model, detector, config.boxes)
         self.val_seq = forward_sequences(dataset.split("validation"), model, detector, config.boxes)
         if len(self.train_seq) == 0:
             raise TrainingError(f"no demonstrations in the train split of {getattr(dataset, 'path', 'the dataset')}")
+
+    def upstream(self) -> dict[str, str]:
+        ups = {"embedding": model_fingerprint(self.thickness_model.state_dict())}
+        if self.detector is not None:
+            ups["detector"] = model_fingerprint(self.detector.state_dict())
+        return ups
 
     def build_model(self) -> ForwardBundle:
         psi = copy.deepcopy(self.thickness_model).eval() if self.config.finetune_embedding else None
@@ -409,12 +511,8 @@ class ForwardStage(TrainingStage):
     def build_optimizer(self, model: ForwardBundle) -> torch.optim.Optimizer:
         groups: list[dict[str, Any]] = [{"params": list(model.forward_model.parameters())}]
         if model.thickness_model is not None:
-            groups.append(
-                {
-                    "params": list(model.thickness_model.parameters()),
-                    "lr_scale": self.config.embedding_lr / self.config.lr,
-                }
-            )
+            scale = self.config.embedding_lr / self.config.lr
+            groups.append({"params": list(model.thickness_model.parameters()), "lr_scale": scale})
         return torch.optim.Adam(groups, lr=self.config.lr, weight_decay=self.config.weight_decay)
 
     def train_epoch(self, model: ForwardBundle, optimizer, epoch: int, rng: Randomness) -> EpochStats:
@@ -428,11 +526,10 @@ class ForwardStage(TrainingStage):
         losses = []
         for idx in order.split(cfg.batch_size):
             seq = self.train_seq.subset(idx)
-            held = slices = None
-            aux = None
+            held = slices = aux = None
             if model.thickness_model is not None:
-                held, slices, _ = _finetuned_embeddings(model.thickness_model, seq)
-                aux = _aux_loss(model.thickness_model, seq, held, slices)
+                held, slices = _finetuned_embeddings(model.thickness_model, seq)
+                aux = _aux_loss(model.thickness_model, seq, held, slices, self.embedding_config)
             loss = rollout_loss(model.forward_model, seq, horizon, tf, rng.shuffle, held, slices).total(cfg)
             if aux is not None:
                 loss = loss + cfg.aux_loss_weight * aux
@@ -449,39 +546,33 @@ class ForwardStage(TrainingStage):
         if len(self.val_seq) == 0:
             return Validation(metrics={"loss": None}, score=[-train_loss], log={})
         held = slices = None
+        aux = 0.0
         if model.thickness_model is not None:
-            held, slices, _ = _finetuned_embeddings(model.thickness_model, self.val_seq)
+            held, slices = _finetuned_embeddings(model.thickness_model, self.val_seq)
+            aux = float(_aux_loss(model.thickness_model, self.val_seq, held, slices, self.embedding_config))
         r = rollout_loss(model.forward_model, self.val_seq, self.config.max_horizon, held=held, slices=slices)
-        loss = float(r.total(self.config))
-        stop_acc = _stop_accuracy(model.forward_model, self.val_seq, held)
         one = rollout_loss(model.forward_model, self.val_seq, 1, held=held, slices=slices)
+        loss = float(r.total(self.config))
         metrics = {
             "loss": loss,
             # Per embedding entry, held piece and slice steps together: the online adaptation's noise level.
             "one_step_mse": (float(one.held) + float(one.slice)) / max(one.n_held + one.n_slice, 1),
             "held_mse": float(r.held) / max(r.n_held, 1),
             "slice_mse": float(r.slice) / max(r.n_slice, 1),
-            "stop_accuracy": stop_acc,
+            **end_accuracy(model.forward_model, self.val_seq, held),
+            "aux_loss": aux if model.thickness_model is not None else None,
         }
-        return Validation(metrics=metrics, score=[-loss], log={f"val_{k}": v for k, v in metrics.items()})
+        # A fine-tuned psi is scored with its own class losses too: predicting a collapsed space is easy.
+        score = [-(loss + self.config.aux_loss_weight * aux)]
+        return Validation(metrics=metrics, score=score, log={f"val_{k}": v for k, v in metrics.items()})
 
     def selects(self, epoch: int, score: list[float], best: Mapping[str, Any]) -> bool:
-        first_eligible = math.floor(self.config.select_after * self.config.epochs) + 1
-        if epoch < first_eligible or best["epoch"] < first_eligible:
-            return True
-        return tuple(score) > tuple(best["score"])
+        return selects_after(epoch, score, best, self.config.select_after, self.config.epochs)
 
-
-def _stop_accuracy(phi: ForwardModel, seq: ForwardSequences, held: torch.Tensor | None = None) -> float | None:
-    """One-step STOP accuracy (predicted probability > 0.5 against the outcome) over the steps."""
-    held = seq.held if held is None else held
-    m = seq.mask
-    if not bool(m.any()):
-        return None
-    n, length = m.shape
-    _, _, logit = phi(held[:, :length].reshape(n * length, -1), seq.action.reshape(n * length, 1))
-    pred = (logit.view(n, length) > 0).bool()
-    return float((pred == seq.stop)[m].float().mean())
+    def best_extra(self) -> dict[str, Any]:
+        if self.config.finetune_embedding:
+            return {"thickness_model_config": self.thickness_model.config.to_dict()}
+        return {}
 
 
 def train_forward(
@@ -506,31 +597,55 @@ def train_forward(
 
     Returns:
         A ``StageResult``.
+
+    Raises:
+        TrainingError: ``dataset`` is not the one psi was trained on (phi learns from the same env
+            steps, and an independent collection must stay unseen).
     """
+    from agents.training.checkpoints import checkpoint_dataset_fingerprint, dataset_fingerprint
     from agents.training.detector import load_detector
     from agents.training.embedding import load_thickness_model
 
     config = config or ForwardTrainConfig()
+    trained_on = checkpoint_dataset_fingerprint(checkpoint_dir, "embedding")
+    if trained_on != dataset_fingerprint(dataset):
+        raise TrainingError(
+            f"{getattr(dataset, 'path', 'the dataset')} is not the dataset psi in {checkpoint_dir} was trained on: "
+            "train phi on that one (--data), so that it learns from the same env steps and an independent "
+            "collection stays unseen"
+        )
     model = load_thickness_model(checkpoint_dir)
+    file = resolve_checkpoint(checkpoint_dir, "embedding")
+    embedding_config = config_from_payload(read_checkpoint(file, "embedding", True), EmbeddingTrainConfig, file)
     detector = load_detector(checkpoint_dir) if config.boxes == "detector" else None
-    stage = ForwardStage(dataset, config, model, detector)
+    stage = ForwardStage(dataset, config, model, detector, embedding_config)
     return run_stage(stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call)
 
 
 def load_forward_model(
     path: str | Path, allow_version_mismatch: bool = False
-) -> tuple[ForwardModel, ThicknessModel | None]:
-    """phi (eval mode) and, when it was fine-tuned with phi, psi, from a ``CKPT_DIR`` or a file."""
+) -> tuple[ForwardModel, ThicknessModel | None, dict[str, str]]:
+    """phi (eval mode), psi when it was fine-tuned with phi (else None), and phi's upstream fingerprints.
+
+    Args:
+        path: a ``CKPT_DIR``, its ``forward/`` folder or a checkpoint file.
+        allow_version_mismatch: accept another slice-bench version's checkpoint.
+
+    Returns:
+        ``(phi, finetuned_psi_or_None, upstream)``; ``upstream`` maps ``"embedding"`` (and
+        ``"detector"``) to the fingerprints (``model_fingerprint``) of the models phi learned on.
+    """
     file = resolve_checkpoint(path, "forward")
     payload = read_checkpoint(file, "forward", allow_version_mismatch)
     config = config_from_payload(payload, ForwardTrainConfig, file)
     thickness = None
     if config.finetune_embedding:
-        from agents.training.embedding import load_thickness_model
-
-        thickness = load_thickness_model(
-            Path(path) if Path(path).is_dir() else file.parent.parent, allow_version_mismatch
-        )
+        if "thickness_model_config" not in payload:
+            raise CheckpointError(
+                f"{file}: a fine-tuned psi without its config; retrain with train-forward --overwrite"
+            )
+        thickness = ThicknessModel(EmbeddingConfig(**payload["thickness_model_config"]))
     bundle = ForwardBundle(ForwardModel(config.model), thickness)
     load_state(bundle, payload["model_state"], file)
-    return bundle.forward_model.eval(), None if thickness is None else bundle.thickness_model.eval()
+    upstream = dict(payload.get("upstream") or {})
+    return bundle.forward_model.eval(), None if thickness is None else bundle.thickness_model.eval(), upstream

@@ -162,6 +162,49 @@ class TrainingStage(ABC):
         """Entries stored in ``best.pt`` besides the model."""
         return {}
 
+    def upstream(self) -> dict[str, str]:
+        """Fingerprints of the trained models this stage builds on (``model_fingerprint``): stored
+        in its checkpoints, checked on resume and by the loaders, so that a stage never goes on
+        with, or is used beside, models other than the ones it learned from."""
+        return {}
+
+
+def selects_after(epoch: int, score: list[float], best: Mapping[str, Any], select_after: float, epochs: int) -> bool:
+    """The best-epoch rule with a start: only epochs past ``select_after * epochs`` compete.
+
+    Until then each epoch stands in as the best (so a ``best.pt`` always exists), the first
+    eligible epoch replaces the stand-in whatever its score, and from then on only a higher
+    validation score wins (``epoch`` is 1-based).
+    """
+    first_eligible = math.floor(select_after * epochs) + 1
+    if epoch < first_eligible or best["epoch"] < first_eligible:
+        return True
+    return tuple(score) > tuple(best["score"])
+
+
+def model_fingerprint(state: Mapping[str, torch.Tensor]) -> str:
+    """sha256 of a model's weights (names, shapes, dtypes and bytes), to tie stages together."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        tensor = state[name].detach().cpu().contiguous()
+        digest.update(f"{name}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
+        digest.update(tensor.numpy().tobytes() if tensor.dtype != torch.bfloat16 else tensor.float().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def check_upstream(path: Any, stored: Mapping[str, str] | None, current: Mapping[str, str], kind: str) -> None:
+    """Raises ``CheckpointError`` when a checkpoint was trained on other upstream models than ``current``."""
+    stored = dict(stored or {})
+    changed = [name for name, fingerprint in current.items() if stored.get(name, fingerprint) != fingerprint]
+    if changed:
+        names = " and ".join(changed)
+        raise CheckpointError(
+            f"{path}: this {kind} stage was trained on another {names} than the one in its CKPT_DIR now (it was "
+            f"retrained since): train the {kind} stage again with --overwrite"
+        )
+
 
 def check_finite(loss: torch.Tensor, stage: str, epoch: int) -> None:
     """Stops a diverged run before it overwrites its checkpoints with NaN weights."""
@@ -238,7 +281,7 @@ def _prepare_stage_dir(stage_dir: Path, resume: bool, overwrite: bool) -> Path |
         if not overwrite:
             raise TrainingError(
                 f"{stage_dir} already holds a training run ({LAST_NAME}); pass --resume to continue it, "
-                "--overwrite to start again, or choose another --out"
+                "--overwrite to start again, or write to another checkpoint folder"
             )
         for name in (LAST_NAME, BEST_NAME, LOG_NAME):
             (stage_dir / name).unlink(missing_ok=True)
@@ -255,19 +298,25 @@ def _resume_payload(last: Path, stage: TrainingStage, fingerprint: str) -> dict[
     if diffs:
         raise CheckpointError(
             f"{last}: cannot resume, the run was started with another configuration ({'; '.join(diffs)}); "
-            "resume with the same options, or start a new run with --overwrite or another --out"
+            "resume with the same options, or start a new run with --overwrite or in another checkpoint folder"
         )
     if payload.get("dataset", {}).get("fingerprint") != fingerprint:
         raise CheckpointError(
             f"{last}: cannot resume, the run was trained on another dataset "
             f"({payload.get('dataset', {}).get('path')!r}, fingerprint {str(payload.get('dataset', {}).get('fingerprint'))[:12]}...); "
-            "resume with the same --data, or start a new run with --overwrite or another --out"
+            "resume with the same --data, or start a new run with --overwrite or in another checkpoint folder"
         )
     for key in ("optimizer_state", "rng_state", "best"):
         if key not in payload:
             raise CheckpointError(
                 f"{last}: not resumable, no {key!r} (a best.pt is not a last.pt?); start again with --overwrite"
             )
+    if int(payload["epoch"]) > stage.config.epochs:
+        raise CheckpointError(
+            f"{last}: cannot resume to {stage.config.epochs} epochs, the run has {payload['epoch']} already: "
+            f"give at least {payload['epoch']} epochs, or start again with --overwrite"
+        )
+    check_upstream(last, payload.get("upstream"), stage.upstream(), stage.name)
     return payload
 
 
@@ -319,6 +368,7 @@ def run_stage(
     last = _prepare_stage_dir(stage_dir, resume, overwrite)
     fingerprint = dataset_fingerprint(dataset)
     data_record = dataset_record(dataset)
+    upstream = stage.upstream()
     t_start = time.perf_counter()
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
@@ -366,6 +416,7 @@ def run_stage(
                 "config": config.to_dict(),
                 "versions": versions(),
                 "dataset": data_record,
+                "upstream": upstream,
                 "epoch": epoch + 1,
                 "model_state": {k: v.clone() for k, v in model.state_dict().items()},
             }
