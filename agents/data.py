@@ -71,7 +71,7 @@ from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
 FORMAT_NAME = "slice-bench/slicing-dataset"
 FORMAT_VERSION = 1
 SPLITS = ("train", "validation", "test")
-BOX_KEYS = BOX_KINDS
+BOX_KEYS = BOX_KINDS  # one (4,) int32 box per kind in boxes_before / boxes_after
 MANIFEST_NAME = "manifest.json"
 DATA_DIR_NAME = "data"
 LOG_NAME = "collection_log.json"

@@ -71,6 +71,13 @@ def train_pipeline(
         A ``PipelineResult``.
     """
     config = config or PipelineConfig()
+    size, k = config.collect.image_size, config.detector.model.downsampling
+    if size % k:
+        raise ValueError(
+            f"the detector needs image sides that are multiples of {k} (one halving per level), and the "
+            f"collection's images are {size} px: use an image size of {(size // k) * k or k} or "
+            f"{(size // k + 1) * k} px (the env's and the collection's image_size)"
+        )
     work = Path(work_dir)
     data_dir, ckpt = work / "data", work / "ckpt"
     if (data_dir / "manifest.json").is_file():

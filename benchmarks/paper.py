@@ -109,12 +109,26 @@ def paper_steps(out: Path, seed: int, episodes: int) -> list[tuple[str, Path, li
     ]
 
 
-def run_paper(out: str | Path, seed: int = 0, episodes: int = 50, say: Callable[[str], None] = print) -> int:
-    """Runs the steps that have not finished; returns the first failing step's exit code, or 0."""
+def run_paper(
+    out: str | Path,
+    seed: int = 0,
+    episodes: int = 50,
+    say: Callable[[str], None] = print,
+    dry_run: bool = False,
+) -> int:
+    """Runs the steps that have not finished; returns the first failing step's exit code, or 0.
+    With ``dry_run`` it only lists the steps, each ``done`` or ``todo``."""
     from benchmarks.cli import main
 
     out = Path(out)
-    for name, marker, argv in paper_steps(out, seed, episodes):
+    steps = paper_steps(out, seed, episodes)
+    if dry_run:
+        todo = [step for step in steps if not step[1].is_file()]
+        for name, marker, argv in steps:
+            say(f"{'done' if marker.is_file() else 'todo'}  {name}: slice-bench {' '.join(argv)}")
+        say(f"{len(steps)} steps, {len(todo)} to run, {len(steps) - len(todo)} done ({out})")
+        return 0
+    for name, marker, argv in steps:
         if marker.is_file():
             say(f"paper: {name}: done ({marker})")
             continue

@@ -46,6 +46,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from benchmarks import perf_latent
 from benchmarks.common import provenance, write_json_atomic
 
 SCHEMA = "slice-bench/perf-env/1"
@@ -61,10 +62,10 @@ POLICY_THICKNESSES_M = (0.01, 0.02, 0.005, 0.03)
 PROFILE_CONFIG = ("fast", 64, "primitive")
 SNAPSHOT_AFTER_CUTS = 3
 PROFILE_TOP = 15
-# Acceptance of the execution-error agreement between the fidelities (the issue's).
+# Acceptance of the execution-error agreement between the fidelities.
 AGREEMENT_MAX_MEAN_DIFF_MM = 0.5
 AGREEMENT_MAX_STD_REL_DIFF = 0.30
-# The loaded case (issue #14): thin-slice episodes, as an agent that obeys the task cuts them.
+# The loaded case: thin-slice episodes, as an agent that obeys the task cuts them.
 # Commands are drawn uniformly from LOADED_COMMANDS_M with a generator seeded by --seed: about 17
 # cuts an episode and up to 24 slices on the board.
 LOADED_COMMANDS_M = (0.004, 0.012)
@@ -86,7 +87,7 @@ SPEED_TARGETS: tuple[tuple[str, tuple[str, int, str], str, float], ...] = (
     ("light full+primitive 64 px steps/s", ("full", 64, "primitive"), "steps_per_s", 15.0),
     ("light full+mesh 64 px steps/s", ("full", 64, "mesh"), "steps_per_s", 15.0),
 )
-# Issue #14's targets, on the loaded case: (label, (fidelity, size, arm visual, boxes), metric, threshold).
+# The speed targets, on the loaded case: (label, (fidelity, size, arm visual, boxes), metric, threshold).
 LOADED_TARGETS: tuple[tuple[str, tuple[str, int, str, bool], str, float], ...] = (
     ("loaded default (fast, mesh, 64 px) steps/s", ("fast", 64, "mesh", False), "steps_per_s", 150.0),
     ("loaded default fraction of ceiling", ("fast", 64, "mesh", False), "fraction_of_ceiling", 0.6),
@@ -1253,5 +1254,15 @@ PERF_TARGETS: dict[str, PerfTarget] = {
         "Reacher-v5 peer, fidelity agreement, step profiles",
         add_arguments=_add_env_arguments,
         run=run_env,
+    ),
+    "perception": PerfTarget(
+        help="latency of the perception module per live observation (median, p90; 1 and 2 torch threads)",
+        add_arguments=perf_latent.add_perception_arguments,
+        run=perf_latent.run_perception,
+    ),
+    "planner": PerfTarget(
+        help="image-to-action latency of the latent CEM agent per decision (default, adaptive and PlaNet's setting)",
+        add_arguments=perf_latent.add_planner_arguments,
+        run=perf_latent.run_planner,
     ),
 }

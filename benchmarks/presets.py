@@ -63,14 +63,14 @@ STANDARD = RunConfig(
 PRESETS: dict[str, RunConfig | None] = {"quick": QUICK, "standard": STANDARD, "paper": None}
 """``paper`` is not a run of agents x seeds: ``slice-bench run --preset paper`` runs the paper's
 pipeline and figures (``benchmarks.paper``) instead."""
-PAPER_PENDING = (
+PAPER_NOT_A_RUN = (
     "the paper preset runs the paper's pipeline (benchmarks.paper), not a RunConfig: "
     "use `slice-bench run --preset paper [--out DIR]`"
 )
 
 
-class PresetPendingError(BenchmarkConfigError):
-    """A preset that is declared but cannot run yet."""
+class PresetNotARunError(BenchmarkConfigError):
+    """A preset that is not a run of agents x seeds (``paper``)."""
 
 
 def resolve(preset: str | None, overrides: dict[str, Any]) -> RunConfig:
@@ -82,14 +82,14 @@ def resolve(preset: str | None, overrides: dict[str, Any]) -> RunConfig:
 
     Raises:
         BenchmarkConfigError: an unknown preset (the message lists them).
-        PresetPendingError: ``paper``, until its parts exist.
+        PresetNotARunError: ``paper``, which is a pipeline, not a RunConfig.
     """
     if preset is None:
         base = RunConfig()
     elif preset not in PRESETS:
         raise BenchmarkConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
     elif PRESETS[preset] is None:
-        raise PresetPendingError(PAPER_PENDING)
+        raise PresetNotARunError(PAPER_NOT_A_RUN)
     else:
         base = PRESETS[preset]  # type: ignore[assignment]
     try:

@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         out = args.out if getattr(args, "out", None) else "runs/paper"
         seed = args.first_seed if getattr(args, "first_seed", None) is not None else 0
         episodes = args.eval_episodes if getattr(args, "eval_episodes", None) else 50
-        return run_paper(out, seed=seed, episodes=episodes)
+        return run_paper(out, seed=seed, episodes=episodes, dry_run=args.dry_run)
     try:
         config = resolve(args.preset, given_overrides(args, RunConfig))
         if args.dry_run:

@@ -145,7 +145,7 @@ def generate_demonstrations(
 
 
 def fit_cutting_dmp(seed: int = 0, out: str | Path | None = None) -> JointDMP:
-    """Generates the demonstrations and fits the cutting DMP by ridge regression (issue #2).
+    """Generates the demonstrations and fits the cutting DMP by ridge regression.
 
     ``python -m slice_env.cutting`` writes the package asset with ``seed=0``.
     """

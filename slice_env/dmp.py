@@ -162,9 +162,7 @@ class JointDMP:
             raise TypeError(f"config must be a DMPConfig, got {type(config).__name__}")
         w = np.array(weights, dtype=np.float64)
         if w.ndim != 2 or w.shape[0] < 1 or w.shape[1] != config.n_basis:
-            raise ValueError(
-                f"weights must have shape (n_joints, {config.n_basis}), got {w.shape}"
-            )
+            raise ValueError(f"weights must have shape (n_joints, {config.n_basis}), got {w.shape}")
         if not np.all(np.isfinite(w)):
             raise ValueError("weights must be finite")
         # The response cache depends on the weights, so they must not change under it.
@@ -351,8 +349,7 @@ class JointDMP:
 
     def _unit_forcing(self, s: np.ndarray) -> np.ndarray:
         """Forcing term per unit amplitude at phases ``s``, shape ``(len(s), n_joints)``."""
-        phi = _features(np.asarray(s, dtype=np.float64), self.config.alpha_x, self._centers,
-                        self._widths)
+        phi = _features(np.asarray(s, dtype=np.float64), self.config.alpha_x, self._centers, self._widths)
         return phi @ self._weights.T
 
     def _responses(self, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -369,9 +366,7 @@ class JointDMP:
             self._cache[n_steps] = cached
         return cached
 
-    def _integrate_responses(
-        self, n_steps: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _integrate_responses(self, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Integrates the unit responses with RK4 in phase, sampled at ``linspace(0, 1, n_steps)``.
 
         Column 0 of the state is the goal-step response (g = 1, no forcing), columns 1.. the
@@ -466,9 +461,7 @@ def _basis(config: DMPConfig) -> tuple[np.ndarray, np.ndarray]:
     return centers, 4.0 * math.log(2.0) / spacing**2
 
 
-def _features(
-    s: np.ndarray, alpha_x: float, centers: np.ndarray, widths: np.ndarray
-) -> np.ndarray:
+def _features(s: np.ndarray, alpha_x: float, centers: np.ndarray, widths: np.ndarray) -> np.ndarray:
     """Regression features ``x psi_i(x) / sum psi(x)`` at phases ``s``: ``(len(s), n_basis)``."""
     x = np.exp(-alpha_x * s)[:, None]
     psi = np.exp(-widths * (x - centers) ** 2)
@@ -509,8 +502,7 @@ def _check_demos(demos: list[np.ndarray]) -> list[np.ndarray]:
             raise ValueError(f"demo {i} has no joints")
         if arrays and y.shape[1] != arrays[0].shape[1]:
             raise ValueError(
-                f"mismatched joint counts: demo {i} has {y.shape[1]} joints, "
-                f"demo 0 has {arrays[0].shape[1]}"
+                f"mismatched joint counts: demo {i} has {y.shape[1]} joints, demo 0 has {arrays[0].shape[1]}"
             )
         if not np.isfinite(y).all():
             raise ValueError(f"demo {i} contains non-finite values")

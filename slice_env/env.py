@@ -16,6 +16,7 @@ from gymnasium import spaces
 
 from slice_env import scene
 from slice_env.cutting import CutOutcome, CuttingController, load_cutting_dmp, physics_error
+from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_HELD_PIECE, LABEL_KNIFE, LABEL_TONGS
 from slice_env.physics import PhysicsSnapshot, SlicePhysics
 from slice_env.rendering import SceneRenderer, label_boxes
 from slice_env.task import (
@@ -40,7 +41,7 @@ ENV_VERSION = "0.4.0"
 # earlier version qualifies.
 OBSERVATION_COMPATIBLE_VERSIONS: tuple[str, ...] = ("0.4.0",)
 VEGETABLE_CHOICES = ("mixed", "cucumber", "tomato")
-BOX_KEYS = ("held_piece", "new_slice", "knife", "tongs")
+BOX_KEYS = BOX_KINDS
 PRIVILEGED_STATE_FIELDS = (
     "is_tomato",
     "length_m",
@@ -54,8 +55,6 @@ PRIVILEGED_STATE_FIELDS = (
 )
 # The episode's own state besides physics and controller (EnvSnapshot copies it).
 _EPISODE_FIELDS = ("_episode_over", "_kind", "_target_class", "_mount", "_last_pixels")
-# Labels of the segmentation boxes: 0 background, then these, then one per slice.
-_LABEL_HELD, _LABEL_KNIFE, _LABEL_TONGS, _FIRST_SLICE_LABEL = 1, 2, 3, 4
 
 
 @dataclass(frozen=True)
@@ -302,12 +301,12 @@ class SliceVegetableEnv(gym.Env):
     def _label_table(self) -> np.ndarray:
         ph = self._physics
         lut = np.zeros(ph.model.ngeom + 1, dtype=np.int16)  # index -1 (no geom) maps to the last entry, 0
-        lut[ph.held_segments] = _LABEL_HELD
-        lut[ph.held_cut_face] = _LABEL_HELD
-        lut[ph.knife_geoms] = _LABEL_KNIFE
-        lut[ph.tongs_geoms] = _LABEL_TONGS
+        lut[ph.held_segments] = LABEL_HELD_PIECE
+        lut[ph.held_cut_face] = LABEL_HELD_PIECE
+        lut[ph.knife_geoms] = LABEL_KNIFE
+        lut[ph.tongs_geoms] = LABEL_TONGS
         for i in range(scene.NUM_SLICE_POOL):
-            lut[ph.slice_geoms[i]] = _FIRST_SLICE_LABEL + i
+            lut[ph.slice_geoms[i]] = FIRST_SLICE_LABEL + i
         return lut
 
     def _validate_action(self, action: Any) -> float:
@@ -357,15 +356,15 @@ class SliceVegetableEnv(gym.Env):
         ph = self._physics
         geom_ids = self._renderer.segmentation(ph.data, self._camera)
         labels = self._labels[geom_ids]
-        boxes = label_boxes(labels, _FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL)
+        boxes = label_boxes(labels, FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL)
         # One row per pool body, so the shape never changes (vector envs stack infos).
-        slices = boxes[_FIRST_SLICE_LABEL : _FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL].copy()
+        slices = boxes[FIRST_SLICE_LABEL : FIRST_SLICE_LABEL + scene.NUM_SLICE_POOL].copy()
         info: dict[str, Any] = {
             "boxes": {
-                "held_piece": boxes[_LABEL_HELD].copy(),
+                "held_piece": boxes[LABEL_HELD_PIECE].copy(),
                 "new_slice": np.full(4, -1, dtype=np.int32),
-                "knife": boxes[_LABEL_KNIFE].copy(),
-                "tongs": boxes[_LABEL_TONGS].copy(),
+                "knife": boxes[LABEL_KNIFE].copy(),
+                "tongs": boxes[LABEL_TONGS].copy(),
                 "slices": slices,
             }
         }

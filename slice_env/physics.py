@@ -5,7 +5,7 @@ operations the cutting action and the task are written in: inverse kinematics fo
 shaping the held vegetable, turning a cut into a new rigid body, the blade's contact geometry, and
 stepping the simulation with slices at rest frozen. It holds no reward or episode logic.
 
-Slices at rest (issue #14). A thin-slice episode leaves up to 24 slices on the board, most of them
+Slices at rest. A thin-slice episode leaves up to 24 slices on the board, most of them
 in one row leaning on each other, and each new slice lands on that row's end. MuJoCo's sleeping
 islands cannot put such a row to sleep: contacts join it into one island that the newest slice
 keeps awake, and soft contacts let leaning slices creep at 1-5 mm/s for seconds. So ``step``

@@ -74,7 +74,9 @@ def select_gl_backend() -> str | None:
     if chosen:
         if chosen == "osmesa" and "mujoco" not in sys.modules and not _osmesa_loads():
             # PyOpenGL would fail inside `import mujoco` with an AttributeError about glGetError.
-            raise RenderingUnavailableError(f"MUJOCO_GL=osmesa is set but libOSMesa cannot be loaded. Fix: {INSTALL_HINT}.")
+            raise RenderingUnavailableError(
+                f"MUJOCO_GL=osmesa is set but libOSMesa cannot be loaded. Fix: {INSTALL_HINT}."
+            )
         return chosen
     if sys.platform != "linux":
         return None  # macOS/Windows: MuJoCo's own default (cgl/glfw/wgl) is right

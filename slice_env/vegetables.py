@@ -66,7 +66,7 @@ class VegetableShape:
         return float(np.pi * np.sum(self.radius_at(mids) ** 2) * (u1 - u0) / n)
 
 
-# Per-episode ranges (issue #2): cucumber length 16-24 cm, radius 1.6-2.4 cm; tomato diameter 4.5-7 cm.
+# Per-episode ranges: cucumber length 16-24 cm, radius 1.6-2.4 cm; tomato diameter 4.5-7 cm.
 CUCUMBER_LENGTH_RANGE_M = (0.16, 0.24)
 CUCUMBER_RADIUS_RANGE_M = (0.016, 0.024)
 CUCUMBER_TAPER_RANGE_M = (0.02, 0.035)
@@ -74,7 +74,9 @@ TOMATO_DIAMETER_RANGE_M = (0.045, 0.07)
 TOMATO_ASPECT_RANGE = (0.85, 1.0)  # axial length / diameter: tomatoes are slightly flattened
 
 
-def _jitter_rgba(rng: np.random.Generator, base: tuple[float, float, float], spread: float) -> tuple[float, float, float, float]:
+def _jitter_rgba(
+    rng: np.random.Generator, base: tuple[float, float, float], spread: float
+) -> tuple[float, float, float, float]:
     rgb = np.clip(np.asarray(base) + rng.uniform(-spread, spread, size=3), 0.0, 1.0)
     return (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0)
 

@@ -21,10 +21,26 @@ from slice_env import SliceVegetableEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 HAS_SNAPSHOT = hasattr(SliceVegetableEnv, "snapshot")
-# Tiny everything: 36 px images (NatureCNN's minimum) with primitive arms (cheaper to draw, same
-# physics), 2 evaluation episodes, a 48-step budget; the SB3 agents see the 36 px as they are.
-TINY = {"image_size": 36, "arm_visual": "primitive", "eval_episodes": 2, "bootstrap_reps": 200}
-SB3_TINY = tuple(f"{a}.image_size=36" for a in ("ppo", "a2c", "sac", "td3", "ddpg")) + ("ppo.n_steps=8",)
+# Tiny everything: 48 px images (the detector's sides are multiples of 16) with primitive arms
+# (cheaper to draw, same physics), 2 evaluation episodes, a 48-step budget; the SB3 agents see
+# 36 px (NatureCNN's minimum), the latent agents train each network for two epochs (phi on the
+# simulator's boxes: a detector trained that little on 15 images finds no held piece).
+TINY = {"image_size": 48, "arm_visual": "primitive", "eval_episodes": 2, "bootstrap_reps": 200}
+SB3_TINY = (
+    *(f"{a}.image_size=36" for a in ("ppo", "a2c", "sac", "td3", "ddpg")),
+    "ppo.n_steps=8",
+    *(
+        f"{a}.{key}"
+        for a in ("latent_cem", "latent_cem_adaptive")
+        for key in (
+            "detector.epochs=2",
+            "embedding.epochs=2",
+            "forward.epochs=2",
+            "forward.full_sequence_epochs=1",
+            "forward.boxes=simulator",
+        )
+    ),
+)
 
 
 def _png(path: Path) -> bool:
@@ -43,7 +59,10 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         trains = get_spec(name).trains
         seed = entry["seeds"][0]
         assert entry["budget"] == (48 if trains else 0)
-        assert seed["metrics"]["env_steps"] == (48 if trains else 0)  # the budget, exactly
+        if get_spec(name).kind == "model-based":  # it collects whole demonstrations within the budget
+            assert 0 < seed["metrics"]["env_steps"] <= 48
+        else:
+            assert seed["metrics"]["env_steps"] == (48 if trains else 0)  # the budget, exactly
         assert seed["metrics"]["eval_episodes"] == 2
         assert entry["env"]["kwargs"]["segmentation_boxes"] is False
         assert entry["env"]["kwargs"]["privileged_state"] == (name in ("naive", "oracle"))
@@ -57,8 +76,9 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         if slices:
             on_class = sum(e["on_class_slices"] for e in record["episodes"])
             assert seed["metrics"]["on_class_rate"] == pytest.approx(on_class / slices)
-        if trains:
+        if get_spec(name).kind == "model-free":
             assert record["hyperparameters"]["observation"]["image_size"] == 36
+        if trains:
             assert seed["metrics"]["train_steps_per_s"] > 0
     if HAS_SNAPSHOT:
         assert agents["random"]["seeds"][0]["normalized_score"] == 0.0
@@ -152,8 +172,11 @@ def test_a_failing_job_is_recorded_and_the_others_go_on(tmp_path: Path) -> None:
 
 
 def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["run", "--preset", "paper"]) == 2
-    assert "pending" in capsys.readouterr().err
+    # The paper preset is the paper's pipeline, step by step (benchmarks.paper); a dry run lists them.
+    assert main(["run", "--preset", "paper", "--dry-run", "--out", str(tmp_path / "paper")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1] == f"7 steps, 7 to run, 0 done ({tmp_path / 'paper'})"
+    assert lines[0] == f"todo  collect: slice-bench collect --out {tmp_path / 'paper' / 'data'} --seed 0 --no-progress"
     assert main(["run", "--preset", "quick", "--dry-run", "--out", str(tmp_path), "--seeds", "3"]) == 0
     lines = capsys.readouterr().out.splitlines()
     references = [n for n in agent_names() if not get_spec(n).trains]

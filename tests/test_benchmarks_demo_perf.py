@@ -183,7 +183,7 @@ def test_perf_env_quick_counts_physics_and_reports_the_rest(perf_result: tuple[P
 
 def test_perf_env_quick_measures_the_loaded_case(perf_result: tuple[Path, dict[str, Any]]) -> None:
     """The loaded case: thin-slice episodes per configuration, repeated, each run against the
-    ceiling of a board such an episode left, with load averages; its profile; issue #14's targets."""
+    ceiling of a board such an episode left, with load averages; its profile; the speed targets."""
     _, result = perf_result
     loaded = result["loaded"]
     assert loaded["commands_m"] == [0.004, 0.012]

@@ -28,6 +28,7 @@ from agents.data import (
     make_splits,
     partial_path,
 )
+from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
 from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
 from slice_env.vegetables import VegetableType
 
@@ -63,9 +64,11 @@ def ds(base_dir):
 
 
 # ------------------------------------------------------------------------------ config
-def test_config_defaults_match_paper():
+def test_config_defaults():
     c = CollectConfig()
-    assert (c.n_cucumber_demos, c.n_tomato_demos) == (50, 25)
+    # The paper collected 50 cucumber and 25 tomato demonstrations; the default takes more of both
+    # (docs/experiments.md: psi read tomato slices at 0.71-0.80 with 25).
+    assert (c.n_cucumber_demos, c.n_tomato_demos) == (100, 150)
     assert np.mean(c.cucumber_slices) == 5 and np.mean(c.tomato_slices) == 3
     assert c.cucumber_thickness_m == (0.004, 0.08) and c.tomato_thickness_m == (0.004, 0.03)
     assert CollectConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
@@ -98,9 +101,10 @@ def test_default_splits_stratified_by_vegetable():
     ids = sorted(i for v in splits.values() for i in v)
     assert ids == list(range(c.n_demos))
     sizes = {k: len(v) for k, v in splits.items()}
-    assert sizes == {"train": 30 + 15, "validation": 8 + 4, "test": 12 + 6}  # cucumber + tomato
+    assert sizes == {"train": 60 + 90, "validation": 15 + 23, "test": 25 + 37}  # cucumber + tomato
     for v in splits.values():
-        assert any(i < 50 for i in v) and any(i >= 50 for i in v)  # both vegetables everywhere
+        n = c.n_cucumber_demos
+        assert any(i < n for i in v) and any(i >= n for i in v)  # both vegetables everywhere
     assert make_splits(c) == splits  # drawn from the seed
     assert make_splits(dataclasses.replace(c, seed=1)) != splits
 
@@ -415,9 +419,11 @@ def test_version_mismatch(base_dir, tmp_path):
     with pytest.raises(DatasetVersionError, match="env version"):
         load_dataset(copy)
     assert len(load_dataset(copy, check_env_version=False)) == manifest["counts"]["total"]["rows"]
-    # 0.2.0 differs from 0.3.0 only in the reward, which no row stores: its datasets still load.
-    (copy / "manifest.json").write_text(json.dumps({**manifest, "env_version": "0.2.0"}))
-    assert len(load_dataset(copy)) == manifest["counts"]["total"]["rows"]
+    # A version whose observations match the installed one (same pixels and dynamics; they may
+    # differ in the reward, which no row stores) still loads.
+    for version in OBSERVATION_COMPATIBLE_VERSIONS:
+        (copy / "manifest.json").write_text(json.dumps({**manifest, "env_version": version}))
+        assert len(load_dataset(copy)) == manifest["counts"]["total"]["rows"]
 
 
 # ------------------------------------------------------------------------------ replay buffer

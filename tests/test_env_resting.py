@@ -1,4 +1,4 @@
-"""Slices at rest (issue #14): settled slices freeze so that a board full of them costs no physics,
+"""Slices at rest: settled slices freeze so that a board full of them costs no physics,
 stay where physics would leave them, respond like free slices when struck, and never cause a
 MuJoCo warning over long thin-slice episodes. Also the model constants and BVH boxes that the
 env now maintains itself."""
@@ -276,6 +276,6 @@ def test_loaded_soak_without_physics_errors() -> None:
 
 @pytest.mark.slow
 def test_300_loaded_episodes_without_physics_errors() -> None:
-    """Issue #14's soak: 300 thin-slice episodes (two thirds cucumber), no MuJoCo warning, no
+    """The soak: 300 thin-slice episodes (two thirds cucumber), no MuJoCo warning, no
     non-finite state, every slice resting on the board's plane."""
     _soak(300)

@@ -494,7 +494,12 @@ class ForwardStage(TrainingStage):
         self.detector = detector
         self.embedding_config = embedding_config
         self.train_seq = forward_sequences(dataset.split("train"), model, detector, config.boxes)
-        self.val_seq = forward_sequences(dataset.split("validation"), model, detector, config.boxes)
+        validation = dataset.split("validation")
+        # A tiny collection (a benchmark budget of a few demonstrations) may have no validation
+        # demonstration: the stage then selects on the training loss.
+        self.val_seq = (
+            forward_sequences(validation, model, detector, config.boxes) if int(validation.batch_size[0]) else None
+        )
         if len(self.train_seq) == 0:
             raise TrainingError(f"no demonstrations in the train split of {getattr(dataset, 'path', 'the dataset')}")
 
@@ -533,17 +538,25 @@ class ForwardStage(TrainingStage):
             loss = rollout_loss(model.forward_model, seq, horizon, tf, rng.shuffle, held, slices).total(cfg)
             if aux is not None:
                 loss = loss + cfg.aux_loss_weight * aux
+            if not loss.requires_grad:  # no start step in this batch: no held piece was found anywhere
+                continue
             check_finite(loss, self.name, epoch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             losses.append(loss.item())
+        if not losses:
+            raise TrainingError(
+                f"{self.name}: no training signal in epoch {epoch}: no rollout could start, since the held piece "
+                f"was found in none of the training images ({cfg.boxes} boxes); train the detector longer "
+                "(detector.epochs) on a larger collection, or train phi on the simulator's boxes (forward.boxes=simulator)"
+            )
         log = {"horizon": horizon if horizon < FULL_SEQUENCE else "all", "teacher_forcing": tf}
         return EpochStats(loss=float(np.mean(losses)), samples=int(order.numel()), log=log)
 
     @torch.no_grad()
     def validate(self, model: ForwardBundle, train_loss: float) -> Validation:
-        if len(self.val_seq) == 0:
+        if self.val_seq is None or len(self.val_seq) == 0:
             return Validation(metrics={"loss": None}, score=[-train_loss], log={})
         held = slices = None
         aux = 0.0
