@@ -17,6 +17,8 @@ Reads a dataset (``--data``; the test split, or ``--split all`` of an independen
     STOP rate, episodes, and the thickness error by step of the episode (cuts with a target slice
     left); ``adaptation_gain_mm_by_step``: adaptive minus plain error, paired by episode seed;
   - ``decision_latency_ms``: median and p90 of the latent agents' image-to-action time;
+  - ``observed_heads``: the heads on psi's embeddings of the observed images (the fine-tuned psi
+    when phi fine-tuned it), slice- and held-piece-class accuracy per vegetable;
 
 * ``forward_pca.png`` (Fig. 7): computed vs one-step-predicted embeddings of new slices and held
   pieces on the first two principal components of the computed ones, coloured by class;
@@ -174,6 +176,34 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
                 }
             )
     return {"prediction_error_by_horizon": errors, "heads_by_horizon": heads}
+
+
+def observed_head_accuracy(model: Any, seq: Any) -> list[dict[str, Any]]:
+    """The heads on psi's own embeddings of the observed images (no prediction), per vegetable:
+    what a fine-tuned psi (``forward.finetune_embedding``) keeps of the classification."""
+    import torch
+
+    slice_ok = seq.has_slice & (seq.slice_class >= 0)
+    held_ok = seq.mask & seq.held_found[:, 1:] & (seq.remaining_class >= 0)
+    n, length, dim = seq.slice.shape
+    with torch.no_grad():
+        slice_pred = model.slice_head(seq.slice.reshape(n * length, dim)).argmax(-1).view(n, length)
+        held_pred = model.remaining_head(seq.held[:, 1:].reshape(n * length, dim)).argmax(-1).view(n, length)
+    slice_right, held_right = slice_pred == seq.slice_class, held_pred == seq.remaining_class
+    out = []
+    for name, sel in (("all", None), *((v, i) for i, v in enumerate(VEGETABLES))):
+        veg = torch.ones_like(seq.vegetable, dtype=torch.bool) if sel is None else seq.vegetable == sel
+        s_mask, h_mask = slice_ok & veg[:, None], held_ok & veg[:, None]
+        out.append(
+            {
+                "vegetable": name,
+                "slice_class_accuracy": float(slice_right[s_mask].float().mean()) if bool(s_mask.any()) else None,
+                "n_slices": int(s_mask.sum()),
+                "remaining_class_accuracy": float(held_right[h_mask].float().mean()) if bool(h_mask.any()) else None,
+                "n_held": int(h_mask.sum()),
+            }
+        )
+    return out
 
 
 # ---------------------------------------------------------------------------------------- planning
@@ -453,6 +483,8 @@ def run(args: argparse.Namespace) -> int:
         "demonstrations": len(seq),
         "boxes": forward_config.boxes,
         **prediction_figures(model, seq, pred),
+        "observed_heads": observed_head_accuracy(model, seq),
+        "finetuned_embedding": finetuned is not None,
     }
     planning, latency = planning_figures(
         args.checkpoint,

@@ -3,6 +3,7 @@ whole episode from images."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -204,3 +205,22 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     assert policy(td)["action"].shape == (1,)
     with pytest.raises(ValueError, match="image_size=64"):
         agent.perception.check_env(SliceVegetableEnv(image_size=32))
+    # eval-forward on the same checkpoint: predictions by horizon, the heads on observed embeddings,
+    # and every asked-for policy on the same seeded episodes of each vegetable.
+    from benchmarks.cli import main
+
+    out = tmp_path / "eval"
+    argv = ["eval-forward", "--data", str(ds.path), "--checkpoint", str(tmp_path), "--out", str(out), "--split", "all"]
+    argv += ["--episodes", "1", "--policies", "latent_cem", "random", "naive", "oracle", "--no-figures"]
+    argv += ["--set", "planner.candidates=32", "--set", "planner.elites=4", "--set", "planner.iterations=2"]
+    assert main(argv) == 0
+    result = json.loads((out / "forward_eval.json").read_text())
+    assert result["demonstrations"] == ds.config.n_demos and result["planner"]["candidates"] == 32
+    assert {r["horizon"] for r in result["prediction_error_by_horizon"]} <= {1, 2, 3, 4, 5}
+    assert {r["vegetable"] for r in result["observed_heads"]} == {"all", "cucumber", "tomato"}
+    for vegetable in ("cucumber", "tomato"):
+        planning = result["planning"][vegetable]
+        assert set(planning) == {"latent_cem", "random", "naive", "oracle"}
+        assert all(planning[p]["eval_episodes"] == 1 for p in planning)
+        assert planning["random"]["normalised_score"] == 0.0 and planning["oracle"]["normalised_score"] == 1.0
+    assert result["decision_latency_ms"]["latent_cem"]["decisions"] > 0
