@@ -1,4 +1,4 @@
-"""Shared fixtures of the environment tests (``tests/test_env_*.py``)."""
+"""Shared fixtures: one torch thread per test process, and the environment tests' helpers (``tests/test_env_*.py``)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,16 @@ import numpy as np
 import pytest
 
 import slice_env  # noqa: F401  (registers the environments, selects the GL backend)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    """The suite runs as two pytest-xdist workers on two cores: a second torch thread per worker
+    only oversubscribes them (a tiny model's training step took 27 ms with two, 11 ms with one)."""
+    import torch
+
+    torch.set_num_threads(1)
+    yield
 
 
 @pytest.fixture

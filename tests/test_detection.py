@@ -44,7 +44,7 @@ SMALL_NET = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     return load_dataset(collect_dataset(tmp_path_factory.mktemp("det") / "ds", TINY, progress=False))
 
 

@@ -56,7 +56,7 @@ def _config(**kw) -> EmbeddingTrainConfig:
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     return load_dataset(collect_dataset(tmp_path_factory.mktemp("emb") / "ds", TINY, progress=False))
 
 

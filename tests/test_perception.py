@@ -33,7 +33,7 @@ SMALL = EmbeddingConfig(
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("perception")
     dataset = load_dataset(collect_dataset(root / "ds", TINY, progress=False))
     train_detector(dataset, root / "ckpt", DetectorTrainConfig(epochs=3, batch_size=8, model=SMALL_NET), progress=False)

@@ -55,12 +55,12 @@ DETECTOR_SCORED_KINDS = ("held_piece", "new_slice")
 class DetectorTrainConfig:
     """How the detector's segmentation net is trained."""
 
-    epochs: int = 80
-    """Passes over the training images (about 230 with the default dataset, ~340 with the
-    tomatoes repeated by ``balance_vegetables``; ~4.4 s per epoch on 2 cores). In a 100-epoch run
-    on the default dataset (unbalanced), validation newest-slice recall / mean IoU were 0.83 / 0.79
-    at epoch 20, 0.94 / 0.89 at 50 and 0.96 / 0.91 from 60 on; 80 leaves the cosine schedule time
-    to settle and keeps the whole default run near 8 minutes."""
+    epochs: int = 50
+    """Passes over the training images (561 after-images of the default dataset, plus each
+    demonstration's first before-image, with the rarer vegetable's repeated by
+    ``balance_vegetables``). On the default dataset (seed 0) validation newest-slice recall / mean
+    IoU were 0.95 / 0.90 at epoch 16 and 0.98 / 0.93 from epoch 32 on; the 80 epochs of the
+    smaller earlier dataset took the training past the 15-minute aim (docs/experiments.md)."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3
