@@ -33,18 +33,27 @@ QUICK = RunConfig(
     eval_episodes=20,
     out="runs/quick",
     # PPO's rollout of 128 steps x 4 envs would leave a 400-step budget no update at all. The latent
-    # agents train their three networks for a few epochs on what their budget collects.
+    # agents train their three networks for a few epochs on what their budget collects and plan
+    # with a smaller CEM (64 candidates, 4 iterations): at the default settings one latent job of
+    # the 1200-step budget took 166 s (collection 29 s, detector 56 s, psi 52 s, evaluation 21 s)
+    # and the preset 14 minutes. phi learns from psi's embeddings of the simulator's boxes: a
+    # detector trained this little finds no held piece at all for some seeds, which leaves phi
+    # nothing to learn from.
     overrides=(
         "ppo.n_steps=32",
         *(
             f"{agent}.{key}"
             for agent in ("latent_cem", "latent_cem_adaptive")
             for key in (
-                "detector.epochs=4",
-                "embedding.epochs=6",
-                "forward.epochs=8",
+                "detector.epochs=2",
+                "embedding.epochs=3",
+                "forward.epochs=6",
                 "forward.horizon_every=2",
                 "forward.full_sequence_epochs=2",
+                "forward.boxes=simulator",
+                "candidates=64",
+                "elites=8",
+                "iterations=4",
             )
         ),
     ),
