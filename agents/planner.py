@@ -633,10 +633,17 @@ class LatentCEMBenchmarkAgent:
         self._trained: dict[str, Any] = {}
 
     def hyperparameters(self) -> dict[str, Any]:
+        """The settings of this agent, the same for every seed of a run (the leaderboard pools
+        seeds of equal settings only): the pipeline's stage seeds are the job's ``train_seed``,
+        which the job's record holds, so they are left out here."""
+        pipeline = self._trained.get("pipeline", self.pipeline)
         return {
             "agent": self.name,
             "planner": self.config.to_dict(),
-            "pipeline": self._trained.get("pipeline", self.pipeline),
+            "pipeline": {
+                stage: {k: v for k, v in cfg.items() if k != "seed"} if isinstance(cfg, dict) else cfg
+                for stage, cfg in pipeline.items()
+            },
             "checkpoint": None if self.checkpoint is None else str(self.checkpoint),
         }
 

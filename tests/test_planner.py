@@ -224,3 +224,18 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
         assert all(planning[p]["eval_episodes"] == 1 for p in planning)
         assert planning["random"]["normalised_score"] == 0.0 and planning["oracle"]["normalised_score"] == 1.0
     assert result["decision_latency_ms"]["latent_cem"]["decisions"] > 0
+
+
+def test_benchmark_agent_settings_are_the_same_for_every_seed() -> None:
+    """The leaderboard pools the seeds of one (agent, env, budget) only when their recorded
+    hyperparameters agree: the pipeline's stage seeds (the job's train seed) stay out of them."""
+    from agents.planner import make_benchmark_agent
+
+    records = []
+    for seed in (3, 4):
+        agent = make_benchmark_agent("SliceVegetable-v0", {"detector": {"epochs": 2}})
+        config = agent.pipeline_config(1200, seed, 128, "side")
+        assert config.collect.seed == seed and config.detector.epochs == 2
+        agent._trained = {"pipeline": config.to_dict()}
+        records.append(agent.hyperparameters())
+    assert records[0] == records[1] and records[0]["pipeline"]["detector"]["epochs"] == 2
