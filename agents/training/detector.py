@@ -55,12 +55,13 @@ DETECTOR_SCORED_KINDS = ("held_piece", "new_slice")
 class DetectorTrainConfig:
     """How the detector's segmentation net is trained."""
 
-    epochs: int = 50
+    epochs: int = 40
     """Passes over the training images (561 after-images of the default dataset, plus each
     demonstration's first before-image, with the rarer vegetable's repeated by
-    ``balance_vegetables``). On the default dataset (seed 0) validation newest-slice recall / mean
-    IoU were 0.95 / 0.90 at epoch 16 and 0.98 / 0.93 from epoch 32 on; the 80 epochs of the
-    smaller earlier dataset took the training past the 15-minute aim (docs/experiments.md)."""
+    ``balance_vegetables``; ~11.3 s an epoch on 2 cores). In a 50-epoch run on the default
+    dataset (seed 0) validation newest-slice recall / mean IoU were 0.95 / 0.90 at epoch 16 and
+    0.98 / 0.93 from epoch 32 on; 40 epochs meet every target on an independent collection for
+    training seeds 0 and 1, and keep train-embedding near 15 minutes (docs/experiments.md)."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3
