@@ -204,7 +204,6 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     )
     from agents.training.forward import forward_sequences, load_forward_model, train_forward
 
-    torch.set_num_threads(1)
     ds = load_dataset(
         collect_dataset(
             tmp_path / "ds", CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=3), progress=False
@@ -253,7 +252,6 @@ def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:
     from agents.training import EmbeddingTrainConfig, load_thickness_model, train_embedding
     from agents.training.forward import load_forward_model, train_forward
 
-    torch.set_num_threads(1)
     ds = load_dataset(
         collect_dataset(
             tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=5), progress=False

@@ -164,7 +164,6 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     from agents.training.forward import ForwardTrainConfig, train_forward
     from slice_env import SliceVegetableEnv
 
-    torch.set_num_threads(1)
     ds = load_dataset(
         collect_dataset(
             tmp_path / "ds", CollectConfig(n_cucumber_demos=4, n_tomato_demos=3, image_size=64, seed=6), progress=False
