@@ -629,8 +629,18 @@ class LatentCEMBenchmarkAgent:
         self.env_id = env_id
         self.name = name
         self.agent: LatentCEMAgent | None = None
+        self.cache_dir: Path | None = None
         self._tmp: Any = None
         self._trained: dict[str, Any] = {}
+
+    def use_cache(self, folder: str | Path) -> None:
+        """Trains into (or reuses) ``folder/latent_pipeline/<key>``, where ``key`` hashes the pipeline's
+        configuration, the env's version and the torch thread count: ``latent_cem`` and
+        ``latent_cem_adaptive`` plan with the same models, and a budget of 2k env steps already
+        buys the default collection, so one seed's models serve four jobs. Jobs of one key take
+        turns on a file lock; what a job reuses is what it would have trained (the same seed, the same
+        data), and its record says it was reused. An explicit ``workdir`` or ``checkpoint`` wins."""
+        self.cache_dir = Path(folder)
 
     def hyperparameters(self) -> dict[str, Any]:
         """The settings of this agent, the same for every seed of a run (the leaderboard pools
@@ -708,20 +718,37 @@ class LatentCEMBenchmarkAgent:
                 f"up to {c} env steps, a tomato {t}, and the mixed env collects them 2 : 3, {2 * c + 3 * t} at "
                 "a time): give it a larger budget"
             )
-        if self.workdir is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
-            work = Path(self._tmp.name)
+        if self.workdir is not None:
+            work, shared = self.workdir, None
+        elif self.cache_dir is not None:
+            work = self.cache_dir / "latent_pipeline" / _pipeline_key(config, self.env_id)
+            shared = work
         else:
-            work = self.workdir
-        result = train_pipeline(work, config)
-        self.agent = LatentCEMAgent.from_checkpoint(result.checkpoint_dir, self.config)
+            self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
+            work, shared = Path(self._tmp.name), None
+        if shared is None:
+            result = train_pipeline(work, config)
+            trained = {
+                "env_steps": result.env_steps,
+                "wall_time_s": time.perf_counter() - t0,
+                "stages": {name: r.to_dict() for name, r in result.stages.items()},
+            }
+            reused = False
+        else:
+            trained, reused = _train_shared(work, config, self.name)
+        self.agent = LatentCEMAgent.from_checkpoint(work / "ckpt", self.config)
         self._trained = {"pipeline": config.to_dict()}
         details = {
             "demonstrations": config.collect.n_demos,
-            "stages": {name: r.to_dict() for name, r in result.stages.items()},
-            "workdir": str(work) if self.workdir is not None else None,
+            "stages": trained["stages"],
+            "workdir": str(work) if self.workdir is not None or shared is not None else None,
         }
-        return TrainReport(env_steps=result.env_steps, wall_time_s=time.perf_counter() - t0, details=details)
+        if shared is not None:
+            details["pipeline_cache"] = {"reused": reused, "trained_by": trained.get("trained_by")}
+        # A reused pipeline reports the time its training took, so that per-seed training figures
+        # do not depend on which job of the key ran first.
+        wall = time.perf_counter() - t0 + (float(trained["wall_time_s"]) if reused else 0.0)
+        return TrainReport(env_steps=int(trained["env_steps"]), wall_time_s=wall, details=details)
 
     def wrap_eval_env(self, env: Any) -> Any:
         assert self.agent is not None, "train() first"
@@ -749,6 +776,55 @@ class LatentCEMBenchmarkAgent:
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
+
+
+PIPELINE_RECORD = "pipeline.json"
+"""Written (atomically) into a shared pipeline folder once its training has finished."""
+
+
+def _pipeline_key(config: Any, env_id: str) -> str:
+    """What decides a trained pipeline: its configuration, the env and torch's thread count (CPU
+    reductions differ bitwise between thread counts)."""
+    import hashlib
+
+    from slice_env import ENV_VERSION
+
+    identity = {"pipeline": config.to_dict(), "env_id": env_id, "env_version": ENV_VERSION}
+    identity["torch"] = {"version": torch.__version__, "threads": torch.get_num_threads()}
+    text = json.dumps(identity, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _train_shared(work: Path, config: Any, name: str) -> tuple[dict[str, Any], bool]:
+    """Trains the pipeline in the shared folder ``work`` unless another job has: returns its record
+    (env steps, wall time, stages) and whether it was reused. One job at a time holds the folder's
+    lock; a job killed while training leaves its partial work, which the next one resumes."""
+    import fcntl
+
+    from agents.pipeline import train_pipeline
+    from slice_env.atomic import atomic_write
+
+    work.mkdir(parents=True, exist_ok=True)
+    record_path = work / PIPELINE_RECORD
+    with open(work / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if record_path.is_file():
+                return json.loads(record_path.read_text(encoding="utf-8")), True
+            t0 = time.perf_counter()
+            result = train_pipeline(work, config)
+            record = {
+                "env_steps": result.env_steps,
+                "wall_time_s": time.perf_counter() - t0,
+                "stages": {stage: r.to_dict() for stage, r in result.stages.items()},
+                "trained_by": name,
+                "pipeline": config.to_dict(),
+            }
+            text = json.dumps(record, indent=2, default=str) + "\n"
+            atomic_write(record_path, lambda f: f.write(text))
+            return json.loads(text), False
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def _dataset_rows(path: str | None) -> int | None:

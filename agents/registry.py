@@ -56,6 +56,11 @@ class BenchmarkAgent(Protocol):
     env, then per evaluation episode :meth:`reset` and :meth:`act` until the episode ends, and
     finally :meth:`close`. Evaluation must be deterministic given the env's seed (``act`` picks the
     policy's mode, not a sample).
+
+    An agent may also have ``use_cache(folder)``, which the benchmark calls before :meth:`train`
+    with a folder that every job of the run shares: what it keeps there must depend only on the
+    settings and seed that made it (``latent_cem`` keeps its trained models there, keyed by their
+    configuration).
     """
 
     def hyperparameters(self) -> dict[str, Any]:

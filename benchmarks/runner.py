@@ -249,6 +249,10 @@ class JobSpec:
     """This agent's hyperparameter overrides."""
     threads: int = 1
     """Torch/BLAS threads in the worker (an execution detail: not part of the fingerprint)."""
+    cache_dir: str | None = None
+    """A folder where agents keep what jobs of equal settings share, e.g. ``latent_cem``'s trained
+    models, which its two variants and both budgets of a seed learn from the same data (an execution
+    detail: not part of the fingerprint; ``run`` sets ``OUT/cache``)."""
     cost_hint_s: float = 0.0
     """Estimated seconds (for scheduling only)."""
 
@@ -471,6 +475,8 @@ def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
 
         make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
         agent = make_agent(spec.agent, spec.env_id, spec.overrides)
+        if spec.cache_dir is not None and hasattr(agent, "use_cache"):
+            agent.use_cache(spec.cache_dir)
         budget = spec.budget if get_spec(spec.agent).trains else 0
         report = agent.train(make_env, budget, train_seed(spec.seed))
         if report.env_steps > budget:
@@ -640,7 +646,8 @@ def run_benchmark(
     store = ResultStore(config.out)
     jobs, pending, skipped = plan_jobs(config, store)
     workers, threads = resolve_workers(config, len(pending))
-    pending = [dataclasses.replace(j, threads=threads) for j in pending]
+    cache = str((store.out / "cache").resolve())
+    pending = [dataclasses.replace(j, threads=threads, cache_dir=cache) for j in pending]
     run_id = f"{started.replace(':', '').replace('-', '').replace('+0000', 'Z')}-{platform.node()}-{os.getpid()}"
     if skipped:
         say(f"resuming: {len(skipped)} of {len(jobs)} jobs already done in {store.jobs_dir}")

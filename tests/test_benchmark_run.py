@@ -80,6 +80,15 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
             assert record["hyperparameters"]["observation"]["image_size"] == 36
         if trains:
             assert seed["metrics"]["train_steps_per_s"] > 0
+    # The two latent agents plan with the same models (same data and settings): one trained them
+    # into OUT/cache, the other reused them and says so.
+    latent = [
+        json.loads((tmp_path / "jobs" / f"{a}__SliceVegetable-v0__b48__s0.json").read_text())["train"]
+        for a in ("latent_cem", "latent_cem_adaptive")
+    ]
+    assert sorted(t["pipeline_cache"]["reused"] for t in latent) == [False, True]
+    assert latent[0]["workdir"] == latent[1]["workdir"] and latent[0]["stages"] == latent[1]["stages"]
+    assert Path(latent[0]["workdir"]).parent == (tmp_path / "cache" / "latent_pipeline").resolve()
     if HAS_SNAPSHOT:
         assert agents["random"]["seeds"][0]["normalized_score"] == 0.0
         assert agents["oracle"]["seeds"][0]["normalized_score"] == 1.0
