@@ -144,6 +144,9 @@ class LatentReward(nn.Module):
         objective: ``"reward"`` or ``"class_logprob"``.
         stop_penalty: the env's STOP reward.
         closeness_log_std: the env's reward width.
+        stop_logit_bias: added to phi's STOP logit before the sigmoid: a positive bias makes the
+            planner wary of commands near what is left, where phi has seen no example (the
+            collection's STOP commands exceed the cuttable length by at least 5 mm).
     """
 
     OBJECTIVES: tuple[str, ...] = ("reward", "class_logprob")
@@ -154,6 +157,7 @@ class LatentReward(nn.Module):
         objective: str = "reward",
         stop_penalty: float = -1.0,
         closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD,
+        stop_logit_bias: float = 0.0,
     ) -> None:
         super().__init__()
         from agents.embedding import OrdinalSliceHead
@@ -176,6 +180,7 @@ class LatentReward(nn.Module):
         self.objective = objective
         self.stop_penalty = stop_penalty
         self.closeness_log_std = closeness_log_std
+        self.stop_logit_bias = stop_logit_bias
 
     def step(
         self,
@@ -192,7 +197,7 @@ class LatentReward(nn.Module):
             end_logits: ``[B, 2]`` phi's STOP and last-slice logits.
             target_thickness_m, nominal_length_m, target_class: ``[B]`` or ``[B, 1]`` the request.
         """
-        p_stop, p_last = torch.sigmoid(end_logits[:, 0]), torch.sigmoid(end_logits[:, 1])
+        p_stop, p_last = torch.sigmoid(end_logits[:, 0] + self.stop_logit_bias), torch.sigmoid(end_logits[:, 1])
         if self.objective == "reward":
             log_ratio = read[:, 0] + torch.log(nominal_length_m.reshape(-1) / target_thickness_m.reshape(-1))
             slice_term = torch.exp(log_ratio.clamp(max=0.0)) * torch.exp(

@@ -80,6 +80,9 @@ class PlannerConfig:
     ``"class_logprob"``: the target class's log-probability under the slice head."""
     stop_penalty: float = -1.0
     """Reward of a predicted STOP (the env's ``RewardConfig.stop_penalty``)."""
+    stop_logit_bias: float = 0.0
+    """Added to phi's STOP logit (``LatentReward``): above 0 the planner keeps further from the
+    end of the piece than phi alone would."""
     adaptation: bool = False
     """Correct phi online from the observed embeddings (a per-episode action offset)."""
     adaptation_steps: int = 25
@@ -390,7 +393,9 @@ class LatentCEMAgent:
         self.config = config = config or PlannerConfig()
         self.perception = perception
         self.forward = CorrectedForward(phi.eval())
-        self.reward = LatentReward(perception.model, config.objective, config.stop_penalty, DEFAULT_CLOSENESS_LOG_STD)
+        self.reward = LatentReward(
+            perception.model, config.objective, config.stop_penalty, DEFAULT_CLOSENESS_LOG_STD, config.stop_logit_bias
+        )
         self.env = LatentSlicingEnv(self.forward, self.reward)
         self.planner = LatentCEMPlanner(self.env, config)
         self.action_units = action_units

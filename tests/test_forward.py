@@ -186,6 +186,11 @@ def test_latent_reward_is_the_env_reward() -> None:
     # Rewards are weighted by the chance the episode still runs.
     half = torch.full((50, 1), 0.5)
     assert torch.allclose(reward(z, neither, target, length, cls, half)[0], 0.5 * r)
+    # The STOP logit's bias is the STOP probability's log-odds shift: even odds at logit -b.
+    wary = LatentReward(model, stop_logit_bias=3.0)
+    even = torch.tensor([[-3.0, -30.0]]).expand(50, 2)
+    r_even, _, survival_even = wary(z, even, target, length, cls, alive)
+    assert torch.allclose(r_even, 0.5 * r - 0.5) and torch.allclose(survival_even, torch.full_like(alive, 0.5))
     logprob = LatentReward(model, objective="class_logprob")
     r_lp, _, _ = logprob(z, neither, target, length, torch.full((50, 1), 2.0), alive)
     expected_p = torch.softmax(model.slice_head(z), -1)[:, 2]  # a probability, never below a STOP's -1
