@@ -87,6 +87,9 @@ class PlannerConfig:
     """Correct phi online from the observed embeddings (a per-episode action offset)."""
     adaptation_steps: int = 25
     """Gradient steps on the offset after each real step."""
+    adaptation_after: int = 1
+    """Observed steps before the first fit (1: from the first cut on, where a fit to the one cut
+    overshot in the measurements of docs/experiments.md)."""
     adaptation_lr: float = 0.02
     """Adam's learning rate for the offset (normalised action units)."""
     adaptation_prior: float = 1.0
@@ -100,7 +103,7 @@ class PlannerConfig:
     """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps"):
+        for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps", "adaptation_after"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < (
                 0 if name == "adaptation_steps" else 1
             ):
@@ -507,7 +510,8 @@ class LatentCEMAgent:
                     "has_slice": seen["has_new_slice"].clone(),
                 }
             )
-            self._adapt()
+            if len(self._history) >= self.config.adaptation_after:
+                self._adapt()
         if not bool(seen["held_found"]) and self._last is not None:
             # The detector missed the held piece: plan from phi's prediction of it instead.
             with torch.no_grad():

@@ -13,8 +13,15 @@ replaces that field (``--preset quick --seeds 3``).
   of evaluation per job, which extrapolate to about 127 minutes for the 8 agents registered
   today (5k and 20k would take about 142). The three off-policy agents are 80 % of it; with
   ``train_freq: 8`` (half the gradient steps) SAC runs at 43 steps/s and the whole at about 96
-  minutes. The latent agent must fit the remaining ~20 minutes, or the run be split over
-  machines (``--first-seed``) and merged (``slice-bench leaderboard merge``).
+  minutes. The latent agents do not fit beside them: measured with ``--preset standard --agents
+  latent_cem latent_cem_adaptive --seeds 2 --budgets 2000`` (2 workers, 1 thread each), a seed's
+  pipeline (collection, detector 597 s, psi 599 s, phi 17 s) takes 1244 s of a worker and serves
+  that seed's four latent jobs (both agents, both budgets: ``OUT/cache``), whose evaluations take
+  32-47 s each. Five seeds add about 59 minutes on 2 workers (without the shared pipeline they
+  would add about 3.5 hours), about 186 minutes in all. Within 150: split the seeds over two
+  machines (``--first-seed 3 --seeds 2`` on the second; ``slice-bench leaderboard merge``), or
+  trade training for time (SB3's ``train_freq: 8`` for the off-policy agents: about 155 minutes;
+  a lighter latent pipeline) -- a choice left open.
 * ``paper``: the paper's pipeline and figures in one command (``benchmarks.paper``): the default
   dataset and an independent collection, detector, psi, phi, and eval-embedding / eval-forward.
 """

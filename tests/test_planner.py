@@ -3,6 +3,7 @@ whole episode from images."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -177,22 +178,28 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
         tmp_path, PlannerConfig(candidates=32, elites=4, iterations=2, adaptation=True)
     )
     env = SliceVegetableEnv(image_size=64)
-    actions = []
+
+    def episode(policy: LatentCEMAgent) -> tuple[np.ndarray, dict]:
+        obs, _ = env.reset(seed=11, options={"vegetable": "tomato"})
+        policy.reset(11)
+        steps = []
+        while True:
+            action = policy.act(obs)
+            assert env.action_space.contains(action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            steps.append(action.copy())
+            if terminated or truncated:
+                return np.stack(steps), obs
+
     try:
-        for _ in range(2):
-            obs, _ = env.reset(seed=11, options={"vegetable": "tomato"})
-            agent.reset(11)
-            steps = []
-            while True:
-                action = agent.act(obs)
-                assert env.action_space.contains(action)
-                obs, _, terminated, truncated, _ = env.step(action)
-                steps.append(action.copy())
-                if terminated or truncated:
-                    break
-            actions.append(np.stack(steps))
+        (first, _), (second, obs) = episode(agent), episode(agent)
+        # An adaptation that waits for more cuts than the episode has never moves the offset.
+        waiting = LatentCEMAgent.from_checkpoint(tmp_path, dataclasses.replace(agent.config, adaptation_after=99))
+        plain = LatentCEMAgent.from_checkpoint(tmp_path, dataclasses.replace(agent.config, adaptation=False))
+        assert np.array_equal(episode(waiting)[0], episode(plain)[0]) and waiting.action_offset == 0.0
     finally:
         env.close()
+    actions = [first, second]
     assert np.array_equal(actions[0], actions[1])  # the same seed, the same episode
     assert len(agent.decision_times_ms) == 2 * len(actions[0])
     path = agent.save(tmp_path / "agent.json")

@@ -137,8 +137,12 @@ class TrainingStage(ABC):
         """The freshly initialised model (called after ``torch.manual_seed(config.seed)``)."""
 
     def build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
-        """Adam on all parameters (stages may train only some)."""
-        return torch.optim.Adam(model.parameters(), lr=self.config.lr, weight_decay=self.config.weight_decay)
+        """Adam on all parameters (stages may train only some). ``foreach``: the multi-tensor
+        update, which CPU builds of torch do not pick by default; it gave the same weights to the
+        bit as the per-tensor loop over two detector epochs, at a third of the detector's update time."""
+        return torch.optim.Adam(
+            model.parameters(), lr=self.config.lr, weight_decay=self.config.weight_decay, foreach=True
+        )
 
     @abstractmethod
     def train_epoch(
