@@ -138,8 +138,9 @@ class TrainingStage(ABC):
 
     def build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
         """Adam on all parameters (stages may train only some). ``foreach``: the multi-tensor
-        update, which CPU builds of torch do not pick by default; it gave the same weights to the
-        bit as the per-tensor loop over two detector epochs, at a third of the detector's update time."""
+        update, which CPU builds of torch do not pick by default: a whole default train-embedding run
+        gave the same weights to the bit as with the per-tensor loop, whose update of the detector
+        took three times as long (7.9 against 2.8 ms a step, 1 thread)."""
         return torch.optim.Adam(
             model.parameters(), lr=self.config.lr, weight_decay=self.config.weight_decay, foreach=True
         )
