@@ -52,6 +52,9 @@ from slice_env.task import DEFAULT_CLOSENESS_LOG_STD, nominal_thickness_m
 AGENT_FILE = "latent_cem_agent.json"
 ADAPTATION_PRIOR_STD = 0.05
 """Standard deviation of the adaptation's prior on the action offset (normalised units; 1.9 mm)."""
+ADAPTATION_THICKNESS_STD = 0.06
+"""Noise of a thickness read off a slice embedding (natural-log units): psi's median relative
+thickness error on the independent collection is 0.04-0.05 (README)."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,11 @@ class PlannerConfig:
     overshot in the measurements of docs/experiments.md)."""
     adaptation_lr: float = 0.02
     """Adam's learning rate for the offset (normalised action units)."""
+    adaptation_signal: str = "embedding"
+    """What the fit matches: ``"embedding"`` (every entry of the predicted held and slice
+    embeddings against the observed ones) or ``"thickness"`` (only the log thickness that the
+    slice head reads off the predicted and the observed slice: the one number the knife's bias
+    moves, with a noise of ``ADAPTATION_THICKNESS_STD``)."""
     adaptation_prior: float = 1.0
     """Weight of the offset's Gaussian prior (standard deviation ``ADAPTATION_PRIOR_STD`` = 0.05 in
     normalised units, 1.9 mm). The adaptation minimises ``sum sq / (2 error_scale) + prior * 0.5 *
@@ -116,6 +124,8 @@ class PlannerConfig:
             raise ValueError(f"rollout must be 'fused' or 'torchrl', got {self.rollout!r}")
         if self.objective not in LatentReward.OBJECTIVES:
             raise ValueError(f"objective must be one of {LatentReward.OBJECTIVES}, got {self.objective!r}")
+        if self.adaptation_signal not in ("embedding", "thickness"):
+            raise ValueError(f"adaptation_signal must be 'embedding' or 'thickness', got {self.adaptation_signal!r}")
         if not (self.adaptation_lr > 0 and self.adaptation_prior >= 0):
             raise ValueError("adaptation_lr must be positive and adaptation_prior non-negative")
 
@@ -552,12 +562,26 @@ class LatentCEMAgent:
         with torch.enable_grad():
             offset.requires_grad_(True)
             try:
+                if self.config.adaptation_signal == "thickness":
+                    if self.reward.reader is self.reward.slice_head:
+                        raise ValueError(
+                            "adaptation_signal 'thickness' needs a thickness estimate: the ordinal slice head or a "
+                            "thickness head"
+                        )
+                    # A functional reader: psi's own weights stay out of the graph (nothing of them learns).
+                    weight, bias = self.reward.reader.weight.detach(), self.reward.reader.bias.detach()
+                    observed_log_t = torch.nn.functional.linear(next_slice, weight, bias)[:, 0]
                 for _ in range(self.config.adaptation_steps):
                     pred_held, pred_slice, _ = self.forward(held, action)
-                    sq = torch.where(use_held, ((pred_held - next_held) ** 2).sum(-1), 0.0)
-                    sq = sq + torch.where(use_slice, ((pred_slice - next_slice) ** 2).sum(-1), 0.0)
                     prior = self.config.adaptation_prior * 0.5 * (offset / ADAPTATION_PRIOR_STD).pow(2).sum()
-                    loss = sq.sum() / (2.0 * self.error_scale) + prior
+                    if self.config.adaptation_signal == "thickness":
+                        predicted_log_t = torch.nn.functional.linear(pred_slice, weight, bias)[:, 0]
+                        sq = torch.where(use_slice, (predicted_log_t - observed_log_t) ** 2, 0.0)
+                        loss = sq.sum() / (2.0 * ADAPTATION_THICKNESS_STD**2) + prior
+                    else:
+                        sq = torch.where(use_held, ((pred_held - next_held) ** 2).sum(-1), 0.0)
+                        sq = sq + torch.where(use_slice, ((pred_slice - next_slice) ** 2).sum(-1), 0.0)
+                        loss = sq.sum() / (2.0 * self.error_scale) + prior
                     opt.zero_grad()
                     loss.backward()
                     opt.step()

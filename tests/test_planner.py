@@ -111,17 +111,24 @@ def test_fused_rollout_equals_torchrl_rollout() -> None:
     assert rollout["action"].abs().max() <= 1.0 and rollout["next", "reward"].shape == (3, 1)
 
 
-def test_adaptation_learns_a_hidden_action_bias() -> None:
-    """The real world cuts as if every command were 0.05 (normalised) thinner: the offset learns it."""
+@pytest.mark.parametrize("signal", ["embedding", "thickness"])
+def test_adaptation_learns_a_hidden_action_bias(signal: str) -> None:
+    """The real world cuts as if every command were 0.05 (normalised) thinner: the offset learns
+    it, from every embedding entry or from the thickness read off the slices alone."""
     phi, model = _toy_world()
     true_phi, _ = _toy_world()
     true_world = CorrectedForward(true_phi)
     with torch.no_grad():
         true_world.action_offset.fill_(-0.05)
     agent = LatentCEMAgent.__new__(LatentCEMAgent)  # the adaptation alone, without perception
-    agent.config = PlannerConfig(adaptation=True, adaptation_steps=200, adaptation_lr=0.01)
+    # A noiseless toy: the data must outweigh the prior (a tiny error scale, a weak prior).
+    prior = 1.0 if signal == "embedding" else 0.01
+    agent.config = PlannerConfig(
+        adaptation=True, adaptation_steps=200, adaptation_lr=0.01, adaptation_signal=signal, adaptation_prior=prior
+    )
     agent.forward = CorrectedForward(phi)
-    agent.error_scale = 1e-5  # a noiseless toy: the data outweigh the prior
+    agent.reward = LatentReward(model)
+    agent.error_scale = 1e-5
     agent._history = []
     held = torch.zeros(DIM)
     errors = []
