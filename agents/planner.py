@@ -409,6 +409,10 @@ class LatentCEMAgent:
         self.reward = LatentReward(
             perception.model, config.objective, config.stop_penalty, DEFAULT_CLOSENESS_LOG_STD, config.stop_logit_bias
         )
+        if config.adaptation_signal == "thickness" and self.reward.reader is self.reward.slice_head:
+            raise ValueError(
+                "adaptation_signal 'thickness' needs a thickness estimate: the ordinal slice head or a thickness head"
+            )
         self.env = LatentSlicingEnv(self.forward, self.reward)
         self.planner = LatentCEMPlanner(self.env, config)
         self.action_units = action_units
@@ -563,11 +567,6 @@ class LatentCEMAgent:
             offset.requires_grad_(True)
             try:
                 if self.config.adaptation_signal == "thickness":
-                    if self.reward.reader is self.reward.slice_head:
-                        raise ValueError(
-                            "adaptation_signal 'thickness' needs a thickness estimate: the ordinal slice head or a "
-                            "thickness head"
-                        )
                     # A functional reader: psi's own weights stay out of the graph (nothing of them learns).
                     weight, bias = self.reward.reader.weight.detach(), self.reward.reader.bias.detach()
                     observed_log_t = torch.nn.functional.linear(next_slice, weight, bias)[:, 0]
@@ -721,7 +720,6 @@ class LatentCEMBenchmarkAgent:
     def train(self, make_env: Any, budget_env_steps: int, seed: int) -> Any:
         import tempfile
 
-        from agents.pipeline import train_pipeline
         from agents.registry import TrainReport
         from agents.training import checkpoint_dataset
 
@@ -760,13 +758,7 @@ class LatentCEMBenchmarkAgent:
             self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
             work, shared = Path(self._tmp.name), None
         if shared is None:
-            result = train_pipeline(work, config)
-            trained = {
-                "env_steps": result.env_steps,
-                "wall_time_s": time.perf_counter() - t0,
-                "stages": {name: r.to_dict() for name, r in result.stages.items()},
-            }
-            reused = False
+            trained, reused = _train_record(work, config, self.name), False
         else:
             trained, reused = _train_shared(work, config, self.name)
         self.agent = LatentCEMAgent.from_checkpoint(work / "ckpt", self.config)
@@ -828,13 +820,27 @@ def _pipeline_key(config: Any, env_id: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
+def _train_record(work: Path, config: Any, name: str) -> dict[str, Any]:
+    """Runs (or resumes) the pipeline in ``work``: its env steps, wall time, stages, and who trained it."""
+    from agents.pipeline import train_pipeline
+
+    t0 = time.perf_counter()
+    result = train_pipeline(work, config)
+    return {
+        "env_steps": result.env_steps,
+        "wall_time_s": time.perf_counter() - t0,
+        "stages": {stage: r.to_dict() for stage, r in result.stages.items()},
+        "trained_by": name,
+        "pipeline": config.to_dict(),
+    }
+
+
 def _train_shared(work: Path, config: Any, name: str) -> tuple[dict[str, Any], bool]:
     """Trains the pipeline in the shared folder ``work`` unless another job has: returns its record
     (env steps, wall time, stages) and whether it was reused. One job at a time holds the folder's
     lock; a job killed while training leaves its partial work, which the next one resumes."""
     import fcntl
 
-    from agents.pipeline import train_pipeline
     from slice_env.atomic import atomic_write
 
     work.mkdir(parents=True, exist_ok=True)
@@ -844,16 +850,7 @@ def _train_shared(work: Path, config: Any, name: str) -> tuple[dict[str, Any], b
         try:
             if record_path.is_file():
                 return json.loads(record_path.read_text(encoding="utf-8")), True
-            t0 = time.perf_counter()
-            result = train_pipeline(work, config)
-            record = {
-                "env_steps": result.env_steps,
-                "wall_time_s": time.perf_counter() - t0,
-                "stages": {stage: r.to_dict() for stage, r in result.stages.items()},
-                "trained_by": name,
-                "pipeline": config.to_dict(),
-            }
-            text = json.dumps(record, indent=2, default=str) + "\n"
+            text = json.dumps(_train_record(work, config, name), indent=2, default=str) + "\n"
             atomic_write(record_path, lambda f: f.write(text))
             return json.loads(text), False
         finally:

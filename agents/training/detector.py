@@ -58,10 +58,10 @@ class DetectorTrainConfig:
     epochs: int = 40
     """Passes over the training images (561 after-images of the default dataset, plus each
     demonstration's first before-image, with the rarer vegetable's repeated by
-    ``balance_vegetables``; ~11.3 s an epoch on 2 cores). In a 50-epoch run on the default
+    ``balance_vegetables``; 11-17 s an epoch on the 2-core machine). In a 50-epoch run on the default
     dataset (seed 0) validation newest-slice recall / mean IoU were 0.95 / 0.90 at epoch 16 and
     0.98 / 0.93 from epoch 32 on; 40 epochs meet every target on an independent collection for
-    training seeds 0 and 1, and keep train-embedding near 15 minutes (docs/experiments.md)."""
+    training seeds 0 and 1; train-embedding then takes 15-18 minutes (docs/experiments.md)."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3
