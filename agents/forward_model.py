@@ -9,9 +9,13 @@ slice was cut, and less than the smallest slice is left: the episode ends withou
 
 Architecture: the action enters as two features, the normalised command ``a`` in [-1, 1]
 (``gymnasium.wrappers.RescaleAction``'s map onto 0.4-8 cm) and ``log`` of the commanded
-thickness (the classes are logarithmic); a ReLU MLP on ``[z°, features]`` feeds three linear
+thickness (the classes are logarithmic); a ReLU MLP on ``[z°, features]`` feeds the linear
 outputs: the change of the held piece's embedding (``ẑ° = z° + Δ``: one cut changes the held
-piece a little), the slice embedding and the STOP logit.
+piece a little) and the slice embedding. The end logits (``ForwardConfig.end_model``) come by
+default from the env's own rules on a reading of the held piece, what it can still give
+``ĉ(z°)``: STOP when the command exceeds ``ĉ``, the last slice when it exceeds ``ĉ`` less the
+smallest command; the collection's STOP commands overshoot by at least 5 mm, so logits learned
+by the MLP alone (``end_model="mlp"``) never saw the boundary the planner works at.
 
 ``LatentReward`` turns a prediction into the env's reward: the slice's thickness read off ẑˢ by
 the embedding model's thickness estimate (the ordinal head's mean) and the vegetable's nominal
@@ -23,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -58,10 +62,28 @@ class ForwardConfig:
     """Hidden layers of the MLP."""
     residual_held: bool = True
     """Predict the held piece's next embedding as ``z° + Δ`` (a cut changes it a little) rather than afresh."""
+    end_model: str = "cuttable"
+    """How phi predicts the episode's end. ``"mlp"``: both end logits from the trunk.
+    ``"cuttable"``: a head reads what the held piece can still give, ``ĉ(z°)`` (fitted to the
+    collection's remaining lengths on the observed z°), and the env's own rule makes the logits: a STOP
+    when the commanded thickness exceeds ``ĉ``, the last slice when it exceeds ``ĉ`` less the
+    smallest command, each logistic in the excess with the width ``end_width_mm`` (+ ``end_width_rel``
+    of ``ĉ``, added in quadrature): how precisely ĉ is read."""
+    end_width_mm: float = 3.0
+    """``end_model="cuttable"``: the end logits' absolute width (mm)."""
+    end_width_rel: float = 0.1
+    """``end_model="cuttable"``: the end logits' width relative to ``ĉ`` (a long piece's length is
+    read less precisely)."""
+
+    END_MODELS: ClassVar[tuple[str, ...]] = ("mlp", "cuttable")
 
     def __post_init__(self) -> None:
         if min(self.embedding_dim, self.hidden, self.layers) < 1:
             raise ValueError("embedding_dim, hidden and layers must be positive")
+        if self.end_model not in self.END_MODELS:
+            raise ValueError(f"end_model must be one of {self.END_MODELS}, got {self.end_model!r}")
+        if not (self.end_width_mm > 0 and self.end_width_rel >= 0):
+            raise ValueError("end_width_mm must be positive and end_width_rel non-negative")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``ForwardConfig(**d)`` inverts it."""
@@ -92,8 +114,13 @@ class ForwardModel(nn.Module):
         self.trunk = nn.Sequential(*layers)
         self.held_out = nn.Linear(width, d)
         self.slice_out = nn.Linear(width, d)
-        self.end_out = nn.Linear(width, len(END_EVENTS))
+        self.end_out = nn.Linear(width, len(END_EVENTS))  # the end logits of end_model="mlp" only
         self.stop_embedding = nn.Parameter(torch.zeros(d))
+        if config.end_model == "cuttable":
+            # log ĉ (cm) from z°. (Widths learned by the cross-entropy barely moved from their
+            # start in 40 epochs: they are settings.)
+            self.cuttable_out = nn.Sequential(nn.Linear(d, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1))
+            self.register_buffer("end_margin_m", torch.tensor([0.0, ACTION_LOW_M]), persistent=False)
 
     @staticmethod
     def action_features(action: torch.Tensor) -> torch.Tensor:
@@ -118,7 +145,25 @@ class ForwardModel(nn.Module):
         h = self.hidden(held, action)
         delta = self.held_out(h)
         next_held = held + delta if self.config.residual_held else delta
+        if self.config.end_model == "cuttable":
+            return next_held, self.slice_out(h), self.end_logits_of(self.cuttable_m(held), action)
         return next_held, self.slice_out(h), self.end_out(h)
+
+    def log_cuttable(self, held: torch.Tensor) -> torch.Tensor:
+        """``[B, 1]`` ``log(ĉ / 1 cm)``, what the held piece can still give, read off z° (``end_model="cuttable"``)."""
+        return self.cuttable_out(held)
+
+    def cuttable_m(self, held: torch.Tensor) -> torch.Tensor:
+        """``[B, 1]`` what the held piece can still give (m), ``ĉ``."""
+        return self.log_cuttable(held).exp() * 0.01
+
+    def end_logits_of(self, cuttable_m: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``[B, 2]`` end logits of ``end_model="cuttable"``: ``(t(a) - ĉ + margin) / width``, with
+        margin 0 for STOP and the smallest command for the last slice (the env's rules), and
+        ``width = sqrt(end_width_mm^2 + (end_width_rel ĉ)^2)``."""
+        excess = action_to_thickness_m(action.to(cuttable_m.dtype)) - cuttable_m + self.end_margin_m
+        width = torch.sqrt((self.config.end_width_mm * 1e-3) ** 2 + (self.config.end_width_rel * cuttable_m) ** 2)
+        return excess / width
 
 
 class LatentReward(nn.Module):

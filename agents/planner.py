@@ -277,18 +277,26 @@ class FusedWorldModel(nn.Module):
         residual = phi.config.residual_held
         n, h = actions.shape[:2]
         held = state["held_embedding"].expand(n, -1)
-        features = phi.action_features((actions + self.forward_model.action_offset).reshape(n * h, 1))
+        corrected = (actions + self.forward_model.action_offset).reshape(n * h, 1)
+        features = phi.action_features(corrected)
         pre = torch.addmm(self.first_b, features, self.first_action_t).view(n, h, -1)
         d, k = self.dim, self.read_dim
         reads, ends = [], []
+        reads_cuttable = phi.config.end_model == "cuttable"
         for t in range(h):
+            if reads_cuttable:
+                ends.append(phi.cuttable_m(held))  # of the step's input z°; the logits below
             x = torch.addmm(pre[:, t], held, self.first_held_t).relu_()
             for w_t, b in self.layers_t:
                 x = torch.addmm(b, x, w_t).relu_()
             out = torch.addmm(self.out_b, x, self.out_t)
             held = held + out[:, :d] if residual else out[:, :d]
             reads.append(out[:, d : d + k])
-            ends.append(out[:, d + k :])
+            if not reads_cuttable:
+                ends.append(out[:, d + k :])
+        if reads_cuttable:  # step-major like the reads: [H * N, 1]
+            step_major = corrected.view(n, h).T.reshape(n * h, 1)
+            ends = [phi.end_logits_of(torch.cat(ends), step_major)]
         request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
         reward, go_on, done = self.reward.step(torch.cat(reads), torch.cat(ends), *request)
         reward, go_on, done = reward.view(h, n).T, go_on.view(h, n).T, done.view(h, n).T.long()

@@ -110,6 +110,7 @@ def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
         slice_class=torch.full((n, length), -1),
         remaining_class=torch.full((n, length), -1),
         log_relative_thickness=torch.full((n, length), float("nan")),
+        cuttable_m=ACTION_LOW_M + (ACTION_HIGH_M - ACTION_LOW_M) * held[..., 0],  # cut > r: a STOP
         held_crops=torch.zeros(n, length + 1, 1, 1, 1, dtype=torch.uint8),
         held_geometry=torch.zeros(n, length + 1, 4),
         slice_crops=torch.zeros(n, length, 1, 1, 1, dtype=torch.uint8),
@@ -117,10 +118,11 @@ def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
     )
 
 
-def test_stop_is_learned_on_a_tiny_synthetic_set() -> None:
+@pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
+def test_stop_is_learned_on_a_tiny_synthetic_set(end_model: str) -> None:
     torch.manual_seed(0)
     train, test = _synthetic(200, 4, 4, seed=1), _synthetic(200, 4, 4, seed=2)
-    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=64))
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=64, end_model=end_model))
     opt = torch.optim.Adam(phi.parameters(), lr=3e-3)
     cfg = ForwardTrainConfig()
     for _ in range(400):
@@ -137,6 +139,12 @@ def test_stop_is_learned_on_a_tiny_synthetic_set() -> None:
     accuracy = float(((logit > 0) == stop)[m].float().mean())
     base = max(float(stop[m].float().mean()), 1 - float(stop[m].float().mean()))
     assert accuracy > 0.93 and accuracy > base + 0.1, (accuracy, base)
+    if end_model == "cuttable":  # what is left (4-156 mm), read off z°: far better than its spread
+        with torch.no_grad():
+            c = phi.log_cuttable(test.held[:, :length].reshape(-1, 4)).squeeze(-1)
+        target = torch.log(test.cuttable_m[:, :length].reshape(-1) / 0.01)[m]
+        rmse, spread = float((c[m] - target).pow(2).mean().sqrt()), float(target.std())
+        assert rmse < 0.3 * spread, (rmse, spread)
     # A STOP's predicted slice sits at the learned STOP embedding, far from every real slice.
     dist_stop = (slice_pred[m & stop] - phi.stop_embedding).norm(dim=-1).mean()
     dist_slice = (slice_pred[m & ~stop] - phi.stop_embedding).norm(dim=-1).mean()
@@ -158,6 +166,31 @@ def test_multistep_rollouts_use_short_sequences_masked() -> None:
     at_0, at_1 = int(seq.mask[:, 0].sum()), int(seq.mask[:, 1].sum())
     assert missed.n_end == steps - at_1  # no rollout starts from step 1
     assert missed.n_held == steps - at_0 - at_1  # ... and step 0's prediction of it is no target
+
+
+def test_read_loss_term_is_the_squared_error_of_the_read_thickness() -> None:
+    torch.manual_seed(0)
+    seq = _synthetic(30, 6, 4, seed=4)
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=16))
+
+    def read(z: torch.Tensor) -> torch.Tensor:  # a stand-in for psi's log-thickness estimate
+        return 2.0 * z[:, 1] - 0.5 * z[:, 2]
+
+    n, length = seq.mask.shape
+    with torch.no_grad():
+        plain, with_read = rollout_loss(phi, seq, 1), rollout_loss(phi, seq, 1, read=read)
+        _, slice_pred, _ = phi(seq.held[:, :length].reshape(-1, 4), seq.action.reshape(-1, 1))
+    seen = seq.has_slice.reshape(-1)
+    expected = ((read(slice_pred) - read(seq.slice.reshape(-1, 4))) ** 2)[seen]
+    assert with_read.n_read == int(seen.sum()) and plain.n_read == 0 and float(plain.read) == 0.0
+    assert float(with_read.read) == pytest.approx(float(expected.sum()), rel=1e-5)
+    for name in ("held", "slice", "end"):  # the other terms are untouched
+        assert torch.equal(getattr(plain, name), getattr(with_read, name))
+    cfg = ForwardTrainConfig(read_loss_weight=3.0)
+    extra = float(with_read.total(cfg)) - float(plain.total(cfg))
+    assert extra == pytest.approx(3.0 * float(expected.mean()), rel=1e-4)
+    with pytest.raises(ValueError, match="read_loss_weight"):
+        ForwardTrainConfig(read_loss_weight=-1.0)
 
 
 @torch.no_grad()
@@ -226,6 +259,17 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     phi, finetuned, upstream = load_forward_model(ckpt)
     assert finetuned is None and phi.config.embedding_dim == SMALL.embedding_dim
     assert set(upstream) == {"embedding"}  # simulator boxes: phi builds on psi only
+    assert phi.config.end_model == "cuttable" and hasattr(phi, "cuttable_out")
+    # A checkpoint written before phi had end models (no end_model stored) loads as the MLP one.
+    old = tmp_path / "old"
+    train_embedding(ds, old, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
+    mlp = dataclasses.replace(cfg, epochs=1, full_sequence_epochs=0, model=ForwardConfig(hidden=32, end_model="mlp"))
+    train_forward(ds, old, mlp, progress=False)
+    best = old / "forward" / "best.pt"
+    payload = torch.load(best, weights_only=True)
+    del payload["config"]["model"]["end_model"]
+    torch.save(payload, best)
+    assert load_forward_model(old)[0].config.end_model == "mlp"
     # Resume gives the uninterrupted run's weights.
     other = tmp_path / "other"
     train_embedding(ds, other, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)

@@ -34,9 +34,9 @@ SMALL = EmbeddingConfig(
 def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
     """A phi whose slice embedding's first entry is exactly log(commanded thickness / l) of a
     cucumber (plus ``bias`` in normalised action units), read by the ordinal head's mean; the held
-    piece never changes and no action is a STOP."""
+    piece never changes and no action is a STOP (the MLP end logits, fixed far below 0)."""
     torch.manual_seed(0)
-    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=4, layers=1))
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=4, layers=1, end_model="mlp"))
     model = ThicknessModel(SMALL)
     with torch.no_grad():
         for p in phi.parameters():
@@ -95,9 +95,10 @@ def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
     assert previous.shape == (3, 1)
 
 
-def test_fused_rollout_equals_torchrl_rollout() -> None:
+@pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
+def test_fused_rollout_equals_torchrl_rollout(end_model: str) -> None:
     torch.manual_seed(1)
-    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16))
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model=end_model))
     model = ThicknessModel(SMALL)
     planner = _planner(phi, model)
     state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2)

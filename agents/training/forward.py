@@ -7,7 +7,14 @@ embeds every image once with the trained psi; demonstration ``d`` becomes a sequ
 thickness normalised to [-1, 1]. An action that made no slice has the STOP embedding as its
 slice target; a newest slice the detector missed has no slice target (masked).
 
-Loss: ``λ1 MSE(ẑ°, z°) + λ2 MSE(ẑˢ, zˢ) + λ3 BCE(STOP)`` over every predicted step.
+Loss: ``λ1 MSE(ẑ°, z°) + λ2 MSE(ẑˢ, zˢ) + λ3 BCE(STOP)`` over every predicted step, plus
+``λ4 (read(ẑˢ) - read(zˢ))^2`` where a slice was observed (``read_loss_weight``): ``read`` is the
+embedding model's log-thickness estimate, the one number of ẑˢ the planner's objective uses. The
+MSE over all of zˢ's entries leaves it loose (cucumber slices read 4-5 mm off on one-step
+predictions without it, docs/experiments.md). With phi's default ``end_model="cuttable"`` the
+STOP and last-slice logits come from ``ĉ``, what phi reads the held piece can still give, and
+``cuttable_loss_weight`` weighs the squared error of ``log ĉ`` against the collection's
+remaining length (less grip and clearance) on the observed z° where rollouts start.
 
 Multi-step training with a curriculum (``curriculum_horizon``): from every start step of every
 sequence the model rolls ``h`` steps, its own predicted ẑ° fed back as the next input, except that
@@ -30,6 +37,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,6 +99,15 @@ class ForwardTrainConfig:
     """λ2, the weight of MSE(ẑˢ, zˢ) (the STOP embedding where no slice was made)."""
     stop_loss_weight: float = 1.0
     """Weight of the STOP probability's binary cross-entropy."""
+    cuttable_loss_weight: float = 1.0
+    """Weight of the squared error of ``log ĉ``, what phi reads the held piece can still give
+    (only with ``model.end_model="cuttable"``; targets below 1 mm count as 1 mm)."""
+    cuttable_on_predictions: bool = False
+    """Fit ``ĉ`` on phi's predicted z° too, not only on the observed ones (measured: worse,
+    docs/experiments.md)."""
+    read_loss_weight: float = 10.0
+    """λ4, the weight of the squared error of the log thickness the embedding model reads off ẑˢ
+    against its read of the observed zˢ (needs the ordinal slice head or a thickness head)."""
     max_horizon: int = 5
     """Longest rollout of the curriculum before the whole-sequence phase (paper: 5)."""
     horizon_every: int = 5
@@ -119,7 +136,14 @@ class ForwardTrainConfig:
         check_common_config(self)
         if self.boxes not in BOX_SOURCES:
             raise ValueError(f"boxes must be one of {BOX_SOURCES}, got {self.boxes!r}")
-        for name in ("held_loss_weight", "slice_loss_weight", "stop_loss_weight", "aux_loss_weight"):
+        for name in (
+            "held_loss_weight",
+            "slice_loss_weight",
+            "stop_loss_weight",
+            "cuttable_loss_weight",
+            "read_loss_weight",
+            "aux_loss_weight",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_horizon < 1 or self.horizon_every < 1 or self.full_sequence_epochs < 0:
@@ -140,6 +164,9 @@ class ForwardTrainConfig:
         """The config of a ``to_dict`` result (or of a partial dict: missing fields keep their defaults)."""
         return cls(**dict(d))
 
+
+_MIN_CUTTABLE_M = 0.001
+"""Smaller cuttable lengths (the end of a piece, or past it) count as this in ``log ĉ``'s loss."""
 
 FULL_SEQUENCE = 10**6
 """``curriculum_horizon``'s value for "the whole sequence"."""
@@ -179,6 +206,8 @@ class ForwardSequences:
         vegetable: int64 ``[N]``.
         slice_class / remaining_class: int64 ``[N, L]`` true classes after step t (-1 without a slice).
         log_relative_thickness: ``[N, L]`` the slice's ``log(actual / l)`` (NaN without one).
+        cuttable_m: ``[N, L + 1]`` what the held piece could still give before step t (its length
+            less the grip and the blade's clearance; NaN past the end).
         held_crops / slice_crops / held_geometry / slice_geometry: the crops the embeddings were
             computed from (``[N, L + 1, ...]`` and ``[N, L, ...]``), for fine-tuning psi.
     """
@@ -196,6 +225,7 @@ class ForwardSequences:
     slice_class: torch.Tensor
     remaining_class: torch.Tensor
     log_relative_thickness: torch.Tensor
+    cuttable_m: torch.Tensor
     held_crops: torch.Tensor
     held_geometry: torch.Tensor
     slice_crops: torch.Tensor
@@ -246,6 +276,7 @@ def forward_sequences(
         slice_class=torch.full((n, length), -1, dtype=torch.int64),
         remaining_class=torch.full((n, length), -1, dtype=torch.int64),
         log_relative_thickness=torch.full((n, length), float("nan")),
+        cuttable_m=torch.full((n, length + 1), float("nan")),
         held_crops=torch.zeros(n, length + 1, *crop_shape, dtype=torch.uint8),
         held_geometry=torch.zeros(n, length + 1, 4),
         slice_crops=torch.zeros(n, length, *crop_shape, dtype=torch.uint8),
@@ -261,7 +292,9 @@ def forward_sequences(
     # The env ends an episode when less than the smallest command fits past the tongs.
     veg = torch.as_tensor(rows["vegetable"]).long()
     min_cut = torch.tensor([GRIP_LENGTH_M[VegetableType(int(v))] + TONG_CLEARANCE_M for v in veg])
-    last = created & (torch.as_tensor(rows["remaining_length_after_m"]).double() - min_cut < ACTION_LOW_M)
+    cuttable_before = torch.as_tensor(rows["remaining_length_before_m"]).double() - min_cut
+    cuttable_after = torch.as_tensor(rows["remaining_length_after_m"]).double() - min_cut
+    last = created & (cuttable_after < ACTION_LOW_M)
     for r in range(n_rows):
         i, t = index_of[int(demo[r])], int(step[r])
         if t == 0:
@@ -270,6 +303,8 @@ def forward_sequences(
             seq.held_crops[i, 0] = out["crops", "held_piece"][j]
             seq.held_geometry[i, 0] = out["box_geometry", "held_piece"][j]
             seq.held_found[i, 0] = held_found[j]
+            seq.cuttable_m[i, 0] = float(cuttable_before[r])
+        seq.cuttable_m[i, t + 1] = float(cuttable_after[r])
         seq.held_found[i, t + 1] = held_found[r]
         seq.held[i, t + 1] = out["embedding", "held_piece"][r]
         seq.held_crops[i, t + 1] = out["crops", "held_piece"][r]
@@ -307,15 +342,21 @@ class RolloutLoss:
     held: torch.Tensor
     slice: torch.Tensor
     end: torch.Tensor
+    read: torch.Tensor
+    cuttable: torch.Tensor
     n_held: int
     n_slice: int
     n_end: int
+    n_read: int
+    n_cuttable: int
 
     def total(self, config: ForwardTrainConfig) -> torch.Tensor:
         return (
             config.held_loss_weight * self.held / max(self.n_held, 1)
             + config.slice_loss_weight * self.slice / max(self.n_slice, 1)
             + config.stop_loss_weight * self.end / max(self.n_end, 1)
+            + config.read_loss_weight * self.read / max(self.n_read, 1)
+            + config.cuttable_loss_weight * self.cuttable / max(self.n_cuttable, 1)
         )
 
 
@@ -371,23 +412,34 @@ def rollout_loss(
     rng: torch.Generator | None = None,
     held: torch.Tensor | None = None,
     slices: torch.Tensor | None = None,
+    read: nn.Module | None = None,
+    cuttable_on_predictions: bool = False,
 ) -> RolloutLoss:
     """Loss of ``horizon``-step rollouts from every start step of every sequence (``rollouts``).
 
     Terms: MSE of ẑ° where the next held piece was found; MSE of ẑˢ against the observed slice,
     or the STOP embedding where no slice was made; binary cross-entropy of the STOP logit and,
-    on steps that are not a STOP, of the last-slice logit.
+    on steps that are not a STOP, of the last-slice logit; with ``read``, the squared error of
+    ``read(ẑˢ)`` against ``read(zˢ)`` where a slice was observed; with ``end_model="cuttable"``,
+    the squared error of ``log ĉ`` on the observed start (and, with ``cuttable_on_predictions``,
+    on every predicted z°).
 
     Args:
         phi, seq, horizon, tf_prob, rng: as ``rollouts``.
         held / slices: embeddings to use instead of ``seq.held`` / ``seq.slice`` (fine-tuning).
+        read: ``z [B, D] -> [B]`` the embedding model's log-thickness estimate
+            (``ThicknessModel.thickness_estimator``); without it the read term is 0.
+        cuttable_on_predictions: also fit ``ĉ`` on the predicted z° (``ForwardTrainConfig``).
     """
     held_all = seq.held if held is None else held
     slices = seq.slice if slices is None else slices
     n, dim = seq.mask.shape[0], held_all.shape[-1]
-    total = {"held": held_all.new_zeros(()), "slice": held_all.new_zeros(()), "end": held_all.new_zeros(())}
-    counts = {"held": 0, "slice": 0, "end": 0}
+    zero = held_all.new_zeros(())
+    total = {"held": zero, "slice": zero, "end": zero, "read": zero, "cuttable": zero}
+    counts = {"held": 0, "slice": 0, "end": 0, "read": 0, "cuttable": 0}
+    reads_cuttable = phi.config.end_model == "cuttable"
     stop_target = phi.stop_embedding.expand(n, dim)
+    observed_read = None if read is None else read(slices.flatten(0, 1)).view(slices.shape[:2])
 
     def step(start, k, t, valid, next_held, slice_pred, end_logits) -> None:
         use_held = valid & seq.held_found[:, t + 1]
@@ -397,6 +449,24 @@ def rollout_loss(
         has_target = valid & (seq.has_slice[:, t] | seq.no_slice[:, t])
         total["slice"] = total["slice"] + ((slice_pred - target) ** 2).mean(-1)[has_target].sum()
         counts["slice"] += int(has_target.sum())
+        if observed_read is not None:
+            seen = valid & seq.has_slice[:, t]
+            total["read"] = total["read"] + ((read(slice_pred) - observed_read[:, t]) ** 2)[seen].sum()
+            counts["read"] += int(seen.sum())
+        if reads_cuttable:
+            # What is left, read off the observed z° a rollout starts from (and off each prediction).
+            pairs = [(held_all[:, t], seq.cuttable_m[:, t], valid if k == 0 else None)]
+            if cuttable_on_predictions:
+                pairs.append((next_held, seq.cuttable_m[:, t + 1], valid))
+            for z, c, m in pairs:
+                if m is None:
+                    continue
+                known = ~torch.isnan(c)
+                m = m & known  # (NaN targets replaced first: masked out, they would still poison the gradient)
+                target = torch.log(torch.where(known, c, 0.01).clamp_min(_MIN_CUTTABLE_M) / 0.01).to(z.dtype)
+                err = phi.log_cuttable(z).squeeze(-1) - target
+                total["cuttable"] = total["cuttable"] + (err**2)[m].sum()
+                counts["cuttable"] += int(m.sum())
         stop = seq.stop[:, t]
         bce_stop = F.binary_cross_entropy_with_logits(end_logits[:, 0], stop.float(), reduction="none")
         bce_last = F.binary_cross_entropy_with_logits(end_logits[:, 1], seq.last[:, t].float(), reduction="none")
@@ -404,7 +474,7 @@ def rollout_loss(
         counts["end"] += int(valid.sum())
 
     rollouts(phi, seq, horizon, tf_prob, rng, held_all, step)
-    return RolloutLoss(total["held"], total["slice"], total["end"], counts["held"], counts["slice"], counts["end"])
+    return RolloutLoss(**total, **{f"n_{k}": v for k, v in counts.items()})
 
 
 def end_accuracy(phi: ForwardModel, seq: ForwardSequences, held: torch.Tensor | None = None) -> dict[str, float | None]:
@@ -472,6 +542,8 @@ class ForwardStage(TrainingStage):
         "val_one_step_mse",
         "val_held_mse",
         "val_slice_mse",
+        "val_read_mse",
+        "val_cuttable_log_rmse",
         "val_stop_accuracy",
         "val_last_accuracy",
         "val_aux_loss",
@@ -502,12 +574,21 @@ class ForwardStage(TrainingStage):
         )
         if len(self.train_seq) == 0:
             raise TrainingError(f"no demonstrations in the train split of {getattr(dataset, 'path', 'the dataset')}")
+        if config.read_loss_weight > 0 and model.thickness_estimator() is None:
+            raise TrainingError(
+                "forward.read_loss_weight > 0 needs a thickness estimate of the embedding model (the ordinal "
+                "slice head or a thickness head); set forward.read_loss_weight=0"
+            )
 
     def upstream(self) -> dict[str, str]:
         ups = {"embedding": model_fingerprint(self.thickness_model.state_dict())}
         if self.detector is not None:
             ups["detector"] = model_fingerprint(self.detector.state_dict())
         return ups
+
+    def reader(self, model: ForwardBundle) -> nn.Module | None:
+        """The log-thickness estimate of the embedding model phi predicts for (the fine-tuned one if any)."""
+        return (model.thickness_model or self.thickness_model).thickness_estimator()
 
     def build_model(self) -> ForwardBundle:
         psi = copy.deepcopy(self.thickness_model).eval() if self.config.finetune_embedding else None
@@ -535,7 +616,10 @@ class ForwardStage(TrainingStage):
             if model.thickness_model is not None:
                 held, slices = _finetuned_embeddings(model.thickness_model, seq)
                 aux = _aux_loss(model.thickness_model, seq, held, slices, self.embedding_config)
-            loss = rollout_loss(model.forward_model, seq, horizon, tf, rng.shuffle, held, slices).total(cfg)
+            read = self.reader(model) if cfg.read_loss_weight > 0 else None
+            loss = rollout_loss(
+                model.forward_model, seq, horizon, tf, rng.shuffle, held, slices, read, cfg.cuttable_on_predictions
+            ).total(cfg)
             if aux is not None:
                 loss = loss + cfg.aux_loss_weight * aux
             if not loss.requires_grad:  # no start step in this batch: no held piece was found anywhere
@@ -563,8 +647,19 @@ class ForwardStage(TrainingStage):
         if model.thickness_model is not None:
             held, slices = _finetuned_embeddings(model.thickness_model, self.val_seq)
             aux = float(_aux_loss(model.thickness_model, self.val_seq, held, slices, self.embedding_config))
-        r = rollout_loss(model.forward_model, self.val_seq, self.config.max_horizon, held=held, slices=slices)
-        one = rollout_loss(model.forward_model, self.val_seq, 1, held=held, slices=slices)
+        on_predictions = self.config.cuttable_on_predictions
+        r = rollout_loss(
+            model.forward_model,
+            self.val_seq,
+            self.config.max_horizon,
+            held=held,
+            slices=slices,
+            read=self.reader(model),
+            cuttable_on_predictions=on_predictions,
+        )
+        one = rollout_loss(
+            model.forward_model, self.val_seq, 1, held=held, slices=slices, cuttable_on_predictions=on_predictions
+        )
         loss = float(r.total(self.config))
         metrics = {
             "loss": loss,
@@ -572,6 +667,10 @@ class ForwardStage(TrainingStage):
             "one_step_mse": (float(one.held) + float(one.slice)) / max(one.n_held + one.n_slice, 1),
             "held_mse": float(r.held) / max(r.n_held, 1),
             "slice_mse": float(r.slice) / max(r.n_slice, 1),
+            # Squared error of the log thickness read off the predicted slices (max_horizon rollouts).
+            "read_mse": float(r.read) / max(r.n_read, 1) if r.n_read else None,
+            # log ĉ's error on the observed z° (and the one-step predictions, if fitted there).
+            "cuttable_log_rmse": math.sqrt(float(one.cuttable) / one.n_cuttable) if one.n_cuttable else None,
             **end_accuracy(model.forward_model, self.val_seq, held),
             "aux_loss": aux if model.thickness_model is not None else None,
         }
@@ -650,7 +749,11 @@ def load_forward_model(
     """
     file = resolve_checkpoint(path, "forward")
     payload = read_checkpoint(file, "forward", allow_version_mismatch)
-    config = config_from_payload(payload, ForwardTrainConfig, file)
+    stored = dict(payload["config"])
+    if isinstance(stored.get("model"), Mapping) and "end_model" not in stored["model"]:
+        # Written before phi had end models: its end logits came from the MLP.
+        stored["model"] = {**stored["model"], "end_model": "mlp"}
+    config = config_from_payload({**payload, "config": stored}, ForwardTrainConfig, file)
     thickness = None
     if config.finetune_embedding:
         if "thickness_model_config" not in payload:
