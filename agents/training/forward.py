@@ -749,10 +749,10 @@ def load_forward_model(
     """
     file = resolve_checkpoint(path, "forward")
     payload = read_checkpoint(file, "forward", allow_version_mismatch)
-    stored = dict(payload["config"])
-    if isinstance(stored.get("model"), Mapping) and "end_model" not in stored["model"]:
+    stored = payload["config"]
+    if isinstance(stored, Mapping) and isinstance(stored.get("model"), Mapping) and "end_model" not in stored["model"]:
         # Written before phi had end models: its end logits came from the MLP.
-        stored["model"] = {**stored["model"], "end_model": "mlp"}
+        stored = {**stored, "model": {**stored["model"], "end_model": "mlp"}}
     config = config_from_payload({**payload, "config": stored}, ForwardTrainConfig, file)
     thickness = None
     if config.finetune_embedding:
