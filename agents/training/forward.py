@@ -441,6 +441,14 @@ def rollout_loss(
     stop_target = phi.stop_embedding.expand(n, dim)
     observed_read = None if read is None else read(slices.flatten(0, 1)).view(slices.shape[:2])
 
+    def cuttable_term(z: torch.Tensor, cuttable: torch.Tensor, use: torch.Tensor) -> None:
+        known = ~torch.isnan(cuttable)
+        use = use & known  # (NaN targets replaced first: masked out, they would still poison the gradient)
+        target = torch.log(torch.where(known, cuttable, 0.01).clamp_min(_MIN_CUTTABLE_M) / 0.01).to(z.dtype)
+        err = phi.log_cuttable(z).squeeze(-1) - target
+        total["cuttable"] = total["cuttable"] + (err**2)[use].sum()
+        counts["cuttable"] += int(use.sum())
+
     def step(start, k, t, valid, next_held, slice_pred, end_logits) -> None:
         use_held = valid & seq.held_found[:, t + 1]
         total["held"] = total["held"] + ((next_held - held_all[:, t + 1]) ** 2).mean(-1)[use_held].sum()
@@ -453,20 +461,11 @@ def rollout_loss(
             seen = valid & seq.has_slice[:, t]
             total["read"] = total["read"] + ((read(slice_pred) - observed_read[:, t]) ** 2)[seen].sum()
             counts["read"] += int(seen.sum())
-        if reads_cuttable:
-            # What is left, read off the observed z° a rollout starts from (and off each prediction).
-            pairs = [(held_all[:, t], seq.cuttable_m[:, t], valid if k == 0 else None)]
-            if cuttable_on_predictions:
-                pairs.append((next_held, seq.cuttable_m[:, t + 1], valid))
-            for z, c, m in pairs:
-                if m is None:
-                    continue
-                known = ~torch.isnan(c)
-                m = m & known  # (NaN targets replaced first: masked out, they would still poison the gradient)
-                target = torch.log(torch.where(known, c, 0.01).clamp_min(_MIN_CUTTABLE_M) / 0.01).to(z.dtype)
-                err = phi.log_cuttable(z).squeeze(-1) - target
-                total["cuttable"] = total["cuttable"] + (err**2)[m].sum()
-                counts["cuttable"] += int(m.sum())
+        # What is left, read off the observed z° a rollout starts from (and off each prediction).
+        if reads_cuttable and k == 0:
+            cuttable_term(held_all[:, t], seq.cuttable_m[:, t], valid)
+        if reads_cuttable and cuttable_on_predictions:
+            cuttable_term(next_held, seq.cuttable_m[:, t + 1], valid)
         stop = seq.stop[:, t]
         bce_stop = F.binary_cross_entropy_with_logits(end_logits[:, 0], stop.float(), reduction="none")
         bce_last = F.binary_cross_entropy_with_logits(end_logits[:, 1], seq.last[:, t].float(), reduction="none")
