@@ -109,6 +109,13 @@ RUNTIME_MODEL_FIELDS = (
 
 
 _IK_DAMPING = 1e-8 * np.eye(6)  # damped least squares: keeps J J^T invertible near singularities
+try:  # np.linalg.solve's gufunc for one right-hand side: the same result to the bit, ~4 us less a call
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _solve1(a, b, signature="dd->d")
+except ImportError:  # a numpy without it: the public function
+    _solve = np.linalg.solve
 
 
 class IKError(RuntimeError):
@@ -331,7 +338,8 @@ class SlicePhysics:
         self._jac_pos = np.zeros((3, m.nv))
         self._jac_rot = np.zeros((3, m.nv))
         self._ik_jac, self._ik_error = np.zeros((6, 6)), np.zeros(6)
-        self._ik_view_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, slice]] = {}
+        self._ik_normal, self._ik_dq = np.zeros((6, 6)), np.zeros(6)
+        self._ik_view_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, slice]] = {}
         # BVH nodes of the bodies whose geoms change at run time (a snapshot copies only these).
         changing = [self.held_body, self.tongs_body, *self.slice_bodies]
         self._runtime_bvh_nodes = np.concatenate(
@@ -380,8 +388,9 @@ class SlicePhysics:
         d.mocap_pos[:] = self.data.mocap_pos
         # Views and buffers made once per arm: this loop runs ~25 times an env step, and at a few
         # microseconds per numpy call its Python overhead is most of its cost.
-        qpos, xpos, xmat, dofs = self._ik_views(arm)
-        jac, e = self._ik_jac, self._ik_error
+        qpos, xpos, xmat, xmat9, dofs = self._ik_views(arm)
+        jac, e, normal, dq = self._ik_jac, self._ik_error, self._ik_normal, self._ik_dq
+        jac_pos, jac_rot, site = self._jac_pos, self._jac_rot, arm.site
         q = np.array(q_init, dtype=np.float64)
         err = np.inf
         cur_quat = np.zeros(4)
@@ -390,32 +399,37 @@ class SlicePhysics:
             qpos[:] = q
             mujoco.mj_kinematics(m, d)
             np.subtract(target_pos, xpos, out=e[:3])
-            mujoco.mju_mat2Quat(cur_quat, d.site_xmat[arm.site])
+            mujoco.mju_mat2Quat(cur_quat, xmat9)
             mujoco.mju_subQuat(rot_err, target_quat, cur_quat)
             np.matmul(xmat, rot_err, out=e[3:])
             err = math.sqrt(float(e.dot(e)))
             if err < tol:
                 return q
             mujoco.mj_comPos(m, d)
-            mujoco.mj_jacSite(m, d, self._jac_pos, self._jac_rot, arm.site)
-            jac[:3], jac[3:] = self._jac_pos[:, dofs], self._jac_rot[:, dofs]
-            dq = jac.T @ np.linalg.solve(jac @ jac.T + _IK_DAMPING, e)
+            mujoco.mj_jacSite(m, d, jac_pos, jac_rot, site)
+            jac[:3], jac[3:] = jac_pos[:, dofs], jac_rot[:, dofs]
+            # dq = J^T (J J^T + damping)^-1 e, into buffers; the solve is np.linalg.solve's own
+            # kernel without its argument checks (a third of an iteration's cost).
+            np.matmul(jac, jac.T, out=normal)
+            normal += _IK_DAMPING
+            np.matmul(jac.T, _solve(normal, e), out=dq)
             # Trust region: large steps jump between IK branches.
-            step = float(np.abs(dq).max())
+            step = max(map(abs, dq.tolist()))
             if step > 0.3:
                 dq *= 0.3 / step
             q = q + dq
         raise IKError(f"IK did not converge: pose error {err:.2e} for target {np.round(target_pos, 4)}")
 
-    def _ik_views(self, arm: ArmIds) -> tuple[np.ndarray, np.ndarray, np.ndarray, slice]:
-        """The scratch data's views of ``arm``: joint angles, site position and rotation, dof slice."""
+    def _ik_views(self, arm: ArmIds) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, slice]:
+        """The scratch data's views of ``arm``: joint angles, site position, rotation (3x3 and flat), dofs."""
         views = self._ik_view_cache.get(arm.site)
         if views is None:
             d = self._scratch
             q0, v0, n = int(arm.qpos[0]), int(arm.dof[0]), len(arm.qpos)
             if not (np.array_equal(arm.qpos, np.arange(q0, q0 + n)) and np.array_equal(arm.dof, np.arange(v0, v0 + n))):
                 raise ValueError("an arm's joints must be consecutive in qpos and qvel (scene.build_mjcf)")
-            views = (d.qpos[q0 : q0 + n], d.site_xpos[arm.site], d.site_xmat[arm.site].reshape(3, 3), slice(v0, v0 + n))
+            xmat9 = d.site_xmat[arm.site]
+            views = (d.qpos[q0 : q0 + n], d.site_xpos[arm.site], xmat9.reshape(3, 3), xmat9, slice(v0, v0 + n))
             self._ik_view_cache[arm.site] = views
         return views
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 import os
 import sys
 
@@ -96,18 +97,37 @@ def select_gl_backend() -> str | None:
 class SceneRenderer:
     """Renders one camera of the slicing scene: RGB, segmentation and depth, at one size.
 
+    Geoms whose bounding sphere lies wholly outside the camera's view frustum are left out of
+    the frame before MuJoCo builds its scene (``visible_geoms``): no pixel changes, since a
+    geom outside the frustum draws nothing and nothing else depends on it (no shadows or
+    reflections), but software GL (llvmpipe) pays ~20 us for every geom it is handed, and most
+    of the arms' links stay out of the side camera's view.
+
     Args:
         model: the compiled scene.
         width, height: image size in pixels.
         geomgroups: which geom groups to draw (groups 0-5).
+        cull: leave out the geoms outside the frustum (``False``: hand MuJoCo every drawn geom,
+            the reference the tests compare against).
     """
 
-    def __init__(self, model, width: int, height: int, geomgroups: tuple[int, ...]) -> None:
+    # Grows every bounding sphere before the frustum test: a geom is left out only when it
+    # is clearly outside, never on the strength of the last bits of a bound.
+    CULL_MARGIN_REL = 0.05
+    CULL_MARGIN_M = 0.005
+
+    def __init__(self, model, width: int, height: int, geomgroups: tuple[int, ...], cull: bool = True) -> None:
+        import mujoco
+
         self._model = model
+        self._cull = cull
         self._width, self._height = width, height
         self._geomgroups = geomgroups
         self._renderer = None
         self._option = None
+        self._drawn_group = np.array([g in geomgroups for g in range(6)])
+        # Planes have no bounding sphere (geom_rbound 0): never left out.
+        self._cullable = np.asarray(model.geom_type) != int(mujoco.mjtGeom.mjGEOM_PLANE)
 
     def _ensure(self):
         if self._renderer is not None:
@@ -131,33 +151,110 @@ class SceneRenderer:
         self._option.geomgroup[:] = [1 if g in self._geomgroups else 0 for g in range(6)]
         return self._renderer
 
+    def drawn_geoms(self) -> np.ndarray:
+        """Geoms MuJoCo would draw: in a drawn group (clamped to 0-5, as MuJoCo does), not transparent."""
+        return np.flatnonzero(self._drawn_mask())
+
+    def visible_geoms(self, data, camera: int) -> np.ndarray:
+        """The drawn geoms whose bounding sphere meets ``camera``'s view frustum (for ``camera`` >= 0).
+
+        The sphere is centred on the geom's frame (``data.geom_xpos``: the positions the frame
+        will show) with radius ``geom_rbound``, grown by ``CULL_MARGIN_REL`` and
+        ``CULL_MARGIN_M``; a free camera (-1), or ``cull=False``, keeps every drawn geom.
+        """
+        drawn = self._drawn_mask()
+        drawn[self._outside_frustum(drawn, data, camera)] = False
+        return np.flatnonzero(drawn)
+
+    def _drawn_mask(self) -> np.ndarray:
+        m = self._model
+        # mode="clip": MuJoCo draws a geom of group < 0 or > 5 as one of group 0 or 5.
+        return np.take(self._drawn_group, m.geom_group, mode="clip") & (m.geom_rgba[:, 3] > 0)
+
+    def _outside_frustum(self, drawn: np.ndarray, data, camera: int) -> np.ndarray:
+        """Indices of the drawn geoms whose bounding sphere lies wholly outside the frustum.
+
+        Whole-model arrays, no per-geom indexing: this runs every frame, and at a few
+        microseconds a numpy call, the number of calls is its cost.
+        """
+        if camera < 0 or not self._cull:
+            return np.zeros(0, dtype=np.int64)
+        m = self._model
+        tan_y = math.tan(0.5 * math.radians(float(m.cam_fovy[camera])))
+        tan_x = tan_y * self._width / self._height
+        near = float(m.vis.map.znear) * float(m.stat.extent)
+        # Camera frame: x right, y up, looking along -z (MuJoCo's convention).
+        local = (data.geom_xpos - data.cam_xpos[camera]) @ data.cam_xmat[camera].reshape(3, 3)
+        depth = -local[:, 2]
+        # geom_rbound bounds a geom about its frame; MuJoCo's collision midphase relies on it too,
+        # so whatever resizes a geom at run time keeps it current (SlicePhysics does).
+        radius = m.geom_rbound * (1.0 + self.CULL_MARGIN_REL) + self.CULL_MARGIN_M
+        # Distance past each side plane (normalised); the sphere is wholly outside when one
+        # exceeds its radius. The far plane (50 model extents) is never the one.
+        side_x = (np.abs(local[:, 0]) - tan_x * depth) * (1.0 / math.hypot(1.0, tan_x))
+        side_y = (np.abs(local[:, 1]) - tan_y * depth) * (1.0 / math.hypot(1.0, tan_y))
+        outside = (np.maximum(np.maximum(side_x, side_y), near - depth) > radius) & drawn & self._cullable
+        return np.flatnonzero(outside)
+
+    def _update_scene(self, renderer, data, camera: int) -> None:
+        """MuJoCo's scene for this frame, without the geoms outside the frustum.
+
+        They are left out by zeroing their alpha in the model (MuJoCo adds no geom of alpha 0)
+        for the time of ``mjv_updateScene`` only; the model's values are put back to the bit.
+        """
+        m = self._model
+        left_out = self._outside_frustum(self._drawn_mask(), data, camera)
+        if left_out.size == 0:
+            renderer.update_scene(data, camera=camera, scene_option=self._option)
+            return
+        alpha = m.geom_rgba[left_out, 3].copy()
+        m.geom_rgba[left_out, 3] = 0.0
+        try:
+            renderer.update_scene(data, camera=camera, scene_option=self._option)
+        finally:
+            m.geom_rgba[left_out, 3] = alpha
+
     def rgb(self, data, camera: int) -> np.ndarray:
         """A fresh uint8 (H, W, 3) image."""
         r = self._ensure()
-        r.update_scene(data, camera=camera, scene_option=self._option)
+        self._update_scene(r, data, camera)
         return r.render().copy()
 
     def segmentation(self, data, camera: int) -> np.ndarray:
-        """Geom id per pixel (int32 (H, W)), -1 where no geom is seen."""
+        """Geom id per pixel (int32 (H, W)), -1 where no geom is seen.
+
+        MuJoCo's segmentation render (every geom drawn unlit in a colour that encodes its index
+        in the scene plus one, 0 for none), read as an RGB frame and decoded here: the same ids
+        as ``mujoco.Renderer``'s segmentation mode for a fifth of its Python cost.
+        """
         import mujoco
 
         r = self._ensure()
-        r.enable_segmentation_rendering()
+        self._update_scene(r, data, camera)
+        scn = r.scene
+        flags = scn.flags
+        segment, idcolor = int(mujoco.mjtRndFlag.mjRND_SEGMENT), int(mujoco.mjtRndFlag.mjRND_IDCOLOR)
+        saved = flags[segment], flags[idcolor]
+        flags[segment] = flags[idcolor] = True
         try:
-            r.update_scene(data, camera=camera, scene_option=self._option)
-            seg = r.render()
+            colours = r.render()
         finally:
-            r.disable_segmentation_rendering()
-        ids = seg[..., 0].copy()
-        ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
-        return ids
+            flags[segment], flags[idcolor] = saved
+        geom = int(mujoco.mjtObj.mjOBJ_GEOM)
+        lookup = np.full(scn.ngeom + 1, -1, dtype=np.int32)
+        for g in scn.geoms[: scn.ngeom]:
+            if g.segid != -1 and g.objtype == geom:
+                lookup[g.segid + 1] = g.objid
+        code = colours.astype(np.int32)
+        code = code[..., 0] | (code[..., 1] << 8) | (code[..., 2] << 16)
+        return lookup[code]
 
     def depth(self, data, camera: int) -> np.ndarray:
         """Distance from the camera plane in metres (float32 (H, W))."""
         r = self._ensure()
         r.enable_depth_rendering()
         try:
-            r.update_scene(data, camera=camera, scene_option=self._option)
+            self._update_scene(r, data, camera)
             depth = r.render()
         finally:
             r.disable_depth_rendering()
@@ -181,17 +278,14 @@ def label_boxes(labels: np.ndarray, num_labels: int) -> np.ndarray:
         ``-1`` for labels that cover no pixel.
     """
     h, w = labels.shape
-    flat = labels.ravel()
-    xs = np.tile(np.arange(w), h)
-    ys = np.repeat(np.arange(h), w)
-    x0 = np.full(num_labels, w, dtype=np.int64)
-    y0 = np.full(num_labels, h, dtype=np.int64)
-    x1 = np.full(num_labels, -1, dtype=np.int64)
-    y1 = np.full(num_labels, -1, dtype=np.int64)
-    np.minimum.at(x0, flat, xs)
-    np.minimum.at(y0, flat, ys)
-    np.maximum.at(x1, flat, xs)
-    np.maximum.at(y1, flat, ys)
-    boxes = np.stack([x0, y0, x1 + 1, y1 + 1], axis=1).astype(np.int32)
-    boxes[x1 < 0] = -1
+    # Which labels occur in each row and in each column, then the first and last of each.
+    lab = labels.astype(np.intp)
+    rows = np.bincount((lab * h + np.arange(h)[:, None]).ravel(), minlength=num_labels * h).reshape(num_labels, h) > 0
+    cols = np.bincount((lab * w + np.arange(w)).ravel(), minlength=num_labels * w).reshape(num_labels, w) > 0
+    y0 = rows.argmax(axis=1)
+    y1 = h - rows[:, ::-1].argmax(axis=1)
+    x0 = cols.argmax(axis=1)
+    x1 = w - cols[:, ::-1].argmax(axis=1)
+    boxes = np.stack([x0, y0, x1, y1], axis=1).astype(np.int32)
+    boxes[~rows.any(axis=1)] = -1
     return boxes
