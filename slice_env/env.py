@@ -199,14 +199,16 @@ class SliceVegetableEnv(gym.Env):
     Jaco meshes, same poses, cheaper on software GL), ``camera`` ("side", or the arm cameras
     "cutting_wrist" / "holding_wrist"), ``privileged_state`` (False), ``render_segmentation``
     (False), ``segmentation_boxes`` (False: no ``info["boxes"]``; True adds them at the cost of a
-    second, segmentation render of every frame, 1.5-2.5 ms at 64 px, a quarter of a step: ask for
+    second, segmentation render of every frame, ~1.2-1.5 ms at 64 px, a fifth of a step: ask for
     them where a tool reads them, as ``slice-bench collect`` does; an RL agent sees only the
     observation), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
 
     ## Speed
-    A step's cost does not grow with the slices on the board: a slice that has come to rest is
-    frozen until a slice approaches it fast or what it rests on moves (``slice_env.physics``),
-    and MuJoCo's sleeping then drops it from the simulation. ``snapshot()`` / ``restore()`` copy
+    A slice that has come to rest is frozen until a slice approaches it fast or what it rests on
+    moves (``slice_env.physics``), and MuJoCo's sleeping then drops it from the simulation, so a
+    full board costs far less than its slices would (a step still grows from ~4 to ~8 ms at 64 px
+    as a board fills: the leaning row the newest slices land on stays awake). The renderer draws
+    only the geoms inside the camera's view (``slice_env.rendering.SceneRenderer``). ``snapshot()`` / ``restore()`` copy
     and put back the whole env state for lookahead (50-70 us each on a board of 15 slices).
 
     ## Version history
