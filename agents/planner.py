@@ -93,6 +93,10 @@ class PlannerConfig:
     adaptation_after: int = 1
     """Observed steps before the first fit (1: from the first cut on, where a fit to the one cut
     overshot in the measurements of docs/experiments.md)."""
+    adaptation_window: int = 0
+    """Observed steps the fit looks at: the last ``adaptation_window`` (0: all of the episode's).
+    A window lets the offset follow an error that changes over the episode (phi errs most on a
+    long, uncut piece) instead of averaging the early cuts into the late ones."""
     adaptation_lr: float = 0.02
     """Adam's learning rate for the offset (normalised action units)."""
     adaptation_signal: str = "embedding"
@@ -111,11 +115,19 @@ class PlannerConfig:
     """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps", "adaptation_after"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < (
-                0 if name == "adaptation_steps" else 1
-            ):
-                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
+        for name in (
+            "horizon",
+            "candidates",
+            "elites",
+            "iterations",
+            "adaptation_steps",
+            "adaptation_after",
+            "adaptation_window",
+        ):
+            minimum = 0 if name in ("adaptation_steps", "adaptation_window") else 1
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < minimum:
+                kind = "a non-negative" if minimum == 0 else "a positive"
+                raise ValueError(f"{name} must be {kind} int, got {getattr(self, name)!r}")
         if self.elites > self.candidates or self.elites < 2:
             raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
         if not (self.init_std > 0 and self.min_std >= 0):
@@ -558,11 +570,13 @@ class LatentCEMAgent:
         """Adam steps on the action offset: the MAP estimate from this episode's observed steps.
 
         The negative log-posterior is ``sum_steps sum_entries sq / (2 error_scale) + prior * 0.5 *
-        (offset / 0.05)^2`` over the observed held-piece entries, and the slice entries where a
+        (offset / 0.05)^2`` over the observed held-piece entries (of the last ``adaptation_window``
+        steps, or all), and the slice entries where a
         slice was found (``sq`` the squared error of phi's prediction for the action taken).
         """
         offset = self.forward.action_offset
-        history = self._history
+        window = self.config.adaptation_window
+        history = self._history[-window:] if window else self._history
         held = torch.stack([h["held"] for h in history])
         action = torch.stack([h["action"] for h in history]).view(-1, 1)
         next_held = torch.stack([h["next_held"] for h in history])

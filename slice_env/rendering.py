@@ -152,7 +152,7 @@ class SceneRenderer:
         return self._renderer
 
     def drawn_geoms(self) -> np.ndarray:
-        """Geoms MuJoCo would draw: in a drawn group (clamped to 0-5, as MuJoCo does), not transparent."""
+        """Geoms MuJoCo would draw: in a drawn group (clamped to 0-5, as MuJoCo does), alpha above 0."""
         return np.flatnonzero(self._drawn_mask())
 
     def visible_geoms(self, data, camera: int) -> np.ndarray:
@@ -225,7 +225,7 @@ class SceneRenderer:
 
         MuJoCo's segmentation render (every geom drawn unlit in a colour that encodes its index
         in the scene plus one, 0 for none), read as an RGB frame and decoded here: the same ids
-        as ``mujoco.Renderer``'s segmentation mode for a fifth of its Python cost.
+        as ``mujoco.Renderer``'s segmentation mode for a quarter of its Python cost.
         """
         import mujoco
 

@@ -166,6 +166,45 @@ def test_adaptation_learns_a_hidden_action_bias(signal: str) -> None:
     assert after < 0.05 * errors[0]
 
 
+def test_adaptation_window_follows_a_changing_bias() -> None:
+    """The bias changes mid-episode (-0.1 for three cuts, then +0.05): a fit over the whole
+    episode lands between the two, a window of the last cut finds the new one."""
+    phi, model = _toy_world()
+    history = []
+    held = torch.zeros(DIM)
+    for bias, a in ((-0.1, -0.9), (-0.1, -0.7), (-0.1, -0.8), (0.05, -0.6)):
+        world = CorrectedForward(_toy_world()[0])
+        with torch.no_grad():
+            world.action_offset.fill_(bias)
+            next_held, next_slice, _ = world(held[None], torch.tensor([[a]]))
+        history.append(
+            {
+                "held": held,
+                "action": torch.tensor([a]),
+                "next_held": next_held[0],
+                "held_found": torch.tensor(True),
+                "next_slice": next_slice[0],
+                "has_slice": torch.tensor(True),
+            }
+        )
+    offsets = {}
+    for window in (0, 1):
+        agent = LatentCEMAgent.__new__(LatentCEMAgent)
+        agent.config = PlannerConfig(
+            adaptation=True, adaptation_steps=400, adaptation_lr=0.01, adaptation_prior=1.0, adaptation_window=window
+        )
+        agent.forward = CorrectedForward(phi)
+        agent.reward = LatentReward(model)
+        agent.error_scale = 1e-5
+        agent._history = list(history)
+        agent._adapt()
+        offsets[window] = agent.action_offset
+    assert abs(offsets[1] - 0.05) < 0.01, offsets
+    assert -0.1 < offsets[0] < 0.0, offsets  # the whole episode: between the two, near the three early cuts
+    with pytest.raises(ValueError, match="adaptation_window must be a non-negative int"):
+        PlannerConfig(adaptation_window=-1)
+
+
 def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     from agents.data import CollectConfig, collect_dataset, load_dataset
     from agents.detection import DetectorConfig
