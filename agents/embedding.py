@@ -119,6 +119,12 @@ class EmbeddingConfig:
     classes are bins of one continuous quantity, and ~25 % of the slices lie within 10 % of a
     bin edge, so the ordinal signal orders z by thickness and keeps mistakes between neighbours.
     With ``slice_head="ordinal"`` the regression is that head's ``mu`` (no layer of its own)."""
+    remaining_length_head: bool = False
+    """Also regress a held piece's log relative remaining length ``log(remaining / nominal
+    length)`` from z (``Linear(embedding_dim, 1)``, trained with
+    ``EmbeddingTrainConfig.remaining_length_loss_weight``): the held-piece classes are quarters of
+    the vegetable, so nothing asks z to tell a 150 mm piece from a 100 mm one, which the planner's
+    end-of-piece estimate needs."""
 
     def __post_init__(self) -> None:
         if isinstance(self.trunk_channels, list):
@@ -448,6 +454,8 @@ class ThicknessModel(nn.Module):
         thickness_head: ``Linear(embedding_dim, 1)`` (log relative thickness) with the linear slice
             head and ``config.thickness_head``, else ``None`` (the ordinal head's ``mu`` is the
             estimate); ``thickness_estimator()`` returns whichever applies.
+        remaining_length_head: ``Linear(embedding_dim, 1)`` (a held piece's log relative
+            remaining length) with ``config.remaining_length_head``, else ``None``.
     """
 
     def __init__(self, config: EmbeddingConfig | None = None) -> None:
@@ -463,6 +471,8 @@ class ThicknessModel(nn.Module):
         self.remaining_head = nn.Linear(config.embedding_dim, config.num_remaining_classes)
         self.vegetable_head = nn.Linear(config.embedding_dim, NUM_VEGETABLES) if config.vegetable_head else None
         self.thickness_head = nn.Linear(config.embedding_dim, 1) if config.thickness_head and not ordinal else None
+        # Made last: without it, every other layer draws the same initial weights as before it existed.
+        self.remaining_length_head = nn.Linear(config.embedding_dim, 1) if config.remaining_length_head else None
 
     def thickness_estimator(self) -> nn.Module | None:
         """A module ``z -> [B]`` log relative thickness, or ``None`` when the model has none."""
@@ -483,6 +493,8 @@ class ThicknessModel(nn.Module):
             out["log_relative_thickness"] = self.slice_head.mean_and_scale(z)[0]
         elif self.thickness_head is not None:
             out["log_relative_thickness"] = self.thickness_head(z).squeeze(-1)
+        if self.remaining_length_head is not None:
+            out["log_relative_remaining"] = self.remaining_length_head(z).squeeze(-1)
         return out
 
 

@@ -83,6 +83,13 @@ class PlannerConfig:
     ``"class_logprob"``: the target class's log-probability under the slice head."""
     stop_penalty: float = -1.0
     """Reward of a predicted STOP (the env's ``RewardConfig.stop_penalty``)."""
+    cuttable_rollout: str = "additive"
+    """How an imagined rollout of phi with ``end_model="cuttable"`` knows what is left:
+    ``"additive"``: ĉ is read once, off the observed z°, and each imagined cut takes its
+    thickness off it (the env's own bookkeeping: a slice leaves the piece shorter by itself);
+    ``"read"``: ĉ is read again off every predicted ẑ° (the first planner's way). Reading it
+    again lets CEM find plans whose imagined piece shrinks less than they cut (a 4 mm cut first
+    pushed the end of a thick-slice plan out of the horizon), and costs the head on every step."""
     stop_logit_bias: float = 0.0
     """Added to phi's STOP logit (``LatentReward``): above 0 the planner keeps further from the
     end of the piece than phi alone would."""
@@ -132,6 +139,8 @@ class PlannerConfig:
             raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
         if not (self.init_std > 0 and self.min_std >= 0):
             raise ValueError("init_std must be positive and min_std non-negative")
+        if self.cuttable_rollout not in ("additive", "read"):
+            raise ValueError(f"cuttable_rollout must be 'additive' or 'read', got {self.cuttable_rollout!r}")
         if self.rollout not in ("fused", "torchrl"):
             raise ValueError(f"rollout must be 'fused' or 'torchrl', got {self.rollout!r}")
         if self.objective not in LatentReward.OBJECTIVES:
@@ -158,6 +167,30 @@ class CorrectedForward(nn.Module):
         return self.phi(held, action + self.action_offset)
 
 
+class _ImaginedStep(nn.Module):
+    """One imagined step of phi: ``(z°, a, ĉ) -> (ẑ°, ẑˢ, end logits, ĉ')``.
+
+    With ``additive`` (and phi's ``end_model="cuttable"``) the end logits come from the carried
+    ``ĉ`` (+inf: not read yet, so it is read off this step's z°) and the cut's thickness is taken
+    off it; otherwise phi's own logits, and ``ĉ`` passes through.
+    """
+
+    def __init__(self, forward: CorrectedForward, additive: bool) -> None:
+        super().__init__()
+        self.forward_model = forward
+        self.additive = additive and forward.phi.config.end_model == "cuttable"
+
+    def forward(self, held, action, cuttable):
+        phi = self.forward_model.phi
+        if not self.additive:
+            return (*self.forward_model(held, action), cuttable)
+        corrected = action + self.forward_model.action_offset
+        next_held, slice_embedding, _ = phi(held, corrected)
+        cuttable = torch.where(torch.isinf(cuttable), phi.cuttable_m(held), cuttable)
+        end_logits = phi.end_logits_of(cuttable, corrected)
+        return next_held, slice_embedding, end_logits, cuttable - action_to_thickness_m(corrected.to(cuttable.dtype))
+
+
 class _Reward(nn.Module):
     def __init__(self, reward: LatentReward) -> None:
         super().__init__()
@@ -178,21 +211,23 @@ class LatentSlicingEnv(ModelBasedEnvBase):
     chance the imagined episode still runs, 1 at the start). Action: ``Bounded(-1, 1, (1,))``. A
     step writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"end_logits"`` ``[2]``,
     ``"survival"``, ``"reward"`` ``[1]`` (survival times the step's expected reward) and
-    ``"done"``/``"terminated"`` ``[1]`` (a predicted STOP or last slice).
+    ``"done"``/``"terminated"`` ``[1]`` (a predicted STOP or last slice). ``"cuttable_m"`` ``[1]``
+    is what the imagined piece can still give (+inf until read; ``additive_cuttable``).
 
     Args:
         forward: phi with its correction.
         reward: the latent reward.
+        additive_cuttable: ``PlannerConfig.cuttable_rollout == "additive"``.
     """
 
     STATE_KEYS = ("held_embedding", "target_thickness_m", "nominal_length_m", "target_class")
 
-    def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
+    def __init__(self, forward: CorrectedForward, reward: LatentReward, additive_cuttable: bool = True) -> None:
         world_model = TensorDictSequential(
             TensorDictModule(
-                forward,
-                in_keys=["held_embedding", "action"],
-                out_keys=["held_embedding", "slice_embedding", "end_logits"],
+                _ImaginedStep(forward, additive_cuttable),
+                in_keys=["held_embedding", "action", "cuttable_m"],
+                out_keys=["held_embedding", "slice_embedding", "end_logits", "cuttable_m"],
             ),
             TensorDictModule(
                 _Reward(reward),
@@ -216,6 +251,7 @@ class LatentSlicingEnv(ModelBasedEnvBase):
             nominal_length_m=Unbounded((1,)),
             target_class=Unbounded((1,)),
             survival=Unbounded((1,)),
+            cuttable_m=Unbounded((1,)),
             slice_embedding=Unbounded((d,)),
             end_logits=Unbounded((2,)),
         )
@@ -242,6 +278,7 @@ def latent_state(held_embedding: torch.Tensor, vegetable: int, target_class: int
             "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]]),
             "target_class": torch.tensor([float(target_class)]),
             "survival": torch.ones(1),
+            "cuttable_m": torch.full((1,), float("inf")),  # not read yet: read off z° at the first imagined step
             "slice_embedding": torch.zeros(d),
             "end_logits": torch.zeros(2),
             "done": torch.zeros(1, dtype=torch.bool),
@@ -261,9 +298,10 @@ class FusedWorldModel(nn.Module):
     at construction: build a new one after changing phi (the adaptation's offset is read live).
     """
 
-    def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
+    def __init__(self, forward: CorrectedForward, reward: LatentReward, additive_cuttable: bool = True) -> None:
         super().__init__()
         phi, reader = forward.phi, reward.reader
+        self.additive_cuttable = additive_cuttable
         self.forward_model, self.reward = forward, reward
         d = phi.config.embedding_dim
         linears = [m for m in phi.trunk if isinstance(m, nn.Linear)]
@@ -295,8 +333,18 @@ class FusedWorldModel(nn.Module):
         d, k = self.dim, self.read_dim
         reads, ends = [], []
         reads_cuttable = phi.config.end_model == "cuttable"
+        additive = reads_cuttable and self.additive_cuttable
+        if additive:  # read once off the observed z°, then each imagined cut takes its thickness off
+            cuttable = state["cuttable_m"].reshape(1, 1)
+            if torch.isinf(cuttable).any():
+                cuttable = phi.cuttable_m(state["held_embedding"].reshape(1, -1))
+            cuttable = cuttable.expand(n, 1)
+            cut = action_to_thickness_m(corrected.to(cuttable.dtype)).view(n, h)
         for t in range(h):
-            if reads_cuttable:
+            if additive:
+                ends.append(cuttable)
+                cuttable = cuttable - cut[:, t : t + 1]
+            elif reads_cuttable:
                 ends.append(phi.cuttable_m(held))  # of the step's input z°; the logits below
             x = torch.addmm(pre[:, t], held, self.first_held_t).relu_()
             for w_t, b in self.layers_t:
@@ -330,7 +378,7 @@ class LatentCEMPlanner(CEMPlanner):
     def __init__(self, env: LatentSlicingEnv, config: PlannerConfig) -> None:
         super().__init__(env, config.horizon, config.iterations, config.candidates, config.elites)
         self.config = config
-        self.fused = FusedWorldModel(env.forward_model, env.reward_model)
+        self.fused = FusedWorldModel(env.forward_model, env.reward_model, config.cuttable_rollout == "additive")
         self.generator = torch.Generator().manual_seed(config.seed)
         self._previous_mean: torch.Tensor | None = None
         self.last_plan: dict[str, torch.Tensor] = {}
@@ -433,7 +481,7 @@ class LatentCEMAgent:
             raise ValueError(
                 "adaptation_signal 'thickness' needs a thickness estimate: the ordinal slice head or a thickness head"
             )
-        self.env = LatentSlicingEnv(self.forward, self.reward)
+        self.env = LatentSlicingEnv(self.forward, self.reward, config.cuttable_rollout == "additive")
         self.planner = LatentCEMPlanner(self.env, config)
         self.action_units = action_units
         self.checkpoint_dir = None if checkpoint_dir is None else str(checkpoint_dir)

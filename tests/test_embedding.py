@@ -286,6 +286,25 @@ def test_samples_use_each_image_once(dataset) -> None:
         assert extra.boxes[i].tolist() == [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1], i
 
 
+def test_remaining_length_head_learns_the_held_pieces_length(dataset, tmp_path) -> None:
+    """Opt-in (the default model has no such head): trained, it reads the held piece's length."""
+    assert ThicknessModel(SMALL).remaining_length_head is None
+    samples = crop_samples(dataset.split("train"))
+    held = samples.kind != SLICE_SAMPLE
+    assert torch.isfinite(samples.log_relative_remaining[held]).all()
+    assert torch.isnan(samples.log_relative_remaining[~held]).all()
+    config = _config(epochs=15, model=dataclasses.replace(SMALL, remaining_length_head=True))
+    train_embedding(dataset, tmp_path, config, progress=False)
+    model = load_thickness_model(tmp_path).eval()
+    idx = torch.nonzero(held).flatten()
+    crops, geometry, _ = _crops(samples, idx, config.model)
+    with torch.no_grad():
+        predicted = model(crops, geometry)["log_relative_remaining"]
+    truth = samples.log_relative_remaining[idx]
+    r = float(torch.corrcoef(torch.stack([predicted, truth]))[0, 1])
+    assert r > 0.8, r  # the remaining length spans ~1.5 in log units; an untrained head reads noise
+
+
 # ---------------------------------------------------------------------------------------- training
 def test_tiny_training_beats_chance(dataset, trained) -> None:
     out, result = trained

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.modules.planners.cem import _PrecomputedActionsSequentialSetter
 
 from agents.embedding import EmbeddingConfig, ThicknessModel
-from agents.forward_model import ForwardConfig, ForwardModel, LatentReward, thickness_to_action
+from agents.forward_model import ForwardConfig, ForwardModel, LatentReward, action_to_thickness_m, thickness_to_action
 from agents.planner import (
     CorrectedForward,
     LatentCEMAgent,
@@ -58,7 +59,7 @@ def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
 
 def _planner(phi, model, **kw) -> LatentCEMPlanner:
     config = PlannerConfig(**{"horizon": 3, "candidates": 128, "elites": 16, "iterations": 8, **kw})
-    env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model))
+    env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model), config.cuttable_rollout == "additive")
     return LatentCEMPlanner(env, config)
 
 
@@ -95,21 +96,55 @@ def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
     assert previous.shape == (3, 1)
 
 
+@pytest.mark.parametrize("cuttable_rollout", ["additive", "read"])
 @pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
-def test_fused_rollout_equals_torchrl_rollout(end_model: str) -> None:
+def test_fused_rollout_equals_torchrl_rollout(end_model: str, cuttable_rollout: str) -> None:
     torch.manual_seed(1)
     phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model=end_model))
     model = ThicknessModel(SMALL)
-    planner = _planner(phi, model)
+    planner = _planner(phi, model, cuttable_rollout=cuttable_rollout)
     state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2)
     actions = torch.rand(32, 3, 1) * 2 - 1
     fused = planner.imagined_returns(state, actions)
-    planner.config = PlannerConfig(horizon=3, candidates=32, elites=4, rollout="torchrl")
+    planner.config = dataclasses.replace(planner.config, rollout="torchrl")
     via_torchrl = planner.imagined_returns(state.expand(32).to_tensordict(), actions)
     assert torch.allclose(fused, via_torchrl, atol=1e-5)
     # The env is a proper TorchRL env: a rollout with random actions runs and stays in the spec.
     rollout = planner.env.rollout(3, auto_reset=False, tensordict=state.clone(), break_when_any_done=False)
     assert rollout["action"].abs().max() <= 1.0 and rollout["next", "reward"].shape == (3, 1)
+
+
+def test_additive_cuttable_takes_each_imagined_cut_off_what_is_left() -> None:
+    """``cuttable_rollout="additive"``: ĉ is read once, off the observed z°, and every imagined
+    cut takes its commanded thickness off it, whatever phi predicts for the piece."""
+    torch.manual_seed(2)
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model="cuttable")).eval()
+    planner = _planner(phi, ThicknessModel(SMALL))
+    held = torch.randn(DIM)
+    actions = torch.rand(8, 3, 1) * 2 - 1
+
+    def rollout(cuttable_m: float):
+        state = latent_state(held, VegetableType.CUCUMBER, 2)
+        state["cuttable_m"] = torch.tensor([cuttable_m])
+        return planner.env.rollout(
+            3, policy=_PrecomputedActionsSequentialSetter(actions), auto_reset=False,
+            tensordict=state.expand(8).to_tensordict(), break_when_any_done=False,
+        )  # fmt: skip
+
+    # Not read yet (the observed state): the first step reads ĉ off z°.
+    with torch.no_grad():
+        read = phi.cuttable_m(held[None])[0, 0]
+        cuts = action_to_thickness_m(actions[..., 0])
+    first = rollout(float("inf"))
+    assert torch.allclose(first["next", "cuttable_m"][:, 0, 0], read - cuts[:, 0], atol=1e-6)
+    # Carried (0.5 m, so that no imagined episode ends): each cut comes off it, and the end
+    # logits are the env's rule on what is left before the cut.
+    carried = rollout(0.5)
+    before = 0.5 - torch.cat([torch.zeros(8, 1), cuts.cumsum(1)[:, :-1]], dim=1)
+    with torch.no_grad():
+        expected_logits = phi.end_logits_of(before.reshape(-1, 1), actions.reshape(-1, 1)).view(8, 3, 2)
+    assert torch.allclose(carried["next", "cuttable_m"][..., 0], before - cuts, atol=1e-6)
+    assert torch.allclose(carried["next", "end_logits"], expected_logits, atol=1e-5)
 
 
 @pytest.mark.parametrize("signal", ["embedding", "thickness"])

@@ -82,6 +82,9 @@ class EmbeddingTrainConfig:
     thickness_loss_weight: float = 1.0
     """Weight of the log-relative-thickness regression (smooth L1, slices) on the model's
     thickness estimate (the ordinal head's mean, or the linear model's regression head)."""
+    remaining_length_loss_weight: float = 1.0
+    """Weight of the held piece's log-relative-remaining-length regression (smooth L1), when the
+    model has that head (``EmbeddingConfig.remaining_length_head``)."""
     label_softness: float = 0.15
     """Standard deviation (natural-log units of thickness) of the soft slice-class targets: a
     slice of log thickness ``tau`` learns ``p_k = P(tau + e in class k)``, ``e ~ N(0, s^2)``, so a
@@ -115,7 +118,15 @@ class EmbeddingTrainConfig:
             raise ValueError(f"boxes must be one of {BOX_SOURCES}, got {self.boxes!r}")
         if self.box_jitter_px < 0:
             raise ValueError(f"box_jitter_px must be >= 0, got {self.box_jitter_px}")
-        if min(self.remaining_loss_weight, self.vegetable_loss_weight, self.thickness_loss_weight) < 0:
+        if (
+            min(
+                self.remaining_loss_weight,
+                self.vegetable_loss_weight,
+                self.thickness_loss_weight,
+                self.remaining_length_loss_weight,
+            )
+            < 0
+        ):
             raise ValueError("loss weights must be non-negative")
         if not 0.0 <= self.select_after < 1.0:
             raise ValueError(f"select_after must be in [0, 1), got {self.select_after}")
@@ -147,6 +158,8 @@ class CropSamples:
         label: int64 ``[M]``, the slice class (0..4) or the held-piece class (0..3).
         log_relative_thickness: float32 ``[M]``, ``log(actual thickness / nominal length)`` of a
             slice, NaN for held pieces.
+        log_relative_remaining: float32 ``[M]``, ``log(remaining length / nominal length)`` of a
+            held piece, NaN for slices.
         vegetable: int64 ``[M]``, 0 cucumber, 1 tomato.
         row: int64 ``[M]``, index of the dataset row within the split.
         demo: int64 ``[M]``, demonstration id.
@@ -164,6 +177,7 @@ class CropSamples:
     kind: torch.Tensor
     label: torch.Tensor
     log_relative_thickness: torch.Tensor
+    log_relative_remaining: torch.Tensor
     vegetable: torch.Tensor
     row: torch.Tensor
     demo: torch.Tensor
@@ -310,6 +324,18 @@ def crop_samples(
             torch.log(thickness[slice_rows] / nominal_length_m(veg[slice_rows])),
             torch.full((n_h,), float("nan")),
         ],
+        "log_relative_remaining": [
+            torch.full((n_s,), float("nan")),
+            torch.log(
+                torch.cat(
+                    [
+                        torch.as_tensor(rows["remaining_length_after_m"]).float(),
+                        torch.as_tensor(rows["remaining_length_before_m"]).float()[first_idx],
+                    ]
+                )
+                / nominal_length_m(veg[held_rows])
+            ),
+        ],
         "vegetable": [veg[slice_rows], veg[held_rows]],
         "row": [slice_rows, held_rows],
         "demo": [demo[slice_rows], demo[held_rows]],
@@ -325,6 +351,7 @@ def crop_samples(
             ("kind", torch.full((k,), SLICE_SAMPLE)),
             ("label", extra["label"]),
             ("log_relative_thickness", torch.log(extra["thickness"] / nominal_length_m(veg[extra["row"]]))),
+            ("log_relative_remaining", torch.full((k,), float("nan"))),
             ("vegetable", veg[extra["row"]]),
             ("row", extra["row"]),
             ("demo", demo[extra["row"]]),
@@ -385,11 +412,14 @@ def embedding_loss(
     veg: torch.Tensor,
     log_thickness: torch.Tensor,
     config: EmbeddingTrainConfig,
+    log_remaining: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The embedding's training loss of one batch (see ``EmbeddingTrainConfig`` for the weights).
 
     Slice crops: cross-entropy against soft class targets, plus the log-thickness regression;
-    held-piece crops: cross-entropy of the held-piece class; all crops: the vegetable's.
+    held-piece crops: cross-entropy of the held-piece class, plus the log-remaining-length
+    regression where the model has that head and ``log_remaining`` is given; all crops: the
+    vegetable's.
     """
     is_slice = kind == SLICE_SAMPLE
     loss = out["slice_logits"].new_zeros(())
@@ -412,6 +442,13 @@ def embedding_loss(
     if "log_relative_thickness" in out and config.thickness_loss_weight > 0 and has_t.any():
         err = F.smooth_l1_loss(out["log_relative_thickness"][has_t], log_thickness[has_t], reduction="sum", beta=0.1)
         loss = loss + config.thickness_loss_weight * err / n
+    if "log_relative_remaining" in out and log_remaining is not None and config.remaining_length_loss_weight > 0:
+        has_r = ~is_slice & torch.isfinite(log_remaining)
+        if has_r.any():
+            err = F.smooth_l1_loss(
+                out["log_relative_remaining"][has_r], log_remaining[has_r], reduction="sum", beta=0.1
+            )
+            loss = loss + config.remaining_length_loss_weight * err / n
     return loss
 
 
@@ -457,7 +494,15 @@ class EmbeddingStage(TrainingStage):
             crops = jitter_colors(crops, cfg.color_jitter, rng.augment)
             out = model(crops, geom)
             kind, label = train.kind[idx], train.label[idx]
-            loss = embedding_loss(out, kind, label, train.vegetable[idx], train.log_relative_thickness[idx], cfg)
+            loss = embedding_loss(
+                out,
+                kind,
+                label,
+                train.vegetable[idx],
+                train.log_relative_thickness[idx],
+                cfg,
+                train.log_relative_remaining[idx],
+            )
             check_finite(loss, self.name, epoch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
