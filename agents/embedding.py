@@ -124,7 +124,8 @@ class EmbeddingConfig:
     length)`` from z (``Linear(embedding_dim, 1)``, trained with
     ``EmbeddingTrainConfig.remaining_length_loss_weight``): the held-piece classes are quarters of
     the vegetable, so nothing asks z to tell a 150 mm piece from a 100 mm one, which the planner's
-    end-of-piece estimate needs."""
+    end-of-piece estimate needs. Measured: phi's ĉ on long cucumbers 24 -> 12 mm off, the plan no
+    better (docs/experiments.md); off by default."""
 
     def __post_init__(self) -> None:
         if isinstance(self.trunk_channels, list):

@@ -102,8 +102,9 @@ class PlannerConfig:
     overshot in the measurements of docs/experiments.md)."""
     adaptation_window: int = 0
     """Observed steps the fit looks at: the last ``adaptation_window`` (0: all of the episode's).
-    A window lets the offset follow an error that changes over the episode (phi errs most on a
-    long, uncut piece) instead of averaging the early cuts into the late ones."""
+    A window lets the offset follow an error that changes over the episode instead of averaging
+    the early cuts into the late ones (measured with windows of 1 and 2: no gain,
+    docs/experiments.md)."""
     adaptation_lr: float = 0.02
     """Adam's learning rate for the offset (normalised action units)."""
     adaptation_signal: str = "embedding"
@@ -618,9 +619,9 @@ class LatentCEMAgent:
         """Adam steps on the action offset: the MAP estimate from this episode's observed steps.
 
         The negative log-posterior is ``sum_steps sum_entries sq / (2 error_scale) + prior * 0.5 *
-        (offset / 0.05)^2`` over the observed held-piece entries (of the last ``adaptation_window``
-        steps, or all), and the slice entries where a
-        slice was found (``sq`` the squared error of phi's prediction for the action taken).
+        (offset / 0.05)^2`` over the observed held-piece entries, and the slice entries where a
+        slice was found (``sq`` the squared error of phi's prediction for the action taken), of
+        the last ``adaptation_window`` steps (0: all of the episode's).
         """
         offset = self.forward.action_offset
         window = self.config.adaptation_window

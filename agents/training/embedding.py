@@ -84,7 +84,8 @@ class EmbeddingTrainConfig:
     thickness estimate (the ordinal head's mean, or the linear model's regression head)."""
     remaining_length_loss_weight: float = 1.0
     """Weight of the held piece's log-relative-remaining-length regression (smooth L1), when the
-    model has that head (``EmbeddingConfig.remaining_length_head``)."""
+    model has that head (``EmbeddingConfig.remaining_length_head``; psi fine-tuned through phi
+    keeps the other heads' losses only)."""
     label_softness: float = 0.15
     """Standard deviation (natural-log units of thickness) of the soft slice-class targets: a
     slice of log thickness ``tau`` learns ``p_k = P(tau + e in class k)``, ``e ~ N(0, s^2)``, so a
