@@ -90,6 +90,10 @@ class PlannerConfig:
     ``"read"``: ĉ is read again off every predicted ẑ° (the first planner's way). Reading it
     again lets CEM find plans whose imagined piece shrinks less than they cut (a 4 mm cut first
     pushed the end of a thick-slice plan out of the horizon), and costs the head on every step."""
+    discount: float = 1.0
+    """Weight ``discount ** t`` of an imagined step's reward (1: every step of the horizon counts
+    the same). Below 1 a plan takes its sure slices first and leaves what it cannot place to the
+    end of the horizon, which the next decision plans again."""
     stop_logit_bias: float = 0.0
     """Added to phi's STOP logit (``LatentReward``): above 0 the planner keeps further from the
     end of the piece than phi alone would."""
@@ -140,6 +144,8 @@ class PlannerConfig:
             raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
         if not (self.init_std > 0 and self.min_std >= 0):
             raise ValueError("init_std must be positive and min_std non-negative")
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount!r}")
         if self.cuttable_rollout not in ("additive", "read"):
             raise ValueError(f"cuttable_rollout must be 'additive' or 'read', got {self.cuttable_rollout!r}")
         if self.rollout not in ("fused", "torchrl"):
@@ -299,10 +305,12 @@ class FusedWorldModel(nn.Module):
     at construction: build a new one after changing phi (the adaptation's offset is read live).
     """
 
-    def __init__(self, forward: CorrectedForward, reward: LatentReward, additive_cuttable: bool = True) -> None:
+    def __init__(
+        self, forward: CorrectedForward, reward: LatentReward, additive_cuttable: bool = True, discount: float = 1.0
+    ) -> None:
         super().__init__()
         phi, reader = forward.phi, reward.reader
-        self.additive_cuttable = additive_cuttable
+        self.additive_cuttable, self.discount = additive_cuttable, discount
         self.forward_model, self.reward = forward, reward
         d = phi.config.embedding_dim
         linears = [m for m in phi.trunk if isinstance(m, nn.Linear)]
@@ -364,7 +372,11 @@ class FusedWorldModel(nn.Module):
         # Survival before each step (1, then the running product), as the env's "survival" state.
         survival = torch.cat([state["survival"].expand(n, 1), go_on[:, :-1]], dim=1).cumprod(dim=1)
         after_done = done.cumsum(1) > done
-        return torch.where(after_done, torch.zeros_like(reward), survival * reward).sum(1)
+        return torch.where(after_done, torch.zeros_like(reward), survival * reward * self.step_weights(h)).sum(1)
+
+    def step_weights(self, horizon: int) -> torch.Tensor:
+        """``[horizon]`` the discount's weight of each imagined step."""
+        return self.discount ** torch.arange(horizon, dtype=torch.float32)
 
 
 # ---------------------------------------------------------------------------------------- CEM
@@ -379,7 +391,9 @@ class LatentCEMPlanner(CEMPlanner):
     def __init__(self, env: LatentSlicingEnv, config: PlannerConfig) -> None:
         super().__init__(env, config.horizon, config.iterations, config.candidates, config.elites)
         self.config = config
-        self.fused = FusedWorldModel(env.forward_model, env.reward_model, config.cuttable_rollout == "additive")
+        self.fused = FusedWorldModel(
+            env.forward_model, env.reward_model, config.cuttable_rollout == "additive", config.discount
+        )
         self.generator = torch.Generator().manual_seed(config.seed)
         self._previous_mean: torch.Tensor | None = None
         self.last_plan: dict[str, torch.Tensor] = {}
@@ -407,13 +421,10 @@ class LatentCEMPlanner(CEMPlanner):
                 tensordict=state.clone(),
                 break_when_any_done=False,
             )
-            return (
-                _mask_post_done_reward(
-                    rollout, reward_key=self.reward_key, done_key=_planning_done_keys(self.env), time_dim=1
-                )
-                .sum(dim=1)
-                .squeeze(-1)
+            masked = _mask_post_done_reward(
+                rollout, reward_key=self.reward_key, done_key=_planning_done_keys(self.env), time_dim=1
             )
+            return (masked * self.fused.step_weights(actions.shape[1]).view(1, -1, 1)).sum(dim=1).squeeze(-1)
         return self.fused(state, actions)
 
     def planning(self, tensordict: TensorDictBase) -> torch.Tensor:

@@ -96,13 +96,13 @@ def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
     assert previous.shape == (3, 1)
 
 
-@pytest.mark.parametrize("cuttable_rollout", ["additive", "read"])
+@pytest.mark.parametrize(("cuttable_rollout", "discount"), [("additive", 1.0), ("read", 1.0), ("additive", 0.8)])
 @pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
-def test_fused_rollout_equals_torchrl_rollout(end_model: str, cuttable_rollout: str) -> None:
+def test_fused_rollout_equals_torchrl_rollout(end_model: str, cuttable_rollout: str, discount: float) -> None:
     torch.manual_seed(1)
     phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model=end_model))
     model = ThicknessModel(SMALL)
-    planner = _planner(phi, model, cuttable_rollout=cuttable_rollout)
+    planner = _planner(phi, model, cuttable_rollout=cuttable_rollout, discount=discount)
     state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2)
     actions = torch.rand(32, 3, 1) * 2 - 1
     fused = planner.imagined_returns(state, actions)
@@ -238,6 +238,8 @@ def test_adaptation_window_follows_a_changing_bias() -> None:
     assert -0.1 < offsets[0] < 0.0, offsets  # the whole episode: between the two, near the three early cuts
     with pytest.raises(ValueError, match="adaptation_window must be a non-negative int"):
         PlannerConfig(adaptation_window=-1)
+    with pytest.raises(ValueError, match=r"discount must be in \(0, 1\]"):
+        PlannerConfig(discount=0.0)
 
 
 def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
