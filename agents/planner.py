@@ -251,6 +251,7 @@ class LatentSlicingEnv(ModelBasedEnvBase):
         )
         super().__init__(world_model, batch_size=torch.Size([]))
         self.forward_model, self.reward_model = forward, reward
+        self.additive_cuttable = additive_cuttable
         d = forward.phi.config.embedding_dim
         self.observation_spec = Composite(
             held_embedding=Unbounded((d,)),
@@ -384,16 +385,20 @@ class LatentCEMPlanner(CEMPlanner):
     """TorchRL's ``CEMPlanner`` with a warm start, a minimum std and seeded draws (see the module docstring).
 
     Args:
-        env: the ``LatentSlicingEnv``.
+        env: the ``LatentSlicingEnv`` (built with ``additive_cuttable`` as ``config.cuttable_rollout`` says).
         config: horizon, candidates, elites, iterations, ``init_std``, ``min_std``, ``warm_start``, seed.
     """
 
     def __init__(self, env: LatentSlicingEnv, config: PlannerConfig) -> None:
+        if env.additive_cuttable != (config.cuttable_rollout == "additive"):
+            raise ValueError(
+                f"the latent env counts what is left {'additively' if env.additive_cuttable else 'by reading'} "
+                f"but config.cuttable_rollout is {config.cuttable_rollout!r}: build LatentSlicingEnv with "
+                "additive_cuttable=(config.cuttable_rollout == 'additive')"
+            )
         super().__init__(env, config.horizon, config.iterations, config.candidates, config.elites)
         self.config = config
-        self.fused = FusedWorldModel(
-            env.forward_model, env.reward_model, config.cuttable_rollout == "additive", config.discount
-        )
+        self.fused = FusedWorldModel(env.forward_model, env.reward_model, env.additive_cuttable, config.discount)
         self.generator = torch.Generator().manual_seed(config.seed)
         self._previous_mean: torch.Tensor | None = None
         self.last_plan: dict[str, torch.Tensor] = {}

@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 import slice_env  # noqa: F401  (registers the env and picks the GL backend before mujoco loads)
+from benchmarks.perf import LOADED_COMMANDS_M
 from slice_env import SliceVegetableEnv
 
-COMMANDS_M = (0.004, 0.012)
 # (fidelity, image size, arm visual, boxes, episodes: None for --episodes)
 CONFIGS: tuple[tuple[str, int, str, bool, int | None], ...] = (
     ("fast", 64, "mesh", False, None),
@@ -52,7 +52,7 @@ def fingerprint(fidelity: str, size: int, arm_visual: str, boxes: bool, episodes
             done = False
             while not done:
                 obs, reward, terminated, truncated, info = env.step(
-                    np.array([rng.uniform(*COMMANDS_M)], dtype=np.float32)
+                    np.array([rng.uniform(*LOADED_COMMANDS_M)], dtype=np.float32)
                 )
                 for part in (obs, float(reward), info, env.physics.data.qpos, env.physics.data.qvel):
                     _update(h, part)

@@ -8,10 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from benchmarks.perf import LOADED_COMMANDS_M  # thin slices: a board full of them, the arms moving about
 from slice_env import SliceVegetableEnv, scene
 from slice_env.rendering import SceneRenderer, label_boxes
-
-LOADED_COMMANDS_M = (0.004, 0.012)  # thin slices: a board full of them, the arms moving about
 
 
 def _thin_slice_states(env: SliceVegetableEnv, seed: int, steps: int):

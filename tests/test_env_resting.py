@@ -11,10 +11,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from benchmarks.perf import LOADED_COMMANDS_M  # thin slices, as perf env's loaded case
 from slice_env import SliceVegetableEnv, scene
 from slice_env.physics import FREEZE_SPEED_M_S, THAW_SPEED_M_S
-
-LOADED_COMMANDS_M = (0.004, 0.012)  # thin slices, as benchmarks.perf's loaded case
 
 
 def _loaded_episode(env: SliceVegetableEnv, seed: int, max_steps: int = 24, vegetable: str = "cucumber"):

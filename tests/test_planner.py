@@ -57,6 +57,18 @@ def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
     return phi, model
 
 
+def _observed(held: torch.Tensor, action: float, next_held: torch.Tensor, next_slice: torch.Tensor) -> dict:
+    """One observed step of the adaptation's history (both embeddings found)."""
+    return {
+        "held": held,
+        "action": torch.tensor([action]),
+        "next_held": next_held,
+        "held_found": torch.tensor(True),
+        "next_slice": next_slice,
+        "has_slice": torch.tensor(True),
+    }
+
+
 def _planner(phi, model, **kw) -> LatentCEMPlanner:
     config = PlannerConfig(**{"horizon": 3, "candidates": 128, "elites": 16, "iterations": 8, **kw})
     env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model), config.cuttable_rollout == "additive")
@@ -174,16 +186,7 @@ def test_adaptation_learns_a_hidden_action_bias(signal: str) -> None:
             next_held, next_slice, _ = true_world(held[None], action[None])
             predicted = agent.forward(held[None], action[None])[1]
         errors.append(float(((predicted - next_slice) ** 2).mean()))
-        agent._history.append(
-            {
-                "held": held,
-                "action": action,
-                "next_held": next_held[0],
-                "held_found": torch.tensor(True),
-                "next_slice": next_slice[0],
-                "has_slice": torch.tensor(True),
-            }
-        )
+        agent._history.append(_observed(held, a, next_held[0], next_slice[0]))
         with torch.no_grad():  # act() may run under no_grad (a TorchRL collector): the fit still works
             agent._adapt()
     assert abs(agent.action_offset - (-0.05)) < 0.01, agent.action_offset
@@ -212,16 +215,7 @@ def test_adaptation_window_follows_a_changing_bias() -> None:
         with torch.no_grad():
             world.action_offset.fill_(bias)
             next_held, next_slice, _ = world(held[None], torch.tensor([[a]]))
-        history.append(
-            {
-                "held": held,
-                "action": torch.tensor([a]),
-                "next_held": next_held[0],
-                "held_found": torch.tensor(True),
-                "next_slice": next_slice[0],
-                "has_slice": torch.tensor(True),
-            }
-        )
+        history.append(_observed(held, a, next_held[0], next_slice[0]))
     offsets = {}
     for window in (0, 1):
         agent = LatentCEMAgent.__new__(LatentCEMAgent)
@@ -236,10 +230,26 @@ def test_adaptation_window_follows_a_changing_bias() -> None:
         offsets[window] = agent.action_offset
     assert abs(offsets[1] - 0.05) < 0.01, offsets
     assert -0.1 < offsets[0] < 0.0, offsets  # the whole episode: between the two, near the three early cuts
-    with pytest.raises(ValueError, match="adaptation_window must be a non-negative int"):
-        PlannerConfig(adaptation_window=-1)
-    with pytest.raises(ValueError, match=r"discount must be in \(0, 1\]"):
-        PlannerConfig(discount=0.0)
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"adaptation_window": -1}, "adaptation_window must be a non-negative int"),
+        ({"discount": 0.0}, r"discount must be in \(0, 1\]"),
+        ({"cuttable_rollout": "twice"}, "cuttable_rollout must be 'additive' or 'read'"),
+    ],
+)
+def test_bad_planner_settings_raise(settings: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        PlannerConfig(**settings)
+
+
+def test_planner_refuses_an_env_that_counts_what_is_left_otherwise() -> None:
+    phi, model = _toy_world()
+    env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model), additive_cuttable=True)
+    with pytest.raises(ValueError, match="additive_cuttable"):
+        LatentCEMPlanner(env, PlannerConfig(cuttable_rollout="read"))
 
 
 def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
