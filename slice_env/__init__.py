@@ -16,11 +16,13 @@ select_gl_backend()
 
 from gymnasium.envs.registration import register, registry  # noqa: E402
 
-from slice_env.env import ENV_VERSION, ExecutionErrorConfig, SliceVegetableEnv  # noqa: E402
+from slice_env.env import ENV_VERSION, SliceVegetableEnv  # noqa: E402
 from slice_env.scene import NUM_SLICE_POOL  # noqa: E402
+from slice_env.task import ExecutionErrorConfig  # noqa: E402
 
-__all__ = ["ENV_VERSION", "ExecutionErrorConfig", "SliceVegetableEnv", "__version__"]
-__version__ = ENV_VERSION
+# ENV_VERSION is the env's version (datasets and results record it); the package's own version is
+# its distribution metadata (``importlib.metadata.version("slice-bench")``).
+__all__ = ["ENV_VERSION", "ExecutionErrorConfig", "SliceVegetableEnv"]
 
 _ENVS = {"SliceVegetable-v0": "mixed", "SliceCucumber-v0": "cucumber", "SliceTomato-v0": "tomato"}
 for _env_id, _vegetable in _ENVS.items():

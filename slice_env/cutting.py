@@ -40,7 +40,7 @@ import numpy as np
 from slice_env import scene
 from slice_env.dmp import DMPConfig, JointDMP
 from slice_env.physics import CUTTING_ARM_SEED, HOLDING_ARM_SEED, SliceGeometry, SlicePhysics
-from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
+from slice_env.task import cuttable_length_m
 from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M
 
 DMP_ASSET = "cutting_dmp.json"
@@ -226,12 +226,6 @@ class CuttingController:
         for name, value in state.items():
             setattr(self, name, copy.copy(value))
 
-    def min_cut_u(self) -> float:
-        """Smallest axial coordinate the blade may cut at without reaching the tongs."""
-        veg = self.physics.vegetable
-        assert veg is not None
-        return GRIP_LENGTH_M[veg.kind] + TONG_CLEARANCE_M
-
     # ------------------------------------------------------------------ geometry shared by both fidelities
     def _ik(self, pos: np.ndarray, q_init: np.ndarray) -> np.ndarray:
         return self.physics.solve_ik(self.physics.cutting_arm, pos, q_init)
@@ -347,8 +341,10 @@ class CuttingController:
         self.believed_end_x = cut_tool_x
         self.q_home = self._ik(self._home_pos(cut_tool_x), q_above)
         error = None
-        if cut_u < self.min_cut_u():
-            # STOP: the blade would come down on the tongs. The arm goes home without cutting.
+        assert ph.vegetable is not None
+        if cuttable_length_m(cut_u, ph.vegetable.kind) < 0.0:
+            # STOP: the blade would come down on the tongs (the piece it leaves would have less than
+            # nothing to cut). The arm goes home without cutting.
             if self.fidelity == "full":
                 q_now = ph.data.qpos[ph.cutting_arm.qpos].copy()
                 error = self._full_follow(self._joint_path(q_now, self.q_home, DURATIONS["retract"]))

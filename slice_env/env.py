@@ -1,4 +1,9 @@
-"""``SliceVegetable-v0``: the Gymnasium face of the slicing simulation."""
+"""``SliceVegetable-v0``: the Gymnasium face of the slicing simulation.
+
+Glue only: the task (what an episode draws at reset, the cuttable length, the rewards, when an
+episode ends) is ``slice_env.task``; the simulation is ``slice_env.physics`` and
+``slice_env.cutting``; this module runs one on the other behind ``reset`` and ``step``.
+"""
 
 from __future__ import annotations
 
@@ -23,14 +28,18 @@ from slice_env.task import (
     ACTION_HIGH_M,
     ACTION_LOW_M,
     NUM_SLICE_CLASSES,
-    TARGET_CLASSES,
+    ExecutionErrorConfig,
     RewardConfig,
+    cuttable_length_m,
+    draw_episode_start,
+    draw_tracking_noise_m,
+    episode_end,
     nominal_thickness_m,
     remaining_class_of,
+    reward_terms,
     slice_class_of,
-    slice_reward,
 )
-from slice_env.vegetables import VEGETABLE_NAMES, VegetableType, sample_vegetable
+from slice_env.vegetables import VEGETABLE_NAMES, VegetableType
 
 # Bumped whenever observations, dynamics or the reward change (the version history is in the
 # SliceVegetableEnv docstring).
@@ -55,32 +64,6 @@ PRIVILEGED_STATE_FIELDS = (
 )
 # The episode's own state besides physics and controller (EnvSnapshot copies it).
 _EPISODE_FIELDS = ("_episode_over", "_kind", "_target_class", "_mount", "_last_pixels")
-
-
-@dataclass(frozen=True)
-class ExecutionErrorConfig:
-    """The set-up's execution error: why the actual thickness differs from the command.
-
-    Attributes:
-        knife_yaw_max_deg: the knife is mounted turned about the vertical by ``U(-max, max)``
-            degrees, drawn per episode. Its blade then meets a flat cut face with a corner first,
-            so every slice comes out thinner by about ``r tan|yaw|`` (r: the face's radius).
-        knife_pitch_max_deg: mount lean about the edge, ``U(-max, max)`` per episode; a blade
-            leaning with its top toward the vegetable touches the face's upper rim first.
-        knife_offset_max_m: mount offset along x and y, ``U(-max, max)`` per episode. Along x it
-            is cancelled by the contact search; it moves the knife in the image.
-        tracking_noise_std_m: per-cut noise of the arm's advance, normal, clipped at 3 std.
-    """
-
-    knife_yaw_max_deg: float = 2.5
-    knife_pitch_max_deg: float = 2.0
-    knife_offset_max_m: float = 0.002
-    tracking_noise_std_m: float = 0.0005
-
-    @classmethod
-    def off(cls) -> ExecutionErrorConfig:
-        """No mount error and no noise: the knife does what the controller believes."""
-        return cls(0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -143,21 +126,27 @@ class SliceVegetableEnv(gym.Env):
     second its closeness on the classes' log scale. The episode's return is then the material cut
     to spec counted in target slices, and it peaks where every slice is cut at the target: cutting
     a length ``L`` at a ratio ``x = t / T`` returns about ``(L / T) g(x)`` below the target and
-    ``(L / T) g(x) / x`` above it. A closeness linear in the error (``1 - |t - T| / T``, the
-    reward of v0.2) equals ``t / T`` below the target, so thin slices summed to the same ``L / T``
-    and agents learned to ignore the requested class. ``slice_env.task.slice_reward`` holds the
-    formula; ``slice-bench reward-sweep`` measures the return of constant-ratio policies.
+    ``(L / T) g(x) / x`` above it. A closeness linear in the error (``1 - |t - T| / T``) would
+    equal ``t / T`` below the target: thin slices would sum to the same ``L / T``, whatever the
+    requested class. ``slice_env.task.reward_terms`` and ``slice_reward`` hold the formula;
+    ``slice-bench reward-sweep`` measures the return of constant-ratio policies.
 
     ## Starting state
-    Per episode, from ``np_random``: the vegetable (for ``vegetable="mixed"``), its length,
-    radius, taper and colours, the target class (among ``task.TARGET_CLASSES`` of that
-    vegetable), and the knife mount error (``ExecutionErrorConfig``). ``reset(options=...)``
-    accepts ``{"vegetable": "cucumber"|"tomato", "target_class": k}`` to fix either.
+    Per episode, from ``np_random`` (``task.draw_episode_start``): the vegetable (for
+    ``vegetable="mixed"``), its length, radius, taper and colours, the target class (among
+    ``task.TARGET_CLASSES`` of that vegetable), and the knife mount error
+    (``ExecutionErrorConfig``). ``reset(options=...)`` accepts
+    ``{"vegetable": "cucumber"|"tomato", "target_class": k}`` to fix either. Each step then draws
+    the arm's tracking noise (``task.draw_tracking_noise_m``).
 
     ## Episode end
-    * terminated, STOP: the blade would come down on the tongs (the command exceeds the cuttable
-      length); no slice is made. The paper's STOP outcome.
-    * terminated: the held piece has no room left for a slice of the minimum thickness (0.4 cm).
+    ``task.episode_end`` decides, after each cut:
+
+    * terminated, STOP: the blade would come down on the tongs: the cut, where the blade really
+      comes down, is longer than ``info["cuttable_length_m"]`` (without execution error the cut is
+      the command to a fraction of a millimetre); no slice is made. The paper's STOP outcome.
+    * terminated: the held piece has no room left for a slice of the minimum thickness
+      (``info["cuttable_length_m"]`` below 0.4 cm).
     * truncated: the time limit (``max_episode_steps=24``, set at registration), a MuJoCo warning
       or non-finite state (``info["physics_error"]``), or the pool of slice bodies running out.
 
@@ -172,6 +161,9 @@ class SliceVegetableEnv(gym.Env):
     ``slice_class``             class (0..4) of the new slice, -1 without one
     ``remaining_class``         held-piece class (0..3 = thin, thick, very thick, full)
     ``remaining_length_m``      length of the held piece, tongs' grip included
+    ``cuttable_length_m``       what the blade can still cut of it: ``remaining_length_m`` less the
+                                tongs' grip and the blade's clearance (``task.cuttable_length_m``);
+                                a cut longer than it is a STOP (see Episode end)
     ``vegetable``               ``"cucumber"`` or ``"tomato"``
     ``target_class``            requested slice class (0..4)
     ``target_thickness_m``      its nominal thickness for this vegetable
@@ -199,17 +191,17 @@ class SliceVegetableEnv(gym.Env):
     Jaco meshes, same poses, cheaper on software GL), ``camera`` ("side", or the arm cameras
     "cutting_wrist" / "holding_wrist"), ``privileged_state`` (False), ``render_segmentation``
     (False), ``segmentation_boxes`` (False: no ``info["boxes"]``; True adds them at the cost of a
-    second, segmentation render of every frame, ~1.2-1.5 ms at 64 px, a fifth of a step: ask for
-    them where a tool reads them, as ``slice-bench collect`` does; an RL agent sees only the
-    observation), ``execution_error`` (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
+    second, segmentation render of every frame: ask for them where a tool reads them, as
+    ``slice-bench collect`` does; an RL agent sees only the observation), ``execution_error``
+    (``ExecutionErrorConfig``), ``reward`` (``RewardConfig``).
 
     ## Speed
     A slice that has come to rest is frozen until a slice approaches it fast or what it rests on
     moves (``slice_env.physics``), and MuJoCo's sleeping then drops it from the simulation, so a
-    full board costs far less than its slices would (a step still grows from ~4 to ~8 ms at 64 px
-    as a board fills: the leaning row the newest slices land on stays awake). The renderer draws
-    only the geoms inside the camera's view (``slice_env.rendering.SceneRenderer``). ``snapshot()`` / ``restore()`` copy
-    and put back the whole env state for lookahead (50-70 us each on a board of 15 slices).
+    full board costs far less than its slices would (a step still grows as a board fills: the
+    leaning row the newest slices land on stays awake). The renderer draws only the geoms inside
+    the camera's view (``slice_env.rendering.SceneRenderer``). ``snapshot()`` / ``restore()`` copy
+    and put back the whole env state for lookahead. ``slice-bench perf env`` measures all of these.
 
     ## Version history
     ``slice_env.ENV_VERSION`` counts changes within the unreleased ``-v0`` id:
@@ -393,6 +385,7 @@ class SliceVegetableEnv(gym.Env):
             on_class=bool(created and slice_class_of(veg.kind, actual) == self._target_class),
             remaining_class=remaining_class_of(veg.kind, ph.held_end_u),
             remaining_length_m=ph.held_end_u,
+            cuttable_length_m=cuttable_length_m(ph.held_end_u, veg.kind),
             vegetable=VEGETABLE_NAMES[veg.kind],
             target_class=self._target_class,
             target_thickness_m=nominal_thickness_m(veg.kind, self._target_class),
@@ -407,39 +400,11 @@ class SliceVegetableEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = dict(options or {})
-        unknown = set(options) - {"vegetable", "target_class"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; known: 'vegetable', 'target_class'")
-        rng = self.np_random
-        if "vegetable" in options:
-            if options["vegetable"] not in ("cucumber", "tomato"):
-                raise ValueError(f"options['vegetable'] must be 'cucumber' or 'tomato', got {options['vegetable']!r}")
-            kind = VegetableType.CUCUMBER if options["vegetable"] == "cucumber" else VegetableType.TOMATO
-        elif self.vegetable == "mixed":
-            kind = VegetableType(int(rng.integers(2)))
-        else:
-            kind = VegetableType.CUCUMBER if self.vegetable == "cucumber" else VegetableType.TOMATO
-        shape = sample_vegetable(rng, kind)
-        targets = TARGET_CLASSES[kind]
-        if "target_class" in options:
-            k = options["target_class"]
-            if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k not in targets:
-                raise ValueError(
-                    f"target_class {options['target_class']!r} is not a task class for {VEGETABLE_NAMES[kind]}; choose from {targets}"
-                )
-            self._target_class = int(options["target_class"])
-        else:
-            self._target_class = int(targets[int(rng.integers(len(targets)))])
-        err = self.execution_error
-        yaw = np.deg2rad(rng.uniform(-1.0, 1.0) * err.knife_yaw_max_deg)
-        pitch = np.deg2rad(rng.uniform(-1.0, 1.0) * err.knife_pitch_max_deg)
-        offset = rng.uniform(-1.0, 1.0, size=2) * err.knife_offset_max_m
-        self._mount = np.array([yaw, pitch, offset[0], offset[1]])
-        self._kind = kind
-
+        start = draw_episode_start(self.np_random, self.vegetable, self.execution_error, options)
+        self._kind, self._target_class, self._mount = start.kind, start.target_class, start.mount
+        yaw, pitch, offset_x, offset_y = (float(v) for v in start.mount)
         ph = self._physics
-        ph.reset_episode(shape, np.array([offset[0], offset[1], 0.0]), float(yaw), float(pitch))
+        ph.reset_episode(start.shape, np.array([offset_x, offset_y, 0.0]), yaw, pitch)
         self._controller.reset()
         mujoco.mj_forward(ph.model, ph.data)
         self._needs_reset = False
@@ -455,28 +420,17 @@ class SliceVegetableEnv(gym.Env):
             raise RuntimeError("the episode has ended (terminated or truncated); call env.reset()")
         thickness = self._validate_action(action)
         ph = self._physics
-        terminated = truncated = False
-        std = self.execution_error.tracking_noise_std_m
-        noise = float(np.clip(self.np_random.normal(0.0, std), -3 * std, 3 * std)) if std > 0 else 0.0
-        outcome = self._controller.cut(thickness, noise)
+        outcome = self._controller.cut(thickness, draw_tracking_noise_m(self.np_random, self.execution_error))
         veg = ph.vegetable
         assert veg is not None
-        reward_slice = 0.0
-        reward_stop = 0.0
-        if outcome.stop:
-            reward_stop = self.reward_config.stop_penalty
-            terminated = True
-        elif outcome.slice_created:
-            target = nominal_thickness_m(veg.kind, self._target_class)
-            reward_slice = slice_reward(outcome.actual_thickness_m, target, self.reward_config.closeness_log_std)
+        actual = outcome.actual_thickness_m if outcome.slice_created else None
+        reward_slice, reward_stop = reward_terms(veg.kind, self._target_class, outcome.stop, actual, self.reward_config)
         error = outcome.physics_error or physics_error(ph.data)
         if error is not None:
             outcome = dataclasses.replace(outcome, physics_error=error)
-            truncated = True
-        elif ph.held_end_u - self._controller.min_cut_u() < ACTION_LOW_M:
-            terminated = True  # no slice of the minimum thickness fits any more
-        elif ph.num_active_slices >= scene.NUM_SLICE_POOL:
-            truncated = True
+        terminated, truncated = episode_end(
+            outcome.stop, error, cuttable_length_m(ph.held_end_u, veg.kind), ph.num_active_slices
+        )
         obs = self._observation()
         info = self._info(outcome, reward_slice, reward_stop)
         self._episode_over = terminated or truncated
@@ -527,8 +481,7 @@ class SliceVegetableEnv(gym.Env):
         controller's beliefs, the slice bookkeeping and slices at rest, the ``np_random`` state,
         the episode flags and the last frame. After ``restore(snap)``, ``step(a)`` returns bitwise the same ``(obs, reward,
         terminated, truncated, info)`` as right after ``snap`` was taken (tested), however often
-        it is restored. Costs 50-70 us, and a restore as much (``slice-bench perf env`` measures
-        both on a loaded board).
+        it is restored (``slice-bench perf env`` measures both on a loaded board).
 
         Only this env is copied: wrappers keep their own state. ``gymnasium.make`` adds
         ``TimeLimit`` (24 steps), whose step count goes on through lookahead steps; step

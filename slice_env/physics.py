@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from slice_env import scene
+from slice_env.task import GRIP_LENGTH_M
 from slice_env.vegetables import VEGETABLE_NAMES, VegetableShape
 
 # World orientation of a hanging tool's wrist-site frame: site x -> world +x (blade normal),
@@ -523,8 +524,6 @@ class SlicePhysics:
         self.data.mocap_pos[self.held_mocap, 0] = self.held_end_x
 
     def _place_jaws(self, shape: VegetableShape) -> None:
-        from slice_env.task import GRIP_LENGTH_M
-
         grip = GRIP_LENGTH_M[shape.kind]
         width = float(np.max(shape.radius_at(np.linspace(0.0, grip, 8))))
         m = self.model

@@ -24,16 +24,35 @@ Target classes: an episode asks for a class whose nominal thickness the action r
 very thin / thin / thick (1, 2, 4 cm; very thick, 10 cm, is beyond the 8 cm action limit) and
 tomatoes thin / thick / very thick (0.5, 1, 2.5 cm; very thin, 0.25 cm, is below the 0.4 cm minimum).
 ``TARGET_CLASSES`` is computed from the table, and a test checks the rule.
+
+The module is the task half of dm_control's Task/Physics split; ``slice_env.env`` is the Gymnasium
+glue that runs it on the simulation:
+
+* what the blade can still cut (:func:`cuttable_length_m`, and :func:`cuttable_lengths_m` for
+  arrays): the one place the rule is written;
+* the reset distribution (:func:`draw_episode_start`) and the per-cut tracking noise
+  (:func:`draw_tracking_noise_m`), drawn from the env's ``np_random`` in a fixed order;
+* the reward terms (:func:`reward_terms`, :func:`slice_reward`) and the episode end (:func:`episode_end`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from slice_env.labels import CLASS_NAMES, NOMINAL_LENGTH_M, VegetableType
-from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M, TOMATO_ASPECT_RANGE, TOMATO_DIAMETER_RANGE_M
+from slice_env.labels import CLASS_NAMES, NOMINAL_LENGTH_M, VEGETABLE_NAMES, VegetableType
+from slice_env.scene import NUM_SLICE_POOL
+from slice_env.vegetables import (
+    CUCUMBER_LENGTH_RANGE_M,
+    TOMATO_ASPECT_RANGE,
+    TOMATO_DIAMETER_RANGE_M,
+    VegetableShape,
+    sample_vegetable,
+)
 
 CLASS_FRACTIONS: np.ndarray = np.array([0.05, 0.10, 0.20, 0.50, 1.0])
 # Upper boundary of classes 0..3 as fractions of l (class 4 is open-ended).
@@ -51,6 +70,34 @@ GRIP_LENGTH_M: dict[VegetableType, float] = {
     VegetableType.TOMATO: 0.008,
 }
 TONG_CLEARANCE_M = 0.003
+# Grip plus clearance by VegetableType index: the axial coordinate the blade may not cut below.
+_CUT_LIMIT_M = np.array([GRIP_LENGTH_M[VegetableType(i)] + TONG_CLEARANCE_M for i in range(len(VegetableType))])
+
+THIN_SLICE_COMMANDS_M = (0.004, 0.012)
+"""A range of thin-slice commands: drawn uniformly from it, episodes are long, the board fills and
+the arms keep moving (the env tests, ``slice-bench perf env``'s loaded case and
+``scripts/rollout_fingerprint.py`` drive the env with it)."""
+
+
+def cuttable_length_m(remaining_length_m: float, vegetable: VegetableType) -> float:
+    """What length of the held piece the blade can still cut (``info["cuttable_length_m"]``).
+
+    The held piece's length (``info["remaining_length_m"]``, the tongs' grip included) less the
+    grip of that ``vegetable`` (``GRIP_LENGTH_M``) and the blade's clearance from the tongs
+    (``TONG_CLEARANCE_M``). The env decides with it: a cut longer than it is a STOP (the cut
+    where the blade really comes down, which differs from the command by the execution error and
+    by a fraction of a millimetre where the blade finds the free end), and an episode ends when
+    less than the smallest command is left.
+    """
+    return float(remaining_length_m) - (GRIP_LENGTH_M[vegetable] + TONG_CLEARANCE_M)
+
+
+def cuttable_lengths_m(remaining_length_m: ArrayLike, vegetable: ArrayLike) -> np.ndarray:
+    """:func:`cuttable_length_m` elementwise (float64), for ``VegetableType`` indices ``vegetable``.
+
+    Bitwise equal to the scalar function element by element (tested).
+    """
+    return np.asarray(remaining_length_m, dtype=np.float64) - _CUT_LIMIT_M[np.asarray(vegetable, dtype=np.intp)]
 
 
 def nominal_thickness_m(kind: VegetableType, slice_class: int) -> float:
@@ -75,7 +122,7 @@ def min_cuttable_length_m(kind: VegetableType) -> float:
         shortest = CUCUMBER_LENGTH_RANGE_M[0]
     else:
         shortest = TOMATO_DIAMETER_RANGE_M[0] * TOMATO_ASPECT_RANGE[0]
-    return shortest - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
+    return cuttable_length_m(shortest, kind)
 
 
 def _target_classes(kind: VegetableType) -> tuple[int, ...]:
@@ -152,3 +199,148 @@ def slice_reward(
     ratio = actual / target_m
     reward = np.minimum(ratio, 1.0) * np.exp(-(np.log(ratio) ** 2) / (2.0 * closeness_log_std**2))
     return float(reward) if reward.ndim == 0 else reward
+
+
+def reward_terms(
+    kind: VegetableType, target_class: int, stop: bool, slice_thickness_m: float | None, config: RewardConfig
+) -> tuple[float, float]:
+    """``(reward_slice, reward_stop)`` of one cut (the env's Rewards).
+
+    Args:
+        kind: the episode's vegetable.
+        target_class: the requested slice class.
+        stop: the cut was a STOP (``reward_stop = config.stop_penalty``).
+        slice_thickness_m: the new slice's actual thickness, ``None`` when no slice was made.
+        config: the reward's settings.
+    """
+    if stop:
+        return 0.0, config.stop_penalty
+    if slice_thickness_m is not None:
+        target = nominal_thickness_m(kind, target_class)
+        return slice_reward(slice_thickness_m, target, config.closeness_log_std), 0.0
+    return 0.0, 0.0
+
+
+def episode_end(stop: bool, physics_error: str | None, cuttable_m: float, num_slices: int) -> tuple[bool, bool]:
+    """``(terminated, truncated)`` after a cut (the env's Episode end).
+
+    Terminated by a STOP, or when ``cuttable_m`` (:func:`cuttable_length_m` of the held piece
+    after the cut) is less than the smallest command; truncated by a physics error, or when the
+    pool of ``NUM_SLICE_POOL`` slice bodies is used up. A physics error leaves the other two
+    untested: the state they would read is not trusted.
+    """
+    terminated, truncated = stop, False
+    if physics_error is not None:
+        truncated = True
+    elif cuttable_m < ACTION_LOW_M:
+        terminated = True  # no slice of the minimum thickness fits any more
+    elif num_slices >= NUM_SLICE_POOL:
+        truncated = True
+    return terminated, truncated
+
+
+# ---------------------------------------------------------------------------- the random draws
+@dataclass(frozen=True)
+class ExecutionErrorConfig:
+    """The set-up's execution error: why the actual thickness differs from the command.
+
+    Attributes:
+        knife_yaw_max_deg: the knife is mounted turned about the vertical by ``U(-max, max)``
+            degrees, drawn per episode. Its blade then meets a flat cut face with a corner first,
+            so every slice comes out thinner by about ``r tan|yaw|`` (r: the face's radius).
+        knife_pitch_max_deg: mount lean about the edge, ``U(-max, max)`` per episode; a blade
+            leaning with its top toward the vegetable touches the face's upper rim first.
+        knife_offset_max_m: mount offset along x and y, ``U(-max, max)`` per episode. Along x it
+            is cancelled by the contact search; it moves the knife in the image.
+        tracking_noise_std_m: per-cut noise of the arm's advance, normal, clipped at 3 std.
+    """
+
+    knife_yaw_max_deg: float = 2.5
+    knife_pitch_max_deg: float = 2.0
+    knife_offset_max_m: float = 0.002
+    tracking_noise_std_m: float = 0.0005
+
+    @classmethod
+    def off(cls) -> ExecutionErrorConfig:
+        """No mount error and no noise: the knife does what the controller believes."""
+        return cls(0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class EpisodeStart:
+    """What an episode starts from (:func:`draw_episode_start`).
+
+    Attributes:
+        kind: the vegetable.
+        shape: its drawn size, shape and colours.
+        target_class: the requested slice class.
+        mount: the knife mount error: yaw (rad), pitch (rad), offset x and y (m).
+    """
+
+    kind: VegetableType
+    shape: VegetableShape
+    target_class: int
+    mount: np.ndarray
+
+
+RESET_OPTIONS = ("vegetable", "target_class")
+"""The keys ``reset(options=...)`` accepts: each fixes that part of the draw."""
+
+
+def draw_episode_start(
+    rng: np.random.Generator,
+    vegetable: str,
+    execution_error: ExecutionErrorConfig,
+    options: Mapping[str, Any] | None = None,
+) -> EpisodeStart:
+    """Draws an episode's start from ``rng`` (the env's ``np_random``, the only source).
+
+    In this order: the vegetable kind (only for ``vegetable="mixed"`` without
+    ``options["vegetable"]``), its shape (``vegetables.sample_vegetable``), the target class among
+    ``TARGET_CLASSES`` of the kind (unless ``options["target_class"]``), then the knife's yaw, pitch
+    and x, y offset, each uniform within ``execution_error``'s bounds (drawn also when those are 0).
+
+    Args:
+        rng: the generator.
+        vegetable: the env's ``"mixed"``, ``"cucumber"`` or ``"tomato"``.
+        execution_error: the mount error's bounds.
+        options: ``reset``'s options (``RESET_OPTIONS``).
+
+    Raises:
+        ValueError: an unknown option, a vegetable other than cucumber or tomato, or a target class
+            that is not a task class of the vegetable.
+    """
+    options = dict(options or {})
+    unknown = set(options) - set(RESET_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(unknown)}; known: 'vegetable', 'target_class'")
+    if "vegetable" in options:
+        if options["vegetable"] not in ("cucumber", "tomato"):
+            raise ValueError(f"options['vegetable'] must be 'cucumber' or 'tomato', got {options['vegetable']!r}")
+        kind = VegetableType.CUCUMBER if options["vegetable"] == "cucumber" else VegetableType.TOMATO
+    elif vegetable == "mixed":
+        kind = VegetableType(int(rng.integers(2)))
+    else:
+        kind = VegetableType.CUCUMBER if vegetable == "cucumber" else VegetableType.TOMATO
+    shape = sample_vegetable(rng, kind)
+    targets = TARGET_CLASSES[kind]
+    if "target_class" in options:
+        k = options["target_class"]
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k not in targets:
+            raise ValueError(
+                f"target_class {options['target_class']!r} is not a task class for {VEGETABLE_NAMES[kind]}; choose from {targets}"
+            )
+        target_class = int(options["target_class"])
+    else:
+        target_class = int(targets[int(rng.integers(len(targets)))])
+    err = execution_error
+    yaw = np.deg2rad(rng.uniform(-1.0, 1.0) * err.knife_yaw_max_deg)
+    pitch = np.deg2rad(rng.uniform(-1.0, 1.0) * err.knife_pitch_max_deg)
+    offset = rng.uniform(-1.0, 1.0, size=2) * err.knife_offset_max_m
+    return EpisodeStart(kind, shape, target_class, np.array([yaw, pitch, offset[0], offset[1]]))
+
+
+def draw_tracking_noise_m(rng: np.random.Generator, execution_error: ExecutionErrorConfig) -> float:
+    """One cut's error of the arm's advance: normal, clipped at 3 std; 0 (nothing drawn) for std 0."""
+    std = execution_error.tracking_noise_std_m
+    return float(np.clip(rng.normal(0.0, std), -3 * std, 3 * std)) if std > 0 else 0.0

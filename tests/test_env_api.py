@@ -24,6 +24,7 @@ from slice_env.task import (
     NUM_SLICE_CLASSES,
     TARGET_CLASSES,
     RewardConfig,
+    cuttable_length_m,
     nominal_thickness_m,
     remaining_class_of,
     slice_class_of,
@@ -72,7 +73,7 @@ def _check_warnings(caught: list[warnings.WarningMessage]) -> None:
 # ---------------------------------------------------------------------------------- registration
 def test_documented_info_table_is_parsed() -> None:
     keys = _documented_info_keys()
-    assert len(keys) == 18
+    assert len(keys) == 19
     assert {"commanded_thickness_m", "boxes", "physics_error", "segmentation", "depth"} <= keys
 
 
@@ -476,6 +477,7 @@ def _check_info(info: dict, reset: bool, segmentation: bool, boxes: bool = True)
         "commanded_thickness_m",
         "actual_thickness_m",
         "remaining_length_m",
+        "cuttable_length_m",
         "target_thickness_m",
         "reward_slice",
         "reward_stop",
@@ -490,6 +492,7 @@ def _check_info(info: dict, reset: bool, segmentation: bool, boxes: bool = True)
     assert info["remaining_class"] == remaining_class_of(kind, info["remaining_length_m"])
     assert 0 <= info["remaining_class"] <= 3
     assert 0 < info["remaining_length_m"] <= 0.24
+    assert info["cuttable_length_m"] == cuttable_length_m(info["remaining_length_m"], kind)
     created = info["slice_created"]
     if reset:
         assert np.isnan(info["commanded_thickness_m"])

@@ -13,7 +13,7 @@ import pytest
 from slice_env import ExecutionErrorConfig, SliceVegetableEnv, scene
 from slice_env.cutting import MAX_PULL_BACK_M, PULL_BACK_M
 from slice_env.physics import HIDDEN_GROUP
-from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, GRIP_LENGTH_M, TONG_CLEARANCE_M, RewardConfig
+from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, RewardConfig, cuttable_length_m
 from slice_env.vegetables import VegetableType
 
 # Slice geometry is bookkeeping in floating point: the slice's axial extent (from its geoms'
@@ -30,8 +30,7 @@ def _visible(model: mujoco.MjModel, geoms: np.ndarray) -> list[int]:
 
 
 def _cuttable(env: SliceVegetableEnv, remaining_m: float) -> float:
-    kind = env.physics.vegetable.kind
-    return remaining_m - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
+    return cuttable_length_m(remaining_m, env.physics.vegetable.kind)
 
 
 def _tight_box(mask: np.ndarray) -> np.ndarray:

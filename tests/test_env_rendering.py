@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from benchmarks.perf import LOADED_COMMANDS_M  # thin slices: a board full of them, the arms moving about
 from slice_env import SliceVegetableEnv, scene
 from slice_env.rendering import SceneRenderer, label_boxes
+from slice_env.task import THIN_SLICE_COMMANDS_M  # a board full of slices, the arms moving about
 
 
 def _thin_slice_states(env: SliceVegetableEnv, seed: int, steps: int):
@@ -19,7 +19,7 @@ def _thin_slice_states(env: SliceVegetableEnv, seed: int, steps: int):
     env.reset(seed=seed)
     yield
     for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(np.array([rng.uniform(*LOADED_COMMANDS_M)], dtype=np.float32))
+        _, _, terminated, truncated, _ = env.step(np.array([rng.uniform(*THIN_SLICE_COMMANDS_M)], dtype=np.float32))
         yield
         if terminated or truncated:
             env.reset(seed=seed + 1)

@@ -11,9 +11,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from benchmarks.perf import LOADED_COMMANDS_M  # thin slices, as perf env's loaded case
 from slice_env import SliceVegetableEnv, scene
 from slice_env.physics import FREEZE_SPEED_M_S, THAW_SPEED_M_S
+from slice_env.task import THIN_SLICE_COMMANDS_M
 
 
 def _loaded_episode(env: SliceVegetableEnv, seed: int, max_steps: int = 24, vegetable: str = "cucumber"):
@@ -21,7 +21,7 @@ def _loaded_episode(env: SliceVegetableEnv, seed: int, max_steps: int = 24, vege
     rng = np.random.default_rng(seed)
     env.reset(seed=seed, options={"vegetable": vegetable})
     for _ in range(max_steps):
-        _, _, terminated, truncated, info = env.step(np.array([rng.uniform(*LOADED_COMMANDS_M)], dtype=np.float32))
+        _, _, terminated, truncated, info = env.step(np.array([rng.uniform(*THIN_SLICE_COMMANDS_M)], dtype=np.float32))
         yield info
         if terminated or truncated:
             return
