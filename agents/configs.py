@@ -1,12 +1,18 @@
 """Nested frozen config dataclasses: replace fields by dotted name, with errors that list the fields.
 
-Used by every command that takes ``--set KEY=VALUE`` (``benchmarks.overrides``) and by agents
-whose settings arrive as nested mappings (the benchmark's ``latent_cem``).
+Used by every command that takes ``--set ROOT.FIELD=VALUE`` (``benchmarks.overrides`` parses the
+command line; this module applies the values) and by agents whose settings arrive as nested
+mappings (the benchmark's ``latent_cem``). A value must have its field's type: an ``int`` field
+takes an integer, a ``float`` field a number, a ``bool`` field ``True``/``False``, a ``str`` field
+a string, a ``tuple`` field a list or tuple (made a tuple); ``None`` only where the field allows
+it. Each config's own checks (``__post_init__``) then validate the values.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 from collections.abc import Mapping
 from typing import Any
 
@@ -27,6 +33,36 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"a.b": 1, "a.c": 2}`` -> ``{"a": {"b": 1, "c": 2}}``."""
+    tree: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = tree
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            if not isinstance(child, dict):
+                child = node[part] = {}
+            node = child
+        node[parts[-1]] = value
+    return tree
+
+
+def merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of the nested mapping ``base`` with ``overrides`` (nested or dotted keys) merged in."""
+    out = unflatten(flatten(base))
+    for key, value in flatten(overrides).items():
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            if not isinstance(child, dict):
+                child = node[part] = {}
+            node = child
+        node[parts[-1]] = value
+    return out
+
+
 def field_names(config: Any, prefix: str = "") -> list[str]:
     """Every settable (dotted) field name of a config dataclass, nested ones included."""
     names = []
@@ -39,9 +75,65 @@ def field_names(config: Any, prefix: str = "") -> list[str]:
     return names
 
 
+def _type_name(kind: Any) -> str:
+    names = {int: "an integer", float: "a number", bool: "true or false", str: "a string", tuple: "a list"}
+    return names.get(kind, getattr(kind, "__name__", str(kind)))
+
+
+def _accepts(annotation: Any, value: Any) -> tuple[bool, Any]:
+    """Whether ``value`` fits ``annotation`` (``(True, value as stored)``); unknown kinds accept anything."""
+    origin = typing.get_origin(annotation)
+    if annotation is Any or isinstance(annotation, (str, typing.TypeVar)):
+        return True, value
+    if origin in (typing.Union, types.UnionType):
+        for option in typing.get_args(annotation):
+            ok, stored = _accepts(option, value)
+            if ok:
+                return True, stored
+        return False, value
+    if annotation is type(None):
+        return value is None, value
+    if origin is typing.Literal:
+        return value in typing.get_args(annotation), value
+    if origin is tuple or annotation is tuple:
+        if not isinstance(value, (list, tuple)):
+            return False, value
+        args = typing.get_args(annotation)
+        if len(args) == 2 and args[1] is Ellipsis:
+            checks = [_accepts(args[0], v) for v in value]
+        elif args and len(args) == len(value):
+            checks = [_accepts(a, v) for a, v in zip(args, value, strict=True)]
+        elif args:
+            return False, value
+        else:
+            checks = [(True, v) for v in value]
+        return all(ok for ok, _ in checks), tuple(stored for _, stored in checks)
+    if annotation is bool:
+        return isinstance(value, bool), value
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool), value
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool), value
+    if annotation is str:
+        return isinstance(value, str), value
+    return True, value  # a mapping, a class of the project, ...: the config's own checks decide
+
+
+def _field_type(config: Any, name: str) -> Any:
+    try:
+        return typing.get_type_hints(type(config))[name]
+    except Exception:  # an annotation that does not resolve: no type check, the config's checks decide
+        return Any
+
+
 def _set(config: Any, path: list[str], value: Any, full: str) -> Any:
     known = {f.name for f in dataclasses.fields(config)}
     head = path[0]
+    renamed = getattr(type(config), "RENAMED_FIELDS", {}).get(head)
+    if head not in known and renamed is not None:
+        raise ConfigError(
+            f"{type(config).__name__} has no field {head!r} any more (in {full!r}): it is called {renamed!r} now"
+        )
     if head not in known:
         raise ConfigError(
             f"{type(config).__name__} has no field {head!r} (in {full!r}); fields: {', '.join(field_names(config))}"
@@ -54,8 +146,14 @@ def _set(config: Any, path: list[str], value: Any, full: str) -> Any:
     elif dataclasses.is_dataclass(current):
         first = dataclasses.fields(current)[0].name
         raise ConfigError(f"{full!r} is a nested config: set its fields, e.g. {full}.{first}=...")
-    elif isinstance(current, tuple) and isinstance(value, list):
-        value = tuple(value)
+    else:
+        annotation = _field_type(config, head)
+        ok, value = _accepts(annotation, value)
+        if not ok:
+            wanted = _type_name(typing.get_origin(annotation) or annotation)
+            if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+                wanted = " or ".join(_type_name(typing.get_origin(a) or a) for a in typing.get_args(annotation))
+            raise ConfigError(f"{full}={value!r}: {type(config).__name__}.{head} takes {wanted}, not {value!r}")
     try:
         return dataclasses.replace(config, **{head: value})
     except (TypeError, ValueError) as err:
@@ -69,7 +167,7 @@ def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
     to values.
 
     Raises:
-        ConfigError: an unknown field, or a value the config's checks refuse.
+        ConfigError: an unknown field, a value of the wrong type, or one the config's checks refuse.
     """
     for key, value in flatten(overrides).items():
         config = _set(config, key.split("."), value, key)

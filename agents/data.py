@@ -54,19 +54,20 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime, timezone
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
 import torch
 from tensordict import TensorDict
 
-from slice_env.atomic import atomic_write
-from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_IDS, VEGETABLES, VegetableType
+from slice_env import ENV_VERSION  # importing slice_env registers the envs
+from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
+from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_IDS, VEGETABLES
+from slice_env.records import package_versions, write_json_atomic
 from slice_env.task import ACTION_HIGH_M as _ACTION_HIGH_M
 from slice_env.task import ACTION_LOW_M as _ACTION_LOW_M
-from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
 
 FORMAT_NAME = "slice-bench/slicing-dataset"
 FORMAT_VERSION = 1
@@ -114,11 +115,8 @@ class CollectConfig:
     """Number of cucumber demonstrations (paper: 50; see ``n_tomato_demos``)."""
     n_tomato_demos: int = 150
     """Number of tomato demonstrations (paper: 25, a real-robot budget; here a demonstration costs
-    a fraction of a second). With 25, psi read tomato slices at 0.77-0.80 accuracy on independent
-    collections (the target is 0.85): a tomato's thin classes differ by a pixel or two, and more
-    data was the one change that moved it (25 -> 75 -> 150 demonstrations: 0.79 -> 0.82 -> 0.88).
-    Training balances the vegetables within each epoch, so the cucumbers are raised from 50 to 100
-    at no cost in epoch time: with 50 the cucumbers' figures fell when the tomatoes grew to 150."""
+    a fraction of a second): a tomato's thin classes differ by a pixel or two in the image. Training
+    balances the vegetables within each epoch (``agents.training.balanced_epoch_order``)."""
     cucumber_slices: tuple[int, int] = (3, 7)
     """Inclusive range of the number of cuts planned per cucumber demonstration, drawn uniformly
     (mean 5, as in the paper); a STOP or an exhausted vegetable can end a demonstration sooner."""
@@ -127,8 +125,7 @@ class CollectConfig:
     cucumber_thickness_m: tuple[float, float] = (0.004, 0.08)
     """Range of the commanded thickness of each cucumber slice (paper: 0.4-8 cm). Each cut draws
     uniformly from the part of this range the held piece can still give (its cuttable length less
-    2 mm), as a demonstrator would: with the raw range, 5 cuts averaging 4.2 cm need more than any
-    drawn cucumber's 13-21 cm, and demos ended at a STOP after ~3.4 slices instead of the paper's 5."""
+    2 mm), as a demonstrator would: the planned cuts then fit the vegetable."""
     tomato_thickness_m: tuple[float, float] = (0.004, 0.03)
     """Range of the commanded thickness of each tomato slice (paper: 0.4-3 cm), drawn as for cucumbers."""
     stop_probability: float = 0.5
@@ -147,9 +144,7 @@ class CollectConfig:
     """The env camera the images come from ("side", "cutting_wrist", "holding_wrist"); the models
     trained on them refuse observations of another camera."""
     split_fractions: tuple[float, float, float] = (0.6, 0.15, 0.25)
-    """Fractions of each vegetable's demonstrations in train / validation / test (sum 1). A quarter
-    for testing: with the default 25 tomatoes (~2.6 slices each) 15 % left ~10 test slices, where one
-    error moves the accuracy by 10 points; 25 % gives ~16."""
+    """Fractions of each vegetable's demonstrations in train / validation / test (sum 1)."""
 
     def __post_init__(self) -> None:
         # Accept lists (e.g. from JSON) for the tuple fields; store tuples so the config stays hashable.
@@ -305,10 +300,6 @@ def make_splits(config: CollectConfig) -> dict[str, list[int]]:
 # ---------------------------------------------------------------------------------------- env
 def make_env(config: CollectConfig):
     """The collection's env: ``SliceVegetable-v0`` with segmentation labels and object boxes."""
-    import gymnasium
-
-    import slice_env  # noqa: F401  (registers the envs)
-
     return gymnasium.make(
         "SliceVegetable-v0",
         image_size=config.image_size,
@@ -360,9 +351,8 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     boxes_after: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
     end = "planned"
     extra: dict[str, Any] = {}
-    min_cut_u = GRIP_LENGTH_M[VegetableType(VEGETABLES.index(vegetable))] + TONG_CLEARANCE_M
     for step in range(planned + 1):
-        cuttable = float(info["remaining_length_m"]) - min_cut_u
+        cuttable = float(info["cuttable_length_m"])
         if step < planned:
             high = min(hi_t, cuttable - _FIT_MARGIN_M)
             if high < lo_t:
@@ -517,11 +507,6 @@ def row_schema(image_size: int) -> dict[str, dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------------------------- files
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    text = json.dumps(obj, indent=2) + "\n"
-    atomic_write(path, lambda f: f.write(text))
-
-
 def _read_json(path: Path) -> Any:
     with open(path, encoding="utf-8") as f:
         return json.load(f)
@@ -603,16 +588,6 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def package_versions() -> dict[str, str]:
-    out = {}
-    for name in ("torch", "tensordict", "torchrl", "gymnasium", "mujoco", "numpy"):
-        try:
-            out[name] = importlib_metadata.version(name)
-        except importlib_metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
 def partial_path(out_dir: str | Path) -> Path:
     """``DIR.partial``: where ``DIR`` is built."""
     out_dir = Path(out_dir)
@@ -688,16 +663,12 @@ def _check_partial_config(partial: Path, config: CollectConfig) -> None:
 
 
 def _env_version() -> str:
-    import slice_env
-
-    return slice_env.ENV_VERSION
+    return ENV_VERSION
 
 
 def _compatible_env_versions() -> tuple[str, ...]:
     # A dataset stores observations, labels and thicknesses, not rewards: versions that changed only
     # the reward (slice_env.env.OBSERVATION_COMPATIBLE_VERSIONS) give the same rows.
-    from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
-
     return OBSERVATION_COMPATIBLE_VERSIONS
 
 
@@ -791,7 +762,7 @@ def collect_dataset(
     partial.mkdir(parents=True, exist_ok=True)
     (partial / _SHARDS).mkdir(exist_ok=True)
     if not (partial / _PARTIAL_META).is_file():
-        _write_json_atomic(
+        write_json_atomic(
             partial / _PARTIAL_META,
             {
                 "format": FORMAT_NAME,
@@ -848,7 +819,7 @@ def collect_dataset(
     _publish(partial, out_dir)
 
     total_rows = sum(r["rows"] for _, r in done.values())
-    _write_json_atomic(
+    write_json_atomic(
         out_dir / LOG_NAME,
         {
             "note": "timing of the collection; not part of the dataset's content hash",
@@ -889,7 +860,7 @@ def _write_shard(partial: Path, config: CollectConfig, demo: int, rows: TensorDi
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     _save_memmap(rows, tmp / _SHARD_DATA)
-    _write_json_atomic(
+    write_json_atomic(
         tmp / _SHARD_META,
         {
             "format": FORMAT_NAME,
@@ -947,7 +918,7 @@ def _consolidate(partial: Path, config: CollectConfig, shards: list[tuple[Tensor
         "data_dir": DATA_DIR_NAME,
         "content_hash": content_hash(partial / DATA_DIR_NAME),
     }
-    _write_json_atomic(partial / MANIFEST_NAME, manifest)
+    write_json_atomic(partial / MANIFEST_NAME, manifest)
     shutil.rmtree(partial / _SHARDS)
     (partial / _PARTIAL_META).unlink()
     _fsync_dir(partial)

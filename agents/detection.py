@@ -24,7 +24,7 @@ newest slice ends and an older slice touching it begins; training weights the pi
 those borders up (``piece_borders``, as the U-Net paper does for touching cells).
 
 Training lives in ``agents.training.detector`` (``train_detector``); the figures come from
-``agents.perception.detector_scores`` (``slice-bench eval-embedding``).
+``agents.training.evaluation.detector_scores`` (``slice-bench eval-embedding``).
 
 Metrics (``detection_metrics``), per box kind: a ground-truth box is *recalled* when the predicted
 box of that kind overlaps it with IoU >= 0.5 (one prediction per kind and image, so matching is
@@ -67,8 +67,8 @@ class DetectorConfig:
     resolution (5 levels: 128 px -> 8 px, so the deepest features see the whole held piece and
     its slices, which the newest/older distinction needs)."""
     convs_per_level: tuple[int, ...] = (1, 1, 2, 2, 2)
-    """3x3 conv layers per level (encoder and decoder alike); one at the expensive full and half
-    resolutions keeps a training step at about 0.2 s per 16 images on 2 CPU cores."""
+    """3x3 conv layers per level (encoder and decoder alike); fewer at the expensive full and half
+    resolutions keep a training step cheap."""
     coord_channels: bool = True
     """Append normalized x/y pixel coordinates to the RGB input (the camera is fixed per vegetable kind)."""
     min_component_area_px: int = 3

@@ -47,7 +47,9 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from agents.detection import DETECTOR_CLASSES
 from agents.modules import DirectTensorDictModule
+from slice_env.labels import NOMINAL_LENGTH_M, VEGETABLES, VegetableType
 from slice_env.task import CLASS_BOUNDARY_FRACTIONS, NUM_REMAINING_CLASSES, NUM_SLICE_CLASSES
 
 NUM_VEGETABLES = 2
@@ -61,6 +63,13 @@ ORDINAL_MIN_PROBABILITY = 1e-6
 _LOG_MIN_PROBABILITY = torch.tensor(math.log(ORDINAL_MIN_PROBABILITY))
 LOG_CLASS_BOUNDARIES = torch.log(torch.as_tensor(CLASS_BOUNDARY_FRACTIONS, dtype=torch.float32))
 """``log(CLASS_BOUNDARY_FRACTIONS)``: the slice-class edges on the log-relative-thickness scale."""
+_NOMINAL_LENGTH_M = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(VEGETABLES))])
+
+
+def nominal_length_m(vegetable: torch.Tensor) -> torch.Tensor:
+    """The nominal length ``l`` (m) of each vegetable id, the unit of psi's relative thickness
+    (``log_relative_thickness = log(thickness / l)``; ``slice_env.labels.NOMINAL_LENGTH_M``)."""
+    return _NOMINAL_LENGTH_M[torch.as_tensor(vegetable).long()]
 
 
 @dataclass(frozen=True)
@@ -84,9 +93,7 @@ class EmbeddingConfig:
     ``"mask"``, the object's pixels in a segmentation map (the detector's class map, or the
     simulator's labels for the privileged ablation); ``"box"``, the box rectangle; ``"none"``,
     RGB only. A square, padded crop of a tomato slice in a pile shows several touching slices
-    and says neither which one is meant nor where its edges run. On an independent collection
-    (530 tomato slices, two training seeds, simulator boxes, linear slice head) tomato
-    slice-class accuracy was 0.71 with the box and 0.75 with the mask."""
+    and says neither which one is meant nor where its edges run."""
     trunk_channels: tuple[int, ...] = (32, 32, 64, 128)
     """Channels of the conv trunk; the first layer keeps the crop's resolution, each later one halves it."""
     final_conv_channels: int = 64
@@ -98,7 +105,7 @@ class EmbeddingConfig:
     embedding_dim: int = 128
     """Size of the embedding z (paper: 128)."""
     dropout: float = 0.2
-    """Dropout before the hidden FC layer (training only): the dataset has ~150 training slices."""
+    """Dropout before the hidden FC layer (training only)."""
     num_slice_classes: int = NUM_SLICE_CLASSES
     """K of the slice-thickness head (paper: 5)."""
     slice_head: str = "ordinal"
@@ -106,8 +113,7 @@ class EmbeddingConfig:
     scale ``sigma`` of the slice's log relative thickness, and class ``k`` gets the probability
     that ``N(mu, sigma^2)`` puts between its boundaries (``log(CLASS_BOUNDARY_FRACTIONS)``), so
     the classes stay ordered bins of one quantity and ``mu`` is the thickness estimate. ``"linear"``:
-    the paper's ``Linear(embedding_dim, K)`` logits. Both train with cross-entropy. With the mask
-    channel, on the 530 tomato slices above: linear 0.75, ordinal 0.79 (two training seeds each)."""
+    the paper's ``Linear(embedding_dim, K)`` logits. Both train with cross-entropy."""
     num_remaining_classes: int = NUM_REMAINING_CLASSES
     """K of the held-piece head (paper: 4)."""
     vegetable_head: bool = True
@@ -116,16 +122,9 @@ class EmbeddingConfig:
     thickness_head: bool = True
     """Also regress the slice's log relative thickness ``log(actual / nominal length)`` from z
     (our addition to the paper's heads, trained on the dataset's ``actual_thickness_m``): the
-    classes are bins of one continuous quantity, and ~25 % of the slices lie within 10 % of a
-    bin edge, so the ordinal signal orders z by thickness and keeps mistakes between neighbours.
+    classes are bins of one continuous quantity, and many slices lie near a bin edge, so the
+    ordinal signal orders z by thickness and keeps mistakes between neighbours.
     With ``slice_head="ordinal"`` the regression is that head's ``mu`` (no layer of its own)."""
-    remaining_length_head: bool = False
-    """Also regress a held piece's log relative remaining length ``log(remaining / nominal
-    length)`` from z (``Linear(embedding_dim, 1)``, trained with
-    ``EmbeddingTrainConfig.remaining_length_loss_weight``): the held-piece classes are quarters of
-    the vegetable, so nothing asks z to tell a 150 mm piece from a 100 mm one, which the planner's
-    end-of-piece estimate needs. Measured: phi's ĉ on long cucumbers 24 -> 12 mm off, the plan no
-    better (docs/experiments.md); off by default."""
 
     def __post_init__(self) -> None:
         if isinstance(self.trunk_channels, list):
@@ -305,8 +304,6 @@ class CropBoxes(DirectTensorDictModule):
         in_keys: list[str | tuple[str, str]] = [pixels_key, (boxes_prefix, kind)]
         segmentation_class = None
         if config.object_channel == "mask":
-            from agents.detection import DETECTOR_CLASSES
-
             if kind not in DETECTOR_CLASSES:
                 raise ValueError(f"no segmentation class for box kind {kind!r}; kinds: {DETECTOR_CLASSES[1:]}")
             segmentation_class = DETECTOR_CLASSES.index(kind)
@@ -443,7 +440,7 @@ class _OrdinalMean(nn.Module):
         return self.head.mean_and_scale(z)[0]
 
 
-class ThicknessModel(nn.Module):
+class EmbeddingModel(nn.Module):
     """psi and its classification heads: the unit that is trained, checkpointed and loaded.
 
     Attributes:
@@ -455,8 +452,6 @@ class ThicknessModel(nn.Module):
         thickness_head: ``Linear(embedding_dim, 1)`` (log relative thickness) with the linear slice
             head and ``config.thickness_head``, else ``None`` (the ordinal head's ``mu`` is the
             estimate); ``thickness_estimator()`` returns whichever applies.
-        remaining_length_head: ``Linear(embedding_dim, 1)`` (a held piece's log relative
-            remaining length) with ``config.remaining_length_head``, else ``None``.
     """
 
     def __init__(self, config: EmbeddingConfig | None = None) -> None:
@@ -472,8 +467,6 @@ class ThicknessModel(nn.Module):
         self.remaining_head = nn.Linear(config.embedding_dim, config.num_remaining_classes)
         self.vegetable_head = nn.Linear(config.embedding_dim, NUM_VEGETABLES) if config.vegetable_head else None
         self.thickness_head = nn.Linear(config.embedding_dim, 1) if config.thickness_head and not ordinal else None
-        # Made last: without it, every other layer draws the same initial weights as before it existed.
-        self.remaining_length_head = nn.Linear(config.embedding_dim, 1) if config.remaining_length_head else None
 
     def thickness_estimator(self) -> nn.Module | None:
         """A module ``z -> [B]`` log relative thickness, or ``None`` when the model has none."""
@@ -494,8 +487,6 @@ class ThicknessModel(nn.Module):
             out["log_relative_thickness"] = self.slice_head.mean_and_scale(z)[0]
         elif self.thickness_head is not None:
             out["log_relative_thickness"] = self.thickness_head(z).squeeze(-1)
-        if self.remaining_length_head is not None:
-            out["log_relative_remaining"] = self.remaining_length_head(z).squeeze(-1)
         return out
 
 
@@ -540,7 +531,7 @@ class Head(DirectTensorDictModule):
 
 
 def make_embedding_pipeline(
-    model: ThicknessModel,
+    model: EmbeddingModel,
     boxes: TensorDictModuleBase | None = None,
     pixels_key: str = "pixels",
     kinds: Sequence[str] = ("held_piece", "new_slice"),

@@ -14,8 +14,10 @@ outputs: the change of the held piece's embedding (``ẑ° = z° + Δ``: one cut
 piece a little) and the slice embedding. The end logits (``ForwardConfig.end_model``) come by
 default from the env's own rules on a reading of the held piece, what it can still give
 ``ĉ(z°)``: STOP when the command exceeds ``ĉ``, the last slice when it exceeds ``ĉ`` less the
-smallest command; the collection's STOP commands overshoot by at least 5 mm, so logits learned
-by the MLP alone (``end_model="mlp"``) never saw the boundary the planner works at.
+smallest command. The collection's STOP commands exceed what is left by a margin
+(``agents.data``'s ``_STOP_MARGIN_M``), so end logits learned by the MLP alone
+(``end_model="mlp"``, its own output layer ``end_out``) never see the boundary the planner
+works at.
 
 ``LatentReward`` turns a prediction into the env's reward: the slice's thickness read off ẑˢ by
 the embedding model's thickness estimate (the ordinal head's mean) and the vegetable's nominal
@@ -33,6 +35,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from agents.embedding import OrdinalSliceHead
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, DEFAULT_CLOSENESS_LOG_STD
 
 _LOG_CM = math.log(0.01)
@@ -98,6 +101,10 @@ class ForwardModel(nn.Module):
     """phi: ``(z°_t, a_t) -> (ẑ°_{t+1}, ẑˢ_{t+1}, end logits)``.
 
     Attributes:
+        trunk: the ReLU MLP on ``[z°, action features]``.
+        held_out, slice_out: its linear outputs, the held piece's change and the slice embedding.
+        end_out: the end logits' linear output with ``end_model="mlp"``, else ``None``.
+        cuttable_out: the MLP head of ``log ĉ`` with ``end_model="cuttable"`` (absent otherwise).
         stop_embedding: the learned embedding of "no slice" (the training target of ẑˢ when an
             action made none).
     """
@@ -114,11 +121,10 @@ class ForwardModel(nn.Module):
         self.trunk = nn.Sequential(*layers)
         self.held_out = nn.Linear(width, d)
         self.slice_out = nn.Linear(width, d)
-        self.end_out = nn.Linear(width, len(END_EVENTS))  # the end logits of end_model="mlp" only
+        self.end_out = nn.Linear(width, len(END_EVENTS)) if config.end_model == "mlp" else None
         self.stop_embedding = nn.Parameter(torch.zeros(d))
         if config.end_model == "cuttable":
-            # log ĉ (cm) from z°. (Widths learned by the cross-entropy barely moved from their
-            # start in 40 epochs: they are settings.)
+            # log ĉ (cm) from z°; the logits' widths are settings (ForwardConfig.end_width_*).
             self.cuttable_out = nn.Sequential(nn.Linear(d, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1))
             self.register_buffer("end_margin_m", torch.tensor([0.0, ACTION_LOW_M]), persistent=False)
 
@@ -145,7 +151,7 @@ class ForwardModel(nn.Module):
         h = self.hidden(held, action)
         delta = self.held_out(h)
         next_held = held + delta if self.config.residual_held else delta
-        if self.config.end_model == "cuttable":
+        if self.end_out is None:  # end_model="cuttable"
             return next_held, self.slice_out(h), self.end_logits_of(self.cuttable_m(held), action)
         return next_held, self.slice_out(h), self.end_out(h)
 
@@ -185,13 +191,10 @@ class LatentReward(nn.Module):
     ``step``; the planner folds that layer into phi's slice output (``FusedWorldModel``).
 
     Args:
-        model: the trained psi and heads (``agents.embedding.ThicknessModel``).
+        model: the trained psi and heads (``agents.embedding.EmbeddingModel``).
         objective: ``"reward"`` or ``"class_logprob"``.
         stop_penalty: the env's STOP reward.
         closeness_log_std: the env's reward width.
-        stop_logit_bias: added to phi's STOP logit before the sigmoid: a positive bias makes the
-            planner wary of commands near what is left, where phi has seen no example (the
-            collection's STOP commands exceed the cuttable length by at least 5 mm).
     """
 
     OBJECTIVES: tuple[str, ...] = ("reward", "class_logprob")
@@ -202,11 +205,8 @@ class LatentReward(nn.Module):
         objective: str = "reward",
         stop_penalty: float = -1.0,
         closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD,
-        stop_logit_bias: float = 0.0,
     ) -> None:
         super().__init__()
-        from agents.embedding import OrdinalSliceHead
-
         if objective not in self.OBJECTIVES:
             raise ValueError(f"objective must be one of {self.OBJECTIVES}, got {objective!r}")
         self.ordinal = isinstance(model.slice_head, OrdinalSliceHead)
@@ -225,7 +225,6 @@ class LatentReward(nn.Module):
         self.objective = objective
         self.stop_penalty = stop_penalty
         self.closeness_log_std = closeness_log_std
-        self.stop_logit_bias = stop_logit_bias
 
     def step(
         self,
@@ -242,7 +241,10 @@ class LatentReward(nn.Module):
             end_logits: ``[B, 2]`` phi's STOP and last-slice logits.
             target_thickness_m, nominal_length_m, target_class: ``[B]`` or ``[B, 1]`` the request.
         """
-        p_stop, p_last = torch.sigmoid(end_logits[:, 0] + self.stop_logit_bias), torch.sigmoid(end_logits[:, 1])
+        # A contiguous STOP column and a strided last-slice column take different sigmoid kernels
+        # (vectorised, elementwise), which differ in the last bit: keep them so, or every plan's
+        # last bits change.
+        p_stop, p_last = torch.sigmoid(end_logits[:, 0].contiguous()), torch.sigmoid(end_logits[:, 1])
         if self.objective == "reward":
             log_ratio = read[:, 0] + torch.log(nominal_length_m.reshape(-1) / target_thickness_m.reshape(-1))
             slice_term = torch.exp(log_ratio.clamp(max=0.0)) * torch.exp(

@@ -1,9 +1,9 @@
 """``TensorDictModule`` as every perception module uses it: outputs written straight into the tensordict.
 
 tensordict 0.14.3's ``TensorDictModule`` passes every output through ``TensorDict.from_any``,
-which for a plain tensor asks ``importlib.util.find_spec("pandas")`` each time (about 0.1 ms on
-this machine, 2 ms of a 12 ms perception call). Plain tensors need no conversion: this subclass
-sets them directly and leaves anything else to the parent.
+which for a plain tensor asks ``importlib.util.find_spec("pandas")`` each time, a cost on every
+call of a perception pipeline. Plain tensors need no conversion: this subclass sets them
+directly and leaves anything else to the parent.
 """
 
 from __future__ import annotations

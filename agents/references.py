@@ -11,15 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from agents.registry import TrainReport
+from slice_env import task
 from slice_env.env import PRIVILEGED_STATE_FIELDS
-from slice_env.task import (
-    ACTION_HIGH_M,
-    ACTION_LOW_M,
-    GRIP_LENGTH_M,
-    TONG_CLEARANCE_M,
-    nominal_thickness_m,
-    slice_reward,
-)
+from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, nominal_thickness_m, slice_reward
 from slice_env.vegetables import VegetableType
 
 _IS_TOMATO = PRIVILEGED_STATE_FIELDS.index("is_tomato")
@@ -50,10 +45,10 @@ def target_thickness_m(obs: dict[str, Any]) -> float:
 
 
 def cuttable_length_m(obs: dict[str, Any]) -> float:
-    """What the held piece can still give: its length less the grip and the blade's clearance."""
+    """What the held piece can still give (``slice_env.task.cuttable_length_m``), from the privileged state."""
     state = _state(obs)
     kind = VegetableType.TOMATO if state[_IS_TOMATO] > 0.5 else VegetableType.CUCUMBER
-    return float(state[_REMAINING]) - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
+    return task.cuttable_length_m(float(state[_REMAINING]), kind)
 
 
 class RandomPolicy:
@@ -136,10 +131,6 @@ class OraclePolicy:
       target slices and a useless remainder. Without it (the one-step greedy oracle), what is left
       when that is less than ``1.5 T``, rather than a STOP.
 
-    Measured on 30 shared evaluation episodes of SliceVegetable-v0 (env 0.4.0): naive 6.32, greedy
-    oracle 7.17, this oracle 7.35 (on-class 0.89 / 0.95 / 1.00); ``iterations`` 3 instead of 2
-    changed nothing but the cost (46 instead of 31 simulated steps per episode).
-
     For each aim ``d`` it searches the command whose simulated actual thickness is ``d``: command
     ``d``, read the actual thickness ``a``, correct by the error (``command += d - a``), up to
     ``iterations`` tries (the hidden knife bias is close to constant, so one or two corrections hit
@@ -221,8 +212,7 @@ class OraclePolicy:
                 reward, info, done = self._try(snapshot, command)
                 score = reward
                 if self.value_to_go and not done and info["slice_created"]:
-                    kind = VegetableType.TOMATO if info["vegetable"] == "tomato" else VegetableType.CUCUMBER
-                    left = float(info["remaining_length_m"]) - GRIP_LENGTH_M[kind] - TONG_CLEARANCE_M
+                    left = float(info["cuttable_length_m"])
                     score += best_split(left, steps_left - 1, target, sigma)[1]
                 if score > best_score:
                     best_score, best_command, best_reward = score, command, reward
@@ -262,8 +252,6 @@ class ReferenceAgent:
         return {"policy": self.name, "class": type(self.policy).__name__, **config}
 
     def train(self, make_env: Any, budget_env_steps: int, seed: int) -> Any:
-        from agents.registry import TrainReport
-
         del make_env, budget_env_steps, seed
         return TrainReport(env_steps=0, wall_time_s=0.0)
 

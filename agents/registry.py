@@ -1,4 +1,4 @@
-"""Agent name -> factory: the one place where the benchmark learns which agents exist.
+"""Agent name -> factory and capabilities: the one place where the benchmark learns which agents exist.
 
 The benchmark (``slice-bench run``) builds every agent through :func:`make_agent` from its name. An
 agent is anything that follows :class:`BenchmarkAgent`: it trains itself on envs the benchmark
@@ -8,7 +8,7 @@ episodes. Adding an agent is one :func:`register` call at the bottom of this mod
     register(
         AgentSpec(
             name="latent_cem",
-            factory="agents.planner:make_benchmark_agent",   # imported only when the agent runs
+            factory="agents.planner.benchmark:make_benchmark_agent",   # imported only when the agent runs
             description="latent CEM planner over the learned forward model (paper V)",
             kind="model-based",
             trains=True,
@@ -16,9 +16,15 @@ episodes. Adding an agent is one :func:`register` call at the bottom of this mod
     )
 
 The factory is called as ``factory(env_id=..., overrides={...}, **spec.kwargs)`` and returns a
-:class:`BenchmarkAgent`. Factories are named by ``"module:attribute"`` strings so that the
-registry imports nothing heavy (``slice-bench --help`` stays fast) and a job that crosses process
-boundaries (a process pool, a Ray cluster) carries only the agent's name.
+:class:`BenchmarkAgent`; it checks every setting then, before any training, and raises
+``ValueError`` naming an unknown or invalid one (:func:`check_settings` relies on it). Factories
+are named by ``"module:attribute"`` strings so that the registry imports nothing heavy
+(``slice-bench --help`` stays fast) and a job that crosses process boundaries (a process pool, a
+Ray cluster) carries only the agent's name.
+
+What the harness treats differently between agents is a field of :class:`AgentSpec`, never a
+name: whether it trains, whether it reads the privileged state, whether it is a reference of the
+normalised score, whether its jobs share a training, and what its jobs roughly cost.
 """
 
 from __future__ import annotations
@@ -57,10 +63,10 @@ class BenchmarkAgent(Protocol):
     finally :meth:`close`. Evaluation must be deterministic given the env's seed (``act`` picks the
     policy's mode, not a sample).
 
-    An agent may also have ``use_cache(folder)``, which the benchmark calls before :meth:`train`
-    with a folder that every job of the run shares: what it keeps there must depend only on the
-    settings and seed that made it (``latent_cem`` keeps its trained models there, keyed by their
-    configuration).
+    An agent whose spec names a ``shared_training`` group also has ``use_cache(folder)``, which the
+    benchmark calls before :meth:`train` with a folder that every job of the run shares: what it
+    keeps there must depend only on the settings and seed that made it (``latent_cem`` keeps its
+    trained models there, keyed by their configuration).
     """
 
     def hyperparameters(self) -> dict[str, Any]:
@@ -89,6 +95,7 @@ class BenchmarkAgent(Protocol):
 
 
 AgentKind = Literal["reference", "model-free", "model-based"]
+ScoreReference = Literal["floor", "ceiling"]
 
 
 @dataclass(frozen=True)
@@ -112,6 +119,15 @@ class AgentSpec:
     ``privileged_state=True``. Only reference policies may; learned agents see pixels and target."""
     cost_hint_s_per_step: float = 0.01
     """Rough seconds per training env step on one core, used only to start the longest jobs first."""
+    eval_cost_s_per_episode: float = 0.08
+    """Rough seconds per evaluation episode on one core (with ``cost_hint_s_per_step``: scheduling only)."""
+    score_reference: ScoreReference | None = None
+    """``floor`` or ``ceiling``: the normalised score is ``(R - floor) / (ceiling - floor)``, with the
+    mean returns of the floor agent (score 0) and the ceiling agent (score 1) on the same env."""
+    shared_training: str | None = None
+    """A training group: the jobs of one env and seed of agents in the same group may share one
+    training (``use_cache``: one job trains, the others wait on its lock, then reuse it), so the
+    benchmark does not start them side by side while another job could run."""
 
     def __post_init__(self) -> None:
         if ":" not in self.factory:
@@ -120,6 +136,10 @@ class AgentSpec:
             raise ValueError(f"AgentSpec.kind must be reference, model-free or model-based, got {self.kind!r}")
         if self.privileged_state and self.kind != "reference":
             raise ValueError(f"agent {self.name!r}: only reference policies may read the privileged state")
+        if self.score_reference not in (None, "floor", "ceiling"):
+            raise ValueError(f"agent {self.name!r}: score_reference must be floor, ceiling or None")
+        if self.score_reference is not None and self.trains:
+            raise ValueError(f"agent {self.name!r}: a reference of the score has nothing to train")
 
 
 class UnknownAgentError(KeyError):
@@ -201,6 +221,21 @@ def make_agent(name: str, env_id: str, overrides: Mapping[str, Any] | None = Non
     return resolve_factory(spec)(env_id=env_id, overrides=dict(overrides or {}), **dict(spec.kwargs))
 
 
+def check_settings(name: str, env_id: str, overrides: Mapping[str, Any] | None = None) -> None:
+    """Checks an agent's settings for ``env_id`` without training it: builds the agent, then closes it.
+
+    Raises:
+        UnknownAgentError: ``name`` is not registered.
+        ValueError: an unknown setting (the message names the known ones) or an invalid value.
+    """
+    make_agent(name, env_id, overrides).close()
+
+
+def score_references() -> dict[ScoreReference, str]:
+    """The registered agents that anchor the normalised score, by role (``floor``, ``ceiling``)."""
+    return {spec.score_reference: spec.name for spec in _REGISTRY.values() if spec.score_reference is not None}
+
+
 # ------------------------------------------------------------------------------- the agents
 register(
     AgentSpec(
@@ -211,6 +246,7 @@ register(
         kind="reference",
         trains=False,
         cost_hint_s_per_step=0.0,
+        score_reference="floor",
     )
 )
 register(
@@ -235,11 +271,12 @@ register(
         trains=False,
         privileged_state=True,
         cost_hint_s_per_step=0.0,
+        eval_cost_s_per_episode=0.72,  # a lookahead of the simulator at every step
+        score_reference="ceiling",
     )
 )
 # SB3 model-free baselines; hyperparameters in agents/hyperparams/<algo>.yml. The cost hints are
-# the training speeds measured on SliceVegetable-v0 (128 px env, 64 px agent view, one thread per
-# job, two jobs at once on the 2-core machine; see the YAML files).
+# the inverse of their training speeds on SliceVegetable-v0 (see the YAML files).
 for _algo, _cost, _description in (
     ("ppo", 1 / 93, "Stable-Baselines3 PPO, MultiInputPolicy (CNN on the pixels)"),
     ("a2c", 1 / 187, "Stable-Baselines3 A2C, MultiInputPolicy (CNN on the pixels)"),
@@ -275,11 +312,12 @@ for _name, _adaptive, _description in (
     register(
         AgentSpec(
             name=_name,
-            factory="agents.planner:make_benchmark_agent",
+            factory="agents.planner.benchmark:make_benchmark_agent",
             kwargs={"adaptation": _adaptive},
             description=_description,
             kind="model-based",
             trains=True,
             cost_hint_s_per_step=1.0,
+            shared_training="latent_pipeline",  # both variants plan with the models of one pipeline
         )
     )

@@ -127,6 +127,23 @@ def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
         raise HyperparameterError(f"{algo}: n_envs must be >= 1")
     if params.get("noise_type") not in (None, "normal"):
         raise HyperparameterError(f"{algo}: noise_type must be 'normal' or absent, got {params['noise_type']!r}")
+    if "learning_rate" in params and not _positive_rate(params["learning_rate"]):
+        raise HyperparameterError(
+            f"{algo}: learning_rate must be a positive number or lin_<positive number> (a linear decay), "
+            f"got {params['learning_rate']!r}"
+        )
+
+
+def _positive_rate(value: Any) -> bool:
+    """A learning rate ``_schedule`` can use: a number > 0, or its text, or ``lin_<number > 0>``."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, str):
+        try:
+            value = float(value[4:] if value.startswith("lin_") else value)
+        except ValueError:
+            return False
+    return isinstance(value, (int, float)) and value > 0
 
 
 def _schedule(value: Any) -> Any:

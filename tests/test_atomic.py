@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents.training import save_checkpoint
-from benchmarks.common import write_json_atomic
+from agents.checkpoints import save_checkpoint
 from slice_env.atomic import atomic_write
+from slice_env.records import write_json_atomic
 
 
 def _leftovers(folder: Path) -> list[str]:

@@ -29,7 +29,8 @@ from agents.data import (
     partial_path,
 )
 from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
-from slice_env.task import GRIP_LENGTH_M, TONG_CLEARANCE_M
+from slice_env.records import PACKAGES
+from slice_env.task import cuttable_length_m
 from slice_env.vegetables import VegetableType
 
 # 3 cucumbers + 2 tomatoes; fractions chosen so that every split gets a demonstration.
@@ -203,7 +204,7 @@ def test_manifest_splits_and_counts(ds):
 
     assert m["env_version"] == slice_env.ENV_VERSION
     assert CollectConfig.from_dict(m["config"]) == TINY == ds.config
-    assert set(m["package_versions"]) == {"torch", "tensordict", "torchrl", "gymnasium", "mujoco", "numpy"}
+    assert set(m["package_versions"]) == set(PACKAGES)  # slice_env.records.package_versions
 
     splits = m["splits"]
     assert set(splits) == {"train", "validation", "test"}
@@ -351,7 +352,7 @@ def test_stop_row_is_kept(tmp_path):
     assert math.isnan(float(rows["actual_thickness_m"][-1])) and int(rows["slice_class"][-1]) == -1
     assert len(rows) == 3 and bool(rows["slice_created"][:-1].all())
     # The STOP command exceeds what the held piece could still give.
-    cuttable = float(rows["remaining_length_before_m"][-1]) - (GRIP_LENGTH_M[VegetableType.TOMATO] + TONG_CLEARANCE_M)
+    cuttable = cuttable_length_m(float(rows["remaining_length_before_m"][-1]), VegetableType.TOMATO)
     assert float(rows["commanded_thickness_m"][-1]) > cuttable
 
 
@@ -424,6 +425,10 @@ def test_version_mismatch(base_dir, tmp_path):
     for version in OBSERVATION_COMPATIBLE_VERSIONS:
         (copy / "manifest.json").write_text(json.dumps({**manifest, "env_version": version}))
         assert len(load_dataset(copy)) == manifest["counts"]["total"]["rows"]
+    # A manifest of the shorter version list written before (missing ones "not installed") loads.
+    old = {name: "not installed" for name in ("torch", "tensordict", "torchrl", "gymnasium", "mujoco", "numpy")}
+    (copy / "manifest.json").write_text(json.dumps({**manifest, "package_versions": old}))
+    assert len(load_dataset(copy)) == manifest["counts"]["total"]["rows"]
 
 
 # ------------------------------------------------------------------------------ replay buffer

@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from agents.checkpoints import LAST_NAME, load_detector, read_checkpoint
 from agents.data import CollectConfig, collect_dataset, load_dataset
 from agents.detection import (
     DETECTOR_OUT_KEYS,
@@ -27,15 +28,8 @@ from agents.detection import (
     detection_metrics,
     segmentation_targets,
 )
-from agents.perception import box_source, detector_scores, evaluation_images, predict
-from agents.training import (
-    LAST_NAME,
-    DetectorTrainConfig,
-    TrainingError,
-    load_detector,
-    read_checkpoint,
-    train_detector,
-)
+from agents.training import DetectorTrainConfig, TrainingError, train_detector
+from agents.training.evaluation import box_source, detector_scores, evaluation_images, predict
 
 # 64 px keeps rendering and training fast; the U-Net needs sides divisible by 16.
 TINY = CollectConfig(n_cucumber_demos=10, n_tomato_demos=4, image_size=64, seed=1, split_fractions=(0.6, 0.2, 0.2))

@@ -12,36 +12,40 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from agents.checkpoints import (
+    LAST_NAME,
+    CheckpointError,
+    load_embedding_model,
+    read_checkpoint,
+    read_stage,
+    save_checkpoint,
+)
 from agents.data import CollectConfig, collect_dataset, load_dataset
 from agents.detection import SimulatorBoxes
 from agents.embedding import (
     CropBoxes,
     EmbedCrops,
     EmbeddingConfig,
+    EmbeddingModel,
     Head,
-    ThicknessModel,
     classification_metrics,
     crop_boxes,
     make_embedding_pipeline,
     wilson_interval,
 )
-from agents.perception import box_source, class_predictions, evaluation_images, predict
 from agents.training import (
-    LAST_NAME,
     SLICE_SAMPLE,
-    CheckpointError,
     DetectorTrainConfig,
     EmbeddingTrainConfig,
     TrainingError,
     balanced_epoch_order,
     crop_samples,
-    load_thickness_model,
-    read_checkpoint,
-    save_checkpoint,
     train_embedding,
 )
 from agents.training.augment import jitter_colors
 from agents.training.embedding import _crops, selects_epoch, soft_slice_targets
+from agents.training.evaluation import box_source, class_predictions, evaluation_images, predict
+from slice_env.records import PACKAGES
 
 TINY = CollectConfig(n_cucumber_demos=10, n_tomato_demos=4, image_size=64, seed=2, split_fractions=(0.6, 0.2, 0.2))
 # A small psi keeps each epoch under a second on 2 cores.
@@ -67,7 +71,7 @@ def trained(dataset, tmp_path_factory) -> tuple[Path, object]:
     return out, result
 
 
-def _predict(model: ThicknessModel, rows) -> tuple[TensorDict, TensorDict]:
+def _predict(model: EmbeddingModel, rows) -> tuple[TensorDict, TensorDict]:
     """The perception pipeline (simulator boxes) on each image of ``rows``: images and outputs."""
     images = evaluation_images(rows)
     return images, predict(make_embedding_pipeline(model, box_source("simulator")), images)
@@ -117,7 +121,7 @@ def test_box_channel_scales_with_the_crop_and_survives_colour_jitter() -> None:
     assert torch.equal(jittered[..., 3], crops[..., 3]) and not torch.equal(jittered[..., :3], crops[..., :3])
     # A model built for an object channel refuses RGB-only crops, naming the fix.
     with pytest.raises(ValueError, match=r"uint8 \[B, S, S, 4\].*CropBoxes"):
-        ThicknessModel(SMALL)(crops[..., :3], torch.zeros(1, 4))
+        EmbeddingModel(SMALL)(crops[..., :3], torch.zeros(1, 4))
 
 
 def test_mask_channel_is_the_object_cropped_like_the_image() -> None:
@@ -172,7 +176,7 @@ def test_ordinal_head_bins_a_gaussian_at_the_class_boundaries() -> None:
     z = torch.randn(4, 8)
     _, sigma_z = head.mean_and_scale(z)
     assert (sigma_z >= 0.03).all() and head(z).shape == (4, 5)
-    model = ThicknessModel(SMALL)
+    model = EmbeddingModel(SMALL)
     assert model.thickness_head is None and model.thickness_estimator() is not None
     with pytest.raises(ValueError, match="slice_head='linear'"):
         EmbeddingConfig(num_slice_classes=4)
@@ -183,7 +187,7 @@ def test_ordinal_head_bins_a_gaussian_at_the_class_boundaries() -> None:
 # ---------------------------------------------------------------------------------------- modules
 def test_modules_keys_and_shapes(dataset) -> None:
     torch.manual_seed(0)
-    model = ThicknessModel(SMALL)
+    model = EmbeddingModel(SMALL)
     crop = CropBoxes("new_slice", SMALL)
     assert crop.in_keys == ["pixels", ("boxes", "new_slice"), "segmentation"]
     assert crop.out_keys == [("crops", "new_slice"), ("box_geometry", "new_slice"), ("box_valid", "new_slice")]
@@ -286,29 +290,10 @@ def test_samples_use_each_image_once(dataset) -> None:
         assert extra.boxes[i].tolist() == [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1], i
 
 
-def test_remaining_length_head_learns_the_held_pieces_length(dataset, tmp_path) -> None:
-    """Opt-in (the default model has no such head): trained, it reads the held piece's length."""
-    assert ThicknessModel(SMALL).remaining_length_head is None
-    samples = crop_samples(dataset.split("train"))
-    held = samples.kind != SLICE_SAMPLE
-    assert torch.isfinite(samples.log_relative_remaining[held]).all()
-    assert torch.isnan(samples.log_relative_remaining[~held]).all()
-    config = _config(epochs=15, model=dataclasses.replace(SMALL, remaining_length_head=True))
-    train_embedding(dataset, tmp_path, config, progress=False)
-    model = load_thickness_model(tmp_path).eval()
-    idx = torch.nonzero(held).flatten()
-    crops, geometry, _ = _crops(samples, idx, config.model)
-    with torch.no_grad():
-        predicted = model(crops, geometry)["log_relative_remaining"]
-    truth = samples.log_relative_remaining[idx]
-    r = float(torch.corrcoef(torch.stack([predicted, truth]))[0, 1])
-    assert r > 0.8, r  # the remaining length spans ~1.5 in log units; an untrained head reads noise
-
-
 # ---------------------------------------------------------------------------------------- training
 def test_tiny_training_beats_chance(dataset, trained) -> None:
     out, result = trained
-    model = load_thickness_model(out)
+    model = load_embedding_model(out)
     images, outputs = _predict(model, dataset.split("validation"))
     pred = class_predictions(images, outputs)
     newest = images["has_new_slice"].numpy()
@@ -325,7 +310,7 @@ def test_tiny_training_beats_chance(dataset, trained) -> None:
 
 def test_checkpoint_round_trip_is_bitwise(dataset, trained, tmp_path) -> None:
     out, _ = trained
-    a, b = load_thickness_model(out), load_thickness_model(out / "embedding" / "best.pt")
+    a, b = load_embedding_model(out), load_embedding_model(out / "embedding" / "best.pt")
     rows = dataset.split("validation")
     (_, pa), (_, pb) = _predict(a, rows), _predict(b, rows)
     for key in (("embedding", "new_slice"), ("embedding", "held_piece"), "slice_logits", "log_relative_thickness"):
@@ -334,7 +319,7 @@ def test_checkpoint_round_trip_is_bitwise(dataset, trained, tmp_path) -> None:
     payload = read_checkpoint(out / "embedding" / "best.pt", "embedding")
     payload["model_state"] = a.state_dict()
     save_checkpoint(tmp_path / "copy.pt", payload)
-    c = load_thickness_model(tmp_path / "copy.pt")
+    c = load_embedding_model(tmp_path / "copy.pt")
     assert torch.equal(_predict(c, rows)[1]["embedding", "new_slice"], pa["embedding", "new_slice"])
 
 
@@ -367,38 +352,43 @@ def test_clear_errors_on_bad_checkpoints(dataset, trained, tmp_path) -> None:
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(best.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match=r"truncated\.pt: unreadable, the file is corrupt or truncated.*retrain"):
-        load_thickness_model(truncated)
+        load_embedding_model(truncated)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint at all")
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
-        load_thickness_model(garbage)
+        load_embedding_model(garbage)
     foreign = tmp_path / "foreign.pt"
     torch.save({"state_dict": {}}, foreign)
     with pytest.raises(CheckpointError, match="not a slice-bench checkpoint"):
-        load_thickness_model(foreign)
+        load_embedding_model(foreign)
     with pytest.raises(CheckpointError, match="no such checkpoint"):
-        load_thickness_model(tmp_path / "missing.pt")
+        load_embedding_model(tmp_path / "missing.pt")
 
     payload = read_checkpoint(best, "embedding")
     detector_kind = tmp_path / "kind.pt"
     save_checkpoint(detector_kind, {**payload, "kind": "detector"})
     with pytest.raises(CheckpointError, match="a 'detector' checkpoint where a 'embedding' one"):
-        load_thickness_model(detector_kind)
+        load_embedding_model(detector_kind)
     old = tmp_path / "old.pt"
     save_checkpoint(old, {**payload, "format_version": 0})
     with pytest.raises(CheckpointError, match="format version 0"):
-        load_thickness_model(old)
+        load_embedding_model(old)
     other_version = tmp_path / "version.pt"
     save_checkpoint(other_version, {**payload, "versions": {**payload["versions"], "slice-bench": "0.0.0"}})
     with pytest.raises(CheckpointError, match="written by slice-bench '0.0.0'"):
-        load_thickness_model(other_version)
-    assert load_thickness_model(other_version, allow_version_mismatch=True) is not None
+        load_embedding_model(other_version)
+    assert load_embedding_model(other_version, allow_version_mismatch=True) is not None
+    # The versions of every package are recorded; a file with the shorter list written before still loads.
+    assert set(payload["versions"]) == set(PACKAGES)
+    shorter = tmp_path / "shorter.pt"
+    save_checkpoint(shorter, {**payload, "versions": {k: payload["versions"][k] for k in ("slice-bench", "torch")}})
+    assert load_embedding_model(shorter) is not None
     mismatched = tmp_path / "mismatched.pt"
     cfg = dict(payload["config"])
     cfg["model"] = {**cfg["model"], "embedding_dim": 16}
     save_checkpoint(mismatched, {**payload, "config": cfg})
     with pytest.raises(CheckpointError, match="do not fit the stored config"):
-        load_thickness_model(mismatched)
+        load_embedding_model(mismatched)
 
 
 def test_resume_refuses_another_config_or_dataset(dataset, tmp_path) -> None:
@@ -494,3 +484,23 @@ def test_training_on_detector_boxes_and_its_error_path(dataset, tmp_path) -> Non
     assert 0.0 <= result.best_metrics["slice_accuracy"] <= 1.0
     with pytest.raises(ValueError, match="boxes must be one of"):
         EmbeddingTrainConfig(boxes="oracle")
+
+
+def test_a_version_1_checkpoint_without_the_removed_head_reads_as_the_same_model(dataset, trained, tmp_path) -> None:
+    out, _ = trained
+    payload = read_checkpoint(out / "embedding" / "best.pt", "embedding")
+    v1_model = {**payload["config"]["model"], "remaining_length_head": False}
+    v1 = tmp_path / "v1.pt"
+    v1_config = {**payload["config"], "remaining_length_loss_weight": 1.0, "model": v1_model}  # as version 1 wrote
+    save_checkpoint(v1, {**payload, "format_version": 1, "config": v1_config})
+    with pytest.warns(UserWarning, match="format version 1, read as version 2"):
+        upgraded = load_embedding_model(v1)
+        assert read_stage(v1, "embedding").train_config(EmbeddingTrainConfig).model == SMALL
+    rows = dataset.split("validation")
+    reference = _predict(load_embedding_model(out), rows)[1]
+    assert torch.equal(_predict(upgraded, rows)[1]["embedding", "new_slice"], reference["embedding", "new_slice"])
+    with_head = tmp_path / "v1_head.pt"
+    v1_model["remaining_length_head"] = True
+    save_checkpoint(with_head, {**payload, "format_version": 1, "config": {**v1_config, "model": v1_model}})
+    with pytest.raises(CheckpointError, match="remaining_length_head=true.*retrain it"):
+        load_embedding_model(with_head)

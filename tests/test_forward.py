@@ -11,7 +11,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from agents.embedding import EmbeddingConfig, ThicknessModel
+from agents.embedding import EmbeddingConfig, EmbeddingModel
 from agents.forward_model import (
     ForwardConfig,
     ForwardModel,
@@ -28,7 +28,7 @@ from agents.training.forward import (
     rollout_loss,
     teacher_forcing,
 )
-from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, slice_reward
+from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, cuttable_lengths_m, slice_reward
 
 SMALL = EmbeddingConfig(
     crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=16
@@ -50,6 +50,52 @@ def test_forward_module_keys_and_shapes() -> None:
     assert phi.stop_embedding.shape == (16,) and phi.stop_embedding.requires_grad
 
 
+def test_only_the_mlp_end_model_has_an_end_output_layer() -> None:
+    """``end_out`` (the trunk's end logits) exists for ``end_model="mlp"`` only: the cuttable end
+    model makes its logits from ĉ, so its phi has no layer that nothing reads."""
+    held, action = torch.randn(5, 16), torch.rand(5, 1) * 2 - 1
+    cuttable = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32, end_model="cuttable"))
+    assert cuttable.end_out is None and not any(k.startswith("end_out.") for k in cuttable.state_dict())
+    with torch.no_grad():
+        logits = cuttable(held, action)[2]
+        assert torch.equal(logits, cuttable.end_logits_of(cuttable.cuttable_m(held), action))
+    mlp = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32, end_model="mlp"))
+    assert not hasattr(mlp, "cuttable_out")
+    with torch.no_grad():
+        assert torch.equal(mlp(held, action)[2], mlp.end_out(mlp.hidden(held, action)))
+    # The mlp phi's layers are made in the order they always were (a seed draws the same weights).
+    assert [name for name, _ in mlp.named_children()] == ["trunk", "held_out", "slice_out", "end_out"]
+    assert [name for name, _ in cuttable.named_children()] == ["trunk", "held_out", "slice_out", "cuttable_out"]
+
+
+@pytest.mark.parametrize("old", ["before formats", "format version 1"])
+def test_a_phi_checkpoint_with_end_out_is_refused_by_its_format(old: str, tmp_path) -> None:
+    """A phi saved with the ``end_out`` layer of the cuttable end model (every phi checkpoint
+    before it went) is refused by the checkpoint's format check, with the retrain command, not by
+    the state dict's mismatch."""
+    from agents.checkpoints import CheckpointError, checkpoint_payload, load_forward_model, save_checkpoint
+
+    phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
+    state = {f"forward_model.{k}": v for k, v in phi.state_dict().items()}
+    state["forward_model.end_out.weight"], state["forward_model.end_out.bias"] = torch.zeros(2, 32), torch.zeros(2)
+    config = ForwardTrainConfig(model=phi.config).to_dict()
+    payload = checkpoint_payload("forward", config, {}, {}, 1, state)
+    if old == "before formats":
+        payload = {k: v for k, v in payload.items() if k not in ("format", "format_version")}
+        expected = "not a slice-bench checkpoint"
+    else:
+        payload["format_version"] = 1
+        expected = "a forward checkpoint of format version 1, this code reads version"
+    path = save_checkpoint(tmp_path / "best.pt", payload)
+    with pytest.raises(CheckpointError, match=expected) as err:
+        load_forward_model(path)
+    assert "do not fit" not in str(err.value) and "slice-bench train-forward" in str(err.value)
+    # The same weights under the current format version reach the state dict, which names the mismatch.
+    save_checkpoint(path, checkpoint_payload("forward", config, {}, {}, 1, state))
+    with pytest.raises(CheckpointError, match=r"(?s)do not fit the stored config.*end_out"):
+        load_forward_model(path)
+
+
 def test_action_maps_are_rescale_actions() -> None:
     a = torch.tensor([[-1.0], [0.0], [1.0]])
     assert torch.allclose(
@@ -66,8 +112,22 @@ def test_curriculum_schedule() -> None:
     assert horizons[34] == 5 and horizons[35:] == [FULL_SEQUENCE] * 5  # the whole sequence at the end
     assert teacher_forcing(cfg, 0) == 1.0 and teacher_forcing(cfg, 30) == 0.0
     assert teacher_forcing(cfg, 15) == pytest.approx(0.5)
+    # teacher_forcing_fraction: the fraction of the epochs over which the chance falls to 0.
+    half = ForwardTrainConfig(epochs=40, teacher_forcing_fraction=0.5)
+    assert teacher_forcing(half, 10) == pytest.approx(0.5) and teacher_forcing(half, 20) == 0.0
     with pytest.raises(ValueError, match="boxes"):
         ForwardTrainConfig(boxes="oracle")
+
+
+def test_the_old_name_of_a_renamed_field_is_refused_with_the_new_one() -> None:
+    from agents.configs import ConfigError, apply_overrides
+
+    renamed = "has no field 'teacher_forcing_epochs' any more.*it is called 'teacher_forcing_fraction' now"
+    with pytest.raises(ValueError, match=renamed):
+        ForwardTrainConfig.from_dict({"teacher_forcing_epochs": 0.5})
+    with pytest.raises(ConfigError, match=renamed):
+        apply_overrides(ForwardTrainConfig(), {"teacher_forcing_epochs": 0.5})
+    assert apply_overrides(ForwardTrainConfig(), {"teacher_forcing_fraction": 0.5}).teacher_forcing_fraction == 0.5
 
 
 def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
@@ -196,7 +256,7 @@ def test_read_loss_term_is_the_squared_error_of_the_read_thickness() -> None:
 @torch.no_grad()
 def test_latent_reward_is_the_env_reward() -> None:
     torch.manual_seed(0)
-    model = ThicknessModel(SMALL)
+    model = EmbeddingModel(SMALL)
     reward = LatentReward(model)
     z = torch.randn(50, SMALL.embedding_dim)
     target = torch.full((50, 1), 0.02)
@@ -219,10 +279,9 @@ def test_latent_reward_is_the_env_reward() -> None:
     # Rewards are weighted by the chance the episode still runs.
     half = torch.full((50, 1), 0.5)
     assert torch.allclose(reward(z, neither, target, length, cls, half)[0], 0.5 * r)
-    # The STOP logit's bias is the STOP probability's log-odds shift: even odds at logit -b.
-    wary = LatentReward(model, stop_logit_bias=3.0)
-    even = torch.tensor([[-3.0, -30.0]]).expand(50, 2)
-    r_even, _, survival_even = wary(z, even, target, length, cls, alive)
+    # Even odds of a STOP: half the slice's reward, half the penalty, half the survival.
+    even = torch.tensor([[0.0, -30.0]]).expand(50, 2)
+    r_even, _, survival_even = reward(z, even, target, length, cls, alive)
     assert torch.allclose(r_even, 0.5 * r - 0.5) and torch.allclose(survival_even, torch.full_like(alive, 0.5))
     logprob = LatentReward(model, objective="class_logprob")
     r_lp, _, _ = logprob(z, neither, target, length, torch.full((50, 1), 2.0), alive)
@@ -231,16 +290,17 @@ def test_latent_reward_is_the_env_reward() -> None:
 
 
 def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
-    from agents.data import CollectConfig, collect_dataset, load_dataset
-    from agents.training import (
+    from agents.checkpoints import (
+        CHECKPOINT_VERSIONS,
         LAST_NAME,
         CheckpointError,
-        EmbeddingTrainConfig,
-        TrainingError,
+        load_forward_model,
         read_checkpoint,
-        train_embedding,
+        save_checkpoint,
     )
-    from agents.training.forward import forward_sequences, load_forward_model, train_forward
+    from agents.data import CollectConfig, collect_dataset, load_dataset
+    from agents.training import EmbeddingTrainConfig, TrainingError, train_embedding
+    from agents.training.forward import forward_sequences, train_forward
 
     ds = load_dataset(
         collect_dataset(
@@ -260,16 +320,20 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     assert finetuned is None and phi.config.embedding_dim == SMALL.embedding_dim
     assert set(upstream) == {"embedding"}  # simulator boxes: phi builds on psi only
     assert phi.config.end_model == "cuttable" and hasattr(phi, "cuttable_out")
-    # A checkpoint written before phi had end models (no end_model stored) loads as the MLP one.
-    old = tmp_path / "old"
-    train_embedding(ds, old, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
-    mlp = dataclasses.replace(cfg, epochs=1, full_sequence_epochs=0, model=ForwardConfig(hidden=32, end_model="mlp"))
-    train_forward(ds, old, mlp, progress=False)
-    best = old / "forward" / "best.pt"
-    payload = torch.load(best, weights_only=True)
-    del payload["config"]["model"]["end_model"]
-    torch.save(payload, best)
-    assert load_forward_model(old)[0].config.end_model == "mlp"
+    # A checkpoint of an older format is refused, with its version, this code's and the retrain command.
+    version = CHECKPOINT_VERSIONS["forward"]
+    payload = read_checkpoint(ckpt / "forward" / "best.pt", "forward")
+    assert payload["format_version"] == version
+    older = tmp_path / "older.pt"
+    save_checkpoint(older, {**payload, "format_version": version - 1})
+    with pytest.raises(
+        CheckpointError,
+        match=rf"older\.pt: a forward checkpoint of format version {version - 1}, this code reads version "
+        rf"{version} .*slice-bench train-forward --data DIR --checkpoint CKPT_DIR",
+    ):
+        load_forward_model(older)
+    with pytest.raises(CheckpointError, match=f"format version {version - 1}"):
+        load_forward_model(older, allow_version_mismatch=True)  # that is about the package version only
     # Resume gives the uninterrupted run's weights.
     other = tmp_path / "other"
     train_embedding(ds, other, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
@@ -292,14 +356,20 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     with pytest.raises(CheckpointError, match="trained on another embedding.*--overwrite"):
         train_forward(ds, ckpt, dataclasses.replace(cfg, epochs=5), resume=True, progress=False)
     # Every demonstration is used, the short ones too.
-    seq = forward_sequences(ds.split("train"), ThicknessModel(SMALL).eval(), None, "simulator")
+    seq = forward_sequences(ds.split("train"), EmbeddingModel(SMALL).eval(), None, "simulator")
     assert len(seq) == len(ds.split_demos("train")) and int(seq.mask.sum()) == int(ds.split("train").batch_size[0])
+    # What the held piece can still give after each cut is the env's rule (slice_env.task).
+    rows = ds.split("train")
+    order = np.lexsort((rows["step"].numpy(), rows["demo"].numpy()))  # the sequences' (demo, step) order
+    after = cuttable_lengths_m(rows["remaining_length_after_m"].numpy(), rows["vegetable"].numpy())[order]
+    assert torch.equal(seq.cuttable_m[:, 1:][seq.mask], torch.from_numpy(after).float())
 
 
 def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:
+    from agents.checkpoints import load_embedding_model, load_forward_model
     from agents.data import CollectConfig, collect_dataset, load_dataset
-    from agents.training import EmbeddingTrainConfig, load_thickness_model, train_embedding
-    from agents.training.forward import load_forward_model, train_forward
+    from agents.training import EmbeddingTrainConfig, train_embedding
+    from agents.training.forward import train_forward
 
     ds = load_dataset(
         collect_dataset(
@@ -312,7 +382,7 @@ def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:
     )
     train_forward(ds, tmp_path, cfg, progress=False)
     _, finetuned, _ = load_forward_model(tmp_path)
-    original = load_thickness_model(tmp_path)
+    original = load_embedding_model(tmp_path)
     assert finetuned is not None
     moved = [k for k, v in original.state_dict().items() if not torch.equal(v, finetuned.state_dict()[k])]
     assert any(k.startswith("psi.") for k in moved)

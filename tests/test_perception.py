@@ -10,18 +10,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from agents.checkpoints import load_detector, load_embedding_model
 from agents.data import CollectConfig, collect_dataset, load_dataset
 from agents.detection import DetectorConfig
 from agents.embedding import EmbeddingConfig, make_embedding_pipeline
-from agents.perception import Perception, box_source, evaluation_images, load_perception, predict
-from agents.training import (
-    DetectorTrainConfig,
-    EmbeddingTrainConfig,
-    load_detector,
-    load_thickness_model,
-    train_detector,
-    train_embedding,
-)
+from agents.perception import Perception, load_perception
+from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, train_detector, train_embedding
+from agents.training.evaluation import box_source, evaluation_images, predict
 from slice_env import SliceVegetableEnv
 
 TINY = CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=4, split_fractions=(0.5, 0.25, 0.25))
@@ -87,7 +82,7 @@ def test_perception_flags_a_missing_slice_and_refuses_other_images(checkpoint) -
     finally:
         env.close()
     with pytest.raises(ValueError, match="vegetable head"):
-        Perception(load_thickness_model(ckpt).__class__(EmbeddingConfig(vegetable_head=False)), load_detector(ckpt), 64)
+        Perception(load_embedding_model(ckpt).__class__(EmbeddingConfig(vegetable_head=False)), load_detector(ckpt), 64)
 
 
 def test_eval_embedding_reports_what_the_pipeline_outputs(checkpoint, tmp_path) -> None:
@@ -99,7 +94,7 @@ def test_eval_embedding_reports_what_the_pipeline_outputs(checkpoint, tmp_path) 
     argv = ["--data", str(dataset.path), "--checkpoint", str(ckpt), "--out", str(out_dir), "--split", "all"]
     assert main(["eval-embedding", *argv, "--no-figures"]) == 0
     report = json.loads((out_dir / "embedding_eval.json").read_text())
-    model, net = load_thickness_model(ckpt), load_detector(ckpt)
+    model, net = load_embedding_model(ckpt), load_detector(ckpt)
     images = evaluation_images(dataset.split("all"))
     veg = images["vegetable"].numpy()
     newest = images["has_new_slice"].numpy()
@@ -129,3 +124,41 @@ def test_eval_embedding_reports_what_the_pipeline_outputs(checkpoint, tmp_path) 
             assert report["detector"]["all"]["new_slice"]["recall"] == pytest.approx(float((iou >= 0.5).mean()))
     assert report["images"] == int(images.batch_size[0])
     assert set(report["detector"]["small_new_slices"]) == {"cucumber", "tomato", "all"}
+
+
+def test_each_checkpoint_file_is_read_once(checkpoint, tmp_path, monkeypatch) -> None:
+    """phi's training, the perception and the planner's models read each best.pt they need once."""
+    import shutil
+    from pathlib import Path
+
+    from agents.checkpoints import CheckpointError, load_planner_models
+    from agents.forward_model import ForwardConfig
+    from agents.training.forward import ForwardTrainConfig, train_forward
+
+    dataset, ckpt = checkpoint
+    root = tmp_path / "ckpt"
+    shutil.copytree(ckpt, root)
+    reads: list[str] = []
+    load = torch.load
+
+    def counting_load(f, *args, **kwargs):
+        if isinstance(f, (str, Path)) and Path(f).is_relative_to(root):
+            reads.append(Path(f).relative_to(root).as_posix())
+        return load(f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", counting_load)
+    config = ForwardTrainConfig(epochs=1, boxes="simulator", model=ForwardConfig(hidden=16))
+    train_forward(dataset, root, config, progress=False)
+    assert reads == ["embedding/best.pt"]  # psi, its training config and its dataset record from one read
+    reads.clear()
+    perception = load_perception(root)
+    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt"] and perception.image_size == 64
+    reads.clear()
+    models = load_planner_models(root)
+    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt", "forward/best.pt"]
+    assert models.perception.image_size == 64 and models.perception.camera == "side"
+    assert models.forward.metrics["one_step_mse"] is not None
+    # phi is refused beside a psi retrained since.
+    train_embedding(dataset, root, EmbeddingTrainConfig(epochs=1, model=SMALL), overwrite=True, progress=False)
+    with pytest.raises(CheckpointError, match="trained on another embedding than the one in its CKPT_DIR now"):
+        load_planner_models(root)

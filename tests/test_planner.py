@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules.planners.cem import _PrecomputedActionsSequentialSetter
 
-from agents.embedding import EmbeddingConfig, ThicknessModel
+from agents.embedding import EmbeddingConfig, EmbeddingModel
 from agents.forward_model import ForwardConfig, ForwardModel, LatentReward, action_to_thickness_m, thickness_to_action
 from agents.planner import (
     CorrectedForward,
@@ -32,13 +32,13 @@ SMALL = EmbeddingConfig(
 )
 
 
-def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, ThicknessModel]:
+def _toy_world(bias: float = 0.0) -> tuple[ForwardModel, EmbeddingModel]:
     """A phi whose slice embedding's first entry is exactly log(commanded thickness / l) of a
     cucumber (plus ``bias`` in normalised action units), read by the ordinal head's mean; the held
     piece never changes and no action is a STOP (the MLP end logits, fixed far below 0)."""
     torch.manual_seed(0)
     phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=4, layers=1, end_model="mlp"))
-    model = ThicknessModel(SMALL)
+    model = EmbeddingModel(SMALL)
     with torch.no_grad():
         for p in phi.parameters():
             p.zero_()
@@ -71,8 +71,7 @@ def _observed(held: torch.Tensor, action: float, next_held: torch.Tensor, next_s
 
 def _planner(phi, model, **kw) -> LatentCEMPlanner:
     config = PlannerConfig(**{"horizon": 3, "candidates": 128, "elites": 16, "iterations": 8, **kw})
-    env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model), config.cuttable_rollout == "additive")
-    return LatentCEMPlanner(env, config)
+    return LatentCEMPlanner(LatentSlicingEnv(CorrectedForward(phi), LatentReward(model)), config)
 
 
 def test_planner_finds_the_toy_optimum_inside_the_spec_without_touching_its_input() -> None:
@@ -108,13 +107,12 @@ def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
     assert previous.shape == (3, 1)
 
 
-@pytest.mark.parametrize(("cuttable_rollout", "discount"), [("additive", 1.0), ("read", 1.0), ("additive", 0.8)])
 @pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
-def test_fused_rollout_equals_torchrl_rollout(end_model: str, cuttable_rollout: str, discount: float) -> None:
+def test_fused_rollout_equals_torchrl_rollout(end_model: str) -> None:
     torch.manual_seed(1)
     phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model=end_model))
-    model = ThicknessModel(SMALL)
-    planner = _planner(phi, model, cuttable_rollout=cuttable_rollout, discount=discount)
+    model = EmbeddingModel(SMALL)
+    planner = _planner(phi, model)
     state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2)
     actions = torch.rand(32, 3, 1) * 2 - 1
     fused = planner.imagined_returns(state, actions)
@@ -126,12 +124,12 @@ def test_fused_rollout_equals_torchrl_rollout(end_model: str, cuttable_rollout: 
     assert rollout["action"].abs().max() <= 1.0 and rollout["next", "reward"].shape == (3, 1)
 
 
-def test_additive_cuttable_takes_each_imagined_cut_off_what_is_left() -> None:
-    """``cuttable_rollout="additive"``: ĉ is read once, off the observed z°, and every imagined
+def test_imagined_cuts_come_off_what_is_left() -> None:
+    """phi's ``end_model="cuttable"``: ĉ is read once, off the observed z°, and every imagined
     cut takes its commanded thickness off it, whatever phi predicts for the piece."""
     torch.manual_seed(2)
     phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model="cuttable")).eval()
-    planner = _planner(phi, ThicknessModel(SMALL))
+    planner = _planner(phi, EmbeddingModel(SMALL))
     held = torch.randn(DIM)
     actions = torch.rand(8, 3, 1) * 2 - 1
 
@@ -204,40 +202,12 @@ def test_adaptation_learns_a_hidden_action_bias(signal: str) -> None:
     assert after < 0.05 * errors[0]
 
 
-def test_adaptation_window_follows_a_changing_bias() -> None:
-    """The bias changes mid-episode (-0.1 for three cuts, then +0.05): a fit over the whole
-    episode lands between the two, a window of the last cut finds the new one."""
-    phi, model = _toy_world()
-    history = []
-    held = torch.zeros(DIM)
-    for bias, a in ((-0.1, -0.9), (-0.1, -0.7), (-0.1, -0.8), (0.05, -0.6)):
-        world = CorrectedForward(_toy_world()[0])
-        with torch.no_grad():
-            world.action_offset.fill_(bias)
-            next_held, next_slice, _ = world(held[None], torch.tensor([[a]]))
-        history.append(_observed(held, a, next_held[0], next_slice[0]))
-    offsets = {}
-    for window in (0, 1):
-        agent = LatentCEMAgent.__new__(LatentCEMAgent)
-        agent.config = PlannerConfig(
-            adaptation=True, adaptation_steps=400, adaptation_lr=0.01, adaptation_prior=1.0, adaptation_window=window
-        )
-        agent.forward = CorrectedForward(phi)
-        agent.reward = LatentReward(model)
-        agent.error_scale = 1e-5
-        agent._history = list(history)
-        agent._adapt()
-        offsets[window] = agent.action_offset
-    assert abs(offsets[1] - 0.05) < 0.01, offsets
-    assert -0.1 < offsets[0] < 0.0, offsets  # the whole episode: between the two, near the three early cuts
-
-
 @pytest.mark.parametrize(
     ("settings", "message"),
     [
-        ({"adaptation_window": -1}, "adaptation_window must be a non-negative int"),
-        ({"discount": 0.0}, r"discount must be in \(0, 1\]"),
-        ({"cuttable_rollout": "twice"}, "cuttable_rollout must be 'additive' or 'read'"),
+        ({"elites": 300}, r"elites must be in \[2, candidates\]"),
+        ({"rollout": "twice"}, "rollout must be 'fused' or 'torchrl'"),
+        ({"adaptation_signal": "slice"}, "adaptation_signal must be 'embedding' or 'thickness'"),
     ],
 )
 def test_bad_planner_settings_raise(settings: dict, message: str) -> None:
@@ -245,11 +215,30 @@ def test_bad_planner_settings_raise(settings: dict, message: str) -> None:
         PlannerConfig(**settings)
 
 
-def test_planner_refuses_an_env_that_counts_what_is_left_otherwise() -> None:
-    phi, model = _toy_world()
-    env = LatentSlicingEnv(CorrectedForward(phi), LatentReward(model), additive_cuttable=True)
-    with pytest.raises(ValueError, match="additive_cuttable"):
-        LatentCEMPlanner(env, PlannerConfig(cuttable_rollout="read"))
+@pytest.mark.parametrize(
+    "removed", ["discount", "stop_logit_bias", "adaptation_window", "cuttable_rollout", "no_such_setting"]
+)
+def test_a_setting_the_planner_does_not_have_is_named(removed: str, tmp_path) -> None:
+    """A saved planner config (or a benchmark override) that names a setting PlannerConfig does
+    not have -- one removed since, or a typo -- is refused with the setting's name and the list
+    of the known ones, before any model is loaded."""
+    from agents.configs import ConfigError
+    from agents.planner import make_benchmark_agent
+
+    saved = {**PlannerConfig(candidates=64, elites=8).to_dict(), removed: 1.0}
+    with pytest.raises(ConfigError, match=rf"PlannerConfig has no setting \['{removed}'\]; its settings: horizon, "):
+        PlannerConfig.from_dict(saved)
+    path = tmp_path / "agent.json"
+    path.write_text(
+        json.dumps({"checkpoint_dir": str(tmp_path / "nowhere"), "planner": saved, "action_units": "metres"})
+    )
+    with pytest.raises(ConfigError, match=removed):
+        LatentCEMAgent.load(path)
+    with pytest.raises(ValueError, match=rf"latent_cem has no setting \['{removed}'\]"):
+        make_benchmark_agent("SliceVegetable-v0", {removed: 1.0})
+    assert PlannerConfig.from_dict({"candidates": 64, "elites": 8}) == PlannerConfig(candidates=64, elites=8)
+    with pytest.raises(ConfigError, match="elites must be in"):
+        PlannerConfig.from_dict({"candidates": 4})
 
 
 def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:

@@ -7,7 +7,7 @@ from ``agents.detection.segmentation_targets``; the loss is cross-entropy weight
 frequency and up-weighted at borders between touching pieces. The rarer vegetable's images are
 repeated within an epoch (``balanced_epoch_order``). ``best.pt`` holds the epoch with the best
 mean of recall and mean IoU of held piece and newest slice on the validation split's
-after-images, measured by the perception pipeline's box source (``agents.perception``).
+after-images, scored on the detector's boxes (``agents.training.evaluation``).
 """
 
 from __future__ import annotations
@@ -31,9 +31,8 @@ from agents.detection import (
     piece_borders,
     segmentation_targets,
 )
-from agents.perception import box_source, detector_scores, evaluation_images, predict
 from agents.training.augment import jitter_colors, shift_images
-from agents.training.checkpoints import config_from_payload, load_state, read_checkpoint, resolve_checkpoint
+from agents.training.evaluation import box_source, detector_scores, evaluation_images, predict
 from agents.training.loop import (
     EpochStats,
     Randomness,
@@ -56,12 +55,8 @@ class DetectorTrainConfig:
     """How the detector's segmentation net is trained."""
 
     epochs: int = 40
-    """Passes over the training images (561 after-images of the default dataset, plus each
-    demonstration's first before-image, with the rarer vegetable's repeated by
-    ``balance_vegetables``; 11-17 s an epoch on the 2-core machine). In a 50-epoch run on the default
-    dataset (seed 0) validation newest-slice recall / mean IoU were 0.95 / 0.90 at epoch 16 and
-    0.98 / 0.93 from epoch 32 on; 40 epochs meet every target on an independent collection for
-    training seeds 0 and 1; train-embedding then takes 15-18 minutes (docs/experiments.md)."""
+    """Passes over the training images (every after-image, plus each demonstration's first
+    before-image, with the rarer vegetable's repeated by ``balance_vegetables``)."""
     batch_size: int = 16
     """Images per Adam step."""
     lr: float = 2e-3
@@ -74,8 +69,8 @@ class DetectorTrainConfig:
     """Per-image brightness gain ``U(1 - j, 1 + j)`` and offset ``U(-j, j) * 128`` (vegetable colours vary)."""
     shift_px: int = 6
     """Each training image (with its targets) moves by a uniform integer in [-s, s] pixels along x
-    and y, edges repeated: the net fits the ~230 training images exactly within 40 epochs, and
-    integer shifts add variety without the blur that resampling would bring."""
+    and y, edges repeated: the net would otherwise fit the training images exactly, and integer
+    shifts add variety without the blur that resampling would bring."""
     border_weight: float = 5.0
     """Loss weight multiplier of the pixels at borders between touching pieces (``piece_borders``):
     a thin newest slice otherwise bleeds into the older slice next to it, since most of the loss
@@ -83,13 +78,12 @@ class DetectorTrainConfig:
     border_radius_px: int = 1
     """How far from a border a pixel still counts as border."""
     class_weight_power: float = 0.25
-    """Cross-entropy class weight ``frequency ** -power``: background covers ~90 % of the pixels,
-    a new slice about 1 %. A mild 0.25 lifts the rare classes; stronger weights (0.5) bloat
-    their masks by a pixel all round, which costs box IoU on 5-pixel slices."""
+    """Cross-entropy class weight ``frequency ** -power`` (``class_weights``): background covers
+    most pixels and a new slice few, and a larger power lifts the rare classes more, at the risk
+    of masks that grow by a pixel all round (box IoU on thin slices suffers)."""
     balance_vegetables: bool = True
-    """Repeat each vegetable's images within an epoch (``balanced_epoch_order``) so that tomatoes,
-    a quarter of the default dataset and seen through a tighter camera framing, weigh as much as
-    cucumbers."""
+    """Repeat the rarer vegetable's images within an epoch (``balanced_epoch_order``) so that both
+    vegetables weigh the same."""
 
     model: DetectorConfig = field(default_factory=DetectorConfig)
     """The net's architecture and box rules."""
@@ -267,13 +261,3 @@ def train_detector(
     """
     stage = DetectorStage(dataset, config or DetectorTrainConfig())
     return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call)
-
-
-def load_detector(path: str | Path, allow_version_mismatch: bool = False) -> SegmentationNet:
-    """The trained detector net (eval mode) from a ``CKPT_DIR``, its ``detector/`` folder or a file."""
-    file = resolve_checkpoint(path, "detector")
-    payload = read_checkpoint(file, "detector", allow_version_mismatch)
-    config = config_from_payload(payload, DetectorTrainConfig, file)
-    net = SegmentationNet(config.model)
-    load_state(net, payload["model_state"], file)
-    return net.eval()

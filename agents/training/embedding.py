@@ -3,14 +3,15 @@
 Data (train split): a crop of every newest slice (its ``slice_class``) and of the held piece in
 every after-image and in each demonstration's first before-image (its ``remaining_class``); with
 ``older_slices`` also the earlier slices seen in each after-image (their class is known from the
-row that cut them), which triples the slice crops. The rarer vegetable's crops are repeated
+row that cut them), which adds more slice crops. The rarer vegetable's crops are repeated
 within an epoch (``balanced_epoch_order``), and the slice head learns soft targets spread over
 neighbouring classes by how close the slice's thickness lies to a class boundary
 (``soft_slice_targets``). Training cuts its crops with ``agents.embedding.crop_boxes`` (the code
 the pipeline's ``CropBoxes`` runs), batched by crop with augmentation; validation runs the
-perception pipeline itself (``agents.perception``) on the validation split's images, and
-``best.pt`` holds the epoch with the best slice-class accuracy, then held-piece accuracy, then
-lower loss, among the second half of the epochs (``EmbeddingTrainConfig.select_after``).
+inference pipeline itself (``make_embedding_pipeline``, scored by ``agents.training.evaluation``)
+on the validation split's images, and ``best.pt`` holds the epoch with the best slice-class
+accuracy, then held-piece accuracy, then lower loss, among the second half of the epochs
+(``EmbeddingTrainConfig.select_after``).
 """
 
 from __future__ import annotations
@@ -27,11 +28,18 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 
+from agents.checkpoints import BEST_NAME, load_detector, model_fingerprint
 from agents.detection import HELD_PIECE, NEW_SLICE, SINGLE_BOX_KINDS, BoxDetector, SegmentationNet
-from agents.embedding import LOG_CLASS_BOUNDARIES, EmbeddingConfig, ThicknessModel, crop_boxes, make_embedding_pipeline
-from agents.perception import BOX_SOURCES, box_source, classification_scores, evaluation_images, predict
+from agents.embedding import (
+    LOG_CLASS_BOUNDARIES,
+    EmbeddingConfig,
+    EmbeddingModel,
+    crop_boxes,
+    make_embedding_pipeline,
+    nominal_length_m,
+)
 from agents.training.augment import jitter_boxes, jitter_colors
-from agents.training.checkpoints import BEST_NAME, config_from_payload, load_state, read_checkpoint, resolve_checkpoint
+from agents.training.evaluation import BOX_SOURCES, box_source, classification_scores, evaluation_images, predict
 from agents.training.loop import (
     EpochStats,
     Randomness,
@@ -42,11 +50,10 @@ from agents.training.loop import (
     balanced_epoch_order,
     check_common_config,
     check_finite,
-    model_fingerprint,
     run_stage,
     selects_after,
 )
-from slice_env.labels import LABEL_HELD_PIECE, NOMINAL_LENGTH_M, VEGETABLES, VegetableType
+from slice_env.labels import LABEL_HELD_PIECE
 
 # Sample kinds of the embedding's training set.
 HELD_PIECE_SAMPLE, SLICE_SAMPLE = 0, 1
@@ -58,7 +65,7 @@ class EmbeddingTrainConfig:
     """How the thickness embedding network psi and its heads are trained."""
 
     epochs: int = 60
-    """Passes over the training crops (about 380 with the default dataset: newest slices and held pieces)."""
+    """Passes over the training crops (newest slices, older slices and held pieces)."""
     batch_size: int = 16
     """Crops per Adam step (paper: 16)."""
     lr: float = 1e-3
@@ -72,7 +79,7 @@ class EmbeddingTrainConfig:
     trained detector's, so psi learns on the boxes it will see at test time)."""
     box_jitter_px: int = 2
     """Each box side moves by a uniform integer in [-j, j] pixels per sample: detector boxes are
-    off by a pixel or two, and on ~200 training slices the jitter also curbs overfitting."""
+    off by a pixel or two, and the jitter also curbs overfitting."""
     color_jitter: float = 0.1
     """Per-crop brightness gain ``U(1 - j, 1 + j)`` and offset ``U(-j, j) * 128``."""
     remaining_loss_weight: float = 0.5
@@ -82,29 +89,22 @@ class EmbeddingTrainConfig:
     thickness_loss_weight: float = 1.0
     """Weight of the log-relative-thickness regression (smooth L1, slices) on the model's
     thickness estimate (the ordinal head's mean, or the linear model's regression head)."""
-    remaining_length_loss_weight: float = 1.0
-    """Weight of the held piece's log-relative-remaining-length regression (smooth L1), when the
-    model has that head (``EmbeddingConfig.remaining_length_head``; psi fine-tuned through phi
-    keeps the other heads' losses only)."""
     label_softness: float = 0.15
     """Standard deviation (natural-log units of thickness) of the soft slice-class targets: a
     slice of log thickness ``tau`` learns ``p_k = P(tau + e in class k)``, ``e ~ N(0, s^2)``, so a
-    slice 5 % from a class boundary is a near coin flip rather than a certainty. Near the
-    boundaries the rendered image cannot tell the classes apart (a pixel is ~10 % of a thin
-    slice), and the hard labels were memorized (99 % train vs ~80 % test accuracy). 0: one-hot."""
+    slice 5 % from a class boundary is a near coin flip rather than a certainty: near the
+    boundaries the rendered image cannot tell the classes apart, and hard labels are memorized.
+    0: one-hot."""
     balance_vegetables: bool = True
-    """Repeat each vegetable's crops within an epoch so both vegetables weigh the same
-    (``balanced_epoch_order``): the default dataset has 3.5 cucumber slices per tomato slice."""
+    """Repeat the rarer vegetable's crops within an epoch so both vegetables weigh the same
+    (``balanced_epoch_order``)."""
     select_after: float = 0.5
     """best.pt is chosen on validation among the epochs past this fraction of ``epochs`` (until
-    then each epoch stands in as the best, so a best.pt always exists). The validation split has
-    ~50 slices, where one slice is 2 points, and an early epoch at a high learning rate can win
-    by luck (seed 1 of the default run picked epoch 5 of 60; across 17 psi runs the last epoch
-    beat the validation pick 12 to 3 for cucumbers and 11 to 4 for tomatoes on an independent
-    collection). 0: every epoch competes."""
+    then each epoch stands in as the best, so a best.pt always exists): on a small validation
+    split an early epoch at a high learning rate can win by luck. 0: every epoch competes."""
     older_slices: bool = True
     """Also train on the earlier slices visible in each after-image (their classes are known from
-    the rows that cut them; boxes from the label images). Triples the slice crops; only with
+    the rows that cut them; boxes from the label images), several per image; only with
     ``boxes="simulator"`` (the detector's older-slice boxes cannot be matched to slices)."""
     model: EmbeddingConfig = field(default_factory=EmbeddingConfig)
     """psi's architecture and cropping."""
@@ -119,15 +119,7 @@ class EmbeddingTrainConfig:
             raise ValueError(f"boxes must be one of {BOX_SOURCES}, got {self.boxes!r}")
         if self.box_jitter_px < 0:
             raise ValueError(f"box_jitter_px must be >= 0, got {self.box_jitter_px}")
-        if (
-            min(
-                self.remaining_loss_weight,
-                self.vegetable_loss_weight,
-                self.thickness_loss_weight,
-                self.remaining_length_loss_weight,
-            )
-            < 0
-        ):
+        if min(self.remaining_loss_weight, self.vegetable_loss_weight, self.thickness_loss_weight) < 0:
             raise ValueError("loss weights must be non-negative")
         if not 0.0 <= self.select_after < 1.0:
             raise ValueError(f"select_after must be in [0, 1), got {self.select_after}")
@@ -159,8 +151,6 @@ class CropSamples:
         label: int64 ``[M]``, the slice class (0..4) or the held-piece class (0..3).
         log_relative_thickness: float32 ``[M]``, ``log(actual thickness / nominal length)`` of a
             slice, NaN for held pieces.
-        log_relative_remaining: float32 ``[M]``, ``log(remaining length / nominal length)`` of a
-            held piece, NaN for slices.
         vegetable: int64 ``[M]``, 0 cucumber, 1 tomato.
         row: int64 ``[M]``, index of the dataset row within the split.
         demo: int64 ``[M]``, demonstration id.
@@ -178,7 +168,6 @@ class CropSamples:
     kind: torch.Tensor
     label: torch.Tensor
     log_relative_thickness: torch.Tensor
-    log_relative_remaining: torch.Tensor
     vegetable: torch.Tensor
     row: torch.Tensor
     demo: torch.Tensor
@@ -200,12 +189,6 @@ class CropSamples:
         return CropSamples(
             images=self.images, segmentation=self.segmentation, **{k: v[mask] for k, v in fields.items()}
         )
-
-
-def nominal_length_m(vegetable: torch.Tensor) -> torch.Tensor:
-    """The nominal length ``l`` (m) of each vegetable id (``slice_env.labels.NOMINAL_LENGTH_M``)."""
-    lengths = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(VEGETABLES))])
-    return lengths[vegetable.long()]
 
 
 def _older_slice_samples(rows: TensorDictBase, min_visible: float) -> dict[str, torch.Tensor]:
@@ -325,18 +308,6 @@ def crop_samples(
             torch.log(thickness[slice_rows] / nominal_length_m(veg[slice_rows])),
             torch.full((n_h,), float("nan")),
         ],
-        "log_relative_remaining": [
-            torch.full((n_s,), float("nan")),
-            torch.log(
-                torch.cat(
-                    [
-                        torch.as_tensor(rows["remaining_length_after_m"]).float(),
-                        torch.as_tensor(rows["remaining_length_before_m"]).float()[first_idx],
-                    ]
-                )
-                / nominal_length_m(veg[held_rows])
-            ),
-        ],
         "vegetable": [veg[slice_rows], veg[held_rows]],
         "row": [slice_rows, held_rows],
         "demo": [demo[slice_rows], demo[held_rows]],
@@ -352,7 +323,6 @@ def crop_samples(
             ("kind", torch.full((k,), SLICE_SAMPLE)),
             ("label", extra["label"]),
             ("log_relative_thickness", torch.log(extra["thickness"] / nominal_length_m(veg[extra["row"]]))),
-            ("log_relative_remaining", torch.full((k,), float("nan"))),
             ("vegetable", veg[extra["row"]]),
             ("row", extra["row"]),
             ("demo", demo[extra["row"]]),
@@ -413,14 +383,11 @@ def embedding_loss(
     veg: torch.Tensor,
     log_thickness: torch.Tensor,
     config: EmbeddingTrainConfig,
-    log_remaining: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The embedding's training loss of one batch (see ``EmbeddingTrainConfig`` for the weights).
 
     Slice crops: cross-entropy against soft class targets, plus the log-thickness regression;
-    held-piece crops: cross-entropy of the held-piece class, plus the log-remaining-length
-    regression where the model has that head and ``log_remaining`` is given; all crops: the
-    vegetable's.
+    held-piece crops: cross-entropy of the held-piece class; all crops: the vegetable's.
     """
     is_slice = kind == SLICE_SAMPLE
     loss = out["slice_logits"].new_zeros(())
@@ -443,13 +410,6 @@ def embedding_loss(
     if "log_relative_thickness" in out and config.thickness_loss_weight > 0 and has_t.any():
         err = F.smooth_l1_loss(out["log_relative_thickness"][has_t], log_thickness[has_t], reduction="sum", beta=0.1)
         loss = loss + config.thickness_loss_weight * err / n
-    if "log_relative_remaining" in out and log_remaining is not None and config.remaining_length_loss_weight > 0:
-        has_r = ~is_slice & torch.isfinite(log_remaining)
-        if has_r.any():
-            err = F.smooth_l1_loss(
-                out["log_relative_remaining"][has_r], log_remaining[has_r], reduction="sum", beta=0.1
-            )
-            loss = loss + config.remaining_length_loss_weight * err / n
     return loss
 
 
@@ -482,8 +442,8 @@ class EmbeddingStage(TrainingStage):
         # Validation scores what inference does: the pipeline on each image, newest slices and held pieces.
         self.val_images = evaluation_images(dataset.split("validation"))
 
-    def build_model(self) -> ThicknessModel:
-        return ThicknessModel(self.config.model)
+    def build_model(self) -> EmbeddingModel:
+        return EmbeddingModel(self.config.model)
 
     def train_epoch(self, model, optimizer, epoch: int, rng: Randomness) -> EpochStats:
         cfg, train = self.config, self.train
@@ -502,7 +462,6 @@ class EmbeddingStage(TrainingStage):
                 train.vegetable[idx],
                 train.log_relative_thickness[idx],
                 cfg,
-                train.log_relative_remaining[idx],
             )
             check_finite(loss, self.name, epoch)
             optimizer.zero_grad(set_to_none=True)
@@ -579,8 +538,6 @@ def train_embedding(
     Raises:
         TrainingError: ``boxes="detector"`` without a trained detector, or no training crops.
     """
-    from agents.training.detector import load_detector
-
     config = config or EmbeddingTrainConfig()
     out_dir = Path(out_dir)
     if config.boxes == "detector" and detector is None:
@@ -592,13 +549,3 @@ def train_embedding(
         detector = load_detector(out_dir)
     stage = EmbeddingStage(dataset, config, detector if config.boxes == "detector" else None)
     return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call)
-
-
-def load_thickness_model(path: str | Path, allow_version_mismatch: bool = False) -> ThicknessModel:
-    """The trained psi and heads (eval mode) from a ``CKPT_DIR``, its ``embedding/`` folder or a file."""
-    file = resolve_checkpoint(path, "embedding")
-    payload = read_checkpoint(file, "embedding", allow_version_mismatch)
-    config = config_from_payload(payload, EmbeddingTrainConfig, file)
-    model = ThicknessModel(config.model)
-    load_state(model, payload["model_state"], file)
-    return model.eval()

@@ -1,25 +1,25 @@
 """The forward-model stage: phi learns how a cut moves the embeddings (paper IV.B).
 
 Data: the default dataset's demonstrations, the same env steps the embedding learned from. The
-perception pipeline (``agents.perception``, detector boxes by default: what the planner sees)
-embeds every image once with the trained psi; demonstration ``d`` becomes a sequence
+inference pipeline (``make_embedding_pipeline`` over ``agents.training.evaluation``'s images,
+detector boxes by default: what the planner sees) embeds every image once with the trained psi;
+demonstration ``d`` becomes a sequence
 ``z°_0, (a_0, z°_1, zˢ_1, stop_0), (a_1, z°_2, zˢ_2, stop_1), ...`` with ``a_t`` the commanded
 thickness normalised to [-1, 1]. An action that made no slice has the STOP embedding as its
 slice target; a newest slice the detector missed has no slice target (masked).
 
 Loss: ``λ1 MSE(ẑ°, z°) + λ2 MSE(ẑˢ, zˢ) + λ3 BCE(STOP)`` over every predicted step, plus
 ``λ4 (read(ẑˢ) - read(zˢ))^2`` where a slice was observed (``read_loss_weight``): ``read`` is the
-embedding model's log-thickness estimate, the one number of ẑˢ the planner's objective uses. The
-MSE over all of zˢ's entries leaves it loose (cucumber slices read 4-5 mm off on one-step
-predictions without it, docs/experiments.md). With phi's default ``end_model="cuttable"`` the
-STOP and last-slice logits come from ``ĉ``, what phi reads the held piece can still give, and
+embedding model's log-thickness estimate, the one number of ẑˢ the planner's objective uses,
+which the MSE over all of zˢ's entries leaves loose. With phi's default ``end_model="cuttable"``
+the STOP and last-slice logits come from ``ĉ``, what phi reads the held piece can still give, and
 ``cuttable_loss_weight`` weighs the squared error of ``log ĉ`` against the collection's
 remaining length (less grip and clearance) on the observed z° where rollouts start.
 
 Multi-step training with a curriculum (``curriculum_horizon``): from every start step of every
 sequence the model rolls ``h`` steps, its own predicted ẑ° fed back as the next input, except that
 with probability ``teacher_forcing(epoch)`` (scheduled sampling, falling from 1 to 0 over the
-first ``teacher_forcing_epochs`` fraction of training) the observed z° is fed instead. ``h`` starts
+first ``teacher_forcing_fraction`` of the epochs) the observed z° is fed instead. ``h`` starts
 at 1 and grows by one every ``horizon_every`` epochs up to ``max_horizon``; the last
 ``full_sequence_epochs`` epochs roll the whole sequence. Sequences shorter than the horizon take
 part with the steps they have (masked), none is dropped.
@@ -41,25 +41,26 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents.detection import SegmentationNet
-from agents.embedding import EmbeddingConfig, ThicknessModel, make_embedding_pipeline
-from agents.forward_model import ForwardConfig, ForwardModel, thickness_to_action
-from agents.perception import BOX_SOURCES, box_source, evaluation_images, predict
-from agents.training.checkpoints import (
-    CheckpointError,
-    config_from_payload,
-    load_state,
-    read_checkpoint,
-    resolve_checkpoint,
+from agents.checkpoints import (
+    ForwardBundle,
+    dataset_fingerprint,
+    embedding_model_from,
+    load_detector,
+    model_fingerprint,
+    read_stage,
 )
+from agents.detection import SegmentationNet
+from agents.embedding import EmbeddingModel, make_embedding_pipeline
+from agents.forward_model import ForwardConfig, ForwardModel, thickness_to_action
 from agents.training.embedding import HELD_PIECE_SAMPLE, SLICE_SAMPLE, EmbeddingTrainConfig, embedding_loss
+from agents.training.evaluation import BOX_SOURCES, box_source, evaluation_images, predict
 from agents.training.loop import (
     EpochStats,
     Randomness,
@@ -69,12 +70,10 @@ from agents.training.loop import (
     Validation,
     check_common_config,
     check_finite,
-    model_fingerprint,
     run_stage,
     selects_after,
 )
-from slice_env.labels import VegetableType
-from slice_env.task import ACTION_LOW_M, GRIP_LENGTH_M, TONG_CLEARANCE_M
+from slice_env.task import ACTION_LOW_M, cuttable_lengths_m
 
 
 @dataclass(frozen=True)
@@ -102,9 +101,6 @@ class ForwardTrainConfig:
     cuttable_loss_weight: float = 1.0
     """Weight of the squared error of ``log ĉ``, what phi reads the held piece can still give
     (only with ``model.end_model="cuttable"``; targets below 1 mm count as 1 mm)."""
-    cuttable_on_predictions: bool = False
-    """Fit ``ĉ`` on phi's predicted z° too, not only on the observed ones (measured: worse,
-    docs/experiments.md)."""
     read_loss_weight: float = 10.0
     """λ4, the weight of the squared error of the log thickness the embedding model reads off ẑˢ
     against its read of the observed zˢ (needs the ordinal slice head or a thickness head)."""
@@ -115,7 +111,7 @@ class ForwardTrainConfig:
     full_sequence_epochs: int = 5
     """The last epochs roll the whole sequence from every start (paper: "the entire sequence
     towards the end")."""
-    teacher_forcing_epochs: float = 0.75
+    teacher_forcing_fraction: float = 0.75
     """Scheduled sampling: the chance of feeding the observed z° instead of the prediction falls
     linearly from 1 to 0 over this fraction of the epochs."""
     select_after: float = 0.5
@@ -129,6 +125,9 @@ class ForwardTrainConfig:
     """Weight of psi's slice- and held-piece-class losses when fine-tuned."""
     model: ForwardConfig = field(default_factory=ForwardConfig)
     """phi's architecture (``embedding_dim`` follows the embedding checkpoint)."""
+
+    RENAMED_FIELDS: ClassVar[Mapping[str, str]] = {"teacher_forcing_epochs": "teacher_forcing_fraction"}
+    """Old field name -> its name now, for the error that a config using the old one gets."""
 
     def __post_init__(self) -> None:
         if isinstance(self.model, Mapping):
@@ -148,8 +147,8 @@ class ForwardTrainConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_horizon < 1 or self.horizon_every < 1 or self.full_sequence_epochs < 0:
             raise ValueError("max_horizon and horizon_every must be >= 1 and full_sequence_epochs >= 0")
-        if not 0.0 <= self.teacher_forcing_epochs <= 1.0 or not 0.0 <= self.select_after < 1.0:
-            raise ValueError("teacher_forcing_epochs must be in [0, 1] and select_after in [0, 1)")
+        if not 0.0 <= self.teacher_forcing_fraction <= 1.0 or not 0.0 <= self.select_after < 1.0:
+            raise ValueError("teacher_forcing_fraction must be in [0, 1] and select_after in [0, 1)")
         if not self.embedding_lr > 0:
             raise ValueError(f"embedding_lr must be positive, got {self.embedding_lr}")
 
@@ -161,7 +160,14 @@ class ForwardTrainConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ForwardTrainConfig:
-        """The config of a ``to_dict`` result (or of a partial dict: missing fields keep their defaults)."""
+        """The config of a ``to_dict`` result (or of a partial dict: missing fields keep their defaults).
+
+        Raises:
+            ValueError: a field under its old name (``RENAMED_FIELDS``), naming the new one.
+        """
+        for old, new in cls.RENAMED_FIELDS.items():
+            if old in d:
+                raise ValueError(f"{cls.__name__} has no field {old!r} any more: it is called {new!r} now")
         return cls(**dict(d))
 
 
@@ -182,7 +188,7 @@ def curriculum_horizon(config: ForwardTrainConfig, epoch: int) -> int:
 
 def teacher_forcing(config: ForwardTrainConfig, epoch: int) -> float:
     """Probability of feeding the observed z° instead of the prediction in 0-based ``epoch``."""
-    span = config.teacher_forcing_epochs * config.epochs
+    span = config.teacher_forcing_fraction * config.epochs
     return 0.0 if span <= 0 else max(0.0, 1.0 - epoch / span)
 
 
@@ -239,7 +245,7 @@ class ForwardSequences:
 
 
 def forward_sequences(
-    rows: Any, model: ThicknessModel, detector: SegmentationNet | None, boxes: str = "detector"
+    rows: Any, model: EmbeddingModel, detector: SegmentationNet | None, boxes: str = "detector"
 ) -> ForwardSequences:
     """Embeds the images of some dataset rows and lays them out per demonstration.
 
@@ -290,10 +296,9 @@ def forward_sequences(
     found = out["box_valid", "new_slice"]
     held_found = out["box_valid", "held_piece"]
     # The env ends an episode when less than the smallest command fits past the tongs.
-    veg = torch.as_tensor(rows["vegetable"]).long()
-    min_cut = torch.tensor([GRIP_LENGTH_M[VegetableType(int(v))] + TONG_CLEARANCE_M for v in veg])
-    cuttable_before = torch.as_tensor(rows["remaining_length_before_m"]).double() - min_cut
-    cuttable_after = torch.as_tensor(rows["remaining_length_after_m"]).double() - min_cut
+    veg = np.asarray(rows["vegetable"])
+    cuttable_before = torch.from_numpy(cuttable_lengths_m(np.asarray(rows["remaining_length_before_m"]), veg))
+    cuttable_after = torch.from_numpy(cuttable_lengths_m(np.asarray(rows["remaining_length_after_m"]), veg))
     last = created & (cuttable_after < ACTION_LOW_M)
     for r in range(n_rows):
         i, t = index_of[int(demo[r])], int(step[r])
@@ -325,16 +330,7 @@ def forward_sequences(
     return seq
 
 
-# ---------------------------------------------------------------------------------------- model
-class ForwardBundle(nn.Module):
-    """What the forward stage trains and stores: phi, and psi with its heads when it is fine-tuned."""
-
-    def __init__(self, forward_model: ForwardModel, thickness_model: ThicknessModel | None) -> None:
-        super().__init__()
-        self.forward_model = forward_model
-        self.thickness_model = thickness_model
-
-
+# ---------------------------------------------------------------------------------------- loss
 @dataclass
 class RolloutLoss:
     """Sums of the loss terms over predicted steps, and how many steps each sum covers."""
@@ -413,7 +409,6 @@ def rollout_loss(
     held: torch.Tensor | None = None,
     slices: torch.Tensor | None = None,
     read: nn.Module | None = None,
-    cuttable_on_predictions: bool = False,
 ) -> RolloutLoss:
     """Loss of ``horizon``-step rollouts from every start step of every sequence (``rollouts``).
 
@@ -421,15 +416,13 @@ def rollout_loss(
     or the STOP embedding where no slice was made; binary cross-entropy of the STOP logit and,
     on steps that are not a STOP, of the last-slice logit; with ``read``, the squared error of
     ``read(ẑˢ)`` against ``read(zˢ)`` where a slice was observed; with ``end_model="cuttable"``,
-    the squared error of ``log ĉ`` on the observed start (and, with ``cuttable_on_predictions``,
-    on every predicted z°).
+    the squared error of ``log ĉ`` on the observed start.
 
     Args:
         phi, seq, horizon, tf_prob, rng: as ``rollouts``.
         held / slices: embeddings to use instead of ``seq.held`` / ``seq.slice`` (fine-tuning).
         read: ``z [B, D] -> [B]`` the embedding model's log-thickness estimate
-            (``ThicknessModel.thickness_estimator``); without it the read term is 0.
-        cuttable_on_predictions: also fit ``ĉ`` on the predicted z° (``ForwardTrainConfig``).
+            (``EmbeddingModel.thickness_estimator``); without it the read term is 0.
     """
     held_all = seq.held if held is None else held
     slices = seq.slice if slices is None else slices
@@ -461,11 +454,9 @@ def rollout_loss(
             seen = valid & seq.has_slice[:, t]
             total["read"] = total["read"] + ((read(slice_pred) - observed_read[:, t]) ** 2)[seen].sum()
             counts["read"] += int(seen.sum())
-        # What is left, read off the observed z° a rollout starts from (and off each prediction).
+        # What is left, read off the observed z° a rollout starts from.
         if reads_cuttable and k == 0:
             cuttable_term(held_all[:, t], seq.cuttable_m[:, t], valid)
-        if reads_cuttable and cuttable_on_predictions:
-            cuttable_term(next_held, seq.cuttable_m[:, t + 1], valid)
         stop = seq.stop[:, t]
         bce_stop = F.binary_cross_entropy_with_logits(end_logits[:, 0], stop.float(), reduction="none")
         bce_last = F.binary_cross_entropy_with_logits(end_logits[:, 1], seq.last[:, t].float(), reduction="none")
@@ -494,7 +485,7 @@ def end_accuracy(phi: ForwardModel, seq: ForwardSequences, held: torch.Tensor | 
     }
 
 
-def _finetuned_embeddings(model: ThicknessModel, seq: ForwardSequences) -> tuple[torch.Tensor, torch.Tensor]:
+def _finetuned_embeddings(model: EmbeddingModel, seq: ForwardSequences) -> tuple[torch.Tensor, torch.Tensor]:
     """psi on the stored crops, with gradients (BatchNorm statistics and dropout frozen: eval mode)."""
     n, l1 = seq.held_geometry.shape[:2]
     held = model.psi(seq.held_crops.flatten(0, 1), seq.held_geometry.flatten(0, 1)).view(n, l1, -1)
@@ -503,7 +494,7 @@ def _finetuned_embeddings(model: ThicknessModel, seq: ForwardSequences) -> tuple
 
 
 def _aux_loss(
-    model: ThicknessModel, seq: ForwardSequences, held: torch.Tensor, slices: torch.Tensor, config: EmbeddingTrainConfig
+    model: EmbeddingModel, seq: ForwardSequences, held: torch.Tensor, slices: torch.Tensor, config: EmbeddingTrainConfig
 ) -> torch.Tensor:
     """psi's own training loss (``embedding_loss``, with its config) on the fine-tuned embeddings.
 
@@ -552,7 +543,7 @@ class ForwardStage(TrainingStage):
         self,
         dataset: Any,
         config: ForwardTrainConfig,
-        model: ThicknessModel,
+        model: EmbeddingModel,
         detector: SegmentationNet | None,
         embedding_config: EmbeddingTrainConfig,
     ) -> None:
@@ -561,7 +552,7 @@ class ForwardStage(TrainingStage):
                 config, model=dataclasses.replace(config.model, embedding_dim=model.config.embedding_dim)
             )
         self.config = config
-        self.thickness_model = model
+        self.embedding_model = model
         self.detector = detector
         self.embedding_config = embedding_config
         self.train_seq = forward_sequences(dataset.split("train"), model, detector, config.boxes)
@@ -580,45 +571,43 @@ class ForwardStage(TrainingStage):
             )
 
     def upstream(self) -> dict[str, str]:
-        ups = {"embedding": model_fingerprint(self.thickness_model.state_dict())}
+        ups = {"embedding": model_fingerprint(self.embedding_model.state_dict())}
         if self.detector is not None:
             ups["detector"] = model_fingerprint(self.detector.state_dict())
         return ups
 
     def reader(self, model: ForwardBundle) -> nn.Module | None:
         """The log-thickness estimate of the embedding model phi predicts for (the fine-tuned one if any)."""
-        return (model.thickness_model or self.thickness_model).thickness_estimator()
+        return (model.embedding_model or self.embedding_model).thickness_estimator()
 
     def build_model(self) -> ForwardBundle:
-        psi = copy.deepcopy(self.thickness_model).eval() if self.config.finetune_embedding else None
+        psi = copy.deepcopy(self.embedding_model).eval() if self.config.finetune_embedding else None
         return ForwardBundle(ForwardModel(self.config.model), psi)
 
     def build_optimizer(self, model: ForwardBundle) -> torch.optim.Optimizer:
         groups: list[dict[str, Any]] = [{"params": list(model.forward_model.parameters())}]
-        if model.thickness_model is not None:
+        if model.embedding_model is not None:
             scale = self.config.embedding_lr / self.config.lr
-            groups.append({"params": list(model.thickness_model.parameters()), "lr_scale": scale})
+            groups.append({"params": list(model.embedding_model.parameters()), "lr_scale": scale})
         return torch.optim.Adam(groups, lr=self.config.lr, weight_decay=self.config.weight_decay)
 
     def train_epoch(self, model: ForwardBundle, optimizer, epoch: int, rng: Randomness) -> EpochStats:
         cfg = self.config
         for group in optimizer.param_groups:  # the loop set every group to the schedule's lr
             group["lr"] *= group.get("lr_scale", 1.0)
-        if model.thickness_model is not None:
-            model.thickness_model.eval()  # gradients, but frozen BatchNorm statistics and no dropout
+        if model.embedding_model is not None:
+            model.embedding_model.eval()  # gradients, but frozen BatchNorm statistics and no dropout
         horizon, tf = curriculum_horizon(cfg, epoch), teacher_forcing(cfg, epoch)
         order = torch.randperm(len(self.train_seq), generator=rng.shuffle)
         losses = []
         for idx in order.split(cfg.batch_size):
             seq = self.train_seq.subset(idx)
             held = slices = aux = None
-            if model.thickness_model is not None:
-                held, slices = _finetuned_embeddings(model.thickness_model, seq)
-                aux = _aux_loss(model.thickness_model, seq, held, slices, self.embedding_config)
+            if model.embedding_model is not None:
+                held, slices = _finetuned_embeddings(model.embedding_model, seq)
+                aux = _aux_loss(model.embedding_model, seq, held, slices, self.embedding_config)
             read = self.reader(model) if cfg.read_loss_weight > 0 else None
-            loss = rollout_loss(
-                model.forward_model, seq, horizon, tf, rng.shuffle, held, slices, read, cfg.cuttable_on_predictions
-            ).total(cfg)
+            loss = rollout_loss(model.forward_model, seq, horizon, tf, rng.shuffle, held, slices, read).total(cfg)
             if aux is not None:
                 loss = loss + cfg.aux_loss_weight * aux
             if not loss.requires_grad:  # no start step in this batch: no held piece was found anywhere
@@ -643,10 +632,9 @@ class ForwardStage(TrainingStage):
             return Validation(metrics={"loss": None}, score=[-train_loss], log={})
         held = slices = None
         aux = 0.0
-        if model.thickness_model is not None:
-            held, slices = _finetuned_embeddings(model.thickness_model, self.val_seq)
-            aux = float(_aux_loss(model.thickness_model, self.val_seq, held, slices, self.embedding_config))
-        on_predictions = self.config.cuttable_on_predictions
+        if model.embedding_model is not None:
+            held, slices = _finetuned_embeddings(model.embedding_model, self.val_seq)
+            aux = float(_aux_loss(model.embedding_model, self.val_seq, held, slices, self.embedding_config))
         r = rollout_loss(
             model.forward_model,
             self.val_seq,
@@ -654,11 +642,8 @@ class ForwardStage(TrainingStage):
             held=held,
             slices=slices,
             read=self.reader(model),
-            cuttable_on_predictions=on_predictions,
         )
-        one = rollout_loss(
-            model.forward_model, self.val_seq, 1, held=held, slices=slices, cuttable_on_predictions=on_predictions
-        )
+        one = rollout_loss(model.forward_model, self.val_seq, 1, held=held, slices=slices)
         loss = float(r.total(self.config))
         metrics = {
             "loss": loss,
@@ -671,7 +656,7 @@ class ForwardStage(TrainingStage):
             # log ĉ's error on the observed z° (and the one-step predictions, if fitted there).
             "cuttable_log_rmse": math.sqrt(float(one.cuttable) / one.n_cuttable) if one.n_cuttable else None,
             **end_accuracy(model.forward_model, self.val_seq, held),
-            "aux_loss": aux if model.thickness_model is not None else None,
+            "aux_loss": aux if model.embedding_model is not None else None,
         }
         # A fine-tuned psi is scored with its own class losses too: predicting a collapsed space is easy.
         score = [-(loss + self.config.aux_loss_weight * aux)]
@@ -682,7 +667,7 @@ class ForwardStage(TrainingStage):
 
     def best_extra(self) -> dict[str, Any]:
         if self.config.finetune_embedding:
-            return {"thickness_model_config": self.thickness_model.config.to_dict()}
+            return {"embedding_model_config": self.embedding_model.config.to_dict()}
         return {}
 
 
@@ -713,54 +698,16 @@ def train_forward(
         TrainingError: ``dataset`` is not the one psi was trained on (phi learns from the same env
             steps, and an independent collection must stay unseen).
     """
-    from agents.training.checkpoints import checkpoint_dataset_fingerprint, dataset_fingerprint
-    from agents.training.detector import load_detector
-    from agents.training.embedding import load_thickness_model
-
     config = config or ForwardTrainConfig()
-    trained_on = checkpoint_dataset_fingerprint(checkpoint_dir, "embedding")
-    if trained_on != dataset_fingerprint(dataset):
+    embedding = read_stage(checkpoint_dir, "embedding")
+    if embedding.dataset.get("fingerprint") != dataset_fingerprint(dataset):
         raise TrainingError(
             f"{getattr(dataset, 'path', 'the dataset')} is not the dataset psi in {checkpoint_dir} was trained on: "
             "train phi on that one (--data), so that it learns from the same env steps and an independent "
             "collection stays unseen"
         )
-    model = load_thickness_model(checkpoint_dir)
-    file = resolve_checkpoint(checkpoint_dir, "embedding")
-    embedding_config = config_from_payload(read_checkpoint(file, "embedding", True), EmbeddingTrainConfig, file)
+    model = embedding_model_from(embedding)
+    embedding_config = embedding.train_config(EmbeddingTrainConfig)
     detector = load_detector(checkpoint_dir) if config.boxes == "detector" else None
     stage = ForwardStage(dataset, config, model, detector, embedding_config)
     return run_stage(stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call)
-
-
-def load_forward_model(
-    path: str | Path, allow_version_mismatch: bool = False
-) -> tuple[ForwardModel, ThicknessModel | None, dict[str, str]]:
-    """phi (eval mode), psi when it was fine-tuned with phi (else None), and phi's upstream fingerprints.
-
-    Args:
-        path: a ``CKPT_DIR``, its ``forward/`` folder or a checkpoint file.
-        allow_version_mismatch: accept another slice-bench version's checkpoint.
-
-    Returns:
-        ``(phi, finetuned_psi_or_None, upstream)``; ``upstream`` maps ``"embedding"`` (and
-        ``"detector"``) to the fingerprints (``model_fingerprint``) of the models phi learned on.
-    """
-    file = resolve_checkpoint(path, "forward")
-    payload = read_checkpoint(file, "forward", allow_version_mismatch)
-    stored = payload["config"]
-    if isinstance(stored, Mapping) and isinstance(stored.get("model"), Mapping) and "end_model" not in stored["model"]:
-        # Written before phi had end models: its end logits came from the MLP.
-        stored = {**stored, "model": {**stored["model"], "end_model": "mlp"}}
-    config = config_from_payload({**payload, "config": stored}, ForwardTrainConfig, file)
-    thickness = None
-    if config.finetune_embedding:
-        if "thickness_model_config" not in payload:
-            raise CheckpointError(
-                f"{file}: a fine-tuned psi without its config; retrain with train-forward --overwrite"
-            )
-        thickness = ThicknessModel(EmbeddingConfig(**payload["thickness_model_config"]))
-    bundle = ForwardBundle(ForwardModel(config.model), thickness)
-    load_state(bundle, payload["model_state"], file)
-    upstream = dict(payload.get("upstream") or {})
-    return bundle.forward_model.eval(), None if thickness is None else bundle.thickness_model.eval(), upstream

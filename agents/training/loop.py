@@ -31,13 +31,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.training.checkpoints import (
+from agents.checkpoints import (
     BEST_NAME,
-    CHECKPOINT_FORMAT,
-    CHECKPOINT_VERSION,
     LAST_NAME,
     LOG_NAME,
     CheckpointError,
+    check_upstream,
+    checkpoint_payload,
     config_diff,
     config_from_payload,
     dataset_fingerprint,
@@ -45,7 +45,6 @@ from agents.training.checkpoints import (
     load_state,
     read_checkpoint,
     save_checkpoint,
-    versions,
 )
 
 LR_FLOOR = 0.05
@@ -138,9 +137,7 @@ class TrainingStage(ABC):
 
     def build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
         """Adam on all parameters (stages may train only some). ``foreach``: the multi-tensor
-        update, which CPU builds of torch do not pick by default: a whole default train-embedding run
-        gave the same weights to the bit as with the per-tensor loop, whose update of the detector
-        took three times as long (7.9 against 2.8 ms a step, 1 thread)."""
+        update, which is faster and which CPU builds of torch do not pick by default."""
         return torch.optim.Adam(
             model.parameters(), lr=self.config.lr, weight_decay=self.config.weight_decay, foreach=True
         )
@@ -185,30 +182,6 @@ def selects_after(epoch: int, score: list[float], best: Mapping[str, Any], selec
     if epoch < first_eligible or best["epoch"] < first_eligible:
         return True
     return tuple(score) > tuple(best["score"])
-
-
-def model_fingerprint(state: Mapping[str, torch.Tensor]) -> str:
-    """sha256 of a model's weights (names, shapes, dtypes and bytes), to tie stages together."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    for name in sorted(state):
-        tensor = state[name].detach().cpu().contiguous()
-        digest.update(f"{name}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
-        digest.update(tensor.numpy().tobytes() if tensor.dtype != torch.bfloat16 else tensor.float().numpy().tobytes())
-    return digest.hexdigest()
-
-
-def check_upstream(path: Any, stored: Mapping[str, str] | None, current: Mapping[str, str], kind: str) -> None:
-    """Raises ``CheckpointError`` when a checkpoint was trained on other upstream models than ``current``."""
-    stored = dict(stored or {})
-    changed = [name for name, fingerprint in current.items() if stored.get(name, fingerprint) != fingerprint]
-    if changed:
-        names = " and ".join(changed)
-        raise CheckpointError(
-            f"{path}: this {kind} stage was trained on another {names} than the one in its CKPT_DIR now (it was "
-            f"retrained since): train the {kind} stage again with --overwrite"
-        )
 
 
 def check_finite(loss: torch.Tensor, stage: str, epoch: int) -> None:
@@ -414,17 +387,14 @@ def run_stage(
             improved = stage.selects(epoch + 1, score, best)
             if improved:
                 best = {"score": score, "epoch": epoch + 1, "metrics": metrics}
-            base = {
-                "format": CHECKPOINT_FORMAT,
-                "format_version": CHECKPOINT_VERSION,
-                "kind": stage.name,
-                "config": config.to_dict(),
-                "versions": versions(),
-                "dataset": data_record,
-                "upstream": upstream,
-                "epoch": epoch + 1,
-                "model_state": {k: v.clone() for k, v in model.state_dict().items()},
-            }
+            base = checkpoint_payload(
+                stage.name,
+                config.to_dict(),
+                data_record,
+                upstream,
+                epoch + 1,
+                {k: v.clone() for k, v in model.state_dict().items()},
+            )
             if improved:
                 save_checkpoint(stage_dir / BEST_NAME, {**base, "metrics": metrics, **stage.best_extra()})
             save_checkpoint(

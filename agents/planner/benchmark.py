@@ -1,0 +1,284 @@
+"""The latent CEM agent behind the benchmark's agent interface: ``latent_cem`` and ``latent_cem_adaptive``.
+
+``LatentCEMBenchmarkAgent`` trains the paper's pipeline within the job's budget of env steps (the
+collection sized to it), optionally in a folder that the jobs of one pipeline configuration share
+(one job trains, the others wait on its lock and reuse it), then plans with ``LatentCEMAgent``.
+``make_benchmark_agent`` is the registry's factory (``agents.registry``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import hashlib
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agents.checkpoints import checkpoint_dataset
+from agents.configs import apply_overrides
+from agents.pipeline import PipelineConfig, train_pipeline
+from agents.planner.agent import LatentCEMAgent
+from agents.planner.config import PlannerConfig
+from agents.registry import TrainReport
+from slice_env import ENV_VERSION
+from slice_env.records import write_json_atomic
+
+PIPELINE_RECORD = "pipeline.json"
+"""Written (atomically) into a shared pipeline folder once its training has finished."""
+PIPELINE_STAGES: tuple[str, ...] = ("collect", "detector", "embedding", "forward")
+"""The pipeline's configs that ``pipeline`` settings may name (``agents.pipeline.PipelineConfig``)."""
+
+
+class LatentCEMBenchmarkAgent:
+    """``LatentCEMAgent`` behind the benchmark's agent interface (``agents.registry.BenchmarkAgent``).
+
+    ``train`` runs the paper's pipeline (``agents.pipeline.train_pipeline``): it collects a
+    dataset within the budget -- every cut is one env step, and all of them count -- and trains
+    the detector, psi and phi on it. The dataset's size follows the budget: as many
+    demonstrations as fit when every one takes its most cuts (the collection's largest slice
+    count plus its STOP), at most the default collection's, in the default's proportion for the
+    mixed env; ``pipeline`` settings replace any of it. With a ``checkpoint`` it plans with those
+    trained models instead and reports the env steps of the dataset they learned from.
+
+    Args:
+        config: the planner's settings.
+        pipeline: settings of the pipeline's configs, ``{"collect": {...}, "detector": {...},
+            "embedding": {...}, "forward": {...}}`` (``agents.pipeline.PipelineConfig`` fields).
+        checkpoint: a ``CKPT_DIR`` with ``detector/``, ``embedding/`` and ``forward/``, or None.
+        workdir: where ``train`` writes its dataset and checkpoints (default: a temporary folder,
+            removed by ``close``).
+        env_id: the env it trains and is evaluated on.
+        name: the registry name (recorded).
+    """
+
+    def __init__(
+        self,
+        config: PlannerConfig,
+        pipeline: dict[str, Any] | None = None,
+        checkpoint: str | Path | None = None,
+        workdir: str | Path | None = None,
+        env_id: str = "SliceVegetable-v0",
+        name: str = "latent_cem",
+    ) -> None:
+        self.config = config
+        self.pipeline = dict(pipeline or {})
+        self.checkpoint = None if checkpoint is None else Path(checkpoint)
+        self.workdir = None if workdir is None else Path(workdir)
+        self.env_id = env_id
+        self.name = name
+        self.agent: LatentCEMAgent | None = None
+        self.cache_dir: Path | None = None
+        self._tmp: Any = None
+        self._trained: dict[str, Any] = {}
+
+    def use_cache(self, folder: str | Path) -> None:
+        """Trains into (or reuses) ``folder/latent_pipeline/<key>``, where ``key`` hashes the pipeline's
+        configuration, the env's version and the torch thread count: ``latent_cem`` and
+        ``latent_cem_adaptive`` plan with the same models, and budgets that buy the same
+        collection share them too. Jobs of one key take turns on a file lock; what a job reuses
+        is what it would have trained (the same seed, the same data), and its record says it was
+        reused. An explicit ``workdir`` or ``checkpoint`` wins."""
+        self.cache_dir = Path(folder)
+
+    def hyperparameters(self) -> dict[str, Any]:
+        """The settings of this agent, the same for every seed of a run (the leaderboard pools
+        seeds of equal settings only): the pipeline's stage seeds are the job's ``train_seed``,
+        which the job's record holds, so they are left out here."""
+        pipeline = self._trained.get("pipeline", self.pipeline)
+        return {
+            "agent": self.name,
+            "planner": self.config.to_dict(),
+            "pipeline": {
+                stage: {k: v for k, v in cfg.items() if k != "seed"} if isinstance(cfg, dict) else cfg
+                for stage, cfg in pipeline.items()
+            },
+            "checkpoint": None if self.checkpoint is None else str(self.checkpoint),
+        }
+
+    def pipeline_config(self, budget_env_steps: int, seed: int, image_size: int, camera: str) -> PipelineConfig:
+        """The pipeline's configs for a budget: the collection sized to it, everything seeded from ``seed``."""
+        default = PipelineConfig()
+        n_c, n_t = default.collect.n_cucumber_demos, default.collect.n_tomato_demos
+        worst_c, worst_t = default.collect.cucumber_slices[1] + 1, default.collect.tomato_slices[1] + 1
+        if self.env_id == "SliceCucumber-v0":
+            n_c, n_t = min(n_c, budget_env_steps // worst_c), 0
+        elif self.env_id == "SliceTomato-v0":
+            n_c, n_t = 0, min(n_t, budget_env_steps // worst_t)
+        else:  # the default's 2 : 3 proportion
+            units = min(budget_env_steps // (2 * worst_c + 3 * worst_t), n_c // 2)
+            n_c, n_t = 2 * units, 3 * units
+        collect = dataclasses.replace(
+            default.collect, n_cucumber_demos=n_c, n_tomato_demos=n_t, seed=seed, image_size=image_size, camera=camera
+        )
+        config = PipelineConfig(
+            collect=collect,
+            detector=dataclasses.replace(default.detector, seed=seed),
+            embedding=dataclasses.replace(default.embedding, seed=seed),
+            forward=dataclasses.replace(default.forward, seed=seed),
+        )
+        return apply_overrides(config, self.pipeline)
+
+    def train(self, make_env: Any, budget_env_steps: int, seed: int) -> TrainReport:
+        t0 = time.perf_counter()
+        if self.checkpoint is not None:
+            record = checkpoint_dataset(self.checkpoint, "forward")
+            rows = _dataset_rows(record.get("path"))
+            if rows is not None and rows > budget_env_steps:
+                raise ValueError(
+                    f"{self.name}: its models learned from {rows} env steps (the dataset at {record.get('path')}), "
+                    f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
+                )
+            self.agent = LatentCEMAgent.from_checkpoint(self.checkpoint, self.config)
+            return TrainReport(
+                env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record}
+            )
+        probe = make_env()
+        try:
+            image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)
+        finally:
+            probe.close()
+        config = self.pipeline_config(budget_env_steps, seed, image_size, camera)
+        if config.collect.n_demos == 0:
+            c, t = config.collect.cucumber_slices[1] + 1, config.collect.tomato_slices[1] + 1
+            raise ValueError(
+                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration (a cucumber takes "
+                f"up to {c} env steps, a tomato {t}, and the mixed env collects them 2 : 3, {2 * c + 3 * t} at "
+                "a time): give it a larger budget"
+            )
+        if self.workdir is not None:
+            work, shared = self.workdir, None
+        elif self.cache_dir is not None:
+            work = self.cache_dir / "latent_pipeline" / _pipeline_key(config, self.env_id)
+            shared = work
+        else:
+            self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
+            work, shared = Path(self._tmp.name), None
+        if shared is None:
+            trained, reused = _train_record(work, config, self.name), False
+        else:
+            trained, reused = _train_shared(work, config, self.name)
+        self.agent = LatentCEMAgent.from_checkpoint(work / "ckpt", self.config)
+        self._trained = {"pipeline": config.to_dict()}
+        details = {
+            "demonstrations": config.collect.n_demos,
+            "stages": trained["stages"],
+            "workdir": str(work) if self.workdir is not None or shared is not None else None,
+        }
+        if shared is not None:
+            details["pipeline_cache"] = {"reused": reused, "trained_by": trained.get("trained_by")}
+        # A reused pipeline reports the time its training took, so that per-seed training figures
+        # do not depend on which job of the key ran first.
+        wall = time.perf_counter() - t0 + (float(trained["wall_time_s"]) if reused else 0.0)
+        return TrainReport(env_steps=int(trained["env_steps"]), wall_time_s=wall, details=details)
+
+    def wrap_eval_env(self, env: Any) -> Any:
+        assert self.agent is not None, "train() first"
+        self.agent.perception.check_env(env)
+        return env
+
+    def reset(self, seed: int) -> None:
+        assert self.agent is not None, "train() first"
+        self.agent.reset(seed)
+
+    def act(self, obs: Any) -> np.ndarray:
+        assert self.agent is not None, "train() first"
+        return self.agent.act(obs)
+
+    def inference_details(self) -> dict[str, Any]:
+        """Decision latency (image to action) of the evaluation, median and p90 in ms."""
+        times = np.asarray(self.agent.decision_times_ms if self.agent else [])
+        if not times.size:
+            return {}
+        return {"decision_ms_median": float(np.median(times)), "decision_ms_p90": float(np.percentile(times, 90))}
+
+    def close(self) -> None:
+        if self.agent is not None:
+            self.agent.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+
+def _pipeline_key(config: PipelineConfig, env_id: str) -> str:
+    """What decides a trained pipeline: its configuration, the env and torch's thread count (CPU
+    reductions differ bitwise between thread counts)."""
+    identity = {"pipeline": config.to_dict(), "env_id": env_id, "env_version": ENV_VERSION}
+    identity["torch"] = {"version": torch.__version__, "threads": torch.get_num_threads()}
+    text = json.dumps(identity, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _train_record(work: Path, config: PipelineConfig, name: str) -> dict[str, Any]:
+    """Runs (or resumes) the pipeline in ``work``: its env steps, wall time, stages, and who trained it."""
+    t0 = time.perf_counter()
+    result = train_pipeline(work, config)
+    return {
+        "env_steps": result.env_steps,
+        "wall_time_s": time.perf_counter() - t0,
+        "stages": {stage: r.to_dict() for stage, r in result.stages.items()},
+        "trained_by": name,
+        "pipeline": config.to_dict(),
+    }
+
+
+def _train_shared(work: Path, config: PipelineConfig, name: str) -> tuple[dict[str, Any], bool]:
+    """Trains the pipeline in the shared folder ``work`` unless another job has: returns its record
+    (env steps, wall time, stages) and whether it was reused. One job at a time holds the folder's
+    lock; a job killed while training leaves its partial work, which the next one resumes."""
+    work.mkdir(parents=True, exist_ok=True)
+    record_path = work / PIPELINE_RECORD
+    with open(work / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if record_path.is_file():
+                return json.loads(record_path.read_text(encoding="utf-8")), True
+            write_json_atomic(record_path, _train_record(work, config, name))
+            return json.loads(record_path.read_text(encoding="utf-8")), False
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _dataset_rows(path: str | None) -> int | None:
+    """Env steps (rows) of the dataset at ``path``, from its manifest, or None when it is gone."""
+    if not path:
+        return None
+    manifest = Path(path) / "manifest.json"
+    if not manifest.is_file():
+        return None
+    return int(json.loads(manifest.read_text(encoding="utf-8"))["counts"]["total"]["rows"])
+
+
+def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: bool = False) -> LatentCEMBenchmarkAgent:
+    """Registry factory of ``latent_cem`` and ``latent_cem_adaptive`` (``agents.registry``).
+
+    Args:
+        env_id: the env it trains and is evaluated on.
+        overrides: ``checkpoint`` (a ``CKPT_DIR``: plan with it, train nothing), ``workdir``,
+            nested ``collect`` / ``detector`` / ``embedding`` / ``forward`` settings of the pipeline,
+            and any ``PlannerConfig`` field.
+        adaptation: the online adaptation on (``latent_cem_adaptive``).
+
+    Raises:
+        ValueError: an unknown setting.
+    """
+    settings = dict(overrides)
+    checkpoint = settings.pop("checkpoint", None)
+    workdir = settings.pop("workdir", None)
+    pipeline = {k: settings.pop(k) for k in PIPELINE_STAGES if k in settings}
+    known = set(PlannerConfig.__dataclass_fields__)
+    unknown = set(settings) - known
+    if unknown:
+        raise ValueError(
+            f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, workdir, collect.*, detector.*, "
+            f"embedding.*, forward.*, {', '.join(sorted(known))}"
+        )
+    config = PlannerConfig(**{"adaptation": adaptation, **settings})
+    apply_overrides(PipelineConfig(), pipeline)  # an unknown or invalid pipeline setting fails now, not in train()
+    name = "latent_cem_adaptive" if adaptation else "latent_cem"
+    return LatentCEMBenchmarkAgent(config, pipeline, checkpoint, workdir, env_id, name)

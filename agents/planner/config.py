@@ -1,0 +1,109 @@
+"""The latent CEM planner's settings (``PlannerConfig``) and the adaptation's fixed noise levels."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from agents.configs import ConfigError
+from agents.forward_model import LatentReward
+
+ADAPTATION_PRIOR_STD = 0.05
+"""Standard deviation of the adaptation's prior on the action offset (normalised units; 1.9 mm)."""
+ADAPTATION_THICKNESS_STD = 0.06
+"""Noise of a thickness read off a slice embedding (natural-log units): the error scale of the
+adaptation's ``"thickness"`` signal."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The latent CEM planner's and the adaptation's settings."""
+
+    horizon: int = 5
+    """Steps of each imagined rollout (paper: multi-step predictions up to 5)."""
+    candidates: int = 256
+    """Action sequences sampled per CEM iteration."""
+    elites: int = 32
+    """Best sequences the Gaussian is refitted to each iteration."""
+    iterations: int = 10
+    """CEM iterations per decision."""
+    init_std: float = 0.5
+    """Standard deviation (normalised action units) of the first iteration's Gaussian."""
+    min_std: float = 0.02
+    """Floor of the refitted standard deviation, so a collapsed Gaussian still explores (~0.8 mm)."""
+    warm_start: bool = True
+    """Start each decision from the previous plan shifted by one step (its last step repeated)."""
+    rollout: str = "fused"
+    """How imagined rollouts run: ``"fused"`` (the world model's modules on plain tensors,
+    ``FusedWorldModel``) or ``"torchrl"`` (``LatentSlicingEnv.rollout``, the reference it is
+    tested against; much slower); both give the same returns."""
+    objective: str = "reward"
+    """``"reward"``: the env's reward formula on the thickness read off each predicted slice;
+    ``"class_logprob"``: the target class's probability under the slice head. It stays as the
+    one objective that needs no thickness estimate (a psi with the linear slice head and no
+    thickness head)."""
+    stop_penalty: float = -1.0
+    """Reward of a predicted STOP (the env's ``RewardConfig.stop_penalty``)."""
+    adaptation: bool = False
+    """Correct phi online from the observed embeddings (a per-episode action offset)."""
+    adaptation_steps: int = 25
+    """Gradient steps on the offset after each real step."""
+    adaptation_after: int = 1
+    """Observed steps before the first fit (1: from the first cut on)."""
+    adaptation_lr: float = 0.02
+    """Adam's learning rate for the offset (normalised action units)."""
+    adaptation_signal: str = "embedding"
+    """What the fit matches: ``"embedding"`` (every entry of the predicted held and slice
+    embeddings against the observed ones) or ``"thickness"`` (only the log thickness that the
+    slice head reads off the predicted and the observed slice: the one number the knife's bias
+    moves, with a noise of ``ADAPTATION_THICKNESS_STD``)."""
+    adaptation_prior: float = 1.0
+    """Weight of the offset's Gaussian prior (standard deviation ``ADAPTATION_PRIOR_STD`` = 0.05 in
+    normalised units, 1.9 mm). The adaptation minimises ``sum sq / (2 error_scale) + prior * 0.5 *
+    (offset / 0.05)^2`` over the episode's observed steps (``sq`` the squared errors of phi's
+    predictions, every embedding entry, ``error_scale`` phi's one-step validation error per entry,
+    from its checkpoint): 1 is the MAP estimate if the entries' errors were independent. They
+    are correlated, so the data count for less than that; raise the prior to trust them less."""
+    seed: int = 0
+    """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
+
+    def __post_init__(self) -> None:
+        for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps", "adaptation_after"):
+            minimum = 0 if name == "adaptation_steps" else 1
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < minimum:
+                kind = "a non-negative" if minimum == 0 else "a positive"
+                raise ValueError(f"{name} must be {kind} int, got {getattr(self, name)!r}")
+        if self.elites > self.candidates or self.elites < 2:
+            raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
+        if not (self.init_std > 0 and self.min_std >= 0):
+            raise ValueError("init_std must be positive and min_std non-negative")
+        if self.rollout not in ("fused", "torchrl"):
+            raise ValueError(f"rollout must be 'fused' or 'torchrl', got {self.rollout!r}")
+        if self.objective not in LatentReward.OBJECTIVES:
+            raise ValueError(f"objective must be one of {LatentReward.OBJECTIVES}, got {self.objective!r}")
+        if self.adaptation_signal not in ("embedding", "thickness"):
+            raise ValueError(f"adaptation_signal must be 'embedding' or 'thickness', got {self.adaptation_signal!r}")
+        if not (self.adaptation_lr > 0 and self.adaptation_prior >= 0):
+            raise ValueError("adaptation_lr must be positive and adaptation_prior non-negative")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict; ``from_dict`` inverts it."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PlannerConfig:
+        """The config of a ``to_dict`` result (missing fields keep their defaults).
+
+        Raises:
+            agents.configs.ConfigError: a field this config does not have (one that was removed,
+                or a typo), naming the fields it has; or a value its checks refuse.
+        """
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise ConfigError(f"PlannerConfig has no setting {unknown}; its settings: {', '.join(known)}")
+        try:
+            return cls(**dict(d))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"PlannerConfig: {err}") from err

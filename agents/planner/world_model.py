@@ -1,0 +1,241 @@
+"""The world model the planner imagines with: phi and the latent reward, as a TorchRL env and fused.
+
+* ``CorrectedForward``: phi with the online adaptation's per-episode offset of its action input.
+* ``LatentSlicingEnv``: a TorchRL ``ModelBasedEnvBase`` whose state is the held piece's embedding
+  (plus the request: target thickness, class and the vegetable's nominal length); one step applies
+  phi and ``LatentReward`` (the env's own reward formula on the thickness the heads read off the
+  predicted slice, the STOP penalty weighted by the predicted STOP probability); ``done`` is the
+  predicted STOP or last slice. Actions are normalised to [-1, 1].
+* ``FusedWorldModel``: the same step on plain tensors for a batch of action sequences at once, the
+  planner's inner loop.
+* ``latent_state``: the env's state of an observation.
+
+With phi's ``end_model="cuttable"`` an imagined rollout knows what is left the env's way: ĉ is read
+once, off the observed z°, and each imagined cut takes its commanded thickness off it (a slice
+leaves the piece shorter by itself).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs.model_based import ModelBasedEnvBase
+
+from agents.forward_model import ForwardModel, LatentReward, action_to_thickness_m
+from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
+from slice_env.task import nominal_thickness_m
+
+
+class CorrectedForward(nn.Module):
+    """phi with a per-episode offset of its action input (the online adaptation's correction)."""
+
+    def __init__(self, phi: ForwardModel) -> None:
+        super().__init__()
+        self.phi = phi.requires_grad_(False)  # only the offset ever learns here
+        self.action_offset = nn.Parameter(torch.zeros(1), requires_grad=False)
+
+    def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.phi(held, action + self.action_offset)
+
+
+class _ImaginedStep(nn.Module):
+    """One imagined step of phi: ``(z°, a, ĉ) -> (ẑ°, ẑˢ, end logits, ĉ')``.
+
+    With phi's ``end_model="cuttable"`` the end logits come from the carried ``ĉ`` (+inf: not read
+    yet, so it is read off this step's z°) and the cut's thickness is taken off it; otherwise
+    phi's own logits, and ``ĉ`` passes through.
+    """
+
+    def __init__(self, forward: CorrectedForward) -> None:
+        super().__init__()
+        self.forward_model = forward
+        self.additive = forward.phi.config.end_model == "cuttable"
+
+    def forward(self, held, action, cuttable):
+        phi = self.forward_model.phi
+        if not self.additive:
+            return (*self.forward_model(held, action), cuttable)
+        corrected = action + self.forward_model.action_offset
+        next_held, slice_embedding, _ = phi(held, corrected)
+        cuttable = torch.where(torch.isinf(cuttable), phi.cuttable_m(held), cuttable)
+        end_logits = phi.end_logits_of(cuttable, corrected)
+        return next_held, slice_embedding, end_logits, cuttable - action_to_thickness_m(corrected.to(cuttable.dtype))
+
+
+class _Reward(nn.Module):
+    def __init__(self, reward: LatentReward) -> None:
+        super().__init__()
+        self.reward = reward
+
+    def forward(self, slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival):
+        reward, done, survival = self.reward(
+            slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival
+        )
+        return reward, done, done.clone(), survival
+
+
+class LatentSlicingEnv(ModelBasedEnvBase):
+    """The slicing task imagined in the embedding space (a TorchRL model-based env, empty batch size).
+
+    Observation (= state) keys: ``"held_embedding"`` ``[D]``, ``"target_thickness_m"`` ``[1]``,
+    ``"nominal_length_m"`` ``[1]``, ``"target_class"`` ``[1]`` (float), ``"survival"`` ``[1]`` (the
+    chance the imagined episode still runs, 1 at the start). Action: ``Bounded(-1, 1, (1,))``. A
+    step writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"end_logits"`` ``[2]``,
+    ``"survival"``, ``"reward"`` ``[1]`` (survival times the step's expected reward) and
+    ``"done"``/``"terminated"`` ``[1]`` (a predicted STOP or last slice). ``"cuttable_m"`` ``[1]``
+    is what the imagined piece can still give (+inf until read; phi's ``end_model="cuttable"``).
+
+    Args:
+        forward: phi with its correction.
+        reward: the latent reward.
+    """
+
+    STATE_KEYS = ("held_embedding", "target_thickness_m", "nominal_length_m", "target_class")
+
+    def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
+        world_model = TensorDictSequential(
+            TensorDictModule(
+                _ImaginedStep(forward),
+                in_keys=["held_embedding", "action", "cuttable_m"],
+                out_keys=["held_embedding", "slice_embedding", "end_logits", "cuttable_m"],
+            ),
+            TensorDictModule(
+                _Reward(reward),
+                in_keys=[
+                    "slice_embedding",
+                    "end_logits",
+                    "target_thickness_m",
+                    "nominal_length_m",
+                    "target_class",
+                    "survival",
+                ],
+                out_keys=["reward", "done", "terminated", "survival"],
+            ),
+        )
+        super().__init__(world_model, batch_size=torch.Size([]))
+        self.forward_model, self.reward_model = forward, reward
+        d = forward.phi.config.embedding_dim
+        self.observation_spec = Composite(
+            held_embedding=Unbounded((d,)),
+            target_thickness_m=Unbounded((1,)),
+            nominal_length_m=Unbounded((1,)),
+            target_class=Unbounded((1,)),
+            survival=Unbounded((1,)),
+            cuttable_m=Unbounded((1,)),
+            slice_embedding=Unbounded((d,)),
+            end_logits=Unbounded((2,)),
+        )
+        self.state_spec = self.observation_spec.clone()
+        self.action_spec = Bounded(-1.0, 1.0, (1,))
+        self.reward_spec = Unbounded((1,))
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        # Planning starts from the observed state (rollout with auto_reset=False). A reset -- TorchRL
+        # resets the candidates an imagined STOP ended, whose later rewards are masked anyway --
+        # gives zeros of the input's batch shape.
+        shape = tensordict.batch_size if tensordict is not None else torch.Size([])
+        return self.observation_spec.zero(shape).update(self.full_done_spec.zero(shape))
+
+
+def latent_state(held_embedding: torch.Tensor, vegetable: int, target_class: int, dim: int | None = None) -> TensorDict:
+    """The ``LatentSlicingEnv`` state of an observation: z°, the requested thickness and class, ``l``."""
+    kind = VegetableType(int(vegetable))
+    d = held_embedding.shape[-1] if dim is None else dim
+    return TensorDict(
+        {
+            "held_embedding": held_embedding.reshape(d).float(),
+            "target_thickness_m": torch.tensor([nominal_thickness_m(kind, int(target_class))]),
+            "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]]),
+            "target_class": torch.tensor([float(target_class)]),
+            "survival": torch.ones(1),
+            "cuttable_m": torch.full((1,), float("inf")),  # not read yet: read off z° at the first imagined step
+            "slice_embedding": torch.zeros(d),
+            "end_logits": torch.zeros(2),
+            "done": torch.zeros(1, dtype=torch.bool),
+            "terminated": torch.zeros(1, dtype=torch.bool),
+        },
+        batch_size=[],
+    )
+
+
+class FusedWorldModel(nn.Module):
+    """``LatentSlicingEnv``'s step on plain tensors, for the planner's inner loop.
+
+    The same computation as ``CorrectedForward`` followed by ``LatentReward``, with two changes
+    that only reorder float operations: the reward's linear reader of ẑˢ is folded into phi's
+    slice output (``reader(W h + b) = (R W) h + (R b + c)``), so the slice embedding is never
+    formed, and the held and folded outputs (and the MLP end logits of ``end_model="mlp"``) share
+    one matrix product. The weights are read at construction: build a new one after changing phi
+    (the adaptation's offset is read live).
+    """
+
+    def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
+        super().__init__()
+        phi, reader = forward.phi, reward.reader
+        self.forward_model, self.reward = forward, reward
+        d = phi.config.embedding_dim
+        linears = [m for m in phi.trunk if isinstance(m, nn.Linear)]
+        with torch.no_grad():
+            folded_w = reader.weight @ phi.slice_out.weight
+            folded_b = reader.weight @ phi.slice_out.bias + reader.bias
+            weights, biases = [phi.held_out.weight, folded_w], [phi.held_out.bias, folded_b]
+            if phi.end_out is not None:
+                weights.append(phi.end_out.weight)
+                biases.append(phi.end_out.bias)
+            out_w, out_b = torch.cat(weights), torch.cat(biases)
+            # The first layer reads [z, action features]: its action part is computed for every
+            # step at once, before the loop.
+            first = linears[0]
+            self.first_held_t = first.weight[:, :d].T.contiguous()
+            self.first_action_t = first.weight[:, d:].T.contiguous()
+            self.first_b = first.bias.clone()
+            self.layers_t = [(m.weight.T.contiguous(), m.bias.clone()) for m in linears[1:]]
+            self.out_t, self.out_b = out_w.T.contiguous(), out_b.clone()
+        self.dim, self.read_dim = d, reader.out_features
+
+    @torch.no_grad()
+    def forward(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
+        """Returns ``[N]`` of action sequences ``[N, H, 1]`` from one state (rewards after a predicted STOP ignored)."""
+        phi = self.forward_model.phi
+        residual = phi.config.residual_held
+        n, h = actions.shape[:2]
+        held = state["held_embedding"].expand(n, -1)
+        corrected = (actions + self.forward_model.action_offset).reshape(n * h, 1)
+        features = phi.action_features(corrected)
+        pre = torch.addmm(self.first_b, features, self.first_action_t).view(n, h, -1)
+        d, k = self.dim, self.read_dim
+        reads, ends = [], []
+        additive = phi.config.end_model == "cuttable"
+        if additive:  # read once off the observed z°, then each imagined cut takes its thickness off
+            cuttable = state["cuttable_m"].reshape(1, 1)
+            if torch.isinf(cuttable).any():
+                cuttable = phi.cuttable_m(state["held_embedding"].reshape(1, -1))
+            cuttable = cuttable.expand(n, 1)
+            cut = action_to_thickness_m(corrected.to(cuttable.dtype)).view(n, h)
+        for t in range(h):
+            if additive:
+                ends.append(cuttable)
+                cuttable = cuttable - cut[:, t : t + 1]
+            x = torch.addmm(pre[:, t], held, self.first_held_t).relu_()
+            for w_t, b in self.layers_t:
+                x = torch.addmm(b, x, w_t).relu_()
+            out = torch.addmm(self.out_b, x, self.out_t)
+            held = held + out[:, :d] if residual else out[:, :d]
+            reads.append(out[:, d : d + k])
+            if not additive:
+                ends.append(out[:, d + k :])
+        if additive:  # step-major like the reads: [H * N, 1]
+            step_major = corrected.view(n, h).T.reshape(n * h, 1)
+            ends = [phi.end_logits_of(torch.cat(ends), step_major)]
+        request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
+        reward, go_on, done = self.reward.step(torch.cat(reads), torch.cat(ends), *request)
+        reward, go_on, done = reward.view(h, n).T, go_on.view(h, n).T, done.view(h, n).T.long()
+        # Survival before each step (1, then the running product), as the env's "survival" state.
+        survival = torch.cat([state["survival"].expand(n, 1), go_on[:, :-1]], dim=1).cumprod(dim=1)
+        after_done = done.cumsum(1) > done
+        return torch.where(after_done, torch.zeros_like(reward), survival * reward).sum(1)
