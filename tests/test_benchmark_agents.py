@@ -13,6 +13,8 @@ from agents import registry
 from agents.references import ConstantRatioPolicy, ReferenceAgent, make_benchmark_agent
 from agents.sb3 import ALGOS, HyperparameterError, SB3Agent, load_hyperparams, sb3_kwargs
 from benchmarks.cli import main
+from benchmarks.harness.runner import expand_jobs
+from benchmarks.harness.spec import RunConfig
 
 # Small, fast env for training tests: 36 px (NatureCNN's minimum), primitive arms (cheaper to
 # draw, same physics), no segmentation render.
@@ -40,11 +42,24 @@ def test_registry_rules() -> None:
         registry.AgentSpec("x", "m:f", "d", kind="model-free", trains=True, privileged_state=True)
     with pytest.raises(ValueError, match="'module:attribute'"):
         registry.AgentSpec("x", "no_colon", "d", kind="model-free", trains=True)
+    with pytest.raises(ValueError, match="a reference of the score has nothing to train"):
+        registry.AgentSpec("x", "m:f", "d", kind="model-free", trains=True, score_reference="floor")
     for name in names:
         spec = registry.get_spec(name)
         assert callable(registry.resolve_factory(spec))
         assert spec.trains == (spec.kind != "reference")
         assert spec.privileged_state == (name in ("naive", "oracle"))
+    # What the harness treats differently is a capability of the spec, not a name.
+    assert registry.score_references() == {"floor": "random", "ceiling": "oracle"}
+    oracle, naive = registry.get_spec("oracle"), registry.get_spec("naive")
+    assert oracle.eval_cost_s_per_episode > naive.eval_cost_s_per_episode  # it looks ahead at every step
+    jobs = expand_jobs(RunConfig(agents=("random", "naive", "oracle"), seeds=1))
+    assert jobs[0].agent == "oracle"  # the longest job starts first
+    shared = {n: registry.get_spec(n).shared_training for n in names}
+    assert {n for n, group in shared.items() if group} == {"latent_cem", "latent_cem_adaptive"}
+    with pytest.raises(ValueError, match="unknown hyperparameter"):
+        registry.check_settings("ppo", "SliceVegetable-v0", {"n_stepz": 3})
+    registry.check_settings("ppo", "SliceVegetable-v0", {"n_steps": 3})  # builds the agent, trains nothing
 
 
 def test_hyperparameter_files_load_for_every_env() -> None:

@@ -9,8 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import leaderboard
-from benchmarks.runner import RunConfig, run_benchmark
+from benchmarks.harness.runner import run_benchmark
+from benchmarks.harness.spec import RunConfig
+from benchmarks.report import leaderboard, table
+from benchmarks.report.publish import publish_run
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"]
@@ -33,18 +35,19 @@ def test_page_shows_the_table_and_plots_in_a_browser(tmp_path: Path) -> None:
         scale="smoke",
         out=str(tmp_path / "run"),
     )
-    outcome = run_benchmark(config)
-    page = outcome.html_path
+    run_benchmark(config)
+    report = publish_run(config)
+    page = report.html_path
     assert not re.search(r"(src|href)=[\"']?(https?:|//)", page.read_text())  # nothing loaded from elsewhere
     profile = tmp_path / "profile"
     cmd = [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "--virtual-time-budget=5000", "--dump-dom", page.as_uri()]
     dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
-    n_plots = len(outcome.plot_paths)
+    n_plots = len(report.plot_paths)
     assert n_plots >= 3
     assert f'data-images-loaded="{n_plots}/{n_plots}"' in dom  # every embedded PNG decoded
     assert "smoke-scale numbers" in dom
-    board = leaderboard.load(outcome.leaderboard_path)
-    ranked = [e["agent"] for e in leaderboard.ranked(board, "SliceVegetable-v0")]
+    board = leaderboard.load(report.leaderboard_path)
+    ranked = [e["agent"] for e in table.ranked(board, "SliceVegetable-v0")]
     cells = re.findall(r"<tr[^>]*><td[^>]*>(\d+)</td><td class=\"name\">(\w+)</td>", dom)
     assert [agent for _, agent in cells[: len(ranked)]] == ranked  # the ranked table, in order
     assert "provenance of each entry" in dom

@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import leaderboard
 from benchmarks.cli import main
-from benchmarks.runner import RunConfig, run_benchmark
+from benchmarks.harness.runner import run_benchmark
+from benchmarks.harness.spec import RunConfig
+from benchmarks.report import leaderboard, merge
+from benchmarks.report.publish import publish_run
 
 REFS = {"agents": ("random", "naive"), "eval_episodes": 2, "image_size": 16, "arm_visual": "primitive"}
 
@@ -27,7 +29,7 @@ def boards(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         )
         outcome = run_benchmark(config)
         assert not outcome.failed
-        out[name] = outcome.leaderboard_path
+        out[name] = publish_run(config).leaderboard_path
     return out
 
 
@@ -95,7 +97,7 @@ def test_merge_pools_seeds_and_reports_duplicates_once(boards: dict[str, Path], 
     assert "2 duplicate seed result(s) were kept once" in printed
     assert {r["run_id"] for r in merged["runs"]} == {r["run_id"] for r in a["runs"] + b["runs"]}
     # Merging the result again with one input adds nothing and reports the overlap.
-    again = leaderboard.merge([merged, b], sources=["merged", "b"])
+    again = merge.merge([merged, b], sources=["merged", "b"])
     assert [len(e["seeds"]) for e in again["entries"]] == [3, 3] and len(again["duplicates"]) == 2 + 4
 
 
@@ -106,7 +108,7 @@ def test_merge_refuses_to_pool_different_settings(boards: dict[str, Path]) -> No
         for seed in entry["seeds"]:
             seed["config_hash"] = "0" * 16  # as if made with other settings (episodes, image size...)
     with pytest.raises(leaderboard.LeaderboardError, match="different settings.*cannot be pooled"):
-        leaderboard.merge([a, b])
+        merge.merge([a, b])
 
 
 def test_show_prints_the_ranked_table(boards: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -8,7 +8,7 @@ import pytest
 
 import slice_env  # noqa: F401  (registers the envs)
 from agents.references import ConstantRatioPolicy, OraclePolicy, ReferenceAgent, best_split
-from benchmarks.runner import evaluate
+from benchmarks.harness.evaluation import evaluate
 from slice_env import SliceVegetableEnv
 from slice_env.task import DEFAULT_CLOSENESS_LOG_STD as SIGMA
 from slice_env.task import slice_reward

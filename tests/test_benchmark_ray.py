@@ -1,4 +1,5 @@
-"""The Ray executor against a local Ray instance the test starts (``ray start --head``), and without Ray."""
+"""The Ray executor against a local Ray instance the test starts (``ray start --head``), without Ray, and at an
+address where no cluster answers."""
 
 from __future__ import annotations
 
@@ -18,9 +19,11 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import leaderboard
 from benchmarks.cli import main
-from benchmarks.runner import RunConfig, run_benchmark
+from benchmarks.harness.runner import run_benchmark
+from benchmarks.harness.spec import RunConfig
+from benchmarks.report import leaderboard
+from benchmarks.report.publish import publish_run
 
 CONFIG = {
     "agents": ("random", "naive"),
@@ -88,7 +91,7 @@ def test_ray_executor_gives_the_local_executors_results(ray_cluster: str, tmp_pa
         assert a.keys() == b.keys() and a["fingerprint"] == b["fingerprint"]
         assert a["episodes"] == b["episodes"]  # the same deterministic episodes, whichever executor
         assert a["provenance"]["pid"] != os.getpid()  # ran in a Ray worker, not in the driver
-    board = leaderboard.load(on_ray.leaderboard_path)
+    board = leaderboard.load(publish_run(RunConfig(**CONFIG, out=str(tmp_path / "ray"))).leaderboard_path)
     assert [len(e["seeds"]) for e in board["entries"]] == [2, 2]
     # A rerun on Ray resumes like a local one: nothing left to do.
     again = run_benchmark(RunConfig(**CONFIG, executor="ray", address=ray_cluster, out=str(tmp_path / "ray")))
@@ -105,3 +108,33 @@ def test_without_ray_the_executor_says_how_to_install_it(
     assert "--executor ray needs Ray" in err and "pip install -e '.[ray]'" in err
     assert main(["run", "--agents", "random", "--address", "auto", "--out", str(tmp_path)]) == 2
     assert "--address is for --executor ray" in capsys.readouterr().err
+
+
+def test_an_address_where_no_cluster_answers_is_refused_at_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]' (scripts/install.sh does)")
+    address = f"127.0.0.1:{_free_port()}"  # nothing listens there
+    args = ["run", "--agents", "random", "--seeds", "1", "--executor", "ray", "--address", address]
+    start = time.monotonic()
+    assert main([*args, "--out", str(tmp_path)]) == 2
+    assert time.monotonic() - start < 60  # refused before Ray could retry for minutes
+    err = capsys.readouterr().err
+    assert f"no Ray cluster answers at {address}" in err and "ray start --head" in err and "Traceback" not in err
+    assert not (tmp_path / "jobs").exists()
+    assert main([*args[:-1], "10.0.0.5", "--out", str(tmp_path)]) == 2
+    assert "write HOST:PORT" in capsys.readouterr().err
+
+
+def test_a_server_that_is_no_ray_cluster_gives_a_clear_error(tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]' (scripts/install.sh does)")
+    with socket.socket() as server:  # answers TCP, but speaks no Ray
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)
+        address = f"127.0.0.1:{server.getsockname()[1]}"
+        cmd = [sys.executable, "-m", "benchmarks", "run", "--agents", "random", "--seeds", "1", "--executor", "ray"]
+        cmd += ["--address", address, "--out", str(tmp_path)]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=env)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert f"could not start on the Ray cluster at {address}" in result.stderr and "Traceback" not in result.stderr

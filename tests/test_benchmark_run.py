@@ -1,9 +1,13 @@
-"""``slice-bench run``: a smoke run of every agent, resume after a kill, failures, conflicts, presets."""
+"""``slice-bench run``: a smoke run of every agent, resume after a kill, failures, conflicts, presets,
+corrupt records, agent settings checked up front, and the local executor's schedule."""
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -13,10 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agents.references import ConstantRatioPolicy
 from agents.registry import agent_names, get_spec
-from benchmarks import leaderboard
 from benchmarks.cli import main
-from benchmarks.runner import ResultConflictError, RunConfig, eval_episode_seeds, run_benchmark, train_seed
+from benchmarks.cli.run import add_arguments, resolve_run_config
+from benchmarks.harness.executors import LocalExecutor, next_job
+from benchmarks.harness.presets import QUICK
+from benchmarks.harness.runner import ResultConflictError, expand_jobs, run_benchmark
+from benchmarks.harness.spec import JobSpec, RunConfig, eval_episode_seeds, train_seed
+from benchmarks.report import leaderboard
+from benchmarks.report.publish import publish_run
 from slice_env import SliceVegetableEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,21 +36,17 @@ HAS_SNAPSHOT = hasattr(SliceVegetableEnv, "snapshot")
 # 36 px (NatureCNN's minimum), the latent agents train each network for two epochs (phi on the
 # simulator's boxes: a detector trained that little on 15 images finds no held piece).
 TINY = {"image_size": 48, "arm_visual": "primitive", "eval_episodes": 2, "bootstrap_reps": 200}
-SB3_TINY = (
-    *(f"{a}.image_size=36" for a in ("ppo", "a2c", "sac", "td3", "ddpg")),
-    "ppo.n_steps=8",
-    *(
-        f"{a}.{key}"
-        for a in ("latent_cem", "latent_cem_adaptive")
-        for key in (
-            "detector.epochs=2",
-            "embedding.epochs=2",
-            "forward.epochs=2",
-            "forward.full_sequence_epochs=1",
-            "forward.boxes=simulator",
-        )
-    ),
-)
+_LATENT_TINY = {
+    "detector": {"epochs": 2},
+    "embedding": {"epochs": 2},
+    "forward": {"epochs": 2, "full_sequence_epochs": 1, "boxes": "simulator"},
+}
+SB3_TINY = {
+    **{a: {"image_size": 36} for a in ("ppo", "a2c", "sac", "td3", "ddpg")},
+    "ppo": {"image_size": 36, "n_steps": 8},
+    "latent_cem": _LATENT_TINY,
+    "latent_cem_adaptive": _LATENT_TINY,
+}
 
 
 def _png(path: Path) -> bool:
@@ -50,7 +56,8 @@ def _png(path: Path) -> bool:
 def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
     config = RunConfig(budgets=(48,), seeds=1, workers=2, out=str(tmp_path), overrides=SB3_TINY, **TINY)
     outcome = run_benchmark(config)
-    board = leaderboard.load(outcome.leaderboard_path)  # validates against the schema
+    report = publish_run(config)
+    board = leaderboard.load(report.leaderboard_path)  # validates against the schema
     expected_failures = set() if HAS_SNAPSHOT else {"oracle__SliceVegetable-v0__b0__s0"}
     assert set(outcome.failed) == expected_failures
     agents = {e["agent"]: e for e in board["entries"]}
@@ -100,10 +107,10 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         failure = json.loads((tmp_path / "jobs" / "oracle__SliceVegetable-v0__b0__s0.json").read_text())
         assert "snapshot" in failure["error"]["message"]
         assert [f["job_id"] for f in board["failures"]] == ["oracle__SliceVegetable-v0__b0__s0"]
-    plots = sorted(p.name for p in outcome.plot_paths)
+    plots = sorted(p.name for p in report.plot_paths)
     assert "sample_efficiency_SliceVegetable-v0.png" in plots and "performance_profile_SliceVegetable-v0.png" in plots
-    assert all(_png(p) for p in outcome.plot_paths)
-    page = outcome.html_path.read_text()
+    assert all(_png(p) for p in report.plot_paths)
+    page = report.html_path.read_text()
     assert all(f">{name}<" in page for name in agents) and "<script src" not in page
     run_record = outcome.run_record
     assert run_record["jobs_run"] == len(outcome.jobs) and run_record["timing"]["summed_job_wall_time_s"] > 0
@@ -131,12 +138,13 @@ def test_a_killed_run_resumes_without_losing_or_doubling_jobs(tmp_path: Path) ->
     for text in before.values():
         assert json.loads(text)["status"] == "ok"  # atomic writes: every file there is whole
     same = {"agents": ("random", "naive"), "seeds": 6, "eval_episodes": 1, "image_size": 16, "arm_visual": "primitive"}
-    outcome = run_benchmark(RunConfig(**same, workers=1, out=str(out), bootstrap_reps=100))
+    resumed = RunConfig(**same, workers=1, out=str(out), bootstrap_reps=100)
+    outcome = run_benchmark(resumed)
     assert sorted(f"{j}.json" for j in outcome.skipped) == sorted(before)  # nothing finished is run again
     assert len(outcome.ran) == 12 - len(before) and not outcome.failed
     after = _job_files(out)
     assert len(after) == 12 and all(after[name] == text for name, text in before.items())
-    board = leaderboard.load(outcome.leaderboard_path)
+    board = leaderboard.load(publish_run(resumed).leaderboard_path)
     assert [(e["agent"], [s["seed"] for s in e["seeds"]]) for e in board["entries"]] == [
         ("naive", list(range(6))),
         ("random", list(range(6))),
@@ -152,36 +160,99 @@ def test_a_killed_run_resumes_without_losing_or_doubling_jobs(tmp_path: Path) ->
         assert a["episodes"] == b["episodes"] and a["fingerprint"] == b["fingerprint"]
 
 
-def test_a_failing_job_is_recorded_and_the_others_go_on(tmp_path: Path) -> None:
+def test_a_failing_job_is_recorded_and_the_others_go_on(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     base = {
         "agents": ("random", "naive"),
         "seeds": 2,
         "eval_episodes": 2,
         "image_size": 16,
         "arm_visual": "primitive",
-        "workers": 1,
+        "executor": "inline",
         "out": str(tmp_path),
         "bootstrap_reps": 100,
     }
-    outcome = run_benchmark(RunConfig(**base, overrides=("naive.ratio=-1",)))
+
+    def broken(self: ConstantRatioPolicy, obs: dict) -> np.ndarray:
+        raise RuntimeError("the naive policy broke")
+
+    monkeypatch.setattr(ConstantRatioPolicy, "act", broken)  # only naive acts with it
+    outcome = run_benchmark(RunConfig(**base))
+    report = publish_run(RunConfig(**base))
     assert sorted(outcome.failed) == ["naive__SliceVegetable-v0__b0__s0", "naive__SliceVegetable-v0__b0__s1"]
     record = json.loads((tmp_path / "jobs" / "naive__SliceVegetable-v0__b0__s0.json").read_text())
-    assert record["status"] == "failed" and record["error"]["type"] == "ValueError"
-    assert (
-        "ratio must be a positive number" in record["error"]["message"] and "Traceback" in record["error"]["traceback"]
-    )
-    board = leaderboard.load(outcome.leaderboard_path)
+    assert record["status"] == "failed" and record["error"]["type"] == "RuntimeError"
+    assert "the naive policy broke" in record["error"]["message"] and "Traceback" in record["error"]["traceback"]
+    board = leaderboard.load(report.leaderboard_path)
     assert [e["agent"] for e in board["entries"]] == ["random"] and len(board["failures"]) == 2
     # Rerunning (fixed) retries the failures and skips what succeeded.
-    again = run_benchmark(RunConfig(**{**base, "executor": "inline"}))
+    monkeypatch.undo()
+    again = run_benchmark(RunConfig(**base))
     assert sorted(again.ran) == sorted(outcome.failed) and len(again.skipped) == 2 and not again.failed
     # Another configuration into the same folder is refused, not mixed in.
     with pytest.raises(ResultConflictError, match="different configuration.*another --out"):
         run_benchmark(RunConfig(**{**base, "eval_episodes": 3}))
 
 
+def test_a_corrupt_job_record_is_named_and_only_its_job_reruns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--agents", "random", "--seeds", "2", "--eval-episodes", "1", "--image-size", "16"]
+    args += ["--arm-visual", "primitive", "--executor", "inline", "--bootstrap-reps", "50", "--out", str(tmp_path)]
+    assert main(args) == 0
+    capsys.readouterr()
+    bad = tmp_path / "jobs" / "random__SliceVegetable-v0__b0__s1.json"
+    good = tmp_path / "jobs" / "random__SliceVegetable-v0__b0__s0.json"
+    text, kept = bad.read_text(), good.read_bytes()
+    bad.write_text(text[: len(text) // 2])  # truncated, as by a copy cut short
+    for argv in (args, [*args, "--dry-run"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert str(bad) in err and "JSONDecodeError" in err and "move it aside" in err
+        assert "reruns that job only" in err and "Traceback" not in err
+    bad.rename(bad.with_name(bad.name + ".bad"))
+    assert main([*args, "--dry-run"]) == 0
+    assert capsys.readouterr().out.splitlines()[:2] == [
+        "done  random__SliceVegetable-v0__b0__s0",
+        "todo  random__SliceVegetable-v0__b0__s1",
+    ]
+    assert main(args) == 0
+    assert "resuming: 1 of 2 jobs already done" in capsys.readouterr().out
+    assert good.read_bytes() == kept and json.loads(bad.read_text())["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    ("setting", "expected"),
+    [
+        ("ppo.nosuch=1", r"unknown hyperparameter\(s\) \['nosuch'\]; SB3 PPO accepts \[.*'n_steps'"),
+        ("ppo.learning_rate=-1", "learning_rate must be a positive number"),
+        ("naive.ratio=-1", "ratio must be a positive number"),
+        ("naive.iterations=3", r"no setting \['iterations'\]; its settings: ratio"),
+        ("latent_cem.forward.nosuch=1", "ForwardTrainConfig has no field 'nosuch'.*fields: epochs"),
+        ("latent_cem.candidates=0", "candidates"),
+    ],
+)
+def test_agent_settings_are_checked_before_any_job_starts(
+    setting: str, expected: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    agent = setting.partition(".")[0]
+    args = ["run", "--agents", agent, "--seeds", "1", "--budgets", "100", "--set", setting, "--out", str(tmp_path)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"slice-bench run: agent '{agent}' on SliceVegetable-v0: ") and re.search(expected, err)
+    assert not (tmp_path / "jobs").exists()  # refused before any job ran
+
+
+def test_presets_hold_typed_settings() -> None:
+    assert QUICK.overrides["ppo"] == {"n_steps": 32}
+    latent = QUICK.overrides["latent_cem"]
+    assert latent["forward"]["boxes"] == "simulator" and latent["candidates"] == 64
+    assert QUICK.overrides["latent_cem_adaptive"] == latent
+    with pytest.raises(ValueError, match="must map agent names to mappings"):
+        RunConfig(overrides=("ppo.n_steps=32",))
+
+
 def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    # The paper preset is the paper's pipeline, step by step (benchmarks.paper); a dry run lists them.
+    # The paper preset is the paper's pipeline, step by step (benchmarks.cli.paper); a dry run lists them.
     assert main(["run", "--preset", "paper", "--dry-run", "--out", str(tmp_path / "paper")]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1] == f"7 steps, 7 to run, 0 done ({tmp_path / 'paper'})"
@@ -198,27 +269,30 @@ def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert main(["run", "--agents", "ppo", "--budgets", "0", "--out", str(tmp_path)]) == 2
     assert "budgets must be positive" in capsys.readouterr().err
     assert main(["run", "--agents", "ppo", "--set", "ppo.n_steps", "--out", str(tmp_path)]) == 2
-    assert "AGENT.KEY=VALUE" in capsys.readouterr().err
+    assert "write ROOT.FIELD=VALUE, e.g. --set ppo.n_steps=64" in capsys.readouterr().err
     assert main(["run", "--agents", "ppo", "--set", "pop.n_steps=3", "--out", str(tmp_path)]) == 2
     assert "unknown agent 'pop'; known agents: random" in capsys.readouterr().err
     # The quick preset's PPO override does not stand in the way of a run without PPO.
     assert main(["run", "--preset", "quick", "--agents", "naive", "--dry-run", "--out", str(tmp_path)]) == 0
     assert capsys.readouterr().out.splitlines()[-1].startswith("2 jobs, 2 to run")
+    # --set merges into the preset's settings of an agent: the others stay.
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    config = resolve_run_config(parser.parse_args(["--preset", "quick", "--set", "latent_cem.candidates=32"]))
+    assert config.overrides["latent_cem"] == {**QUICK.overrides["latent_cem"], "candidates": 32}
+    assert config.overrides["ppo"] == QUICK.overrides["ppo"] and config.preset == "quick"
 
 
 def _dies_on_seed_1(job: dict) -> dict:
     """Stands in for execute_job in a pool worker: the worker process dies on the seed-1 job."""
     if job["seed"] == 1:
         os._exit(3)
-    from benchmarks.runner import execute_job
+    from benchmarks.harness.worker import execute_job
 
     return execute_job(job)
 
 
 def test_a_dead_worker_costs_only_its_job(tmp_path: Path) -> None:
-    from benchmarks.executors import LocalExecutor
-    from benchmarks.runner import expand_jobs
-
     config = RunConfig(agents=("random",), seeds=3, eval_episodes=1, image_size=16, arm_visual="primitive")
     records: list[dict] = []
     LocalExecutor(workers=1, threads=1, function=_dies_on_seed_1).run(
@@ -228,3 +302,54 @@ def test_a_dead_worker_costs_only_its_job(tmp_path: Path) -> None:
     assert status == {0: "ok", 1: "failed", 2: "ok"}  # the pool was rebuilt for the job after it
     failed = next(r for r in records if r["status"] == "failed")
     assert "worker process died" in failed["error"]["message"]
+
+
+def _job(agent: str, seed: int, budget: int = 100, group: str | None = None) -> JobSpec:
+    return JobSpec(agent, "SliceVegetable-v0", budget, seed, 1, {}, shared_training=group)
+
+
+def test_jobs_that_share_a_training_are_not_started_side_by_side() -> None:
+    lat, ada, ppo = "latent_cem", "latent_cem_adaptive", "ppo"
+    group = get_spec(lat).shared_training
+    assert group is not None and get_spec(ada).shared_training == group and get_spec(ppo).shared_training is None
+    pending = [_job(lat, 0, 2000, group), _job(ada, 0, 2000, group), _job(lat, 0, 200, group), _job(ppo, 0)]
+    assert next_job(pending, []) == 0
+    assert next_job(pending[1:], [pending[0]]) == 2  # both latent jobs of seed 0 would wait: PPO runs
+    assert next_job([_job(ada, 0, 2000, group), _job(lat, 1, 2000, group)], [pending[0]]) == 1  # another seed
+    assert next_job([_job(ada, 0, 2000, group)], [pending[0]]) == 0  # nothing else to run: it waits, then reuses
+    assert next_job([_job(ada, 0, 2000, group)], [_job(lat, 0, 2000, "other")]) == 0  # another group
+    # The registry's jobs carry their group, and keep it out of their fingerprint.
+    jobs = expand_jobs(RunConfig(agents=(lat, ada, ppo), budgets=(100,), seeds=1))
+    assert {j.agent: j.shared_training for j in jobs} == {lat: group, ada: group, ppo: None}
+    assert jobs[0].fingerprint() == dataclasses.replace(jobs[0], shared_training=None).fingerprint()
+
+
+def _timed(job: dict) -> dict:
+    """Stands in for execute_job and says when it ran. A job of a training group holds its worker until
+    the three other jobs have run (or 60 s passed): under a right schedule they run beside it on the
+    other worker, whatever the machine's load; under a wrong one they can only start after it."""
+    start = time.time()
+    marks = Path(os.environ["SLICE_BENCH_TEST_MARKS"])
+    if job["shared_training"]:
+        while len(list(marks.iterdir())) < 3 and time.time() - start < 60.0:
+            time.sleep(0.05)
+    else:
+        (marks / JobSpec.from_dict(job).job_id).touch()
+    return {"job_id": JobSpec.from_dict(job).job_id, "start": start, "end": time.time()}
+
+
+def test_the_local_pool_runs_another_job_instead_of_one_that_would_wait(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("SLICE_BENCH_TEST_MARKS", str(tmp_path))  # the pool's workers inherit it
+    group = get_spec("latent_cem").shared_training
+    jobs = [_job("latent_cem", 0, 2000, group), _job("latent_cem_adaptive", 0, 2000, group)]
+    jobs += [_job("ppo", 0), _job("ppo", 1), _job("a2c", 0)]
+    records: list[dict] = []
+    LocalExecutor(workers=2, threads=1, function=_timed).run(jobs, records.append)
+    spans = {r["job_id"]: (r["start"], r["end"]) for r in records}
+    assert len(spans) == 5
+    first, second = spans[jobs[0].job_id], spans[jobs[1].job_id]
+    others = [spans[j.job_id] for j in jobs[2:]]
+    # Every other job ran beside the first latent job before the second one, which would have
+    # waited for the first's training, was started (once nothing else was left).
+    assert all(start < first[1] and start < second[0] for start, _ in others)
+    assert second[0] >= max(end for _, end in others)

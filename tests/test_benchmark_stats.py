@@ -1,4 +1,4 @@
-"""benchmarks.stats against values computed by hand (IQM, bootstrap CIs, probability of improvement)."""
+"""benchmarks.report.stats against values computed by hand (IQM, bootstrap CIs, probability of improvement)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from benchmarks import stats
+from benchmarks.report import stats
 
 
 def test_iqm_cuts_a_quarter_of_the_runs_at_each_end() -> None:

@@ -18,9 +18,11 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.common import git_commit, write_json_atomic
-from benchmarks.perf import LOADED_CONFIGS, LOADED_TARGETS, SLICE_BINS
+from benchmarks.perf.common import LOADED_CONFIGS, SLICE_BINS
+from benchmarks.perf.env_suite import LOADED_TARGETS
+from benchmarks.provenance import git_commit
 from slice_env.cutting import FAST_SETTLE_S
+from slice_env.records import write_json_atomic
 from slice_env.scene import TIMESTEP_S
 
 DEMO_EPISODE_KEYS = {

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agents.references import ConstantRatioPolicy
-from benchmarks.reward_sweep import SWEEP_ENV_KWARGS, SWEEP_RATIOS, format_tables, run_episode, sweep
+from benchmarks.scripted.reward_sweep import SWEEP_ENV_KWARGS, SWEEP_RATIOS, format_tables, run_episode, sweep
 from slice_env import SliceVegetableEnv
 from slice_env.task import DEFAULT_CLOSENESS_LOG_STD, RewardConfig, slice_reward
 

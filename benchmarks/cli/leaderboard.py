@@ -1,0 +1,68 @@
+"""``slice-bench leaderboard {show,merge,html,validate}``: read, pool and publish leaderboard files.
+
+* ``show FILE``: the ranked tables (per env: IQM normalised score with its 95 % CI, return, on-class
+  rate, thickness error, STOP rate, env steps, speeds), then duplicates and failures.
+* ``merge FILE ... --out FILE``: pools the seeds of several leaderboards (other machines, other seed
+  ranges); the same (agent, env, budget, seed) twice is kept once and reported.
+* ``html FILE --out PAGE``: the self-contained page (plots made on the way, into ``--plots``).
+* ``validate FILE ...``: checks files against the JSON Schema.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The actions ``show``, ``merge``, ``html`` and ``validate`` and their options."""
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    show = sub.add_parser("show", help="print the ranked table")
+    show.add_argument("file", type=Path, help="leaderboard.json")
+    pool = sub.add_parser("merge", help="pool several leaderboards into one (duplicates reported, not doubled)")
+    pool.add_argument("files", type=Path, nargs="+", help="leaderboard files, earlier ones win duplicates")
+    pool.add_argument("--out", type=Path, required=True, help="merged leaderboard to write")
+    page = sub.add_parser("html", help="write the self-contained HTML page")
+    page.add_argument("file", type=Path, help="leaderboard.json")
+    page.add_argument("--out", type=Path, required=True, help="HTML file to write")
+    page.add_argument(
+        "--plots", type=Path, default=None, help="where to write the PNGs (default: beside --out, plots/)"
+    )
+    check = sub.add_parser("validate", help="check files against benchmarks/report/schemas/leaderboard.schema.json")
+    check.add_argument("files", type=Path, nargs="+")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs the chosen action; 2 (and the reason on stderr) for an invalid or unreadable leaderboard."""
+    from benchmarks.report import html, leaderboard, merge, plots, table
+
+    try:
+        if args.action == "show":
+            print(table.format_table(leaderboard.load(args.file)), end="")
+        elif args.action == "merge":
+            boards = [leaderboard.load(p) for p in args.files]
+            merged = merge.merge(boards, sources=[str(p) for p in args.files])
+            leaderboard.write(merged, args.out)
+            print(f"merged {len(args.files)} leaderboards into {args.out}: {len(merged['entries'])} entries")
+            if merged["duplicates"]:
+                print(f"{len(merged['duplicates'])} duplicate seed result(s) were kept once:")
+                for d in merged["duplicates"]:
+                    same = "identical results" if d["identical_results"] else "DIFFERENT results"
+                    print(
+                        f"  {d['agent']} {d['env_id']} budget {d['budget']} seed {d['seed']}: kept from "
+                        f"{d['kept']['source']}, dropped from {d['dropped']['source']} ({same})"
+                    )
+        elif args.action == "html":
+            board = leaderboard.load(args.file)
+            plot_dir = args.plots or args.out.parent / "plots"
+            paths = plots.write_plots(board, plot_dir)
+            print(html.write_page(board, args.out, paths))
+        else:
+            for path in args.files:
+                leaderboard.load(path)
+                print(f"{path}: valid (schema {leaderboard.SCHEMA_VERSION})")
+    except leaderboard.LeaderboardError as err:
+        print(f"slice-bench leaderboard {args.action}: {err}", file=sys.stderr)
+        return 2
+    return 0

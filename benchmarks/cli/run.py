@@ -1,0 +1,164 @@
+"""``slice-bench run``: agents x envs x budgets x seeds in, a leaderboard out.
+
+Writes into ``OUT`` (``--out``)::
+
+    OUT/jobs/<agent>__<env>__b<budget>__s<seed>.json   one result per job, written atomically
+    OUT/runs/<run_id>.json                             each invocation: config, executor, timing
+    OUT/leaderboard.json                               validated against benchmarks/report/schemas/
+    OUT/plots/*.png                                    sample efficiency, final scores, profiles
+    OUT/leaderboard.html                               one self-contained page
+
+The configuration: a preset (``--preset``) or ``RunConfig``'s defaults, then ``--config FILE``
+(``{"run": {RunConfig fields}, "ppo": {hyperparameters}, ...}``), then the command line: the named
+flags (``--seeds 3``) and ``--set ROOT.FIELD=VALUE``, where ROOT is ``run`` (a ``RunConfig``
+field) or an agent (its hyperparameters, merged into the preset's). Every agent's settings are
+checked before any job starts. Rerunning the same command resumes: finished jobs are skipped,
+failed ones retried. Exit status 0 when every job succeeded, 1 when some failed (their errors are
+in their result files and the leaderboard's ``failures``), 2 for an invalid command line or an
+``OUT`` that cannot be resumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from benchmarks.harness.spec import RunConfig
+
+EXAMPLE = "ppo.n_steps=64"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``slice-bench run``: ``--preset``, ``--list-agents``, ``--dry-run``, one flag per
+    ``RunConfig`` field, ``--config`` and ``--set``."""
+    from agents.registry import agent_names
+    from benchmarks.cli.flags import add_dataclass_arguments
+    from benchmarks.harness.presets import PRESETS
+    from benchmarks.harness.spec import EXECUTORS, RunConfig
+    from benchmarks.overrides import add_override_arguments
+
+    parser.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="start from a named configuration (quick: smoke scale, every agent, <10 min; standard: the "
+        "leaderboard); the other options replace its fields and merge into its agents' settings. paper: the "
+        "paper's pipeline and figures (collect, train-embedding, eval-embedding, train-forward, eval-forward; "
+        "--out, --first-seed and --eval-episodes apply)",
+    )
+    parser.add_argument("--list-agents", action="store_true", help="print the registered agents and exit")
+    parser.add_argument("--dry-run", action="store_true", help="print the jobs (and which are done) and exit")
+    add_dataclass_arguments(
+        parser,
+        RunConfig,
+        choices={
+            "executor": EXECUTORS,
+            "fidelity": ("fast", "full"),
+            "arm_visual": ("mesh", "primitive"),
+            "camera": ("side", "cutting_wrist", "holding_wrist"),
+            "scale": ("smoke", "standard", "custom"),
+        },
+        skip=("preset", "overrides"),  # --preset above sets it; --set sets the agents' settings
+    )
+    add_override_arguments(parser, roots=("run", *agent_names()), example=EXAMPLE)
+
+
+def _list_agents() -> int:
+    """Prints the registry: name, kind, whether it trains, description."""
+    from agents.registry import agent_names, get_spec
+
+    for name in agent_names():
+        spec = get_spec(name)
+        budget = "trains within the budget" if spec.trains else "nothing to train (budget 0)"
+        print(f"{name:<20} {spec.kind:<12} {budget:<26} {spec.description}")
+    return 0
+
+
+def resolve_run_config(args: argparse.Namespace) -> RunConfig:
+    """The run's ``RunConfig``: the preset (or the defaults), then ``--config``, then ``--set`` and the named flags.
+
+    Raises:
+        benchmarks.harness.spec.BenchmarkConfigError: an unknown preset.
+        benchmarks.overrides.ConfigError: an unknown root or field, or a refused value.
+    """
+    from agents.registry import agent_names
+    from benchmarks.cli.flags import given_overrides
+    from benchmarks.harness.presets import preset_config
+    from benchmarks.harness.spec import RunConfig
+    from benchmarks.overrides import ConfigError, resolve_configs
+
+    base = preset_config(args.preset)
+    named = {f"run.{k}": v for k, v in given_overrides(args, RunConfig).items() if k not in ("preset", "overrides")}
+    configs = {"run": base, **{name: dict(base.overrides.get(name, {})) for name in agent_names()}}
+    note = "; and run, whose fields are RunConfig's (run.seeds=3)"
+    resolved = resolve_configs(
+        configs, args, named, example=EXAMPLE, root_kind="agent", root_note=note, unlisted_roots=("run",)
+    )
+    run = resolved.pop("run")
+    if run.overrides != base.overrides:
+        raise ConfigError("set the agents' settings as AGENT.KEY=VALUE (--set ppo.n_steps=64), not run.overrides")
+    return dataclasses.replace(run, overrides={name: fields for name, fields in resolved.items() if fields})
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs (or resumes) the benchmark; 0 if every job succeeded, 1 if some failed, 2 for a bad command line."""
+    from agents.registry import UnknownAgentError
+    from benchmarks.harness.executors import ExecutorUnavailable
+    from benchmarks.harness.runner import ResultConflictError, plan_jobs, run_benchmark, validate_config
+    from benchmarks.harness.spec import BenchmarkConfigError
+    from benchmarks.harness.store import CorruptRecordError, ResultStore
+    from benchmarks.overrides import ConfigError
+    from benchmarks.report import leaderboard, table
+    from benchmarks.report.leaderboard import LeaderboardError
+    from benchmarks.report.publish import publish_run
+
+    if args.list_agents:
+        return _list_agents()
+    if args.preset == "paper":
+        from benchmarks.cli.paper import run_paper
+
+        out = args.out if getattr(args, "out", None) else "runs/paper"
+        seed = args.first_seed if getattr(args, "first_seed", None) is not None else 0
+        episodes = args.eval_episodes if getattr(args, "eval_episodes", None) else 50
+        return run_paper(out, seed=seed, episodes=episodes, dry_run=args.dry_run)
+    try:
+        config = resolve_run_config(args)
+        if args.dry_run:
+            validate_config(config)
+            jobs, pending, skipped = plan_jobs(config, ResultStore(config.out))
+            todo = {j.job_id for j in pending}
+            for job in jobs:
+                print(f"{'todo' if job.job_id in todo else 'done'}  {job.job_id}")
+            print(f"{len(jobs)} jobs, {len(pending)} to run, {len(skipped)} done ({config.out})")
+            return 0
+        outcome = run_benchmark(config, log=say)
+        report = publish_run(config, log=say) if config.report else None
+    except (
+        BenchmarkConfigError,
+        ConfigError,
+        UnknownAgentError,
+        ResultConflictError,
+        CorruptRecordError,
+        ExecutorUnavailable,
+        LeaderboardError,
+    ) as err:
+        print(f"slice-bench run: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            "slice-bench run: interrupted; finished jobs are kept in OUT/jobs: rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    if report is not None:
+        print()
+        print(table.format_table(leaderboard.load(report.leaderboard_path)))
+    return 1 if outcome.failed else 0
+
+
+def say(line: str) -> None:
+    """One line of the run's log, at once."""
+    print(line, flush=True)

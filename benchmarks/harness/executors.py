@@ -1,0 +1,283 @@
+"""Where the benchmark's jobs run: a local process pool (the default) or a Ray cluster.
+
+Both take the same :class:`benchmarks.harness.spec.JobSpec` s, run
+:func:`benchmarks.harness.worker.execute_job` on each (one job = one (agent, env, budget, seed)), and hand every result record back to the
+caller's ``on_result`` as soon as it exists; the caller writes it. Neither writes files itself, so
+Ray workers on other machines need no shared file system.
+
+* :class:`LocalExecutor`: ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` start
+  method (a fresh interpreter per worker: no GL context, llvmpipe thread or torch state is ever
+  forked), sized to the cores; each worker makes its own envs and so its own renderer. At most
+  one job per worker is in flight, so a worker that dies (a segfault, the OOM killer) costs only
+  the jobs in flight: they are recorded as failed and the pool is rebuilt for the rest. Jobs that
+  may share one training (the same ``JobSpec.training_key``: one trains, the others wait on its lock
+  in the run's cache, then reuse it) are not started side by side while another job could run
+  instead (:func:`next_job`).
+* :class:`RayExecutor`: one Ray task (``num_cpus=1``) per job on an existing cluster
+  (``--address``) or on a local Ray instance it starts and stops. Ray is an optional extra; an
+  address where no cluster answers is refused before any job starts.
+* :class:`InlineExecutor` (``--executor inline``): the jobs one after another in this process, for
+  a debugger and for quick tests; no isolation (a crash ends the run, GL state is shared).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import socket
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from benchmarks.harness.spec import JobSpec, RunConfig, failed_record
+from benchmarks.harness.worker import THREAD_VARIABLES, execute_job
+
+OnResult = Callable[[dict[str, Any]], None]
+RAY_INSTALL_HINT = (
+    "--executor ray needs Ray, an optional extra: install it with "
+    "`.venv/bin/pip install -e '.[ray]'` (or `pip install 'ray>=2.40,<3'`), or use --executor local"
+)
+
+
+class ExecutorUnavailable(RuntimeError):
+    """The executor cannot run here (e.g. Ray is not installed); the message says how to fix it."""
+
+
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def _init_worker(threads: int) -> None:
+    # Before torch is imported in this fresh (spawned) process: its thread pools read these once.
+    for var in THREAD_VARIABLES:
+        os.environ[var] = str(threads)
+
+
+def next_job(pending: Sequence[JobSpec], running: Iterable[JobSpec]) -> int:
+    """The index in ``pending`` of the job to start next.
+
+    The first pending job that shares no training with a running one (``JobSpec.training_key``):
+    a job whose training another job is doing would only wait for it. When every pending job
+    would, the first one (it waits, then reuses the training, which costs no more than starting
+    it later).
+    """
+    busy = {job.training_key for job in running if job.training_key is not None}
+    for index, job in enumerate(pending):
+        if job.training_key is None or job.training_key not in busy:
+            return index
+    return 0
+
+
+class LocalExecutor:
+    """A process pool on this machine.
+
+    Args:
+        workers: parallel jobs (processes).
+        threads: torch/BLAS threads per worker.
+        function: what a worker runs per job (a module-level function, so that it pickles);
+            :func:`benchmarks.harness.worker.execute_job` unless a test stands in for it.
+    """
+
+    def __init__(
+        self, workers: int, threads: int, function: Callable[[dict[str, Any]], dict[str, Any]] = execute_job
+    ) -> None:
+        self.workers = max(1, int(workers))
+        self.threads = max(1, int(threads))
+        self.function = function
+
+    def describe(self) -> dict[str, Any]:
+        """What ran the jobs (recorded in the run record)."""
+        return {"name": "local", "start_method": "spawn", "workers": self.workers, "threads": self.threads}
+
+    def _pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(self.threads,),
+        )
+
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        """Runs ``jobs`` in order of the list (:func:`next_job`), ``workers`` at a time; ``on_result`` gets each record."""
+        pending = list(jobs)
+        if not pending:
+            return
+        pool = self._pool()
+        in_flight: dict[Future, JobSpec] = {}
+        try:
+            while pending or in_flight:
+                while pending and len(in_flight) < self.workers:
+                    job = pending.pop(next_job(pending, in_flight.values()))
+                    in_flight[pool.submit(self.function, job.to_dict())] = job
+                done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
+                broken = False
+                for future in done:
+                    job = in_flight.pop(future)
+                    try:
+                        record = future.result()
+                    except BrokenProcessPool as err:
+                        broken = True
+                        record = failed_record(job, err, "its worker process died")
+                    on_result(record)
+                if broken:
+                    # Every job still in flight died with the pool; record them and start a new pool.
+                    for job in list(in_flight.values()):
+                        on_result(failed_record(job, BrokenProcessPool("pool broken"), "its worker pool broke"))
+                    in_flight.clear()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = self._pool()
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+def check_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Refuses a Ray address where nothing answers, within ``timeout_s`` (``auto`` is left to Ray).
+
+    Raises:
+        ExecutorUnavailable: a malformed address, or no server listening there.
+    """
+    if address == "auto":
+        return
+    host_port = address.split("://", 1)[-1]
+    host, sep, port = host_port.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ExecutorUnavailable(f"--address {address!r}: write HOST:PORT (e.g. 10.0.0.5:6379) or auto")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except OSError as err:
+        raise ExecutorUnavailable(
+            f"no Ray cluster answers at {address} ({type(err).__name__}: {err}): start one there "
+            f"(`ray start --head --port={port}` on {host}), correct --address, or leave --address out to run "
+            "on a local Ray instance"
+        ) from None
+
+
+class RayExecutor:
+    """One Ray task per job.
+
+    Args:
+        address: an existing cluster's address (``host:port`` or ``auto``); ``None`` starts a local
+            Ray instance for the run and shuts it down afterwards.
+        workers: CPUs of the local instance (ignored with ``address``: the cluster decides).
+        threads: torch/BLAS threads per task.
+    """
+
+    def __init__(self, address: str | None, workers: int, threads: int) -> None:
+        try:
+            import ray  # noqa: F401
+        except ImportError as err:
+            raise ExecutorUnavailable(RAY_INSTALL_HINT) from err
+        if address:
+            check_address(address)
+        self.address = address
+        self.workers = max(1, int(workers))
+        self.threads = max(1, int(threads))
+        self._cluster: dict[str, Any] = {}
+
+    def describe(self) -> dict[str, Any]:
+        """What ran the jobs: Ray's version, the address, the cluster's CPUs and nodes."""
+        import ray
+
+        return {
+            "name": "ray",
+            "ray_version": ray.__version__,
+            "address": self.address or "local instance",
+            "workers": self.workers,
+            "threads": self.threads,
+            **self._cluster,
+        }
+
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        """Submits every job as a task and hands back records as tasks finish."""
+        import ray
+
+        if not jobs:
+            return
+        env_vars = {v: str(self.threads) for v in THREAD_VARIABLES}
+        # No usage statistics sent anywhere (Ray would otherwise try at start).
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        started_here = not ray.is_initialized()
+        if started_here:
+            init_kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "runtime_env": {"env_vars": env_vars},
+            }
+            if self.address:
+                init_kwargs["address"] = self.address
+            else:
+                init_kwargs["num_cpus"] = self.workers
+            start = time.perf_counter()
+            try:
+                ray.init(**init_kwargs)
+            except Exception as err:  # Ray raises many kinds (ConnectionError, AuthenticationError, ...)
+                where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
+                raise ExecutorUnavailable(
+                    f"could not start on {where}: {type(err).__name__}: {err}"
+                    + (
+                        "; check --address and that the cluster is up (`ray status` on its head node)"
+                        if self.address
+                        else ""
+                    )
+                ) from err
+            self._cluster = {
+                "init_s": time.perf_counter() - start,
+                "cluster_cpus": ray.cluster_resources().get("CPU"),
+                "nodes": len(ray.nodes()),
+            }
+        task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
+        refs = {task.remote(job.to_dict()): job for job in jobs}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1)
+                for ref in done:
+                    job = refs.pop(ref)
+                    try:
+                        record = ray.get(ref)
+                    except Exception as err:  # a lost task or dead worker: record it, go on
+                        record = failed_record(job, err, "Ray could not run the task")
+                    on_result(record)
+        except BaseException:
+            for ref in refs:
+                ray.cancel(ref, force=True)
+            raise
+        finally:
+            if started_here:
+                ray.shutdown()
+
+
+class InlineExecutor:
+    """Runs the jobs one after another in the calling process.
+
+    Args:
+        threads: torch/BLAS threads for the jobs.
+    """
+
+    def __init__(self, threads: int) -> None:
+        self.threads = max(1, int(threads))
+
+    def describe(self) -> dict[str, Any]:
+        """What ran the jobs."""
+        return {"name": "inline", "workers": 1, "threads": self.threads}
+
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
+        """Runs each job in turn; ``on_result`` gets each record."""
+        for job in jobs:
+            on_result(execute_job(job.to_dict()))
+
+
+def make_executor(config: RunConfig, workers: int, threads: int) -> LocalExecutor | RayExecutor | InlineExecutor:
+    """The executor ``config.executor`` names.
+
+    Raises:
+        ExecutorUnavailable: ``ray`` without Ray installed (the message says how to install it).
+    """
+    if config.executor == "ray":
+        return RayExecutor(config.address, workers, threads)
+    if config.executor == "inline":
+        return InlineExecutor(threads)
+    return LocalExecutor(workers, threads)

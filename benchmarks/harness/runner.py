@@ -1,0 +1,261 @@
+"""A benchmark run: check the configuration, expand it into jobs, resume, execute, record, report.
+
+:func:`run_benchmark` checks a :class:`~benchmarks.harness.spec.RunConfig` (every agent's settings
+included, before any job starts), expands it into jobs (:func:`expand_jobs`), skips those whose
+result file already says ``ok`` (resume), hands the rest to an executor
+(``benchmarks.harness.executors``: a local process pool or Ray), and writes each result the
+moment it returns, atomically, to ``OUT/jobs/<job_id>.json``. A killed run therefore loses at most
+the jobs in flight; a job that raises is recorded with its error (``status: failed``) and the
+others go on; rerunning the same command runs only what is missing or failed. The report of the
+records (``benchmarks.report.publish``) reads them afterwards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from agents.registry import AgentSpec, agent_names, check_settings, get_spec
+from benchmarks.harness.executors import make_executor
+from benchmarks.harness.spec import EXECUTORS, BenchmarkConfigError, JobSpec, RunConfig, env_kwargs_for
+from benchmarks.harness.store import ResultStore
+from benchmarks.harness.worker import job_provenance
+from benchmarks.provenance import utc_now
+
+
+class ResultConflictError(RuntimeError):
+    """``OUT`` holds results of the same job made with a different configuration."""
+
+
+def _agents(config: RunConfig) -> tuple[str, ...]:
+    return config.agents or agent_names()
+
+
+def validate_config(config: RunConfig) -> None:
+    """Checks a configuration before any job starts, each agent's settings on each env included.
+
+    Raises:
+        BenchmarkConfigError: with what is wrong and what to pass instead.
+        agents.registry.UnknownAgentError: an agent, or an agent's settings, naming one that is not registered.
+    """
+    import gymnasium as gym
+
+    import slice_env  # noqa: F401  (registers the envs)
+
+    for name in config.agents:
+        get_spec(name)  # UnknownAgentError lists the known ones
+    for name in config.overrides:
+        get_spec(name)
+    if not config.envs:
+        raise BenchmarkConfigError("no env ids: pass --envs SliceVegetable-v0 (or SliceCucumber-v0, SliceTomato-v0)")
+    known_envs = sorted(k for k in gym.registry if k.startswith("Slice"))
+    for env_id in config.envs:
+        if env_id not in gym.registry:
+            raise BenchmarkConfigError(f"unknown env id {env_id!r}; the slicing envs are {', '.join(known_envs)}")
+    trains = any(get_spec(a).trains for a in _agents(config))
+    if trains and not config.budgets:
+        raise BenchmarkConfigError("no budgets: pass --budgets N ... (training env steps)")
+    if any((not isinstance(b, int)) or b < 1 for b in config.budgets):
+        raise BenchmarkConfigError(f"budgets must be positive integers (env steps), got {config.budgets}")
+    if len(set(config.budgets)) != len(config.budgets):
+        raise BenchmarkConfigError(f"budgets repeat: {config.budgets}")
+    if config.seeds < 1 or config.first_seed < 0:
+        raise BenchmarkConfigError(f"need --seeds >= 1 and --first-seed >= 0, got {config.seeds}, {config.first_seed}")
+    if config.eval_episodes < 1:
+        raise BenchmarkConfigError(f"--eval-episodes must be >= 1, got {config.eval_episodes}")
+    if config.executor not in EXECUTORS:
+        raise BenchmarkConfigError(f"--executor must be one of {', '.join(EXECUTORS)}, got {config.executor!r}")
+    if config.address and config.executor != "ray":
+        raise BenchmarkConfigError("--address is for --executor ray")
+    if config.workers < 0 or config.threads_per_worker < 0:
+        raise BenchmarkConfigError("--workers and --threads-per-worker must be >= 0 (0: automatic)")
+    if config.bootstrap_reps < 1:
+        raise BenchmarkConfigError("--bootstrap-reps must be >= 1")
+    for name in _agents(config):
+        for env_id in config.envs:
+            try:
+                check_settings(name, env_id, config.overrides.get(name, {}))
+            except (ValueError, TypeError) as err:
+                given = config.overrides.get(name)
+                shown = f" (given: {given})" if given else ""
+                raise BenchmarkConfigError(f"agent {name!r} on {env_id}: {err}{shown}") from err
+
+
+def resolve_workers(config: RunConfig, n_jobs: int) -> tuple[int, int]:
+    """``(workers, threads per worker)`` for this machine."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    workers = 1 if config.executor == "inline" else config.workers or max(1, min(cores, n_jobs))
+    threads = config.threads_per_worker or max(1, cores // workers)
+    return workers, threads
+
+
+def cost_hint_s(spec: AgentSpec, budget: int, eval_episodes: int) -> float:
+    """A job's rough seconds on one core (scheduling only: the longest jobs start first)."""
+    return budget * spec.cost_hint_s_per_step + eval_episodes * spec.eval_cost_s_per_episode
+
+
+def expand_jobs(config: RunConfig) -> list[JobSpec]:
+    """Every job of a configuration (references once per seed at budget 0), longest first."""
+    jobs = []
+    for env_id in config.envs:
+        for agent in _agents(config):
+            spec = get_spec(agent)
+            budgets = config.budgets if spec.trains else (0,)
+            for budget in budgets:
+                for seed in range(config.first_seed, config.first_seed + config.seeds):
+                    jobs.append(
+                        JobSpec(
+                            agent=agent,
+                            env_id=env_id,
+                            budget=int(budget),
+                            seed=seed,
+                            eval_episodes=config.eval_episodes,
+                            env_kwargs=env_kwargs_for(config, spec.privileged_state),
+                            overrides=config.overrides.get(agent, {}),
+                            shared_training=spec.shared_training,
+                            cost_hint_s=cost_hint_s(spec, int(budget), config.eval_episodes),
+                        )
+                    )
+    return sorted(jobs, key=lambda j: -j.cost_hint_s)
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run_benchmark` did."""
+
+    run_id: str
+    jobs: list[JobSpec]
+    skipped: list[str]
+    ran: list[str]
+    failed: list[str]
+    run_record: dict[str, Any] = field(default_factory=dict)
+
+
+def plan_jobs(config: RunConfig, store: ResultStore) -> tuple[list[JobSpec], list[JobSpec], list[str]]:
+    """Splits the configuration's jobs into ``(all, to run, skipped as done)``.
+
+    Raises:
+        ResultConflictError: a result file for one of these jobs was made with another
+            configuration (different hyperparameter overrides, env arguments, episodes, env version).
+        benchmarks.harness.store.CorruptRecordError: a result file that is not a readable record.
+    """
+    jobs = expand_jobs(config)
+    pending, skipped, conflicts = [], [], []
+    for job in jobs:
+        existing = store.load(job.job_id)
+        if existing is None or (existing.get("status") != "ok" and config.retry_failed):
+            pending.append(job)  # a failure holds no result: rerun it, whatever made it
+        elif existing.get("fingerprint") != job.fingerprint():
+            conflicts.append(job.job_id)
+        else:
+            skipped.append(job.job_id)
+    if conflicts:
+        shown = ", ".join(conflicts[:5]) + (" ..." if len(conflicts) > 5 else "")
+        raise ResultConflictError(
+            f"{store.jobs_dir} already holds {len(conflicts)} result(s) of these jobs made with a different "
+            f"configuration ({shown}); use another --out, or delete those files to rerun them"
+        )
+    return jobs, pending, skipped
+
+
+def run_benchmark(
+    config: RunConfig,
+    log: Callable[[str], None] | None = None,
+    executor: Any | None = None,
+) -> RunOutcome:
+    """Runs (or resumes) a benchmark's jobs and writes their records and the run's record.
+
+    Args:
+        config: what to run.
+        log: called with one line per event (job finished, summary); ``None`` is silent.
+        executor: an executor object (default: made from ``config.executor``).
+
+    Returns:
+        What ran, what was skipped, what failed, and the run's record (``OUT/runs/<run_id>.json``).
+
+    Raises:
+        BenchmarkConfigError: an invalid configuration.
+        ResultConflictError: ``OUT`` holds results of another configuration.
+        benchmarks.harness.store.CorruptRecordError: a record in ``OUT`` that cannot be read.
+        benchmarks.harness.executors.ExecutorUnavailable: the executor cannot start (Ray missing,
+            no cluster at the address).
+    """
+    say = log or (lambda _line: None)
+    validate_config(config)
+    run_start_wall = time.perf_counter()
+    started = utc_now()
+    store = ResultStore(config.out)
+    jobs, pending, skipped = plan_jobs(config, store)
+    workers, threads = resolve_workers(config, len(pending))
+    cache = str((store.out / "cache").resolve())
+    pending = [dataclasses.replace(j, threads=threads, cache_dir=cache) for j in pending]
+    run_id = f"{started.replace(':', '').replace('-', '').replace('+0000', 'Z')}-{platform.node()}-{os.getpid()}"
+    if skipped:
+        say(f"resuming: {len(skipped)} of {len(jobs)} jobs already done in {store.jobs_dir}")
+    ran: list[str] = []
+    failed: list[str] = []
+    job_walls: list[float] = []
+    executor = executor or make_executor(config, workers, threads)
+    say(
+        f"{len(pending)} job(s) to run on {executor.describe()['name']} ({workers} worker(s), {threads} thread(s) each)"
+    )
+
+    def on_result(record: dict[str, Any]) -> None:
+        record["run_id"] = run_id
+        store.write(record)
+        ran.append(record["job_id"])
+        job_walls.append(float(record.get("wall_time_s") or 0.0))
+        n = len(ran) + len(skipped)
+        if record["status"] == "ok":
+            m = record["metrics"]
+            rate = "-" if m["on_class_rate"] is None else f"{m['on_class_rate']:.2f}"
+            say(
+                f"[{n}/{len(jobs)}] {record['job_id']}: return {m['mean_return']:.3f}, on-class {rate}, "
+                f"{m['env_steps']} train steps, {record['wall_time_s']:.1f} s"
+            )
+        else:
+            failed.append(record["job_id"])
+            say(f"[{n}/{len(jobs)}] {record['job_id']}: FAILED {record['error']['type']}: {record['error']['message']}")
+
+    exec_start = time.perf_counter()
+    executor.run(pending, on_result)
+    exec_wall = time.perf_counter() - exec_start
+    outcome = RunOutcome(run_id=run_id, jobs=jobs, skipped=skipped, ran=ran, failed=failed, run_record={})
+    summed = float(sum(job_walls))
+    record: dict[str, Any] = {
+        "run_id": run_id,
+        "config": config.to_dict(),
+        "started_utc": started,
+        "finished_utc": utc_now(),
+        "executor": {**executor.describe(), "workers": workers, "threads_per_worker": threads},
+        "jobs_total": len(jobs),
+        "jobs_skipped": len(skipped),
+        "jobs_run": len(ran),
+        "jobs_failed": len(failed),
+        "failed": failed,
+        "timing": {
+            "executor_wall_time_s": exec_wall,
+            "summed_job_wall_time_s": summed,
+            # Harness overhead: what the jobs phase took beyond the jobs' own time, per worker.
+            "overhead_s": exec_wall - summed / workers if ran else None,
+            "parallel_efficiency": summed / (exec_wall * workers) if ran and exec_wall > 0 else None,
+        },
+        "provenance": {**job_provenance(), "argv": sys.argv},
+    }
+    record["timing"]["run_wall_time_s"] = time.perf_counter() - run_start_wall
+    store.write_run(record)
+    outcome.run_record = record
+    say(
+        f"done: {len(ran)} ran ({len(failed)} failed), {len(skipped)} skipped; {record['timing']['run_wall_time_s']:.1f} s "
+        f"(jobs {summed:.1f} s summed, executor {exec_wall:.1f} s)"
+    )
+    return outcome

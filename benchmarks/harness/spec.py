@@ -1,0 +1,239 @@
+"""What a benchmark run is, as plain data: its configuration, its jobs, their seeds and records.
+
+Everything above this module (the runner, the executors, the workers, the report) agrees through
+it: a :class:`RunConfig` expands into :class:`JobSpec` s (one (agent, env, budget, seed) each), a
+job crosses process and machine boundaries as ``JobSpec.to_dict()``, and its result record
+(``OUT/jobs/<job_id>.json``) names the job by :attr:`JobSpec.job_id` and its settings by
+:meth:`JobSpec.fingerprint`.
+
+Seeding. For seed index ``k``, training uses :func:`train_seed` and evaluation the episode seeds
+:func:`eval_episode_seeds`, drawn from two different ``numpy.random.SeedSequence`` roots, so
+training and evaluation envs never share a seed, while every agent is evaluated on the same
+episodes for the same ``k`` (common random numbers). The episode seeds are a prefix-stable stream:
+the first 50 of 100 episodes are the 50 episodes of an ``E = 50`` run. A job's result is bitwise
+reproducible for the same code and the same torch thread count (``JobSpec.threads``, recorded in
+the result: torch's reductions depend on it). The thread count is not part of a job's
+fingerprint: results made with different counts are statistically the same experiment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import platform
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from benchmarks.provenance import utc_now
+from slice_env.records import to_jsonable
+
+JOB_FORMAT = "slice-bench-job"
+JOB_FORMAT_VERSION = 1
+PROTOCOL_VERSION = 1
+"""Bumped when the evaluation protocol (seeding, metrics) changes: old results then stop matching."""
+TRAIN_SEED_ROOT = 0x5EED_7A1B
+EVAL_SEED_ROOT = 0xE7A1_5EED
+EXECUTORS = ("local", "ray", "inline")
+
+
+class BenchmarkConfigError(ValueError):
+    """A run configuration that cannot be run; the message names the problem and the fix."""
+
+
+class BudgetExceededError(RuntimeError):
+    """An agent used more env steps than its budget (its job is recorded as failed)."""
+
+
+# ------------------------------------------------------------------------------------ config
+@dataclass(frozen=True)
+class RunConfig:
+    """What ``slice-bench run`` runs: agents x envs x budgets x seeds, and how."""
+
+    agents: tuple[str, ...] = ()
+    """Registered agent names (``slice-bench run --list-agents``); empty: every registered agent."""
+    envs: tuple[str, ...] = ("SliceVegetable-v0",)
+    """Gymnasium env ids (the slicing envs: SliceVegetable-v0, SliceCucumber-v0, SliceTomato-v0)."""
+    budgets: tuple[int, ...] = (2000, 20000)
+    """Training budgets in env steps; each is its own training run (a learning curve over budgets).
+    Reference policies have nothing to train and run once per seed at budget 0."""
+    seeds: int = 5
+    """Number of seeds per (agent, env, budget)."""
+    first_seed: int = 0
+    """Seed indices are first_seed .. first_seed + seeds - 1 (another machine can add seeds 5..9)."""
+    eval_episodes: int = 50
+    """Evaluation episodes per seed, the same episode seeds for every agent."""
+    image_size: int = 128
+    """The env's image side in pixels, the same for every agent (SB3 agents downscale in their wrapper)."""
+    fidelity: str = "fast"
+    """Env fidelity: fast (kinematic arm) or full (the DMP under physics)."""
+    arm_visual: str = "mesh"
+    """How the arms are drawn: mesh (the Jaco meshes) or primitive (capsules)."""
+    camera: str = "side"
+    """Observation camera: side, cutting_wrist or holding_wrist."""
+    executor: str = "local"
+    """local (a process pool on this machine), ray (a Ray cluster, or a local Ray instance), or inline
+    (one job after another in this process: for a debugger)."""
+    address: str | None = None
+    """Ray only: the address of an existing cluster (e.g. 10.0.0.5:6379 or auto); none starts a local instance."""
+    workers: int = 0
+    """Parallel jobs: local pool size, or the CPUs of a local Ray instance; 0: the usable cores."""
+    threads_per_worker: int = 0
+    """Torch/BLAS threads per job; 0: the usable cores divided by the workers (at least 1)."""
+    out: str = "runs/benchmark"
+    """Output folder: jobs/ (one result file per job), runs/, leaderboard.json, plots/, leaderboard.html."""
+    overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    """Hyperparameters per agent, nested: ``{"ppo": {"n_steps": 64}, "sac": {"policy_kwargs": {...}}}``
+    (``--set ppo.n_steps=64``); agents that the run does not include are left out."""
+    bootstrap_reps: int = 2000
+    """Bootstrap replicates of the confidence intervals."""
+    bootstrap_seed: int = 0
+    """Seed of the bootstrap resampling."""
+    retry_failed: bool = True
+    """Rerun jobs whose result file records a failure (--no-retry-failed keeps the failure)."""
+    report: bool = True
+    """After the jobs: write leaderboard.json, plots/*.png and leaderboard.html (--no-report: jobs only)."""
+    preset: str = ""
+    """The preset this configuration started from (recorded; set by --preset)."""
+    scale: str = "custom"
+    """What the figures are: smoke (tiny budgets, the pipeline's check), standard, or custom (recorded and shown)."""
+
+    def __post_init__(self) -> None:
+        for name in ("agents", "envs", "budgets"):
+            value = getattr(self, name)
+            if isinstance(value, (str, int)) or not isinstance(value, Iterable):
+                raise BenchmarkConfigError(f"RunConfig.{name} must be a sequence, got {value!r}")
+            object.__setattr__(self, name, tuple(value))
+        overrides = self.overrides
+        if not isinstance(overrides, Mapping) or not all(isinstance(v, Mapping) for v in overrides.values()):
+            raise BenchmarkConfigError(
+                f"RunConfig.overrides must map agent names to mappings of settings, e.g. "
+                f'{{"ppo": {{"n_steps": 64}}}}, got {overrides!r}'
+            )
+        object.__setattr__(self, "overrides", json.loads(json.dumps(to_jsonable(overrides))))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return to_jsonable(dataclasses.asdict(self))
+
+
+# -------------------------------------------------------------------------------------- jobs
+def train_seed(seed: int) -> int:
+    """The training seed of seed index ``seed`` (envs, networks, exploration), < 2**31."""
+    return int(np.random.SeedSequence(TRAIN_SEED_ROOT, spawn_key=(int(seed),)).generate_state(1)[0]) & 0x7FFFFFFF
+
+
+def eval_episode_seeds(seed: int, episodes: int) -> list[int]:
+    """The evaluation episodes' env seeds of seed index ``seed``: shared by every agent, disjoint stream from training."""
+    state = np.random.SeedSequence(EVAL_SEED_ROOT, spawn_key=(int(seed),)).generate_state(int(episodes))
+    return [int(s) & 0x7FFFFFFF for s in state]
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """One (agent, env, budget, seed) job: everything a worker needs, as plain data."""
+
+    agent: str
+    """Registered agent name."""
+    env_id: str
+    """Gymnasium env id."""
+    budget: int
+    """Training env steps (0 for reference policies)."""
+    seed: int
+    """Seed index (see :func:`train_seed`, :func:`eval_episode_seeds`)."""
+    eval_episodes: int
+    """Evaluation episodes."""
+    env_kwargs: Mapping[str, Any]
+    """``gymnasium.make`` keyword arguments (the same for every agent except ``privileged_state``)."""
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    """This agent's hyperparameter overrides."""
+    threads: int = 1
+    """Torch/BLAS threads in the worker (an execution detail: not part of the fingerprint)."""
+    cache_dir: str | None = None
+    """A folder where agents keep what jobs of equal settings share, e.g. ``latent_cem``'s trained
+    models, which its two variants and both budgets of a seed learn from the same data (an execution
+    detail: not part of the fingerprint; ``run`` sets ``OUT/cache``)."""
+    shared_training: str | None = None
+    """The agent's training group (``agents.registry.AgentSpec.shared_training``): jobs of one group,
+    env and seed may share one training through ``cache_dir`` (an execution detail: not part of the
+    fingerprint)."""
+    cost_hint_s: float = 0.0
+    """Estimated seconds (for scheduling only)."""
+
+    @property
+    def job_id(self) -> str:
+        """File-name-safe id: ``<agent>__<env>__b<budget>__s<seed>``."""
+        return f"{self.agent}__{self.env_id}__b{self.budget}__s{self.seed}"
+
+    @property
+    def training_key(self) -> tuple[str, str, int] | None:
+        """``(training group, env, seed)`` of a job that may share its training with others, else ``None``."""
+        return None if self.shared_training is None else (self.shared_training, self.env_id, self.seed)
+
+    def identity(self) -> dict[str, Any]:
+        """What decides the job's result (hashed into :meth:`fingerprint`)."""
+        from slice_env import ENV_VERSION  # slice_env loads MuJoCo: only when a job is identified
+
+        return to_jsonable(
+            {
+                "agent": self.agent,
+                "env_id": self.env_id,
+                "env_version": ENV_VERSION,
+                "budget": self.budget,
+                "seed": self.seed,
+                "eval_episodes": self.eval_episodes,
+                "env_kwargs": dict(self.env_kwargs),
+                "overrides": dict(self.overrides),
+                "protocol_version": PROTOCOL_VERSION,
+            }
+        )
+
+    def fingerprint(self) -> str:
+        """sha256 of :meth:`identity` (canonical JSON)."""
+        text = json.dumps(self.identity(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (what crosses process and machine boundaries); :meth:`from_dict` inverts it."""
+        return to_jsonable(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> JobSpec:
+        """The job of :meth:`to_dict`'s output (records written before a field existed get its default)."""
+        return cls(**dict(d))
+
+
+def env_kwargs_for(config: RunConfig, privileged_state: bool) -> dict[str, Any]:
+    """The benchmark env's arguments: no segmentation render (no agent reads ``info["boxes"]``)."""
+    return {
+        "image_size": config.image_size,
+        "fidelity": config.fidelity,
+        "arm_visual": config.arm_visual,
+        "camera": config.camera,
+        "segmentation_boxes": False,
+        "render_segmentation": False,
+        "privileged_state": bool(privileged_state),
+    }
+
+
+def failed_record(job: JobSpec, error: BaseException, note: str) -> dict[str, Any]:
+    """The record of a job that could not return its own (its worker died, Ray lost it)."""
+    now = utc_now()
+    return to_jsonable(
+        {
+            "format": JOB_FORMAT,
+            "format_version": JOB_FORMAT_VERSION,
+            "job_id": job.job_id,
+            "fingerprint": job.fingerprint(),
+            "spec": job.to_dict(),
+            "started_utc": now,
+            "finished_utc": now,
+            "wall_time_s": 0.0,
+            "status": "failed",
+            "error": {"type": type(error).__name__, "message": f"{note}: {error}", "traceback": ""},
+            "provenance": {"hostname": platform.node()},
+        }
+    )

@@ -1,0 +1,135 @@
+"""One job, in its worker process: build the agent, train it within the budget, evaluate it, record it.
+
+:func:`execute_job` builds the agent from the registry, trains it on envs made by
+``gymnasium.make(env_id, **env_kwargs)`` (the renderer is made there, lazily: GL contexts never
+cross processes), evaluates it deterministically on the job's episode seeds
+(:func:`benchmarks.harness.evaluation.evaluate`), and returns the per-seed metrics, per-episode
+records, the agent's hyperparameters and the provenance (commit, package versions, machine, load
+average, times). A job that raises returns a ``failed`` record instead: the run goes on.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import platform
+import time
+import traceback
+from collections.abc import Mapping
+from typing import Any
+
+from benchmarks.harness.evaluation import evaluate
+from benchmarks.harness.spec import (
+    JOB_FORMAT,
+    JOB_FORMAT_VERSION,
+    BudgetExceededError,
+    JobSpec,
+    eval_episode_seeds,
+    train_seed,
+)
+from benchmarks.provenance import git_commit, machine_info, utc_now
+from slice_env.records import package_versions, to_jsonable
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def set_threads(threads: int) -> None:
+    """Torch's and the BLAS libraries' thread counts for this process."""
+    for var in THREAD_VARIABLES:
+        os.environ[var] = str(threads)
+    import torch  # torch reads the variables above when it loads: import it after setting them
+
+    torch.set_num_threads(int(threads))
+
+
+def job_provenance() -> dict[str, Any]:
+    """Where and with what a job ran (no GL probe: it would make a context in the worker)."""
+    return {
+        "git_commit": git_commit(),
+        "package_versions": package_versions(),
+        "machine": {**machine_info(include_gl=False), "hostname": platform.node()},
+        "pid": os.getpid(),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+    }
+
+
+def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
+    """Runs one job and returns its result record (never raises for a failure of the job itself).
+
+    Args:
+        job: ``JobSpec.to_dict()`` (plain data, so it crosses process and machine boundaries).
+
+    Returns:
+        The record written to ``OUT/jobs/<job_id>.json``: ``status`` ``ok`` with metrics, episodes,
+        hyperparameters and provenance, or ``failed`` with the error and its traceback.
+    """
+    spec = JobSpec.from_dict(job)
+    started, t0 = utc_now(), time.perf_counter()
+    load_start = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    record: dict[str, Any] = {
+        "format": JOB_FORMAT,
+        "format_version": JOB_FORMAT_VERSION,
+        "job_id": spec.job_id,
+        "fingerprint": spec.fingerprint(),
+        "spec": spec.to_dict(),
+        "started_utc": started,
+    }
+    agent = None
+    try:
+        set_threads(spec.threads)
+        import gymnasium as gym  # after set_threads: these load torch
+
+        import slice_env
+        from agents.registry import get_spec, make_agent
+
+        make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
+        agent = make_agent(spec.agent, spec.env_id, spec.overrides)
+        if spec.cache_dir is not None and get_spec(spec.agent).shared_training is not None:
+            agent.use_cache(spec.cache_dir)
+        budget = spec.budget if get_spec(spec.agent).trains else 0
+        report = agent.train(make_env, budget, train_seed(spec.seed))
+        if report.env_steps > budget:
+            raise BudgetExceededError(
+                f"agent {spec.agent!r} interacted for {report.env_steps} env steps, over its budget of {budget}: "
+                "every env step an agent takes (data collection included) counts against the budget"
+            )
+        env = make_env()
+        try:
+            evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes))
+        finally:
+            env.close()
+        metrics = evaluation["metrics"]
+        metrics.update(
+            env_steps=int(report.env_steps),
+            train_wall_time_s=float(report.wall_time_s),
+            train_steps_per_s=report.env_steps / report.wall_time_s
+            if report.env_steps and report.wall_time_s > 0
+            else None,
+        )
+        extra = agent.inference_details() if hasattr(agent, "inference_details") else {}
+        record.update(
+            status="ok",
+            metrics=metrics,
+            train={"train_seed": train_seed(spec.seed), **dict(report.details)},
+            inference=extra,
+            hyperparameters=agent.hyperparameters(),
+            env={"id": spec.env_id, "version": slice_env.ENV_VERSION, "kwargs": dict(spec.env_kwargs)},
+            episodes=evaluation["episodes"],
+        )
+    except Exception as err:  # the job failed; the run goes on and records why
+        record.update(
+            status="failed",
+            error={"type": type(err).__name__, "message": str(err), "traceback": traceback.format_exc()},
+        )
+    finally:
+        if agent is not None:
+            try:
+                agent.close()
+            except Exception as err:  # closing must not turn a result into a failure
+                record.setdefault("warnings", []).append(f"agent.close() raised {type(err).__name__}: {err}")
+    record["finished_utc"] = utc_now()
+    record["wall_time_s"] = time.perf_counter() - t0
+    if record["status"] == "ok":
+        record["metrics"]["wall_time_s"] = record["wall_time_s"]
+    record["provenance"] = {**job_provenance(), "load_average_1m_start": load_start}
+    return to_jsonable(record)
