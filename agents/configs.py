@@ -10,7 +10,10 @@ it. Each config's own checks (``__post_init__``) then validate the values.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
+import textwrap
 import types
 import typing
 from collections.abc import Mapping
@@ -61,6 +64,42 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, An
             node = child
         node[parts[-1]] = value
     return out
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (PEP 257 attribute docstrings), by field name."""
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    docs: dict[str, str] = {}
+    body = ast.parse(source).body[0].body  # type: ignore[attr-defined]
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.replace("``", "").split())
+    return docs
+
+
+def describe(config: Any, prefix: str = "") -> list[tuple[str, Any, str]]:
+    """``(dotted field, value, docstring)`` of every field of a config dataclass, nested ones included,
+    or ``(dotted key, value, "")`` of every entry of a nested mapping of free-form settings."""
+    if not dataclasses.is_dataclass(config):
+        return [(f"{prefix}{key}", value, "") for key, value in flatten(dict(config or {})).items()]
+    docs = field_docs(type(config))
+    rows: list[tuple[str, Any, str]] = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            rows += describe(value, f"{prefix}{f.name}.")
+        else:
+            rows.append((f"{prefix}{f.name}", value, docs.get(f.name, "")))
+    return rows
 
 
 def field_names(config: Any, prefix: str = "") -> list[str]:

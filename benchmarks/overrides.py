@@ -22,16 +22,19 @@ import argparse
 import dataclasses
 import json
 import re
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from agents.configs import ConfigError, apply_overrides, flatten, merge
+from agents.configs import ConfigError, apply_overrides, describe, flatten, merge
+from slice_env.records import to_jsonable
 
 __all__ = [
     "ConfigError",
     "VALUE_HELP",
     "add_override_arguments",
+    "format_settings",
     "parse_overrides",
     "parse_value",
     "read_config_file",
@@ -69,6 +72,12 @@ def add_override_arguments(parser: argparse.ArgumentParser, roots: Sequence[str]
         default=[],
         metavar="ROOT.FIELD=VALUE",
         help=f"set one config field, e.g. --set {example} (repeatable; nested fields joined by dots). {VALUE_HELP}",
+    )
+    parser.add_argument(
+        "--settings",
+        action="store_true",
+        help="print every ROOT.FIELD this command takes, its value after the defaults, --config and --set, and "
+        "what it does; then exit",
     )
 
 
@@ -185,4 +194,21 @@ def resolve_configs(
             out[root] = apply_overrides(current, fields)
         else:
             out[root] = merge(current or {}, fields)
+    if getattr(args, "settings", False):
+        print(format_settings(out))
+        raise SystemExit(0)
     return out
+
+
+def format_settings(configs: Mapping[str, Any]) -> str:
+    """Every ``ROOT.FIELD = VALUE`` of ``configs`` (JSON values, as ``--set`` takes them), each with its
+    field's docstring below it (``--settings``)."""
+    lines: list[str] = []
+    for root, config in configs.items():
+        rows = describe(config, f"{root}.")
+        if not rows:
+            lines.append(f"{root}: its defaults (no field set)")
+        for name, value, doc in rows:
+            lines.append(f"{name} = {json.dumps(to_jsonable(value))}")
+            lines += textwrap.wrap(doc, width=96, initial_indent="    ", subsequent_indent="    ")
+    return "\n".join(lines)

@@ -9,7 +9,7 @@ from types import ModuleType
 
 import pytest
 
-from agents.configs import ConfigError, apply_overrides
+from agents.configs import ConfigError, apply_overrides, field_names
 from agents.data import CollectConfig
 from agents.training.forward import ForwardTrainConfig
 from benchmarks.cli import collect, main, run, train_embedding
@@ -87,3 +87,16 @@ def test_run_takes_the_same_grammar(tmp_path: Path, capsys: pytest.CaptureFixtur
     out = str(tmp_path / "out")
     assert main(["run", "--agents", "naive", "--set", "naive.ratio=[1", "--out", out, "--dry-run"]) == 2
     assert "--set naive.ratio=[1: VALUE is not JSON" in capsys.readouterr().err
+
+
+def test_settings_prints_every_field_with_its_value_and_docstring(capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["train-forward", "--data", "D", "--checkpoint", "C", "--set", "forward.model.hidden=96", "--epochs", "7"]
+    with pytest.raises(SystemExit) as stop:
+        main([*args, "--settings"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert "forward.epochs = 7\n    Passes over the training demonstrations." in out
+    assert "forward.model.hidden = 96\n" in out
+    assert "forward.teacher_forcing_fraction = " in out
+    printed = [line.split(" = ")[0] for line in out.splitlines() if not line.startswith("    ")]
+    assert printed == [f"forward.{name}" for name in field_names(ForwardTrainConfig())]

@@ -8,33 +8,12 @@ sets are replaced only by the flags that were typed (:func:`given_overrides`).
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
-import textwrap
 import types
 import typing
 from typing import Any
 
-
-def field_docs(cls: type) -> dict[str, str]:
-    """The docstring under each field of a dataclass (PEP 257 attribute docstrings), by field name."""
-    try:
-        source = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    docs: dict[str, str] = {}
-    body = ast.parse(source).body[0].body  # type: ignore[attr-defined]
-    for node, nxt in zip(body, body[1:], strict=False):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(nxt.value.value.replace("``", "").split())
-    return docs
+from agents.configs import field_docs
 
 
 def _flag(name: str) -> str:
