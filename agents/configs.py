@@ -53,17 +53,7 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
 
 def merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """A copy of the nested mapping ``base`` with ``overrides`` (nested or dotted keys) merged in."""
-    out = unflatten(flatten(base))
-    for key, value in flatten(overrides).items():
-        node = out
-        parts = key.split(".")
-        for part in parts[:-1]:
-            child = node.get(part)
-            if not isinstance(child, dict):
-                child = node[part] = {}
-            node = child
-        node[parts[-1]] = value
-    return out
+    return unflatten({**flatten(base), **flatten(overrides)})
 
 
 def field_docs(cls: type) -> dict[str, str]:
