@@ -45,7 +45,6 @@ from slice_env.atomic import atomic_write
 from slice_env.records import package_versions
 
 CHECKPOINT_FORMAT = "slice-bench/checkpoint"
-STAGES: tuple[str, ...] = ("detector", "embedding", "forward")
 CHECKPOINT_VERSIONS: dict[str, int] = {"detector": 1, "embedding": 2, "forward": 2}
 """The format version of each stage's checkpoints. It goes up with every change to what a stage's
 file holds: its model's layers (the state dict), its config's fields, or its entries; a file of
@@ -138,7 +137,7 @@ def checkpoint_payload(
     """The entries every checkpoint file of a stage holds (see the module docstring).
 
     Args:
-        kind: the stage (one of ``STAGES``).
+        kind: the stage (``"detector"``, ``"embedding"`` or ``"forward"``).
         config: the stage's training config as a dict (its ``to_dict``).
         dataset: ``dataset_record`` of the training data.
         upstream: ``model_fingerprint`` of each model the stage was trained on.
@@ -434,11 +433,6 @@ def load_forward_model(
     checkpoint = read_stage(path, "forward", allow_version_mismatch)
     phi, finetuned = forward_models_from(checkpoint)
     return phi, finetuned, checkpoint.upstream
-
-
-def checkpoint_dataset(path: str | Path, kind: str) -> dict[str, Any]:
-    """The ``dataset`` record (path, fingerprint, image size, camera) of a stage's best checkpoint."""
-    return read_stage(path, kind, allow_version_mismatch=True).dataset
 
 
 # ---------------------------------------------------------------------------------------- several stages

@@ -15,7 +15,7 @@ piece a little) and the slice embedding. The end logits (``ForwardConfig.end_mod
 default from the env's own rules on a reading of the held piece, what it can still give
 ``ĉ(z°)``: STOP when the command exceeds ``ĉ``, the last slice when it exceeds ``ĉ`` less the
 smallest command. The collection's STOP commands exceed what is left by a margin
-(``agents.data``'s ``_STOP_MARGIN_M``), so end logits learned by the MLP alone
+(by at least 5 mm in ``agents.data``'s collection), so end logits learned by the MLP alone
 (``end_model="mlp"``, its own output layer ``end_out``) never see the boundary the planner
 works at.
 

@@ -13,8 +13,7 @@ from agents import registry
 from agents.references import ConstantRatioPolicy, ReferenceAgent, make_benchmark_agent
 from agents.sb3 import ALGOS, HyperparameterError, SB3Agent, load_hyperparams, sb3_kwargs
 from benchmarks.cli import main
-from benchmarks.harness.runner import expand_jobs
-from benchmarks.harness.spec import RunConfig
+from benchmarks.harness.spec import RunConfig, expand_jobs
 
 # Small, fast env for training tests: 36 px (NatureCNN's minimum), primitive arms (cheaper to
 # draw, same physics), no segmentation render.

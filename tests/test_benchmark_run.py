@@ -23,8 +23,8 @@ from benchmarks.cli import main
 from benchmarks.cli.run import add_arguments, resolve_run_config
 from benchmarks.harness.executors import LocalExecutor, next_job
 from benchmarks.harness.presets import QUICK
-from benchmarks.harness.runner import ResultConflictError, expand_jobs, run_benchmark
-from benchmarks.harness.spec import JobSpec, RunConfig, eval_episode_seeds, train_seed
+from benchmarks.harness.runner import ResultConflictError, run_benchmark
+from benchmarks.harness.spec import JobSpec, RunConfig, eval_episode_seeds, expand_jobs, train_seed
 from benchmarks.report import leaderboard
 from benchmarks.report.publish import publish_run
 from slice_env import SliceVegetableEnv
@@ -228,7 +228,7 @@ def test_a_corrupt_job_record_is_named_and_only_its_job_reruns(
         ("naive.ratio=-1", "ratio must be a positive number"),
         ("naive.iterations=3", r"no setting \['iterations'\]; its settings: ratio"),
         ("latent_cem.forward.nosuch=1", "ForwardTrainConfig has no field 'nosuch'.*fields: epochs"),
-        ("latent_cem.candidates=0", "candidates"),
+        ("latent_cem.candidates=0", "candidates must be a positive int, got 0"),
     ],
 )
 def test_agent_settings_are_checked_before_any_job_starts(
@@ -257,6 +257,10 @@ def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1] == f"7 steps, 7 to run, 0 done ({tmp_path / 'paper'})"
     assert lines[0] == f"todo  collect: slice-bench collect --out {tmp_path / 'paper' / 'data'} --seed 0 --no-progress"
+    # Its steps run on their defaults: settings it would drop are refused, not ignored.
+    for extra in (["--set", "detector.epochs=1"], ["--settings"]):
+        assert main(["run", "--preset", "paper", "--dry-run", "--out", str(tmp_path / "paper"), *extra]) == 2
+        assert f"--preset paper takes no {extra[0]}" in capsys.readouterr().err
     assert main(["run", "--preset", "quick", "--dry-run", "--out", str(tmp_path), "--seeds", "3"]) == 0
     lines = capsys.readouterr().out.splitlines()
     references = [n for n in agent_names() if not get_spec(n).trains]

@@ -50,6 +50,9 @@ def test_cuttable_lengths_m_equals_the_scalar_rule_bitwise() -> None:
         )
         assert np.array_equal(batch, scalar)
     assert isinstance(cuttable_length_m(np.float32(0.1), VegetableType.TOMATO), float)
+    # The rule itself: the tongs grip 30 mm of a cucumber and 8 mm of a tomato, 3 mm of clearance.
+    assert cuttable_length_m(0.15, VegetableType.CUCUMBER) == pytest.approx(0.117, abs=1e-12)
+    assert cuttable_length_m(0.05, VegetableType.TOMATO) == pytest.approx(0.039, abs=1e-12)
 
 
 def _episode_near_its_end(env: SliceVegetableEnv, seed: int) -> dict:

@@ -28,7 +28,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from agents.checkpoints import load_planner_models
+from agents.checkpoints import PlannerModels, load_planner_models
 from agents.forward_model import ForwardModel, LatentReward, action_to_thickness_m
 from agents.perception import Perception
 from agents.planner.cem import LatentCEMPlanner
@@ -94,7 +94,18 @@ class LatentCEMAgent:
             agents.checkpoints.CheckpointError: a stage is missing or unusable, or phi was
                 trained on other perception models than the ones in the directory.
         """
-        models = load_planner_models(checkpoint_dir)
+        return cls.from_models(load_planner_models(checkpoint_dir), config, action_units, checkpoint_dir)
+
+    @classmethod
+    def from_models(
+        cls,
+        models: PlannerModels,
+        config: PlannerConfig | None = None,
+        action_units: str = "metres",
+        checkpoint_dir: str | Path | None = None,
+    ) -> LatentCEMAgent:
+        """The agent of models loaded by ``agents.checkpoints.load_planner_models`` (several agents
+        may share them: planning reads the models and changes none of their weights)."""
         seen = models.perception
         perception = Perception(seen.embedding_model, seen.detector, seen.image_size, seen.camera)
         agent = cls(perception, models.forward_model, config, action_units, checkpoint_dir)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.checkpoints import checkpoint_dataset
+from agents.checkpoints import PlannerModels, load_planner_models
 from agents.configs import apply_overrides
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
@@ -65,8 +65,10 @@ class LatentCEMBenchmarkAgent:
         workdir: str | Path | None = None,
         env_id: str = "SliceVegetable-v0",
         name: str = "latent_cem",
+        models: PlannerModels | None = None,
     ) -> None:
         self.config = config
+        self.models = models  # the checkpoint's models already loaded (eval-forward shares them between agents)
         self.pipeline = dict(pipeline or {})
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
         self.workdir = None if workdir is None else Path(workdir)
@@ -127,14 +129,15 @@ class LatentCEMBenchmarkAgent:
     def train(self, make_env: Any, budget_env_steps: int, seed: int) -> TrainReport:
         t0 = time.perf_counter()
         if self.checkpoint is not None:
-            record = checkpoint_dataset(self.checkpoint, "forward")
+            models = self.models if self.models is not None else load_planner_models(self.checkpoint)
+            record = models.forward.dataset
             rows = _dataset_rows(record.get("path"))
             if rows is not None and rows > budget_env_steps:
                 raise ValueError(
                     f"{self.name}: its models learned from {rows} env steps (the dataset at {record.get('path')}), "
                     f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
                 )
-            self.agent = LatentCEMAgent.from_checkpoint(self.checkpoint, self.config)
+            self.agent = LatentCEMAgent.from_models(models, self.config, checkpoint_dir=self.checkpoint)
             return TrainReport(
                 env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record}
             )

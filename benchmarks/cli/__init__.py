@@ -3,7 +3,7 @@
 Each subcommand is a module of this package that provides
 ``add_arguments(parser: argparse.ArgumentParser) -> None`` and ``run(args) -> int``: it parses its
 options and calls the library that does the work (``benchmarks.harness``, ``benchmarks.report``,
-``benchmarks.perf``, ``benchmarks.evaluation``, ``benchmarks.scripted``, the agents' training).
+``benchmarks.perf``, ``benchmarks.figures``, ``benchmarks.scripted``, the agents' training).
 Modules are imported only when their subcommand runs, so ``slice-bench --help`` stays fast.
 """
 

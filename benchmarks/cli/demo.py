@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from benchmarks.scripted.demo import VEGETABLE_ARGS
+
 
 def _image_size(text: str) -> int:
     try:
@@ -26,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory (default: demo_out)")
     parser.add_argument(
         "--vegetable",
-        choices=("cucumber", "tomato", "both"),
+        choices=VEGETABLE_ARGS,
         default="both",
         help="which vegetable(s) to cut (default: both)",
     )

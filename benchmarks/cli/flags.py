@@ -70,7 +70,7 @@ def add_dataclass_arguments(
             continue
         kwargs["type"] = kind if kind in (int, float, str) else str
         if is_tuple:
-            # Repeating a flag adds to it (--set a=1 --set b=2), as one flag with several values does.
+            # Repeating a flag adds to it (--budgets 400 --budgets 1200), as one flag with several values does.
             kwargs["action"] = "extend"
             kwargs["nargs"] = "+"
             kwargs["metavar"] = f.metadata.get("metavar", f.name.upper().rstrip("S") or "X")

@@ -113,11 +113,11 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=Path("perf_planner.json"), help="result file (default: perf_planner.json)"
     )
     parser.add_argument(
-        "--settings",
+        "--variants",
         nargs="+",
         choices=tuple(PLANNER_SETTINGS),
         default=list(PLANNER_SETTINGS),
-        help="planner settings",
+        help="planner variants to time (default: all)",
     )
     _add_latency_arguments(parser)
 
@@ -145,7 +145,7 @@ def _run_planner(args: argparse.Namespace) -> int:
 
     try:
         payload = planner_latency(
-            args.checkpoint, list(args.settings), args.observations, args.repeats, args.threads, args.seed
+            args.checkpoint, list(args.variants), args.observations, args.repeats, args.threads, args.seed
         )
     except CheckpointError as err:
         print(f"slice-bench perf planner: {err}", file=sys.stderr)

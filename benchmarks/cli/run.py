@@ -120,6 +120,19 @@ def run(args: argparse.Namespace) -> int:
     if args.preset == "paper":
         from benchmarks.cli.paper import run_paper
 
+        given = [
+            flag
+            for flag, on in (("--set", args.overrides), ("--config", args.config), ("--settings", args.settings))
+            if on
+        ]
+        if given:
+            print(
+                f"slice-bench run: --preset paper takes no {', '.join(given)}: it runs the paper's commands "
+                "with their defaults; run those commands one by one to change their settings (--dry-run lists them)",
+                file=sys.stderr,
+            )
+            return 2
+
         out = args.out if getattr(args, "out", None) else "runs/paper"
         seed = args.first_seed if getattr(args, "first_seed", None) is not None else 0
         episodes = args.eval_episodes if getattr(args, "eval_episodes", None) else 50

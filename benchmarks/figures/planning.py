@@ -64,33 +64,38 @@ def planning_figures(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Every policy on the same seeded episodes of each vegetable (``benchmarks.harness.evaluation.evaluate``).
 
-    A model-based policy plans with the models of ``checkpoint`` and ``planner_config`` (its
-    registry spec's ``adaptation`` on or off); the others are built by the registry. Every score
-    is normalised by the floor and ceiling references of the registry, when both ran.
+    The latent planners (the registry's agents that are ``LatentCEMBenchmarkAgent``s) plan with
+    the models of ``checkpoint``, loaded once and shared, and ``planner_config`` (with each agent's
+    own ``adaptation``); the others are built by the registry as they are. Every score is
+    normalised by the floor and ceiling references of the registry, when both ran.
     """
     import dataclasses
 
+    from agents.checkpoints import load_planner_models
     from agents.planner import LatentCEMBenchmarkAgent
     from slice_env import SliceVegetableEnv
 
     references = score_references()
     floor, ceiling = references.get("floor"), references.get("ceiling")
+    models = load_planner_models(checkpoint)
     results: dict[str, Any] = {}
     latency: dict[str, Any] = {}
     episodes_by_policy: dict[str, dict[str, list]] = {}
+    adaptive_by_name: dict[str, bool] = {}
     seeds = eval_episode_seeds(seed, episodes)
     for vegetable in VEGETABLES:
         results[vegetable] = {}
         for name in policies:
-            spec = get_spec(name)
-            planner = spec.kind == "model-based"
+            agent: Any = make_agent(name, "SliceVegetable-v0")
+            planner = isinstance(agent, LatentCEMBenchmarkAgent)
             if planner:
-                config = dataclasses.replace(planner_config, adaptation=bool(spec.kwargs.get("adaptation", False)))
-                agent: Any = LatentCEMBenchmarkAgent(config, checkpoint=checkpoint, name=name)
+                agent.config = dataclasses.replace(planner_config, adaptation=agent.config.adaptation)
+                agent.checkpoint, agent.models = checkpoint, models
                 agent.train(None, 10**9, seed)
-            else:
-                agent = make_agent(name, "SliceVegetable-v0")
-            env = SliceVegetableEnv(vegetable=vegetable, image_size=image_size, privileged_state=not planner)
+                adaptive_by_name[name] = agent.config.adaptation
+            env = SliceVegetableEnv(
+                vegetable=vegetable, image_size=image_size, privileged_state=get_spec(name).privileged_state
+            )
             try:
                 out = evaluate(agent, env, seeds)
             finally:
@@ -104,10 +109,12 @@ def planning_figures(
                 latency.setdefault(name, []).extend(agent.agent.decision_times_ms)
             results[vegetable][name] = metrics
             agent.close()
-        pair = episodes_by_policy.get(vegetable, {})
-        if "latent_cem" in pair and "latent_cem_adaptive" in pair:
+        adaptive = [n for n, on in adaptive_by_name.items() if on]
+        plain = [n for n, on in adaptive_by_name.items() if not on]
+        if len(adaptive) == 1 and len(plain) == 1:  # the adaptation's gain, paired by episode seed
+            pair = episodes_by_policy[vegetable]
             results[vegetable]["adaptation_gain_mm_by_step"] = paired_error_difference(
-                pair["latent_cem_adaptive"], pair["latent_cem"]
+                pair[adaptive[0]], pair[plain[0]]
             )
         if floor in results[vegetable] and ceiling in results[vegetable]:
             low, high = results[vegetable][floor]["mean_return"], results[vegetable][ceiling]["mean_return"]

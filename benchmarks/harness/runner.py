@@ -21,9 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.registry import AgentSpec, agent_names, check_settings, get_spec
+from agents.registry import check_settings, get_spec
 from benchmarks.harness.executors import make_executor
-from benchmarks.harness.spec import EXECUTORS, BenchmarkConfigError, JobSpec, RunConfig, env_kwargs_for
+from benchmarks.harness.spec import EXECUTORS, BenchmarkConfigError, JobSpec, RunConfig, expand_jobs, run_agents
 from benchmarks.harness.store import ResultStore
 from benchmarks.harness.worker import job_provenance
 from benchmarks.provenance import utc_now
@@ -31,10 +31,6 @@ from benchmarks.provenance import utc_now
 
 class ResultConflictError(RuntimeError):
     """``OUT`` holds results of the same job made with a different configuration."""
-
-
-def _agents(config: RunConfig) -> tuple[str, ...]:
-    return config.agents or agent_names()
 
 
 def validate_config(config: RunConfig) -> None:
@@ -58,7 +54,7 @@ def validate_config(config: RunConfig) -> None:
     for env_id in config.envs:
         if env_id not in gym.registry:
             raise BenchmarkConfigError(f"unknown env id {env_id!r}; the slicing envs are {', '.join(known_envs)}")
-    trains = any(get_spec(a).trains for a in _agents(config))
+    trains = any(get_spec(a).trains for a in run_agents(config))
     if trains and not config.budgets:
         raise BenchmarkConfigError("no budgets: pass --budgets N ... (training env steps)")
     if any((not isinstance(b, int)) or b < 1 for b in config.budgets):
@@ -77,7 +73,7 @@ def validate_config(config: RunConfig) -> None:
         raise BenchmarkConfigError("--workers and --threads-per-worker must be >= 0 (0: automatic)")
     if config.bootstrap_reps < 1:
         raise BenchmarkConfigError("--bootstrap-reps must be >= 1")
-    for name in _agents(config):
+    for name in run_agents(config):
         for env_id in config.envs:
             try:
                 check_settings(name, env_id, config.overrides.get(name, {}))
@@ -96,36 +92,6 @@ def resolve_workers(config: RunConfig, n_jobs: int) -> tuple[int, int]:
     workers = 1 if config.executor == "inline" else config.workers or max(1, min(cores, n_jobs))
     threads = config.threads_per_worker or max(1, cores // workers)
     return workers, threads
-
-
-def cost_hint_s(spec: AgentSpec, budget: int, eval_episodes: int) -> float:
-    """A job's rough seconds on one core (scheduling only: the longest jobs start first)."""
-    return budget * spec.cost_hint_s_per_step + eval_episodes * spec.eval_cost_s_per_episode
-
-
-def expand_jobs(config: RunConfig) -> list[JobSpec]:
-    """Every job of a configuration (references once per seed at budget 0), longest first."""
-    jobs = []
-    for env_id in config.envs:
-        for agent in _agents(config):
-            spec = get_spec(agent)
-            budgets = config.budgets if spec.trains else (0,)
-            for budget in budgets:
-                for seed in range(config.first_seed, config.first_seed + config.seeds):
-                    jobs.append(
-                        JobSpec(
-                            agent=agent,
-                            env_id=env_id,
-                            budget=int(budget),
-                            seed=seed,
-                            eval_episodes=config.eval_episodes,
-                            env_kwargs=env_kwargs_for(config, spec.privileged_state),
-                            overrides=config.overrides.get(agent, {}),
-                            shared_training=spec.shared_training,
-                            cost_hint_s=cost_hint_s(spec, int(budget), config.eval_episodes),
-                        )
-                    )
-    return sorted(jobs, key=lambda j: -j.cost_hint_s)
 
 
 @dataclass

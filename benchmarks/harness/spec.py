@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.registry import AgentSpec, agent_names, get_spec
 from benchmarks.provenance import utc_now
 from slice_env.records import to_jsonable
 
@@ -237,3 +238,38 @@ def failed_record(job: JobSpec, error: BaseException, note: str) -> dict[str, An
             "provenance": {"hostname": platform.node()},
         }
     )
+
+
+def run_agents(config: RunConfig) -> tuple[str, ...]:
+    """The configuration's agents: its list, or every registered agent."""
+    return config.agents or agent_names()
+
+
+def cost_hint_s(spec: AgentSpec, budget: int, eval_episodes: int) -> float:
+    """A job's rough seconds on one core (scheduling only: the longest jobs start first)."""
+    return budget * spec.cost_hint_s_per_step + eval_episodes * spec.eval_cost_s_per_episode
+
+
+def expand_jobs(config: RunConfig) -> list[JobSpec]:
+    """Every job of a configuration (references once per seed at budget 0), longest first."""
+    jobs = []
+    for env_id in config.envs:
+        for agent in run_agents(config):
+            spec = get_spec(agent)
+            budgets = config.budgets if spec.trains else (0,)
+            for budget in budgets:
+                for seed in range(config.first_seed, config.first_seed + config.seeds):
+                    jobs.append(
+                        JobSpec(
+                            agent=agent,
+                            env_id=env_id,
+                            budget=int(budget),
+                            seed=seed,
+                            eval_episodes=config.eval_episodes,
+                            env_kwargs=env_kwargs_for(config, spec.privileged_state),
+                            overrides=config.overrides.get(agent, {}),
+                            shared_training=spec.shared_training,
+                            cost_hint_s=cost_hint_s(spec, int(budget), config.eval_episodes),
+                        )
+                    )
+    return sorted(jobs, key=lambda j: -j.cost_hint_s)

@@ -8,8 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from benchmarks.harness.runner import expand_jobs
-from benchmarks.harness.spec import RunConfig
+from benchmarks.harness.spec import RunConfig, expand_jobs
 from benchmarks.harness.store import ResultStore
 from benchmarks.report import html, leaderboard, plots
 
