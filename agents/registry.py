@@ -109,7 +109,8 @@ class AgentSpec:
     description: str
     """One line for ``slice-bench run --list-agents`` and the HTML page."""
     kind: AgentKind
-    """``reference`` (scripted yardstick), ``model-free`` or ``model-based`` (learned)."""
+    """``reference`` (a yardstick: scripted, or a sweep within the budget such as ``target_only``),
+    ``model-free`` or ``model-based`` (learned)."""
     trains: bool
     """False for policies with nothing to learn: they run once per seed at budget 0, whatever ``--budgets`` says."""
     kwargs: Mapping[str, Any] = field(default_factory=dict)
@@ -273,6 +274,18 @@ register(
         cost_hint_s_per_step=0.0,
         eval_cost_s_per_episode=0.72,  # a lookahead of the simulator at every step
         score_reference="ceiling",
+    )
+)
+# The floor a learned agent must beat: it reads the target class only, so beating it needs the image.
+# It trains (a sweep of constant commands on the job's env, within the budget), hence budgets > 0.
+register(
+    AgentSpec(
+        name="target_only",
+        factory="agents.target_only:make_benchmark_agent",
+        description="reads the target class only: per class, the best constant thickness of a sweep within the budget",
+        kind="reference",
+        trains=True,
+        cost_hint_s_per_step=1 / 150,  # the env alone: no learning
     )
 )
 # SB3 model-free baselines; hyperparameters in agents/hyperparams/<algo>.yml. The cost hints are

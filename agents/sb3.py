@@ -15,16 +15,28 @@ key                                meaning
 ``learning_starts_max_fraction``   off-policy: ``learning_starts`` is capped at this fraction of
                                    the budget, so a tiny smoke budget still learns (the effective
                                    value is recorded)
+``action_space``                   how ``[-1, 1]`` maps onto the thickness (:data:`ACTION_SPACES`):
+                                   ``linear`` (the default, :data:`DEFAULT_ACTION_SPACE`) or ``log``
 =================================  ===============================================================
+
+SB3's own options against actions stuck at a bound go where SB3 takes them: ``use_sde: true``
+(gSDE, a constructor argument of PPO, A2C and SAC) with ``policy_kwargs: {squash_output: true}``
+(PPO/A2C: a tanh-squashed Gaussian, which needs gSDE), ``policy_kwargs: {log_std_init: -1}``
+(the Gaussian's initial log-std: PPO, A2C, SAC). ``policy_kwargs`` keys are checked against the
+SB3 policy's constructor before any training.
 
 ``learning_rate: lin_3e-4`` is a linear decay to 0 (the zoo's notation); ``policy_kwargs.activation_fn``
 is a name (``relu``, ``tanh``, ``elu``, ``leaky_relu``, ``gelu``, ``silu``), never evaluated code.
 
 The agent's view of the env, in order: ``FilterObservation(["pixels", "target"])`` (never the
-privileged state), :class:`PixelsResize` to ``image_size``, ``RescaleAction`` to ``[-1, 1]``.
-SB3 then transposes the uint8 HxWx3 pixels to channels-first itself (``VecTransposeImage``) and
+privileged state), :class:`PixelsResize` to ``image_size``, the action interface
+(``action_space``: ``RescaleAction`` to ``[-1, 1]``, or ``slice_env.LogThicknessAction``). SB3
+then transposes the uint8 HxWx3 pixels to channels-first itself (``VecTransposeImage``) and
 ``MultiInputPolicy`` runs its ``NatureCNN`` on them (at least 36 px a side) and concatenates the
-target one-hot. Evaluation uses the same wrappers and ``predict(deterministic=True)``.
+target one-hot. Evaluation uses the same wrappers and ``predict(deterministic=True)``. Training
+envs are also wrapped in SB3's ``Monitor`` (it only records the episodes' returns), and
+``agents.sb3_diagnostics`` records the policy's actions and the returns over training into the
+job record (``train.diagnostics``).
 
 Budgets are upper bounds: a callback stops training before the next vector step (``n_envs`` env
 steps) would pass the budget, so a budget that ``n_envs`` divides is used exactly; PPO/A2C's last
@@ -45,14 +57,26 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.registry import EnvFactory, TrainReport
+from agents.sb3_diagnostics import TrainingDiagnostics
+from slice_env.wrappers import LogThicknessAction
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac", "td3", "ddpg")
 OFF_POLICY: frozenset[str] = frozenset({"sac", "td3", "ddpg"})
 # Keys of the YAML files that configure this module rather than the SB3 constructor.
 AGENT_KEYS: frozenset[str] = frozenset(
-    {"n_envs", "image_size", "noise_type", "noise_std", "learning_starts_max_fraction", "policy"}
+    {"n_envs", "image_size", "noise_type", "noise_std", "learning_starts_max_fraction", "policy", "action_space"}
 )
+ACTION_SPACES: dict[str, str] = {
+    "linear": "RescaleAction to [-1, 1]",
+    "log": "LogThicknessAction: [-1, 1] linear in log thickness (slice_env.wrappers)",
+}
+"""The action interfaces of every SB3 agent (``action_space``), with what the record says of each:
+``linear``: ``gymnasium.wrappers.RescaleAction``, ``-1`` is 4 mm, ``+1`` 8 cm, linear in metres;
+``log``: ``slice_env.LogThicknessAction``, the same ends, linear in the log of the thickness."""
+DEFAULT_ACTION_SPACE = "linear"
+# Policy constructor arguments that the algorithm sets itself (use_sde is the algorithm's argument).
+_SET_BY_ALGORITHM = frozenset({"self", "observation_space", "action_space", "lr_schedule", "use_sde"})
 OBSERVATION_KEYS: tuple[str, ...] = ("pixels", "target")
 NATURE_CNN_MIN_PX = 36
 _ACTIVATIONS = ("relu", "tanh", "elu", "leaky_relu", "gelu", "silu")
@@ -131,6 +155,37 @@ def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
         raise HyperparameterError(
             f"{algo}: learning_rate must be a positive number or lin_<positive number> (a linear decay), "
             f"got {params['learning_rate']!r}"
+        )
+    interface = params.get("action_space", DEFAULT_ACTION_SPACE)
+    if interface not in ACTION_SPACES:
+        raise HyperparameterError(f"{algo}: action_space must be one of {sorted(ACTION_SPACES)}, got {interface!r}")
+    _check_policy_kwargs(algo, params)
+
+
+def _check_policy_kwargs(algo: str, params: Mapping[str, Any]) -> None:
+    """``policy_kwargs`` keys against the SB3 policy's constructor, and gSDE's squashing against ``use_sde``."""
+    import inspect
+
+    policy_kwargs = params.get("policy_kwargs") or {}
+    if not isinstance(policy_kwargs, Mapping):
+        raise HyperparameterError(f"{algo}: policy_kwargs must be a mapping, got {policy_kwargs!r}")
+    if "use_sde" in policy_kwargs:
+        raise HyperparameterError(
+            f"{algo}: use_sde is an argument of SB3's {algo.upper()} itself: set it at the top level "
+            "(use_sde: true), not in policy_kwargs"
+        )
+    policy_class = _algo_class(algo).policy_aliases["MultiInputPolicy"]
+    signature = inspect.signature(policy_class.__init__).parameters
+    if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.values()):
+        accepted = set(signature) - _SET_BY_ALGORITHM
+        unknown = sorted(set(policy_kwargs) - accepted)
+        if unknown:
+            raise HyperparameterError(
+                f"{algo}: unknown policy_kwargs {unknown}; SB3's {policy_class.__name__} accepts {sorted(accepted)}"
+            )
+    if policy_kwargs.get("squash_output") and not params.get("use_sde"):
+        raise HyperparameterError(
+            f"{algo}: policy_kwargs.squash_output needs gSDE (use_sde: true): SB3 squashes only its gSDE distribution"
         )
 
 
@@ -237,10 +292,18 @@ class PixelsResize(gym.ObservationWrapper):
         return {**observation, "pixels": pixels}
 
 
-def agent_view(env: gym.Env, image_size: int) -> gym.Env:
-    """The wrappers an SB3 agent sees the benchmark env through (training and evaluation alike)."""
+def agent_view(env: gym.Env, image_size: int, action_space: str = DEFAULT_ACTION_SPACE) -> gym.Env:
+    """The wrappers an SB3 agent sees the benchmark env through (training and evaluation alike).
+
+    Raises:
+        HyperparameterError: an ``action_space`` that is not a key of :data:`ACTION_SPACES`.
+    """
     env = gym.wrappers.FilterObservation(env, list(OBSERVATION_KEYS))
     env = PixelsResize(env, image_size)
+    if action_space == "log":
+        return LogThicknessAction(env)
+    if action_space != "linear":
+        raise HyperparameterError(f"action_space must be one of {sorted(ACTION_SPACES)}, got {action_space!r}")
     shape = env.action_space.shape
     return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))
 
@@ -272,6 +335,7 @@ class SB3Agent:
         self.overrides = dict(overrides or {})
         self.image_size = int(self.params.get("image_size", 64))
         self.n_envs = int(self.params.get("n_envs", 1))
+        self.action_space = str(self.params.get("action_space", DEFAULT_ACTION_SPACE))
         self.model: Any = None
         self._effective: dict[str, Any] = {}
         self._train_envs: Any = None
@@ -287,11 +351,12 @@ class SB3Agent:
             "values": copy.deepcopy(self.params),
             "overrides": copy.deepcopy(self.overrides),
             "effective": dict(self._effective),
+            "action_space": self.action_space,
             "observation": {
                 "keys": list(OBSERVATION_KEYS),
                 "image_size": self.image_size,
                 "resize": "cv2.INTER_AREA",
-                "action": "RescaleAction to [-1, 1]",
+                "action": ACTION_SPACES[self.action_space],
             },
             "stable_baselines3": stable_baselines3.__version__,
         }
@@ -300,16 +365,25 @@ class SB3Agent:
         return out
 
     def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
-        """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget."""
+        """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget.
+
+        The report's details hold ``diagnostics`` (``agents.sb3_diagnostics``): the policy's
+        actions and the training returns over training, at most 100 points.
+        """
+        from stable_baselines3.common.callbacks import CallbackList
+        from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         start = time.perf_counter()
         kwargs, self._effective = sb3_kwargs(self.algo, self.params, budget_env_steps)
-        self._train_envs = DummyVecEnv([lambda: agent_view(make_env(), self.image_size) for _ in range(self.n_envs)])
+        self._train_envs = DummyVecEnv(
+            [lambda: Monitor(agent_view(make_env(), self.image_size, self.action_space)) for _ in range(self.n_envs)]
+        )
         # seed= seeds torch, numpy, the action space and the envs (env i gets seed + i at its first reset).
         self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
+        diagnostics = TrainingDiagnostics(int(budget_env_steps))
         if budget_env_steps > 0:
-            callback = _stop_at_budget(int(budget_env_steps), self.n_envs)
+            callback = CallbackList([diagnostics, _stop_at_budget(int(budget_env_steps), self.n_envs)])
             self.model.learn(total_timesteps=int(budget_env_steps), callback=callback)
         steps = int(self.model.num_timesteps)
         self._train_envs.close()
@@ -318,11 +392,13 @@ class SB3Agent:
         n_updates = getattr(self.model, "_n_updates", None)
         if n_updates is not None:
             details["gradient_updates"] = int(n_updates)
+        if budget_env_steps > 0:
+            details["diagnostics"] = diagnostics.record()
         return TrainReport(env_steps=steps, wall_time_s=time.perf_counter() - start, details=details)
 
     def wrap_eval_env(self, env: gym.Env) -> gym.Env:
         """The training wrappers (:func:`agent_view`)."""
-        return agent_view(env, self.image_size)
+        return agent_view(env, self.image_size, self.action_space)
 
     def reset(self, seed: int) -> None:
         del seed  # deterministic policy, no recurrent state

@@ -6,7 +6,8 @@
 * ``SliceCucumber-v0`` and ``SliceTomato-v0``: one vegetable only.
 
 Each has a time limit of 24 cuts. ``gymnasium.make("slice_env:SliceVegetable-v0")`` imports this
-module first, so it works without the explicit import.
+module first, so it works without the explicit import. ``LogThicknessAction``
+(``slice_env.wrappers``) gives learning code the thickness on a log scale in ``[-1, 1]``.
 """
 
 from slice_env.rendering import select_gl_backend
@@ -19,10 +20,11 @@ from gymnasium.envs.registration import register, registry  # noqa: E402
 from slice_env.env import ENV_VERSION, SliceVegetableEnv  # noqa: E402
 from slice_env.scene import NUM_SLICE_POOL  # noqa: E402
 from slice_env.task import ExecutionErrorConfig  # noqa: E402
+from slice_env.wrappers import LogThicknessAction  # noqa: E402
 
 # ENV_VERSION is the env's version (datasets and results record it); the package's own version is
 # its distribution metadata (``importlib.metadata.version("slice-bench")``).
-__all__ = ["ENV_VERSION", "ExecutionErrorConfig", "SliceVegetableEnv"]
+__all__ = ["ENV_VERSION", "ExecutionErrorConfig", "LogThicknessAction", "SliceVegetableEnv"]
 
 _ENVS = {"SliceVegetable-v0": "mixed", "SliceCucumber-v0": "cucumber", "SliceTomato-v0": "tomato"}
 for _env_id, _vegetable in _ENVS.items():

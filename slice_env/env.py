@@ -66,6 +66,30 @@ PRIVILEGED_STATE_FIELDS = (
 _EPISODE_FIELDS = ("_episode_over", "_kind", "_target_class", "_mount", "_last_pixels")
 
 
+def action_value(action: Any, holding: str = "the thickness in metres") -> float:
+    """The number a one-number action holds, checked as the env checks its own action.
+
+    Args:
+        action: a float array of shape ``(1,)`` or ``()``.
+        holding: what the number is, for the error message (wrappers name their own scale).
+
+    Returns:
+        The value as a Python float (not yet clipped to any range).
+
+    Raises:
+        ValueError: a non-float dtype, a shape other than ``(1,)`` or ``()``, or NaN/inf.
+    """
+    arr = np.asarray(action)
+    if arr.dtype == object or not np.issubdtype(arr.dtype, np.floating):
+        raise ValueError(f"action must be a float array of shape (1,) holding {holding}, got dtype {arr.dtype}")
+    if arr.shape not in ((1,), ()):
+        raise ValueError(f"action must have shape (1,) (or be a scalar), got shape {arr.shape}")
+    value = float(arr.reshape(-1)[0])
+    if not math.isfinite(value):
+        raise ValueError(f"action must be finite, got {value}")
+    return value
+
+
 @dataclass(frozen=True)
 class EnvSnapshot:
     """Everything ``SliceVegetableEnv.step`` reads or writes, copied (``SliceVegetableEnv.snapshot``).
@@ -304,18 +328,8 @@ class SliceVegetableEnv(gym.Env):
         return lut
 
     def _validate_action(self, action: Any) -> float:
-        arr = np.asarray(action)
-        if arr.dtype == object or not np.issubdtype(arr.dtype, np.floating):
-            raise ValueError(
-                f"action must be a float array of shape (1,) holding the thickness in metres, got dtype {arr.dtype}"
-            )
-        if arr.shape not in ((1,), ()):
-            raise ValueError(f"action must have shape (1,) (or be a scalar), got shape {arr.shape}")
-        value = float(arr.reshape(-1)[0])
-        if not math.isfinite(value):
-            raise ValueError(f"action must be finite, got {value}")
         # Out-of-range commands are clipped to the action space (documented in the class docstring).
-        return float(np.clip(value, ACTION_LOW_M, ACTION_HIGH_M))
+        return float(np.clip(action_value(action), ACTION_LOW_M, ACTION_HIGH_M))
 
     def _observation(self) -> dict[str, np.ndarray]:
         ph = self._physics

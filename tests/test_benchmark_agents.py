@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import functools
 
 import gymnasium as gym
@@ -12,8 +13,11 @@ import slice_env  # noqa: F401  (registers the envs)
 from agents import registry
 from agents.references import ConstantRatioPolicy, ReferenceAgent, make_benchmark_agent
 from agents.sb3 import ALGOS, HyperparameterError, SB3Agent, load_hyperparams, sb3_kwargs
+from agents.sb3_diagnostics import COLUMNS
 from benchmarks.cli import main
+from benchmarks.cli.run import add_arguments, resolve_run_config
 from benchmarks.harness.spec import RunConfig, expand_jobs
+from slice_env import LogThicknessAction
 
 # Small, fast env for training tests: 36 px (NatureCNN's minimum), primitive arms (cheaper to
 # draw, same physics), no segmentation render.
@@ -29,7 +33,7 @@ def test_unknown_agent_lists_the_known_ones(capsys: pytest.CaptureFixture[str]) 
         assert name in message
     assert main(["run", "--agents", "nope", "--out", "unused"]) == 2
     err = capsys.readouterr().err
-    assert "unknown agent 'nope'" in err and "known agents: random, naive, oracle, ppo" in err
+    assert "unknown agent 'nope'" in err and "known agents: random, naive, oracle, target_only, ppo" in err
 
 
 def test_registry_rules() -> None:
@@ -46,7 +50,7 @@ def test_registry_rules() -> None:
     for name in names:
         spec = registry.get_spec(name)
         assert callable(registry.resolve_factory(spec))
-        assert spec.trains == (spec.kind != "reference")
+        assert spec.trains == (spec.kind != "reference" or name == "target_only")  # a sweep within the budget
         assert spec.privileged_state == (name in ("naive", "oracle"))
     # What the harness treats differently is a capability of the spec, not a name.
     assert registry.score_references() == {"floor": "random", "ceiling": "oracle"}
@@ -79,6 +83,21 @@ def test_hyperparameter_errors_name_the_problem() -> None:
         load_hyperparams("sac", "SliceVegetable-v0", {"image_size": 32})
     with pytest.raises(HyperparameterError, match="unknown SB3 algorithm 'trpo'"):
         load_hyperparams("trpo", "SliceVegetable-v0")
+    with pytest.raises(HyperparameterError, match="action_space must be one of \\['linear', 'log'\\], got 'exp'"):
+        load_hyperparams("td3", "SliceVegetable-v0", {"action_space": "exp"})
+    with pytest.raises(HyperparameterError, match="unknown policy_kwargs \\['log_std_inti'\\].*'log_std_init'"):
+        load_hyperparams("ppo", "SliceVegetable-v0", {"policy_kwargs": {"log_std_inti": -1.0}})
+    with pytest.raises(HyperparameterError, match="td3: unknown policy_kwargs \\['log_std_init'\\]"):
+        load_hyperparams("td3", "SliceVegetable-v0", {"policy_kwargs": {"log_std_init": -1.0}})  # deterministic actor
+    with pytest.raises(HyperparameterError, match="squash_output needs gSDE \\(use_sde: true\\)"):
+        load_hyperparams("a2c", "SliceVegetable-v0", {"policy_kwargs": {"squash_output": True}})
+    with pytest.raises(HyperparameterError, match="set it at the top level"):
+        load_hyperparams("ppo", "SliceVegetable-v0", {"policy_kwargs": {"use_sde": True}})
+    # SB3's own options against saturation pass where SB3 takes them (training them: below).
+    for algo in ("ppo", "a2c"):
+        gsde = {"use_sde": True, "policy_kwargs": {"squash_output": True, "log_std_init": -1.0}}
+        assert load_hyperparams(algo, "SliceVegetable-v0", gsde)["policy_kwargs"]["squash_output"] is True
+    assert load_hyperparams("sac", "SliceVegetable-v0", {"use_sde": True, "policy_kwargs": {"log_std_init": -2.0}})
 
 
 def test_off_policy_settings_follow_the_budget() -> None:
@@ -109,17 +128,93 @@ def _train_and_act(seed: int) -> tuple[int, list[np.ndarray]]:
             break
     env.close()
     agent.close()
-    return report.env_steps, actions
+    return report, actions
 
 
 def test_sb3_training_keeps_the_budget_and_is_seeded() -> None:
-    steps_a, actions_a = _train_and_act(seed=5)
-    steps_b, actions_b = _train_and_act(seed=5)
-    steps_c, actions_c = _train_and_act(seed=6)
-    assert steps_a == steps_b == steps_c == 64  # 4 envs x 8 steps x 2 rollouts: the budget, exactly
+    report_a, actions_a = _train_and_act(seed=5)
+    report_b, actions_b = _train_and_act(seed=5)
+    report_c, actions_c = _train_and_act(seed=6)
+    assert report_a.env_steps == report_b.env_steps == report_c.env_steps == 64  # 4 envs x 8 steps x 2 rollouts
     assert all(a.shape == (1,) and a.dtype == np.float32 and -1.0 <= a[0] <= 1.0 for a in actions_a)
     np.testing.assert_array_equal(np.concatenate(actions_a), np.concatenate(actions_b))  # same seed, same policy
     assert not np.array_equal(np.concatenate(actions_a), np.concatenate(actions_c))
+    # The diagnostics are seeded too (no wall time in them), and sampling for them moved no generator.
+    assert report_a.details["diagnostics"] == report_b.details["diagnostics"]
+    assert report_a.details["diagnostics"]["points"]["env_steps"] == [32, 64]  # each rollout's end, then the end
+
+
+_DIAGNOSED = {
+    "gaussian": ("ppo", {"n_steps": 8, "batch_size": 16, "n_epochs": 1, "policy_kwargs": {"log_std_init": 3.0}}, 32),
+    "gsde_squashed": (
+        "ppo",
+        {
+            "n_steps": 8,
+            "batch_size": 16,
+            "n_epochs": 1,
+            "use_sde": True,
+            "policy_kwargs": {"squash_output": True, "log_std_init": -2.0},
+        },
+        32,
+    ),
+    "sac": ("sac", {"learning_starts": 8}, 32),
+    "td3": ("td3", {"learning_starts": 8, "train_freq": 1, "gradient_steps": 0}, 150),  # a point per step: capped
+}
+
+
+@pytest.mark.parametrize("case", sorted(_DIAGNOSED))
+def test_sb3_training_records_the_action_distribution(case: str) -> None:
+    algo, settings, budget = _DIAGNOSED[case]
+    agent = SB3Agent(algo, "SliceVegetable-v0", {"image_size": 36, **settings})
+    report = agent.train(functools.partial(gym.make, "SliceVegetable-v0", **SMALL_ENV), budget, seed=1)
+    agent.close()
+    record = report.details["diagnostics"]
+    points = record["points"]
+    assert set(points) == set(COLUMNS) and len({len(v) for v in points.values()}) == 1
+    assert 1 <= len(points["env_steps"]) <= 100 and points["env_steps"][-1] == budget
+    assert points["env_steps"] == sorted(set(points["env_steps"]))
+    assert sum(points["episodes"]) == record["episodes"] > 0  # every training episode counted once
+    for name in ("at_bound_share", "mode_at_bound_share"):
+        assert all(0.0 <= v <= 1.0 for v in points[name])
+    last = {name: values[-1] for name, values in points.items()}
+    if case == "gaussian":  # sigma = e^3 = 20 in [-1, 1]: nearly every sample is clipped, the mean is not
+        assert record["action_statistics"] == "gaussian"
+        assert last["policy_std"] == pytest.approx(np.exp(3.0), rel=0.01) and last["at_bound_share"] > 0.8
+        assert last["mode_at_bound_share"] == 0.0 and abs(last["action_mean"]) < 0.5
+    elif case == "gsde_squashed":  # SB3 2.9.2 takes gSDE with squash_output: tanh never reaches a bound
+        assert record["action_statistics"] == "squashed_gaussian" and last["at_bound_share"] == 0.0
+        assert 0.0 < last["action_std"] < 1.0 and last["policy_std"] > 0.0
+    elif case == "sac":
+        assert record["action_statistics"] == "squashed_gaussian" and -1.0 < last["action_mean"] < 1.0
+        assert last["policy_std"] > 0.0
+    else:  # a deterministic actor: its spread over the batch is its std
+        assert record["action_statistics"] == "deterministic" and last["policy_std"] is None
+        assert points["action_std"] == points["mode_spread"] and len(points["env_steps"]) < budget
+
+
+def test_the_action_space_setting_reaches_the_training_env() -> None:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    config = resolve_run_config(parser.parse_args(["--agents", "ppo", "--set", "ppo.action_space=log"]))
+    assert config.overrides["ppo"] == {"action_space": "log"}
+    settings = {**config.overrides["ppo"], "image_size": 36, "n_steps": 4, "batch_size": 16}
+    agent = registry.make_agent("ppo", "SliceVegetable-v0", settings)
+    agent.train(functools.partial(gym.make, "SliceVegetable-v0", **SMALL_ENV), 16, seed=0)
+    wrappers, env = [], agent.model.get_env().envs[0]
+    while isinstance(env, gym.Wrapper):
+        wrappers.append(type(env))
+        env = env.env
+    assert LogThicknessAction in wrappers and gym.wrappers.RescaleAction not in wrappers
+    assert agent.hyperparameters()["action_space"] == "log"
+    assert "LogThicknessAction" in agent.hyperparameters()["observation"]["action"]
+    view = agent.wrap_eval_env(gym.make("SliceVegetable-v0", **SMALL_ENV))
+    view.reset(seed=0)
+    info = view.step(np.array([0.0], dtype=np.float32))[4]
+    assert info["commanded_thickness_m"] == pytest.approx(np.sqrt(0.004 * 0.08), rel=1e-6)  # the log scale's middle
+    view.close()
+    agent.close()
+    default = SB3Agent("ppo", "SliceVegetable-v0")
+    assert default.hyperparameters()["action_space"] == "linear"  # today's interface stays the default
 
 
 def test_sb3_agent_sees_pixels_and_target_only() -> None:

@@ -12,7 +12,7 @@ import pytest
 from benchmarks.cli import main
 from benchmarks.harness.runner import run_benchmark
 from benchmarks.harness.spec import RunConfig
-from benchmarks.report import leaderboard, merge
+from benchmarks.report import leaderboard, merge, plots
 from benchmarks.report.publish import publish_run
 
 REFS = {"agents": ("random", "naive"), "eval_episodes": 2, "image_size": 16, "arm_visual": "primitive"}
@@ -42,6 +42,8 @@ def test_written_leaderboards_validate(boards: dict[str, Path]) -> None:
     assert len(seed["provenance"]["git_commit"] or "x" * 40) == 40
     assert "mujoco" in seed["provenance"]["package_versions"] and seed["provenance"]["machine"]["cpu_count"] >= 1
     assert entry["hyperparameters"] == {"policy": "naive", "class": "ConstantRatioPolicy", "ratio": 1.0}
+    commands = seed["metrics"]["commands"]  # the spread of the commands over the evaluation episodes
+    assert commands["count"] == seed["metrics"]["eval_env_steps"] and commands["constant_policy"] is False
     assert entry["env"]["version"] and entry["env"]["kwargs"]["image_size"] == 16
     returns = [s["metrics"]["mean_return"] for s in entry["seeds"]]
     agg = entry["aggregates"]["mean_return"]
@@ -65,6 +67,14 @@ def test_written_leaderboards_validate(boards: dict[str, Path]) -> None:
         (lambda b: b["entries"][0]["aggregates"]["mean_return"].pop("iqm_ci95"), "entries/0/aggregates/mean_return"),
         (lambda b: b["entries"][0].update(surprise=1), "entries/0"),
         (lambda b: b.update(schema_version="2.0.0"), "schema_version"),
+        (
+            lambda b: b["entries"][0]["seeds"][0]["metrics"]["commands"].update(distinct=-1),
+            "entries/0/seeds/0/metrics/commands/distinct",
+        ),
+        (
+            lambda b: b["entries"][0]["seeds"][0]["train"].update(diagnostics={"action_statistics": "weird"}),
+            "entries/0/seeds/0/train/diagnostics",
+        ),
     ],
 )
 def test_invalid_leaderboards_are_refused(boards: dict[str, Path], tmp_path: Path, edit, where: str) -> None:
@@ -119,3 +129,34 @@ def test_show_prints_the_ranked_table(boards: dict[str, Path], capsys: pytest.Ca
     best = max(board["entries"], key=lambda e: e["aggregates"]["mean_return"]["iqm"])["agent"]
     assert rows[0].startswith(f"| 1 | {best} |") and len(rows) == 2
     assert main(["leaderboard", "show", str(boards["a"].parent / "missing.json")]) == 2
+
+
+def test_training_diagnostics_validate_and_are_drawn(boards: dict[str, Path], tmp_path: Path) -> None:
+    board = json.loads(boards["a"].read_text())
+    entry = board["entries"][0]
+    points = {
+        "env_steps": [10, 20, 30],
+        "action_mean": [0.0, -0.6, -1.3],
+        "action_std": [1.0, 0.5, 0.2],
+        "policy_std": [1.0, 0.5, 0.2],
+        "mode_spread": [0.01, 0.0, 0.0],
+        "at_bound_share": [0.3, 0.5, 1.0],
+        "mode_at_bound_share": [0.0, 0.0, 1.0],
+        "episodes": [2, 0, 3],
+        "return_mean": [0.5, None, 0.36],
+    }
+    for seed in entry["seeds"]:
+        seed["train"]["diagnostics"] = {
+            "action_statistics": "gaussian",
+            "at_bound_tolerance": 1e-3,
+            "max_observations_per_point": 256,
+            "points": points,
+            "episodes": 5,
+            "return_mean_last_100": 0.42,
+        }
+    leaderboard.validate(board)  # optional fields: the schema's version stays
+    assert board["schema_version"] == leaderboard.SCHEMA_VERSION
+    paths = plots.write_plots(board, tmp_path / "plots")
+    name = f"training_{entry['agent']}_{plots.safe_name(entry['env_id'])}.png"
+    assert name in {p.name for p in paths}
+    assert (tmp_path / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -66,7 +66,7 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         trains = get_spec(name).trains
         seed = entry["seeds"][0]
         assert entry["budget"] == (48 if trains else 0)
-        if get_spec(name).kind == "model-based":  # it collects whole demonstrations within the budget
+        if trains and get_spec(name).kind != "model-free":  # whole demonstrations / sweep episodes within the budget
             assert 0 < seed["metrics"]["env_steps"] <= 48
         else:
             assert seed["metrics"]["env_steps"] == (48 if trains else 0)  # the budget, exactly
@@ -83,8 +83,17 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         if slices:
             on_class = sum(e["on_class_slices"] for e in record["episodes"])
             assert seed["metrics"]["on_class_rate"] == pytest.approx(on_class / slices)
+        commands = seed["metrics"]["commands"]  # the spread of the commands, for every agent
+        assert (
+            commands["count"]
+            == seed["metrics"]["eval_env_steps"]
+            == sum(len(e["commands_mm"]) for e in record["episodes"])
+        )
         if get_spec(name).kind == "model-free":
             assert record["hyperparameters"]["observation"]["image_size"] == 36
+            assert record["hyperparameters"]["action_space"] == "linear"
+            diagnostics = record["train"]["diagnostics"]
+            assert 1 <= len(diagnostics["points"]["env_steps"]) <= 100 and diagnostics["points"]["env_steps"][-1] == 48
         if trains:
             assert seed["metrics"]["train_steps_per_s"] > 0
     # The two latent agents plan with the same models (same data and settings): one trained them
@@ -109,6 +118,7 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         assert [f["job_id"] for f in board["failures"]] == ["oracle__SliceVegetable-v0__b0__s0"]
     plots = sorted(p.name for p in report.plot_paths)
     assert "sample_efficiency_SliceVegetable-v0.png" in plots and "performance_profile_SliceVegetable-v0.png" in plots
+    assert {f"training_{a}_SliceVegetable-v0.png" for a in ("ppo", "a2c", "sac", "td3", "ddpg")} <= set(plots)
     assert all(_png(p) for p in report.plot_paths)
     page = report.html_path.read_text()
     assert all(f">{name}<" in page for name in agents) and "<script src" not in page

@@ -11,6 +11,41 @@ import numpy as np
 from slice_env.labels import VegetableType
 from slice_env.task import cuttable_length_m
 
+COMMAND_RESOLUTION_MM = 0.1
+"""Commands closer than this count as one (``distinct``), and a policy whose commands all lie within
+it of each other over the evaluation episodes is a constant policy."""
+
+
+def command_spread(commands_m: Sequence[float]) -> dict[str, Any]:
+    """How much the commands an agent gave over its evaluation episodes differ.
+
+    Args:
+        commands_m: every commanded thickness (``info["commanded_thickness_m"]``, after the env's
+            clipping), in metres, over all episodes.
+
+    Returns:
+        ``count``; ``mean_mm``, ``std_mm`` (population), ``min_mm``, ``max_mm``; ``distinct``: the
+        number of different commands rounded to ``resolution_mm`` (0.1 mm); ``constant_policy``:
+        whether every command lies within 0.1 mm of the smallest (``max - min <= 0.1 mm``, so within
+        0.1 mm of one another). The figures are ``None`` (``constant_policy`` False) without commands.
+    """
+    mm = np.asarray(commands_m, dtype=np.float64) * 1000.0
+    if mm.size == 0:
+        figures: dict[str, Any] = dict.fromkeys(("mean_mm", "std_mm", "min_mm", "max_mm"))
+        return {"count": 0, **figures, "distinct": 0, "resolution_mm": COMMAND_RESOLUTION_MM, "constant_policy": False}
+    low, high = float(mm.min()), float(mm.max())
+    return {
+        "count": int(mm.size),
+        "mean_mm": float(mm.mean()),
+        "std_mm": float(mm.std()),
+        "min_mm": low,
+        "max_mm": high,
+        "distinct": int(np.unique(np.round(mm / COMMAND_RESOLUTION_MM)).size),
+        "resolution_mm": COMMAND_RESOLUTION_MM,
+        # A float32 command (as the env receives it) is off by up to ~2e-6 mm: compare with a margin.
+        "constant_policy": bool(high - low <= COMMAND_RESOLUTION_MM + 1e-4),
+    }
+
 
 def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, Any]:
     """Runs the agent's deterministic policy on one seeded episode per seed.
@@ -23,20 +58,23 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
     Returns:
         ``{"metrics": ..., "episodes": [...]}``: mean return, on-class slice rate (on-class slices
         over slices), mean ``|actual - target|`` in mm over slices, STOP rate (episodes ending in a
-        STOP), mean slices, steps, the time spent deciding and the decisions per second. Each
+        STOP), mean slices, steps, the time spent deciding and the decisions per second, and the
+        spread of the commands over all episodes (``commands``: :func:`command_spread`). Each
         episode lists its ``cuts``: ``[step, |actual - target| mm, cuttable length before the cut
-        mm, target mm]`` per slice (a cut with less than a target slice left is the remainder).
+        mm, target mm]`` per slice (a cut with less than a target slice left is the remainder),
+        and its ``commands_mm``: every step's command (after the env's clipping, to the micrometre).
     """
     view = agent.wrap_eval_env(env)
     episodes = []
     act_time = 0.0
     decisions = 0
+    all_commands: list[float] = []
     start = time.perf_counter()
     for episode_seed in episode_seeds:
         obs, info = view.reset(seed=int(episode_seed))
         agent.reset(int(episode_seed))
         total, steps, slices, on_class, stop, errors, error_steps = 0.0, 0, 0, 0, False, [], []
-        cut_records = []
+        cut_records, commands = [], []
         remaining = float(info["remaining_length_m"])
         while True:
             t0 = time.perf_counter()
@@ -46,6 +84,7 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
             obs, reward, terminated, truncated, info = view.step(action)
             total += float(reward)
             steps += 1
+            commands.append(float(info["commanded_thickness_m"]))
             if info["slice_created"]:
                 slices += 1
                 on_class += int(info["on_class"])
@@ -74,8 +113,10 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
                 "physics_error": info.get("physics_error"),
                 "sum_abs_error_mm": float(np.sum(errors)) if errors else 0.0,
                 "cuts": cut_records,
+                "commands_mm": [round(c * 1000.0, 3) for c in commands],
             }
         )
+        all_commands.extend(commands)
     wall = time.perf_counter() - start
     slices_total = sum(e["slices"] for e in episodes)
     steps_total = sum(e["steps"] for e in episodes)
@@ -93,5 +134,6 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
         "eval_steps_per_s": steps_total / wall if wall > 0 else None,
         "inference_time_s": act_time,
         "inference_actions_per_s": decisions / act_time if act_time > 0 else None,
+        "commands": command_spread(all_commands),
     }
     return {"metrics": metrics, "episodes": episodes}

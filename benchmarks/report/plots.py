@@ -9,6 +9,11 @@ Per env, written by :func:`write_plots` (``slice-bench plot``, and ``slice-bench
 * ``performance_profile_<env>.png``: the fraction of seeds whose score exceeds a threshold tau
   (rliable's score distribution), with pointwise 95 % CIs, at each agent's largest budget.
 * ``probability_of_improvement_<env>.png``: P(row > column) at the largest budget.
+* ``training_<agent>_<env>.png``, per agent whose seeds record ``train.diagnostics`` (the SB3
+  agents: ``agents.sb3_diagnostics``): against env steps, the policy's action mean with its std as
+  a band (in the ``[-1, 1]`` space the agent acts in), the share of actions at a bound (the
+  executed ones and the deterministic ones), and the training episodes' mean return; one line
+  per seed, one colour per budget.
 """
 
 from __future__ import annotations
@@ -194,6 +199,71 @@ def improvement_matrix(board: Mapping[str, Any], env_id: str, path: Path) -> Pat
     return _save(fig, path)
 
 
+def _diagnosed_agents(board: Mapping[str, Any], env_id: str) -> list[str]:
+    return sorted(
+        {
+            e["agent"]
+            for e in board["entries"]
+            if e["env_id"] == env_id and any("diagnostics" in s.get("train", {}) for s in e["seeds"])
+        }
+    )
+
+
+def _column(points: Mapping[str, list[Any]], name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(env steps, values)`` where the column has a value."""
+    pairs = [(x, y) for x, y in zip(points["env_steps"], points.get(name, []), strict=False) if y is not None]
+    if not pairs:
+        return np.zeros(0), np.zeros(0)
+    x, y = zip(*pairs, strict=True)
+    return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+
+
+def training_diagnostics(board: Mapping[str, Any], env_id: str, agent: str, path: Path) -> Path:
+    """One agent's training, per seed and budget: action mean +- std, the share at a bound, the returns."""
+    plt = _pyplot()
+    entries = sorted(
+        (e for e in board["entries"] if e["env_id"] == env_id and e["agent"] == agent), key=lambda e: e["budget"]
+    )
+    fig, axes = plt.subplots(3, 1, figsize=(6.4, 7.2), dpi=110, sharex=True)
+    interface = ""
+    for i, entry in enumerate(entries):
+        color = f"C{i % 10}"
+        interface = interface or str(entry.get("hyperparameters", {}).get("action_space", ""))
+        for j, seed in enumerate(entry["seeds"]):
+            diagnostics = seed.get("train", {}).get("diagnostics")
+            if not diagnostics:
+                continue
+            points = diagnostics["points"]
+            label = f"budget {entry['budget']}" if j == 0 else None
+            x, mean = _column(points, "action_mean")
+            _, std = _column(points, "action_std")
+            if x.size:
+                axes[0].plot(x, mean, color=color, linewidth=1, label=label)
+                if std.size == mean.size:
+                    axes[0].fill_between(x, mean - std, mean + std, color=color, alpha=0.12, linewidth=0)
+            x, share = _column(points, "at_bound_share")
+            axes[1].plot(x, share, color=color, linewidth=1, label=f"{label}: executed" if label else None)
+            x, share = _column(points, "mode_at_bound_share")
+            axes[1].plot(x, share, color=color, linewidth=1, linestyle="--", label=f"{label}: mode" if label else None)
+            x, returns = _column(points, "return_mean")
+            axes[2].plot(x, returns, color=color, linewidth=1, marker=".", markersize=3, label=label)
+    for bound in (-1.0, 1.0):
+        axes[0].axhline(bound, color="0.4", linewidth=0.8, linestyle=":")
+    space = f", {interface} action space" if interface else ""
+    axes[0].set_ylabel("action in [-1, 1]: mean ± std")
+    axes[1].set_ylabel("share at a bound")
+    axes[1].set_ylim(-0.02, 1.02)
+    axes[2].set_ylabel("training return (mean)")
+    axes[2].set_xlabel("env steps")
+    axes[0].set_title(_title(board, f"{agent} on {env_id}: training (one line per seed{space})"), fontsize=10)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def write_plots(board: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
     """Writes every figure of every env into ``out_dir``; returns the paths."""
     out = Path(out_dir)
@@ -206,4 +276,6 @@ def write_plots(board: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
         paths.append(performance_profile(board, env_id, out / f"performance_profile_{name}.png"))
         if any(c["env_id"] == env_id for c in board["comparisons"]):
             paths.append(improvement_matrix(board, env_id, out / f"probability_of_improvement_{name}.png"))
+        for agent in _diagnosed_agents(board, env_id):
+            paths.append(training_diagnostics(board, env_id, agent, out / f"training_{safe_name(agent)}_{name}.png"))
     return paths
