@@ -13,6 +13,7 @@ from agents.configs import ConfigError, apply_overrides, field_names
 from agents.data import CollectConfig
 from agents.training.forward import ForwardTrainConfig
 from benchmarks.cli import collect, main, run, train_embedding
+from benchmarks.cli.flags import int_in
 from benchmarks.harness.presets import QUICK
 from benchmarks.overrides import parse_value
 
@@ -100,3 +101,13 @@ def test_settings_prints_every_field_with_its_value_and_docstring(capsys: pytest
     assert "forward.teacher_forcing_fraction = " in out
     printed = [line.split(" = ")[0] for line in out.splitlines() if not line.startswith("    ")]
     assert printed == [f"forward.{name}" for name in field_names(ForwardTrainConfig())]
+
+
+def test_integer_flags_name_their_range() -> None:
+    parse = int_in(16, 512)
+    assert parse("64") == 64
+    for text, message in (("8", r"must be in \[16, 512\], got 8"), ("x", "expected an integer, got 'x'")):
+        with pytest.raises(argparse.ArgumentTypeError, match=message):
+            parse(text)
+    with pytest.raises(argparse.ArgumentTypeError, match="must be >= 1, got 0"):
+        int_in(1)("0")

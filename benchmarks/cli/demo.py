@@ -10,17 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from benchmarks.cli.flags import int_in
 from benchmarks.scripted.demo import VEGETABLE_ARGS
-
-
-def _image_size(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 16 <= value <= 512:
-        raise argparse.ArgumentTypeError(f"must be in [16, 512], got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fidelity", choices=("full", "fast"), default="full", help="simulation fidelity (default: full)"
     )
     parser.add_argument(
-        "--image-size", type=_image_size, default=256, help="observation image size in pixels, 16-512 (default: 256)"
+        "--image-size",
+        type=int_in(16, 512),
+        default=256,
+        help="observation image size in pixels, 16-512 (default: 256)",
     )
     parser.add_argument(
         "--arm-visual", choices=("mesh", "primitive"), default="mesh", help="how the arms are drawn (default: mesh)"

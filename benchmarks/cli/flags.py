@@ -16,6 +16,22 @@ from typing import Any
 from agents.configs import field_docs
 
 
+def int_in(low: int, high: int | None = None) -> Any:
+    """An argparse ``type`` for an integer in ``[low, high]`` (no upper limit when ``high`` is None)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            bounds = f"in [{low}, {high}]" if high is not None else f">= {low}"
+            raise argparse.ArgumentTypeError(f"must be {bounds}, got {value}")
+        return value
+
+    return parse
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from benchmarks.cli.flags import int_in
 from slice_env.records import write_json_atomic
 
 
@@ -24,45 +25,35 @@ class PerfTarget:
     run: Callable[[argparse.Namespace], int]
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("perf_env.json"), help="result file (default: perf_env.json)")
     parser.add_argument(
         "--steps",
-        type=_positive_int,
+        type=int_in(1),
         default=200,
         help="timed env steps per fast configuration, and iterations of its ceiling loop (default: 200)",
     )
     parser.add_argument(
         "--full-steps",
-        type=_positive_int,
+        type=int_in(1),
         default=None,
         help="timed env steps per full-fidelity configuration, which costs ~10x a fast step (default: steps/4)",
     )
     parser.add_argument(
         "--episodes",
-        type=_positive_int,
+        type=int_in(1),
         default=10,
         help="episodes per vegetable and fidelity for the execution-error agreement (default: 10)",
     )
     parser.add_argument(
         "--loaded-steps",
-        type=_positive_int,
+        type=int_in(1),
         default=300,
         help="timed env steps per fast loaded-case run (thin-slice episodes; full fidelity: a quarter) (default: 300)",
     )
     parser.add_argument(
         "--repeats",
-        type=_positive_int,
+        type=int_in(1),
         default=3,
         help="runs of each loaded-case configuration and of its ceiling; the best is reported with all (default: 3)",
     )

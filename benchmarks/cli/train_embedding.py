@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.cli.flags import int_in
+
 # named flag (its dest) -> the config fields it sets
 SHORTCUTS: dict[str, tuple[str, ...]] = {
     "epochs": ("embedding.epochs",),
@@ -38,20 +40,6 @@ SHORTCUTS: dict[str, tuple[str, ...]] = {
     "embedding_dim": ("embedding.model.embedding_dim",),
 }
 EXAMPLE = "embedding.model.crop_size=96"
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,26 +56,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="all",
         help="what to train: the detector, then the embedding (all, default), or one of them",
     )
-    parser.add_argument("--epochs", type=_positive_int, default=None, help=f"embedding epochs (default: {emb.epochs})")
+    parser.add_argument("--epochs", type=int_in(1), default=None, help=f"embedding epochs (default: {emb.epochs})")
     parser.add_argument(
-        "--detector-epochs", type=_positive_int, default=None, help=f"detector epochs (default: {det.epochs})"
+        "--detector-epochs", type=int_in(1), default=None, help=f"detector epochs (default: {det.epochs})"
     )
     parser.add_argument(
         "--batch-size",
-        type=_positive_int,
+        type=int_in(1),
         default=None,
         help=f"crops per embedding step (default: {emb.batch_size}, as in the paper)",
     )
     parser.add_argument(
         "--detector-batch-size",
-        type=_positive_int,
+        type=int_in(1),
         default=None,
         help=f"images per detector step (default: {det.batch_size})",
     )
     parser.add_argument("--lr", type=float, default=None, help=f"embedding learning rate (default: {emb.lr})")
-    parser.add_argument(
-        "--seed", type=_non_negative_int, default=None, help=f"seed of both stages (default: {emb.seed})"
-    )
+    parser.add_argument("--seed", type=int_in(0), default=None, help=f"seed of both stages (default: {emb.seed})")
     parser.add_argument(
         "--boxes",
         choices=("simulator", "detector"),
@@ -96,13 +82,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--embedding-dim",
-        type=_positive_int,
+        type=int_in(1),
         default=None,
         help=f"size of z (default: {emb.model.embedding_dim})",
     )
     parser.add_argument("--resume", action="store_true", help="continue each stage from its last.pt")
     parser.add_argument("--overwrite", action="store_true", help="discard existing runs in CKPT_DIR and start again")
-    parser.add_argument("--threads", type=_positive_int, default=2, help="torch CPU threads (default: %(default)s)")
+    parser.add_argument("--threads", type=int_in(1), default=2, help="torch CPU threads (default: %(default)s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_override_arguments(parser, roots=("detector", "embedding"), example=EXAMPLE)
 
