@@ -364,11 +364,13 @@ class SB3Agent:
             out["policy_parameters"] = int(sum(p.numel() for p in self.model.policy.parameters()))
         return out
 
-    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
+    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int, callback: Any = None) -> TrainReport:
         """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget.
 
         The report's details hold ``diagnostics`` (``agents.sb3_diagnostics``): the policy's
-        actions and the training returns over training, at most 100 points.
+        actions and the training returns over training, at most 100 points. ``callback``, an SB3
+        callback, runs after those (``slice-bench tune`` evaluates on the way with it); its
+        returning False ends the training there.
         """
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.monitor import Monitor
@@ -383,8 +385,9 @@ class SB3Agent:
         self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
         diagnostics = TrainingDiagnostics(int(budget_env_steps))
         if budget_env_steps > 0:
-            callback = CallbackList([diagnostics, _stop_at_budget(int(budget_env_steps), self.n_envs)])
-            self.model.learn(total_timesteps=int(budget_env_steps), callback=callback)
+            callbacks = [diagnostics, _stop_at_budget(int(budget_env_steps), self.n_envs)]
+            callbacks += [callback] if callback is not None else []
+            self.model.learn(total_timesteps=int(budget_env_steps), callback=CallbackList(callbacks))
         steps = int(self.model.num_timesteps)
         self._train_envs.close()
         self._train_envs = None
