@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ from typing import Any, TypeVar
 import torch
 from torch import nn
 
+from agents.data import manifest_fingerprint
 from agents.detection import DetectorConfig, SegmentationNet
 from agents.embedding import EmbeddingConfig, EmbeddingModel
 from agents.forward_model import ForwardConfig, ForwardModel
@@ -79,8 +79,7 @@ def dataset_fingerprint(dataset: Any) -> str:
     Args:
         dataset: a loaded dataset (``agents.data.load_dataset``), or its manifest dict.
     """
-    manifest = dataset if isinstance(dataset, Mapping) else dataset.manifest
-    return hashlib.sha256(json.dumps(manifest, sort_keys=True, default=str).encode()).hexdigest()
+    return manifest_fingerprint(dataset if isinstance(dataset, Mapping) else dataset.manifest)
 
 
 def dataset_record(dataset: Any) -> dict[str, Any]:

@@ -51,6 +51,7 @@ import math
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -277,14 +278,21 @@ def make_splits(config: CollectConfig) -> dict[str, list[int]]:
     slices of one vegetable stay in one split.
     """
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SPLIT_TAG]))
-    splits: dict[str, list[int]] = {name: [] for name in SPLITS}
     groups = (
         list(range(config.n_cucumber_demos)),
         list(range(config.n_cucumber_demos, config.n_demos)),
     )
+    return _stratified_splits(groups, config.split_fractions, rng)
+
+
+def _stratified_splits(
+    groups: tuple[list[int], ...], fractions: tuple[float, ...], rng: np.random.Generator
+) -> dict[str, list[int]]:
+    """Each group of demonstration ids permuted and cut into the splits by ``fractions`` (largest remainder)."""
+    splits: dict[str, list[int]] = {name: [] for name in SPLITS}
     for ids in groups:
         n = len(ids)
-        exact = [f * n for f in config.split_fractions]
+        exact = [f * n for f in fractions]
         counts = [math.floor(x) for x in exact]
         order = sorted(range(3), key=lambda k: (-(exact[k] - counts[k]), k))
         for k in order[: n - sum(counts)]:
@@ -346,9 +354,7 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     shape = np.array([shape_obj.length_m, shape_obj.radius_m], dtype=np.float32)
     veg_id = VEGETABLES.index(vegetable)
 
-    cols: dict[str, list[Any]] = {k: [] for k in _ROW_KEYS}
-    boxes_before: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
-    boxes_after: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
+    cuts = CutRows()
     end = "planned"
     extra: dict[str, Any] = {}
     for step in range(planned + 1):
@@ -365,30 +371,7 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
             break
         action = np.array([thickness], dtype=np.float32)
         next_obs, _reward, terminated, truncated, next_info = env.step(action)
-        created = bool(next_info["slice_created"])
-        n_slices = int(next_info["num_slices"])
-        cols["pixels_before"].append(np.asarray(obs["pixels"], dtype=np.uint8))
-        cols["pixels_after"].append(np.asarray(next_obs["pixels"], dtype=np.uint8))
-        cols["labels_before"].append(np.asarray(info["segmentation"], dtype=np.int16))
-        cols["labels_after"].append(np.asarray(next_info["segmentation"], dtype=np.int16))
-        cols["commanded_thickness_m"].append(next_info["commanded_thickness_m"])
-        cols["actual_thickness_m"].append(next_info["actual_thickness_m"] if created else math.nan)
-        cols["slice_created"].append(created)
-        cols["stop"].append(bool(next_info["stop"]))
-        cols["slice_class"].append(int(next_info["slice_class"]) if created else -1)
-        cols["remaining_class_before"].append(int(info["remaining_class"]))
-        cols["remaining_class_after"].append(int(next_info["remaining_class"]))
-        cols["vegetable"].append(veg_id)
-        cols["demo"].append(demo)
-        cols["step"].append(step)
-        cols["new_slice_label"].append(FIRST_SLICE_LABEL + n_slices - 1 if created else -1)
-        cols["remaining_length_before_m"].append(info["remaining_length_m"])
-        cols["remaining_length_after_m"].append(next_info["remaining_length_m"])
-        cols["shape"].append(shape)
-        for key, box in _boxes(info, blank_new_slice=True).items():
-            boxes_before[key].append(box)
-        for key, box in _boxes(next_info).items():
-            boxes_after[key].append(box)
+        cuts.add(obs, info, next_obs, next_info, demo=demo, step=step, vegetable=veg_id, shape=shape)
         obs, info = next_obs, next_info
         if next_info["stop"]:
             end = "stop"
@@ -402,7 +385,7 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
             end = "no_room"
             break
 
-    rows = _rows_to_tensordict(cols, boxes_before, boxes_after)
+    rows = cuts.to_tensordict()
     record = {
         "demo": demo,
         "vegetable": vegetable,
@@ -487,6 +470,55 @@ def _rows_to_tensordict(cols, boxes_before, boxes_after) -> TensorDict:
             {k: torch.from_numpy(np.stack(boxes[k]).astype(np.int32)) for k in BOX_KEYS}, batch_size=[n]
         )
     return TensorDict(td, batch_size=[n])
+
+
+class CutRows:
+    """The rows of one episode, one per cut, in the dataset's row format (what every collection records).
+
+    ``add`` takes what the env gave before and after one ``step``: the observations, the infos
+    (segmentation labels, object boxes, thicknesses, classes: an env from :func:`make_env`), and
+    the row's demonstration id, step, vegetable id and ``[length, radius]`` shape.
+    """
+
+    def __init__(self) -> None:
+        self.cols: dict[str, list[Any]] = {k: [] for k in _ROW_KEYS}
+        self.boxes_before: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
+        self.boxes_after: dict[str, list[np.ndarray]] = {k: [] for k in BOX_KEYS}
+
+    def __len__(self) -> int:
+        return len(self.cols["demo"])
+
+    def add(
+        self, obs: Any, info: Any, next_obs: Any, next_info: Any, *, demo: int, step: int, vegetable: int, shape: Any
+    ) -> None:
+        cols = self.cols
+        created = bool(next_info["slice_created"])
+        n_slices = int(next_info["num_slices"])
+        cols["pixels_before"].append(np.asarray(obs["pixels"], dtype=np.uint8))
+        cols["pixels_after"].append(np.asarray(next_obs["pixels"], dtype=np.uint8))
+        cols["labels_before"].append(np.asarray(info["segmentation"], dtype=np.int16))
+        cols["labels_after"].append(np.asarray(next_info["segmentation"], dtype=np.int16))
+        cols["commanded_thickness_m"].append(next_info["commanded_thickness_m"])
+        cols["actual_thickness_m"].append(next_info["actual_thickness_m"] if created else math.nan)
+        cols["slice_created"].append(created)
+        cols["stop"].append(bool(next_info["stop"]))
+        cols["slice_class"].append(int(next_info["slice_class"]) if created else -1)
+        cols["remaining_class_before"].append(int(info["remaining_class"]))
+        cols["remaining_class_after"].append(int(next_info["remaining_class"]))
+        cols["vegetable"].append(vegetable)
+        cols["demo"].append(demo)
+        cols["step"].append(step)
+        cols["new_slice_label"].append(FIRST_SLICE_LABEL + n_slices - 1 if created else -1)
+        cols["remaining_length_before_m"].append(info["remaining_length_m"])
+        cols["remaining_length_after_m"].append(next_info["remaining_length_m"])
+        cols["shape"].append(shape)
+        for key, box in _boxes(info, blank_new_slice=True).items():
+            self.boxes_before[key].append(box)
+        for key, box in _boxes(next_info).items():
+            self.boxes_after[key].append(box)
+
+    def to_tensordict(self) -> TensorDict:
+        return _rows_to_tensordict(self.cols, self.boxes_before, self.boxes_after)
 
 
 def row_schema(image_size: int) -> dict[str, dict[str, Any]]:
@@ -886,12 +918,9 @@ def _count(records: list[dict[str, Any]]) -> dict[str, int]:
     }
 
 
-def _consolidate(partial: Path, config: CollectConfig, shards: list[tuple[TensorDict, dict[str, Any]]]) -> None:
-    data = torch.cat([rows for rows, _ in shards], dim=0)
-    _write_memmap(data, partial / DATA_DIR_NAME)
-    records = [rec for _, rec in shards]
-    splits = make_splits(config)
-    counts = {
+def _counts(records: list[dict[str, Any]], splits: Mapping[str, list[int]]) -> dict[str, Any]:
+    """The manifest's ``counts``: total, per vegetable, per split, per end reason (records indexed by demo id)."""
+    return {
         "total": _count(records),
         "per_vegetable": {veg: _count([r for r in records if r["vegetable"] == veg]) for veg in VEGETABLES},
         "per_split": {name: _count([records[d] for d in ids]) for name, ids in splits.items()},
@@ -899,6 +928,14 @@ def _consolidate(partial: Path, config: CollectConfig, shards: list[tuple[Tensor
             reason: sum(r["end"] == reason for r in records) for reason in ("planned", "stop", "no_room", "truncated")
         },
     }
+
+
+def _consolidate(partial: Path, config: CollectConfig, shards: list[tuple[TensorDict, dict[str, Any]]]) -> None:
+    data = torch.cat([rows for rows, _ in shards], dim=0)
+    _write_memmap(data, partial / DATA_DIR_NAME)
+    records = [rec for _, rec in shards]
+    splits = make_splits(config)
+    counts = _counts(records, splits)
     manifest = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
@@ -922,6 +959,181 @@ def _consolidate(partial: Path, config: CollectConfig, shards: list[tuple[Tensor
     shutil.rmtree(partial / _SHARDS)
     (partial / _PARTIAL_META).unlink()
     _fsync_dir(partial)
+
+
+# ------------------------------------------------------------------------------ grow a dataset
+APPEND_SUFFIX = ".append"
+"""``DIR.append``: where :func:`append_episodes` builds the grown dataset before it replaces ``DIR``."""
+
+
+def manifest_fingerprint(manifest: Mapping[str, Any]) -> str:
+    """sha256 of a manifest's canonical JSON (the manifest holds the data files' content hash): a dataset's identity."""
+    return hashlib.sha256(json.dumps(manifest, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def record_episode(
+    env, choose: Any, *, demo: int, seed: int, vegetable: str | None = None
+) -> tuple[TensorDict, dict[str, Any]]:
+    """Runs one episode with a policy and records every cut as a dataset row (as ``collect_demonstration`` does).
+
+    Args:
+        env: an env from :func:`make_env` (segmentation labels and boxes on: they are the rows'
+            training labels).
+        choose: ``choose(obs, info) -> thickness in metres`` for each step (a planner, with its
+            exploration noise).
+        demo: the demonstration id the rows get (``append_episodes`` renumbers them).
+        seed: the env seed of the episode (``reset(seed=...)``).
+        vegetable: force ``cucumber`` or ``tomato``; None lets the env draw it.
+
+    Returns:
+        ``(rows, record)`` like ``collect_demonstration``'s; the record's ``planned_slices`` is
+        None, ``end`` is "stop", "no_room" (the env ended the episode: no target slice fits) or
+        "truncated", and it adds ``target_class``, ``return`` and ``on_class_slices``.
+    """
+    obs, info = env.reset(seed=int(seed), options={"vegetable": vegetable} if vegetable else None)
+    shape_obj = env.unwrapped.physics.vegetable
+    shape = np.array([shape_obj.length_m, shape_obj.radius_m], dtype=np.float32)
+    vegetable = str(info["vegetable"])
+    cuts = CutRows()
+    total, on_class, step, extra = 0.0, 0, 0, {}
+    while True:
+        action = np.array([float(choose(obs, info))], dtype=np.float32)
+        next_obs, reward, terminated, truncated, next_info = env.step(action)
+        cuts.add(
+            obs, info, next_obs, next_info, demo=demo, step=step, vegetable=VEGETABLES.index(vegetable), shape=shape
+        )
+        total += float(reward)
+        on_class += int(bool(next_info["slice_created"]) and bool(next_info["on_class"]))
+        obs, info, step = next_obs, next_info, step + 1
+        if next_info["stop"]:
+            end = "stop"
+            break
+        if truncated:
+            end = "truncated"
+            if "physics_error" in next_info:
+                extra["physics_error"] = str(next_info["physics_error"])
+            break
+        if terminated:
+            end = "no_room"
+            break
+    rows = cuts.to_tensordict()
+    record = {
+        "demo": demo,
+        "vegetable": vegetable,
+        "seed": int(seed),
+        "planned_slices": None,
+        "rows": int(rows.batch_size[0]),
+        "slices": int(rows["slice_created"].sum()),
+        "stops": int(rows["stop"].sum()),
+        "end": end,
+        "length_m": float(shape_obj.length_m),
+        "radius_m": float(shape_obj.radius_m),
+        "target_class": int(info["target_class"]),
+        "return": total,
+        "on_class_slices": on_class,
+        **extra,
+    }
+    return rows, record
+
+
+def append_episodes(
+    path: str | Path, episodes: list[tuple[TensorDict, dict[str, Any]]], source: Mapping[str, Any]
+) -> Path:
+    """Appends recorded episodes to the dataset at ``path`` as new demonstrations, atomically.
+
+    The episodes become demonstrations ``n, n + 1, ...`` after the dataset's ``n``, split per
+    vegetable into train / validation / test by the collection's fractions (a draw seeded by the
+    collection's seed and ``n``), and the manifest's counts, splits, per-demonstration records and
+    content hash are rewritten; ``appended`` lists every append (its ``source``, demonstrations and
+    rows) and ``lineage`` the fingerprints (:func:`manifest_fingerprint`) of the datasets this one
+    grew from, oldest first. The grown dataset is built in ``DIR.append`` and replaces ``DIR``
+    only when complete: a process killed on the way leaves ``DIR`` as it was (``load_dataset``
+    puts it back if it was killed between the two renames), and the next append discards the
+    unfinished ``DIR.append``.
+
+    Args:
+        path: the dataset ``DIR``.
+        episodes: ``(rows, record)`` pairs from :func:`record_episode` (or ``collect_demonstration``).
+        source: JSON-ready data on where the episodes come from (recorded), e.g. ``{"round": 1}``.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        DatasetError: the dataset does not load, or its env version is not the installed one
+            (rows of two env versions do not mix), or an episode's rows are not in the row format.
+    """
+    path = Path(path)
+    dataset = load_dataset(path)
+    manifest = dataset.manifest
+    if manifest.get("env_version") != _env_version():
+        raise DatasetVersionError(
+            f"{path} was collected with slice_env {manifest.get('env_version')!r}, the new episodes with "
+            f"{_env_version()!r}: rows of two env versions do not mix; collect the dataset again"
+        )
+    build = path.with_name(path.name + APPEND_SUFFIX)
+    if build.exists():
+        shutil.rmtree(build)  # an append that never finished
+    first = len(manifest["demos"])
+    config = dataset.config
+    new_rows, new_records = [], []
+    for i, (rows, record) in enumerate(episodes):
+        missing = _ALL_KEYS - set(rows.keys(include_nested=True))
+        if missing:
+            raise DatasetError(
+                f"episode {i} lacks the row keys {sorted(map(str, missing))}: record it with record_episode"
+            )
+        rows = rows.clone()
+        rows["demo"] = torch.full_like(rows["demo"], first + i)
+        new_rows.append(rows)
+        new_records.append({**record, "demo": first + i})
+    records = [*manifest["demos"], *new_records]
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SPLIT_TAG, first]))
+    groups = tuple([r["demo"] for r in new_records if r["vegetable"] == veg] for veg in VEGETABLES)
+    added = _stratified_splits(groups, config.split_fractions, rng)
+    splits = {name: sorted([*manifest["splits"][name], *added[name]]) for name in SPLITS}
+    build.mkdir(parents=True)
+    data = torch.cat([dataset.data.to_tensordict(), *new_rows], dim=0) if new_rows else dataset.data.to_tensordict()
+    _write_memmap(data, build / DATA_DIR_NAME)
+    grown = {
+        **manifest,
+        "counts": _counts(records, splits),
+        "splits": splits,
+        "demos": records,
+        "package_versions": package_versions(),
+        "appended": [
+            *manifest.get("appended", []),
+            {
+                "source": dict(source),
+                "demos": [first, first + len(new_records)],
+                "rows": sum(r["rows"] for r in new_records),
+            },
+        ],
+        "lineage": [*manifest.get("lineage", []), manifest_fingerprint(manifest)],
+        "content_hash": content_hash(build / DATA_DIR_NAME),
+    }
+    write_json_atomic(build / MANIFEST_NAME, grown)
+    _fsync_dir(build)
+    del dataset, data
+    _publish(build, path)
+    return path
+
+
+def _restore_interrupted_publish(path: Path) -> bool:
+    """Puts back the dataset that a publish (``append_episodes``, ``collect --overwrite``) had moved aside
+    when it was killed between its two renames; True if it did."""
+    if path.exists():
+        return False
+    aside = sorted(p for p in path.parent.glob(f".{path.name}.old-*") if _is_our_manifest(p))
+    if not aside:
+        return False
+    os.replace(aside[-1], path)
+    _fsync_dir(path.parent)
+    build = path.with_name(path.name + APPEND_SUFFIX)
+    if build.exists():
+        shutil.rmtree(build, ignore_errors=True)
+    warnings.warn(f"{path}: restored the dataset an interrupted append or overwrite had moved aside", stacklevel=3)
+    return True
 
 
 # ---------------------------------------------------------------------------------------- load
@@ -996,6 +1208,7 @@ def load_dataset(
         dataset, another format/env version, or data that does not match its hash.
     """
     path = Path(path)
+    _restore_interrupted_publish(path)
     cmd_hint = f"`slice-bench collect --out {_out_of(path)}`"
     if path.name.endswith(PARTIAL_SUFFIX) and not _allow_partial:
         raise IncompleteDatasetError(
