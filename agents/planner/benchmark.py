@@ -25,6 +25,7 @@ from agents.configs import apply_overrides
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
+from agents.planner.loop import LoopConfig, run_loop
 from agents.registry import TrainReport
 from slice_env import ENV_VERSION
 from slice_env.records import write_json_atomic
@@ -66,8 +67,10 @@ class LatentCEMBenchmarkAgent:
         env_id: str = "SliceVegetable-v0",
         name: str = "latent_cem",
         models: PlannerModels | None = None,
+        loop: LoopConfig | None = None,
     ) -> None:
         self.config = config
+        self.loop = loop or LoopConfig()
         self.models = models  # the checkpoint's models already loaded (eval-forward shares them between agents)
         self.pipeline = dict(pipeline or {})
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
@@ -101,6 +104,7 @@ class LatentCEMBenchmarkAgent:
                 for stage, cfg in pipeline.items()
             },
             "checkpoint": None if self.checkpoint is None else str(self.checkpoint),
+            "loop": self.loop.to_dict(),
         }
 
     def pipeline_config(self, budget_env_steps: int, seed: int, image_size: int, camera: str) -> PipelineConfig:
@@ -146,13 +150,14 @@ class LatentCEMBenchmarkAgent:
             image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)
         finally:
             probe.close()
-        config = self.pipeline_config(budget_env_steps, seed, image_size, camera)
+        round0_budget = budget_env_steps if self.loop.rounds == 0 else int(self.loop.round0_share * budget_env_steps)
+        config = self.pipeline_config(round0_budget, seed, image_size, camera)
         if config.collect.n_demos == 0:
             c, t = config.collect.cucumber_slices[1] + 1, config.collect.tomato_slices[1] + 1
             raise ValueError(
                 f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration (a cucumber takes "
                 f"up to {c} env steps, a tomato {t}, and the mixed env collects them 2 : 3, {2 * c + 3 * t} at "
-                "a time): give it a larger budget"
+                f"a time; round 0 gets {round0_budget} of them): give it a larger budget"
             )
         if self.workdir is not None:
             work, shared = self.workdir, None
@@ -166,19 +171,42 @@ class LatentCEMBenchmarkAgent:
             trained, reused = _train_record(work, config, self.name), False
         else:
             trained, reused = _train_shared(work, config, self.name)
-        self.agent = LatentCEMAgent.from_checkpoint(work / "ckpt", self.config)
+        ckpt, env_steps, loop_record = work / "ckpt", int(trained["env_steps"]), None
+        if self.loop.rounds > 0:
+            # The loop grows its own copy of round 0's dataset: round 0 stays shared and unchanged.
+            if self.workdir is not None:
+                loop_dir = self.workdir / "loop"
+            else:
+                if self._tmp is None:
+                    self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
+                loop_dir = Path(self._tmp.name) / "loop"
+            ckpt, loop_record = run_loop(
+                loop_dir,
+                work / "data",
+                work / "ckpt",
+                env_steps,
+                budget_env_steps,
+                self.loop,
+                self.config,
+                config.forward,
+                seed,
+            )
+            env_steps = int(loop_record["env_steps"])
+        self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
         self._trained = {"pipeline": config.to_dict()}
         details = {
             "demonstrations": config.collect.n_demos,
             "stages": trained["stages"],
             "workdir": str(work) if self.workdir is not None or shared is not None else None,
         }
+        if loop_record is not None:
+            details["loop"] = loop_record
         if shared is not None:
             details["pipeline_cache"] = {"reused": reused, "trained_by": trained.get("trained_by")}
         # A reused pipeline reports the time its training took, so that per-seed training figures
         # do not depend on which job of the key ran first.
         wall = time.perf_counter() - t0 + (float(trained["wall_time_s"]) if reused else 0.0)
-        return TrainReport(env_steps=int(trained["env_steps"]), wall_time_s=wall, details=details)
+        return TrainReport(env_steps=env_steps, wall_time_s=wall, details=details)
 
     def wrap_eval_env(self, env: Any) -> Any:
         assert self.agent is not None, "train() first"
@@ -274,14 +302,15 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: boo
     checkpoint = settings.pop("checkpoint", None)
     workdir = settings.pop("workdir", None)
     pipeline = {k: settings.pop(k) for k in PIPELINE_STAGES if k in settings}
+    loop = apply_overrides(LoopConfig(), dict(settings.pop("loop", {}) or {}))
     known = set(PlannerConfig.__dataclass_fields__)
     unknown = set(settings) - known
     if unknown:
         raise ValueError(
             f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, workdir, collect.*, detector.*, "
-            f"embedding.*, forward.*, {', '.join(sorted(known))}"
+            f"embedding.*, forward.*, loop.*, {', '.join(sorted(known))}"
         )
     config = PlannerConfig(**{"adaptation": adaptation, **settings})
     apply_overrides(PipelineConfig(), pipeline)  # an unknown or invalid pipeline setting fails now, not in train()
     name = "latent_cem_adaptive" if adaptation else "latent_cem"
-    return LatentCEMBenchmarkAgent(config, pipeline, checkpoint, workdir, env_id, name)
+    return LatentCEMBenchmarkAgent(config, pipeline, checkpoint, workdir, env_id, name, loop=loop)

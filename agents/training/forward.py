@@ -679,6 +679,7 @@ def train_forward(
     overwrite: bool = False,
     progress: bool = True,
     max_epochs_this_call: int | None = None,
+    init_from: str | Path | None = None,
 ) -> StageResult:
     """Trains phi on the dataset's demonstrations into ``CKPT_DIR/forward/``.
 
@@ -690,24 +691,29 @@ def train_forward(
         overwrite: discard an existing run in ``forward/``.
         progress: tqdm progress bar.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
+        init_from: a phi checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
 
     Returns:
         A ``StageResult``.
 
     Raises:
-        TrainingError: ``dataset`` is not the one psi was trained on (phi learns from the same env
-            steps, and an independent collection must stay unseen).
+        TrainingError: ``dataset`` is neither the one psi was trained on nor grown from it
+            (``agents.data.append_episodes``): phi learns from the same env steps as psi, and those
+            appended since, and an independent collection must stay unseen.
     """
     config = config or ForwardTrainConfig()
     embedding = read_stage(checkpoint_dir, "embedding")
-    if embedding.dataset.get("fingerprint") != dataset_fingerprint(dataset):
+    known = [dataset_fingerprint(dataset), *dataset.manifest.get("lineage", [])]
+    if embedding.dataset.get("fingerprint") not in known:
         raise TrainingError(
-            f"{getattr(dataset, 'path', 'the dataset')} is not the dataset psi in {checkpoint_dir} was trained on: "
-            "train phi on that one (--data), so that it learns from the same env steps and an independent "
-            "collection stays unseen"
+            f"{getattr(dataset, 'path', 'the dataset')} is not the dataset psi in {checkpoint_dir} was trained on, "
+            "nor grown from it: train phi on that one (--data), so that it learns from the same env steps and an "
+            "independent collection stays unseen"
         )
     model = embedding_model_from(embedding)
     embedding_config = embedding.train_config(EmbeddingTrainConfig)
     detector = load_detector(checkpoint_dir) if config.boxes == "detector" else None
     stage = ForwardStage(dataset, config, model, detector, embedding_config)
-    return run_stage(stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call)
+    return run_stage(
+        stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from
+    )

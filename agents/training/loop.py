@@ -320,6 +320,7 @@ def run_stage(
     overwrite: bool = False,
     progress: bool = True,
     max_epochs_this_call: int | None = None,
+    init_from: str | Path | None = None,
 ) -> StageResult:
     """Trains one stage into ``out_dir / stage.name`` (see the module docstring).
 
@@ -331,6 +332,9 @@ def run_stage(
         overwrite: discard an existing run in the stage's folder.
         progress: a tqdm bar over the epochs.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
+        init_from: a checkpoint of this stage whose weights the model starts from instead of its
+            seeded initialisation (a warm start: a new optimizer and schedule over ``epochs``; the
+            checkpoint must fit the config and have been trained on the same upstream models).
 
     Returns:
         A ``StageResult``.
@@ -351,6 +355,10 @@ def run_stage(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         model = stage.build_model()
+        if init_from is not None:
+            start = read_checkpoint(init_from, stage.name)
+            check_upstream(init_from, start.get("upstream"), upstream, stage.name)
+            load_state(model, start["model_state"], Path(init_from))
         optimizer = stage.build_optimizer(model)
         rng = Randomness(torch.Generator().manual_seed(config.seed), np.random.default_rng(config.seed))
         start_epoch = 0

@@ -1,0 +1,256 @@
+"""The model-based loop: the latent CEM agent acts, what happened joins the dataset, phi is refit, repeat.
+
+Round 0 is the scripted pipeline (``agents.pipeline.train_pipeline``: collection, detector, psi,
+phi), which the benchmark's jobs of one configuration share. :func:`run_loop` then runs rounds
+``1..R`` in a folder of its own, each within its share of the budget that round 0 left:
+
+1. **act**: the current planner (a cheaper CEM than the evaluation's: ``candidates`` /
+   ``iterations``) plans every step of seeded episodes on the collection's env (segmentation
+   labels and boxes on: they are the rows' training labels); the executed command is the
+   planner's times ``exp(noise * e)``, ``e ~ N(0, 1)``, ``noise`` annealed linearly from
+   ``noise_start`` (round 1) to ``noise_end`` (round R), clipped to the action range. An episode
+   starts only while the round's share still holds the env's longest episode (24 steps), so the
+   budget is never passed;
+2. **record**: every cut becomes a dataset row (``agents.data.record_episode``), and the round's
+   episodes are appended to the loop's copy of the dataset (``agents.data.append_episodes``:
+   atomic, the manifest's splits and hashes kept consistent);
+3. **refit**: phi is trained ``refit_epochs`` epochs on the grown dataset, starting from the
+   previous round's weights (``round_NN/ckpt/forward``, beside copies of round 0's detector and
+   psi, which stay as they are).
+
+Everything is seeded from the job's seed: the episodes' env seeds and the exploration noise come
+from ``SeedSequence(seed, spawn_key=(LOOP_TAG, round))``, the refits from the forward config's
+seed. The returned record holds one row per round: env steps so far, the collecting episodes'
+mean return and on-class rate, phi's validation loss, and the wall time of collection (planning
+included), planning alone and refit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.data import CollectConfig, append_episodes, load_dataset, make_env, record_episode
+from agents.planner.agent import LatentCEMAgent
+from agents.planner.config import PlannerConfig
+from agents.training.forward import ForwardTrainConfig, train_forward
+from slice_env import NUM_SLICE_POOL
+from slice_env.records import write_json_atomic
+from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
+
+LOOP_TAG = 0x100B
+"""Entropy word that separates the loop's draws from the collection's and the training's."""
+LONGEST_EPISODE = NUM_SLICE_POOL
+"""The env's time limit in steps: an episode of the loop starts only if this many steps are left."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The model-based loop's settings (``latent_cem``'s ``loop.*``)."""
+
+    rounds: int = 0
+    """Rounds of act-record-refit after round 0 (0: round 0 only, the scripted pipeline)."""
+    round0_share: float = 0.5
+    """Share of the budget round 0's scripted collection may use when the loop runs (its size follows it)."""
+    noise_start: float = 0.3
+    """Exploration: std of the log-normal factor on the executed command in round 1."""
+    noise_end: float = 0.05
+    """... and in the last round (linear in between)."""
+    candidates: int = 64
+    """The rounds' CEM candidates (the evaluation keeps the planner's own)."""
+    iterations: int = 4
+    """The rounds' CEM iterations."""
+    refit_epochs: int = 10
+    """phi's epochs on the grown dataset after each round, from its last weights."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.rounds, int) or self.rounds < 0:
+            raise ValueError(f"loop.rounds must be an int >= 0, got {self.rounds!r}")
+        if not 0.0 < self.round0_share <= 1.0:
+            raise ValueError(f"loop.round0_share must be in (0, 1], got {self.round0_share!r}")
+        if self.noise_start < 0 or self.noise_end < 0:
+            raise ValueError("loop.noise_start and loop.noise_end must be >= 0")
+        for name in ("candidates", "iterations", "refit_epochs"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"loop.{name} must be an int >= 1, got {getattr(self, name)!r}")
+
+    def noise(self, round_index: int) -> float:
+        """The exploration noise of round ``round_index`` (1-based)."""
+        if self.rounds <= 1:
+            return self.noise_start
+        t = (round_index - 1) / (self.rounds - 1)
+        return self.noise_start + t * (self.noise_end - self.noise_start)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def round_budgets(total: int, rounds: int) -> list[int]:
+    """``total`` env steps split over ``rounds`` rounds as evenly as whole steps allow."""
+    if rounds <= 0:
+        return []
+    base, extra = divmod(int(total), rounds)
+    return [base + (1 if r < extra else 0) for r in range(rounds)]
+
+
+def _copy_upstream(source_ckpt: Path, dest_ckpt: Path) -> None:
+    """Round 0's detector and psi beside a round's phi (the planner loads one ``CKPT_DIR``)."""
+    for stage in ("detector", "embedding"):
+        if (source_ckpt / stage).is_dir() and not (dest_ckpt / stage).is_dir():
+            shutil.copytree(source_ckpt / stage, dest_ckpt / stage)
+
+
+def collect_round(
+    agent: LatentCEMAgent,
+    collect: CollectConfig,
+    budget: int,
+    noise: float,
+    seed: int,
+    round_index: int,
+) -> tuple[list[Any], dict[str, Any]]:
+    """Episodes of the planner with exploration noise, within ``budget`` env steps.
+
+    Returns:
+        ``(episodes, stats)``: ``(rows, record)`` pairs for ``append_episodes``, and the round's
+        env steps, episodes, mean return, on-class rate and planning time.
+    """
+    root = np.random.SeedSequence(int(seed), spawn_key=(LOOP_TAG, int(round_index)))
+    noise_rng = np.random.default_rng(root.spawn(1)[0])
+    env_seeds = root.generate_state(max(1, budget), dtype=np.uint32)
+    env = make_env(collect)
+    episodes, steps, plan_time = [], 0, 0.0
+    agent.perception.check_env(env)
+    try:
+        while budget - steps >= LONGEST_EPISODE:
+            episode_seed = int(env_seeds[len(episodes)])
+            agent.reset(episode_seed)
+
+            def choose(obs: Mapping[str, Any], info: Mapping[str, Any]) -> float:
+                nonlocal plan_time
+                t0 = time.perf_counter()
+                planned = float(np.asarray(agent.act(obs)).reshape(-1)[0])
+                plan_time += time.perf_counter() - t0
+                executed = planned * math.exp(noise * float(noise_rng.standard_normal()))
+                return float(np.clip(executed, ACTION_LOW_M, ACTION_HIGH_M))
+
+            rows, record = record_episode(env, choose, demo=len(episodes), seed=episode_seed)
+            episodes.append((rows, record))
+            steps += record["rows"]
+    finally:
+        env.close()
+    records = [r for _, r in episodes]
+    slices = sum(r["slices"] for r in records)
+    stats = {
+        "env_steps": steps,
+        "episodes": len(records),
+        "mean_return": float(np.mean([r["return"] for r in records])) if records else None,
+        "on_class_rate": sum(r["on_class_slices"] for r in records) / slices if slices else None,
+        "noise": noise,
+        "plan_time_s": plan_time,
+    }
+    return episodes, stats
+
+
+def run_loop(
+    work: str | Path,
+    round0_data: str | Path,
+    round0_ckpt: str | Path,
+    round0_env_steps: int,
+    budget: int,
+    loop: LoopConfig,
+    planner: PlannerConfig,
+    forward: ForwardTrainConfig,
+    seed: int,
+) -> tuple[Path, dict[str, Any]]:
+    """Rounds ``1..loop.rounds`` after round 0, in ``work`` (its own copy of round 0's dataset).
+
+    Args:
+        work: the loop's folder (``data/``, ``round_NN/ckpt/``, ``loop.json``).
+        round0_data: round 0's dataset (copied, never changed: other jobs share it).
+        round0_ckpt: round 0's ``CKPT_DIR``.
+        round0_env_steps: the env steps round 0 used.
+        budget: the job's budget: rounds 1..R share what round 0 left.
+        loop: the loop's settings.
+        planner: the evaluation's planner settings (the rounds plan with ``loop``'s CEM).
+        forward: phi's training config (``refit_epochs`` replaces its epochs).
+        seed: the job's training seed.
+
+    Returns:
+        ``(ckpt, record)``: the ``CKPT_DIR`` of the last round, and the loop's record (settings and
+        one row per round), also written to ``work/loop.json``.
+    """
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    data = work / "data"
+    if data.exists():
+        shutil.rmtree(data)  # a loop that was killed starts again from round 0's data
+    shutil.copytree(round0_data, data)
+    collect = load_dataset(data).config
+    ckpt = Path(round0_ckpt)
+    # The rounds plan without the online adaptation: their executed commands carry exploration
+    # noise, which the adaptation would read as the knife's error.
+    rounds_planner = dataclasses.replace(
+        planner,
+        candidates=loop.candidates,
+        elites=min(planner.elites, loop.candidates),
+        iterations=loop.iterations,
+        adaptation=False,
+    )
+    refit = dataclasses.replace(forward, epochs=loop.refit_epochs)
+    used = int(round0_env_steps)
+    rows = []
+    for r, share in enumerate(round_budgets(budget - used, loop.rounds), start=1):
+        t0 = time.perf_counter()
+        agent = LatentCEMAgent.from_checkpoint(ckpt, rounds_planner)
+        try:
+            episodes, stats = collect_round(agent, collect, share, loop.noise(r), seed, r)
+        finally:
+            agent.close()
+        t_collect = time.perf_counter() - t0
+        t_plan = stats.pop("plan_time_s")
+        if not episodes:
+            break
+        append_episodes(data, episodes, {"loop_round": r, "seed": int(seed), "noise": loop.noise(r)})
+        used += stats["env_steps"]
+        t1 = time.perf_counter()
+        next_ckpt = work / f"round_{r:02d}" / "ckpt"
+        if (next_ckpt / "forward").exists():
+            shutil.rmtree(next_ckpt / "forward")  # a refit that was killed starts again
+        next_ckpt.mkdir(parents=True, exist_ok=True)
+        _copy_upstream(Path(round0_ckpt), next_ckpt)
+        result = train_forward(
+            load_dataset(data), next_ckpt, refit, progress=False, init_from=ckpt / "forward" / "best.pt"
+        )
+        ckpt = next_ckpt
+        rows.append(
+            {
+                "round": r,
+                "env_steps_so_far": used,
+                **stats,
+                "rows_in_dataset": int(load_dataset(data, verify=False).manifest["counts"]["total"]["rows"]),
+                "phi_val_loss": result.best_metrics.get("loss"),
+                "phi_best_epoch": result.best_epoch,
+                "wall_time_s": {
+                    "collect": t_collect,
+                    "plan": t_plan,
+                    "refit": time.perf_counter() - t1,
+                },
+            }
+        )
+    record = {
+        "loop": loop.to_dict(),
+        "round0_env_steps": int(round0_env_steps),
+        "env_steps": used,
+        "rounds": rows,
+        "rounds_planner": {"candidates": rounds_planner.candidates, "iterations": rounds_planner.iterations},
+    }
+    write_json_atomic(work / "loop.json", record)
+    return ckpt, record

@@ -1,0 +1,87 @@
+"""The model-based loop on a tiny budget: the budget kept, rounds that grow the dataset, phi refit, seeded."""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import torch
+
+from agents.data import load_dataset
+from agents.planner.benchmark import make_benchmark_agent
+from agents.planner.loop import LONGEST_EPISODE, LoopConfig, round_budgets
+
+# The benchmark tests' tiny latent agent (48 px, two epochs a network, phi on the simulator's boxes)
+# with two rounds of a small CEM.
+TINY_LATENT = {
+    "detector": {"epochs": 2},
+    "embedding": {"epochs": 2},
+    "forward": {"epochs": 2, "full_sequence_epochs": 1, "boxes": "simulator"},
+    "candidates": 16,
+    "elites": 4,
+    "iterations": 2,
+    "loop": {"rounds": 2, "candidates": 16, "iterations": 2, "refit_epochs": 2},
+}
+BUDGET = 160
+make_env = functools.partial(gym.make, "SliceVegetable-v0", image_size=48, arm_visual="primitive")
+
+
+def test_round_budgets_and_noise_schedule() -> None:
+    assert round_budgets(10, 3) == [4, 3, 3] and round_budgets(5, 0) == []
+    loop = LoopConfig(rounds=3, noise_start=0.3, noise_end=0.1)
+    assert [round(loop.noise(r), 6) for r in (1, 2, 3)] == [0.3, 0.2, 0.1]
+    with pytest.raises(ValueError, match="loop.rounds"):
+        LoopConfig(rounds=-1)
+    with pytest.raises(ValueError, match="LoopConfig has no field 'nosuch'"):
+        make_benchmark_agent("SliceVegetable-v0", {"loop": {"nosuch": 1}})
+
+
+def _train(workdir: Path) -> tuple[dict, dict]:
+    agent = make_benchmark_agent("SliceVegetable-v0", {**TINY_LATENT, "workdir": str(workdir)})
+    try:
+        report = agent.train(make_env, BUDGET, seed=11)
+        weights = {k: v.clone() for k, v in agent.agent.forward.state_dict().items()}
+    finally:
+        agent.close()
+    return dict(report.details), {"env_steps": report.env_steps, "weights": weights}
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory) -> tuple:
+    return _train(tmp_path_factory.mktemp("a")), _train(tmp_path_factory.mktemp("b")), tmp_path_factory
+
+
+def test_the_loop_keeps_the_budget_grows_the_dataset_and_refits_phi(two_runs) -> None:
+    (details, out), _, _ = two_runs
+    loop = details["loop"]
+    rounds = loop["rounds"]
+    assert [r["round"] for r in rounds] == [1, 2]
+    # Round 0 used at most its share; the rounds shared the rest, never starting an episode that could pass it.
+    assert loop["round0_env_steps"] <= BUDGET // 2
+    shares = round_budgets(BUDGET - loop["round0_env_steps"], 2)
+    for row, share in zip(rounds, shares, strict=True):
+        assert 0 < row["env_steps"] <= share and row["episodes"] >= 1
+        assert share - row["env_steps"] < LONGEST_EPISODE  # it stopped only when no whole episode fitted
+        assert row["phi_val_loss"] is None or row["phi_val_loss"] > 0
+        assert set(row["wall_time_s"]) == {"collect", "plan", "refit"}
+    assert out["env_steps"] == loop["env_steps"] == loop["round0_env_steps"] + sum(r["env_steps"] for r in rounds)
+    assert out["env_steps"] <= BUDGET
+    # The loop's dataset holds round 0's rows and every round's, and loads (its hash verified).
+    data = load_dataset(Path(details["workdir"]) / "loop" / "data")
+    assert len(data) == loop["env_steps"] == rounds[-1]["rows_in_dataset"]
+    assert [a["source"]["loop_round"] for a in data.manifest["appended"]] == [1, 2]
+    # Round 0's own dataset is unchanged (other jobs share it).
+    assert "appended" not in load_dataset(Path(details["workdir"]) / "data").manifest
+    assert json.loads((Path(details["workdir"]) / "loop" / "loop.json").read_text()) == loop
+
+
+def test_the_loop_is_seeded(two_runs) -> None:
+    (details_a, out_a), (details_b, out_b), _ = two_runs
+    assert out_a["env_steps"] == out_b["env_steps"]
+    strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in details_a["loop"]["rounds"]]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in details_b["loop"]["rounds"]]
+    for name, tensor in out_a["weights"].items():
+        assert torch.equal(tensor, out_b["weights"][name]), name
