@@ -36,3 +36,22 @@ def test_every_evaluation_records_its_commands() -> None:
     spread = result["metrics"]["commands"]
     assert spread["min_mm"] == pytest.approx(min(commands), abs=1e-3) and spread["distinct"] >= 1
     assert all(4.0 - 1e-3 <= c <= 80.0 + 1e-3 for c in commands)
+
+
+def test_the_figures_per_vegetable_split_the_episodes() -> None:
+    env = gym.make("SliceVegetable-v0", image_size=16, arm_visual="primitive", privileged_state=True)
+    try:
+        result = evaluate(registry.make_agent("naive", "SliceVegetable-v0"), env, list(range(8)))
+    finally:
+        env.close()
+    episodes, split = result["episodes"], result["metrics"]["per_vegetable"]
+    assert set(split) == {e["vegetable"] for e in episodes} == {"cucumber", "tomato"}
+    assert sum(v["episodes"] for v in split.values()) == len(episodes)
+    for vegetable, figures in split.items():
+        group = [e for e in episodes if e["vegetable"] == vegetable]
+        assert figures["mean_return"] == pytest.approx(np.mean([e["return"] for e in group]))
+        slices = sum(e["slices"] for e in group)
+        assert figures["on_class_rate"] == pytest.approx(sum(e["on_class_slices"] for e in group) / slices)
+    # The episode-weighted mean of the per-vegetable returns is the overall mean return.
+    overall = sum(v["mean_return"] * v["episodes"] for v in split.values()) / len(episodes)
+    assert overall == pytest.approx(result["metrics"]["mean_return"])

@@ -59,7 +59,8 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
         ``{"metrics": ..., "episodes": [...]}``: mean return, on-class slice rate (on-class slices
         over slices), mean ``|actual - target|`` in mm over slices, STOP rate (episodes ending in a
         STOP), mean slices, steps, the time spent deciding and the decisions per second, and the
-        spread of the commands over all episodes (``commands``: :func:`command_spread`). Each
+        spread of the commands over all episodes (``commands``: :func:`command_spread`), and the
+        same figures per vegetable (``per_vegetable``: :func:`per_vegetable`). Each
         episode lists its ``cuts``: ``[step, |actual - target| mm, cuttable length before the cut
         mm, target mm]`` per slice (a cut with less than a target slice left is the remainder),
         and its ``commands_mm``: every step's command (after the env's clipping, to the micrometre).
@@ -135,5 +136,27 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
         "inference_time_s": act_time,
         "inference_actions_per_s": decisions / act_time if act_time > 0 else None,
         "commands": command_spread(all_commands),
+        "per_vegetable": per_vegetable(episodes),
     }
     return {"metrics": metrics, "episodes": episodes}
+
+
+def per_vegetable(episodes: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The evaluation's figures per vegetable (the mixed env's episodes split by what they sliced).
+
+    Returns:
+        ``{vegetable: {episodes, mean_return, on_class_rate, mean_abs_error_mm, stop_rate}}`` for
+        each vegetable that some episode had (rates over that vegetable's slices and episodes).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for vegetable in sorted({e["vegetable"] for e in episodes}):
+        group = [e for e in episodes if e["vegetable"] == vegetable]
+        slices = sum(e["slices"] for e in group)
+        out[vegetable] = {
+            "episodes": len(group),
+            "mean_return": float(np.mean([e["return"] for e in group])),
+            "on_class_rate": sum(e["on_class_slices"] for e in group) / slices if slices else None,
+            "mean_abs_error_mm": sum(e["sum_abs_error_mm"] for e in group) / slices if slices else None,
+            "stop_rate": float(np.mean([e["stop"] for e in group])),
+        }
+    return out
