@@ -15,7 +15,7 @@ from agents.planner.benchmark import make_benchmark_agent
 from agents.planner.loop import LONGEST_EPISODE, LoopConfig, round_budgets
 
 # The benchmark tests' tiny latent agent (48 px, two epochs a network, phi on the simulator's boxes)
-# with two rounds of a small CEM.
+# with two rounds of a small CEM; psi is refit after the second.
 TINY_LATENT = {
     "detector": {"epochs": 2},
     "embedding": {"epochs": 2},
@@ -23,14 +23,26 @@ TINY_LATENT = {
     "candidates": 16,
     "elites": 4,
     "iterations": 2,
-    "loop": {"rounds": 2, "candidates": 16, "iterations": 2, "refit_epochs": 2},
+    "loop": {
+        "rounds": 2,
+        "round_env_steps": 50,
+        "candidates": 16,
+        "iterations": 2,
+        "refit_epochs": 2,
+        "psi_refit_every": 2,
+        "psi_refit_epochs": 1,
+    },
 }
 BUDGET = 160
 make_env = functools.partial(gym.make, "SliceVegetable-v0", image_size=48, arm_visual="primitive")
 
 
 def test_round_budgets_and_noise_schedule() -> None:
-    assert round_budgets(10, 3) == [4, 3, 3] and round_budgets(5, 0) == []
+    loop = LoopConfig(rounds=3, round_env_steps=100)
+    assert round_budgets(1000, loop) == [100, 100, 100]
+    assert round_budgets(230, loop) == [100, 100, 30]
+    assert round_budgets(210, loop) == [100, 100]  # 10 steps hold no whole episode (24)
+    assert round_budgets(1000, LoopConfig(rounds=0)) == []
     loop = LoopConfig(rounds=3, noise_start=0.3, noise_end=0.1)
     assert [round(loop.noise(r), 6) for r in (1, 2, 3)] == [0.3, 0.2, 0.1]
     with pytest.raises(ValueError, match="loop.rounds"):
@@ -61,7 +73,7 @@ def test_the_loop_keeps_the_budget_grows_the_dataset_and_refits_phi(two_runs) ->
     assert [r["round"] for r in rounds] == [1, 2]
     # Round 0 used at most its share; the rounds shared the rest, never starting an episode that could pass it.
     assert loop["round0_env_steps"] <= BUDGET // 2
-    shares = round_budgets(BUDGET - loop["round0_env_steps"], 2)
+    shares = round_budgets(BUDGET - loop["round0_env_steps"], LoopConfig(rounds=2, round_env_steps=50))
     for row, share in zip(rounds, shares, strict=True):
         assert 0 < row["env_steps"] <= share and row["episodes"] >= 1
         assert share - row["env_steps"] < LONGEST_EPISODE  # it stopped only when no whole episode fitted
@@ -76,6 +88,15 @@ def test_the_loop_keeps_the_budget_grows_the_dataset_and_refits_phi(two_runs) ->
     # Round 0's own dataset is unchanged (other jobs share it).
     assert "appended" not in load_dataset(Path(details["workdir"]) / "data").manifest
     assert json.loads((Path(details["workdir"]) / "loop" / "loop.json").read_text()) == loop
+    # psi was refit after round 2 only: round 1 plans with round 0's psi, round 2 with its own,
+    # and round 2's phi was trained on it (the planner loaded it, which checks that).
+    assert [r["psi_refit"] for r in rounds] == [False, True]
+    psi = {
+        name: (Path(details["workdir"]) / "loop" / name / "ckpt" / "embedding" / "best.pt").read_bytes()
+        for name in ("round_01", "round_02")
+    }
+    assert psi["round_01"] == (Path(details["workdir"]) / "ckpt" / "embedding" / "best.pt").read_bytes()
+    assert psi["round_02"] != psi["round_01"]
 
 
 def test_the_loop_is_seeded(two_runs) -> None:

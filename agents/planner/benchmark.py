@@ -190,6 +190,7 @@ class LatentCEMBenchmarkAgent:
                 self.config,
                 config.forward,
                 seed,
+                embedding=config.embedding,
             )
             env_steps = int(loop_record["env_steps"])
         self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)

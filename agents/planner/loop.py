@@ -2,7 +2,8 @@
 
 Round 0 is the scripted pipeline (``agents.pipeline.train_pipeline``: collection, detector, psi,
 phi), which the benchmark's jobs of one configuration share. :func:`run_loop` then runs rounds
-``1..R`` in a folder of its own, each within its share of the budget that round 0 left:
+``1..R`` in a folder of its own, each within ``round_env_steps`` of the budget that round 0 left
+(:func:`round_budgets`):
 
 1. **act**: the current planner (a cheaper CEM than the evaluation's: ``candidates`` /
    ``iterations``) plans every step of seeded episodes on the collection's env (segmentation
@@ -14,9 +15,10 @@ phi), which the benchmark's jobs of one configuration share. :func:`run_loop` th
 2. **record**: every cut becomes a dataset row (``agents.data.record_episode``), and the round's
    episodes are appended to the loop's copy of the dataset (``agents.data.append_episodes``:
    atomic, the manifest's splits and hashes kept consistent);
-3. **refit**: phi is trained ``refit_epochs`` epochs on the grown dataset, starting from the
-   previous round's weights (``round_NN/ckpt/forward``, beside copies of round 0's detector and
-   psi, which stay as they are).
+3. **refit**: every ``psi_refit_every``-th round (0: never) psi is trained ``psi_refit_epochs``
+   epochs on the grown dataset from its last weights; then phi ``refit_epochs`` epochs, from the
+   previous round's weights, into ``round_NN/ckpt/`` beside copies of the detector (round 0's)
+   and of the psi it plans with.
 
 Everything is seeded from the job's seed: the episodes' env seeds and the exploration noise come
 from ``SeedSequence(seed, spawn_key=(LOOP_TAG, round))``, the refits from the forward config's
@@ -41,6 +43,7 @@ import numpy as np
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, record_episode
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
+from agents.training import EmbeddingTrainConfig, train_embedding
 from agents.training.forward import ForwardTrainConfig, train_forward
 from slice_env import NUM_SLICE_POOL
 from slice_env.records import write_json_atomic
@@ -57,7 +60,9 @@ class LoopConfig:
     """The model-based loop's settings (``latent_cem``'s ``loop.*``)."""
 
     rounds: int = 0
-    """Rounds of act-record-refit after round 0 (0: round 0 only, the scripted pipeline)."""
+    """Rounds of act-record-refit after round 0, at most (0: round 0 only, the scripted pipeline)."""
+    round_env_steps: int = 1000
+    """Env steps each round may use; the loop ends earlier when the budget has no room for another episode."""
     round0_share: float = 0.5
     """Share of the budget round 0's scripted collection may use when the loop runs (its size follows it)."""
     noise_start: float = 0.3
@@ -70,15 +75,20 @@ class LoopConfig:
     """The rounds' CEM iterations."""
     refit_epochs: int = 10
     """phi's epochs on the grown dataset after each round, from its last weights."""
+    psi_refit_every: int = 0
+    """Refit psi (from its last weights) after every k-th round, before phi; 0: never (round 0's psi throughout)."""
+    psi_refit_epochs: int = 3
+    """psi's epochs on the grown dataset when it is refit."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.rounds, int) or self.rounds < 0:
-            raise ValueError(f"loop.rounds must be an int >= 0, got {self.rounds!r}")
+        for name in ("rounds", "psi_refit_every"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
+                raise ValueError(f"loop.{name} must be an int >= 0, got {getattr(self, name)!r}")
         if not 0.0 < self.round0_share <= 1.0:
             raise ValueError(f"loop.round0_share must be in (0, 1], got {self.round0_share!r}")
         if self.noise_start < 0 or self.noise_end < 0:
             raise ValueError("loop.noise_start and loop.noise_end must be >= 0")
-        for name in ("candidates", "iterations", "refit_epochs"):
+        for name in ("round_env_steps", "candidates", "iterations", "refit_epochs", "psi_refit_epochs"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"loop.{name} must be an int >= 1, got {getattr(self, name)!r}")
 
@@ -93,19 +103,22 @@ class LoopConfig:
         return dataclasses.asdict(self)
 
 
-def round_budgets(total: int, rounds: int) -> list[int]:
-    """``total`` env steps split over ``rounds`` rounds as evenly as whole steps allow."""
-    if rounds <= 0:
-        return []
-    base, extra = divmod(int(total), rounds)
-    return [base + (1 if r < extra else 0) for r in range(rounds)]
+def round_budgets(left: int, loop: LoopConfig) -> list[int]:
+    """The env steps each round may use: ``round_env_steps`` while the ``left`` budget lasts, the
+    last round what remains, no round without room for one whole episode."""
+    shares, left = [], int(left)
+    while len(shares) < loop.rounds and left >= LONGEST_EPISODE:
+        shares.append(min(loop.round_env_steps, left))
+        left -= shares[-1]
+    return shares
 
 
-def _copy_upstream(source_ckpt: Path, dest_ckpt: Path) -> None:
-    """Round 0's detector and psi beside a round's phi (the planner loads one ``CKPT_DIR``)."""
-    for stage in ("detector", "embedding"):
-        if (source_ckpt / stage).is_dir() and not (dest_ckpt / stage).is_dir():
-            shutil.copytree(source_ckpt / stage, dest_ckpt / stage)
+def _copy_stage(source_ckpt: Path, dest_ckpt: Path, stage: str) -> None:
+    """A stage's folder copied into a round's ``CKPT_DIR`` (the planner loads one folder), replacing what is there."""
+    if (dest_ckpt / stage).exists():
+        shutil.rmtree(dest_ckpt / stage)
+    if (source_ckpt / stage).is_dir():
+        shutil.copytree(source_ckpt / stage, dest_ckpt / stage)
 
 
 def collect_round(
@@ -169,6 +182,7 @@ def run_loop(
     planner: PlannerConfig,
     forward: ForwardTrainConfig,
     seed: int,
+    embedding: EmbeddingTrainConfig | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Rounds ``1..loop.rounds`` after round 0, in ``work`` (its own copy of round 0's dataset).
 
@@ -182,6 +196,7 @@ def run_loop(
         planner: the evaluation's planner settings (the rounds plan with ``loop``'s CEM).
         forward: phi's training config (``refit_epochs`` replaces its epochs).
         seed: the job's training seed.
+        embedding: psi's training config, for ``psi_refit_every`` (``psi_refit_epochs`` replaces its epochs).
 
     Returns:
         ``(ckpt, record)``: the ``CKPT_DIR`` of the last round, and the loop's record (settings and
@@ -207,7 +222,7 @@ def run_loop(
     refit = dataclasses.replace(forward, epochs=loop.refit_epochs)
     used = int(round0_env_steps)
     rows = []
-    for r, share in enumerate(round_budgets(budget - used, loop.rounds), start=1):
+    for r, share in enumerate(round_budgets(budget - used, loop), start=1):
         t0 = time.perf_counter()
         agent = LatentCEMAgent.from_checkpoint(ckpt, rounds_planner)
         try:
@@ -222,13 +237,19 @@ def run_loop(
         used += stats["env_steps"]
         t1 = time.perf_counter()
         next_ckpt = work / f"round_{r:02d}" / "ckpt"
-        if (next_ckpt / "forward").exists():
-            shutil.rmtree(next_ckpt / "forward")  # a refit that was killed starts again
-        next_ckpt.mkdir(parents=True, exist_ok=True)
-        _copy_upstream(Path(round0_ckpt), next_ckpt)
-        result = train_forward(
-            load_dataset(data), next_ckpt, refit, progress=False, init_from=ckpt / "forward" / "best.pt"
-        )
+        if next_ckpt.exists():
+            shutil.rmtree(next_ckpt)  # a refit that was killed starts again
+        next_ckpt.mkdir(parents=True)
+        grown = load_dataset(data)
+        _copy_stage(Path(round0_ckpt), next_ckpt, "detector")
+        psi_refit = bool(loop.psi_refit_every) and r % loop.psi_refit_every == 0
+        if psi_refit:
+            psi = dataclasses.replace(embedding or EmbeddingTrainConfig(), epochs=loop.psi_refit_epochs)
+            train_embedding(grown, next_ckpt, psi, progress=False, init_from=ckpt / "embedding" / "best.pt")
+        else:
+            _copy_stage(ckpt, next_ckpt, "embedding")
+        result = train_forward(grown, next_ckpt, refit, progress=False, init_from=ckpt / "forward" / "best.pt")
+        del grown
         ckpt = next_ckpt
         rows.append(
             {
@@ -236,6 +257,7 @@ def run_loop(
                 "env_steps_so_far": used,
                 **stats,
                 "rows_in_dataset": int(load_dataset(data, verify=False).manifest["counts"]["total"]["rows"]),
+                "psi_refit": psi_refit,
                 "phi_val_loss": result.best_metrics.get("loss"),
                 "phi_best_epoch": result.best_epoch,
                 "wall_time_s": {

@@ -518,6 +518,7 @@ def train_embedding(
     progress: bool = True,
     max_epochs_this_call: int | None = None,
     detector: SegmentationNet | None = None,
+    init_from: str | Path | None = None,
 ) -> StageResult:
     """Trains psi and its heads on the train split's crops; picks the epoch on validation.
 
@@ -531,6 +532,7 @@ def train_embedding(
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         detector: the detector net for ``config.boxes == "detector"`` (default: loaded from
             ``CKPT_DIR/detector/best.pt``).
+        init_from: a psi checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
 
     Returns:
         A ``StageResult``.
@@ -548,4 +550,4 @@ def train_embedding(
             )
         detector = load_detector(out_dir)
     stage = EmbeddingStage(dataset, config, detector if config.boxes == "detector" else None)
-    return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call)
+    return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from)

@@ -334,7 +334,8 @@ def run_stage(
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         init_from: a checkpoint of this stage whose weights the model starts from instead of its
             seeded initialisation (a warm start: a new optimizer and schedule over ``epochs``; the
-            checkpoint must fit the config and have been trained on the same upstream models).
+            weights must fit the config). It may have been trained on other upstream models (the
+            model-based loop refits phi after refitting psi); the new run records the current ones.
 
     Returns:
         A ``StageResult``.
@@ -356,9 +357,7 @@ def run_stage(
         torch.manual_seed(config.seed)
         model = stage.build_model()
         if init_from is not None:
-            start = read_checkpoint(init_from, stage.name)
-            check_upstream(init_from, start.get("upstream"), upstream, stage.name)
-            load_state(model, start["model_state"], Path(init_from))
+            load_state(model, read_checkpoint(init_from, stage.name)["model_state"], Path(init_from))
         optimizer = stage.build_optimizer(model)
         rng = Randomness(torch.Generator().manual_seed(config.seed), np.random.default_rng(config.seed))
         start_epoch = 0
