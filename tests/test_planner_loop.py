@@ -106,3 +106,24 @@ def test_the_loop_is_seeded(two_runs) -> None:
     assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in details_b["loop"]["rounds"]]
     for name, tensor in out_a["weights"].items():
         assert torch.equal(tensor, out_b["weights"][name]), name
+
+
+def test_the_loop_can_start_from_trained_models(two_runs, tmp_path) -> None:
+    (details, _), _, _ = two_runs
+    round0 = Path(details["workdir"])
+    rows = len(load_dataset(round0 / "data"))
+    settings = {
+        "checkpoint": str(round0 / "ckpt"),
+        "workdir": str(tmp_path),
+        **{k: v for k, v in TINY_LATENT.items() if k in ("candidates", "elites", "iterations")},
+        "loop": {"rounds": 1, "round_env_steps": 30, "candidates": 16, "iterations": 2, "refit_epochs": 1},
+    }
+    agent = make_benchmark_agent("SliceVegetable-v0", settings)
+    try:
+        report = agent.train(make_env, rows + 40, seed=5)
+    finally:
+        agent.close()
+    loop = report.details["loop"]
+    assert loop["round0_env_steps"] == rows and [r["round"] for r in loop["rounds"]] == [1]
+    assert rows < report.env_steps == loop["env_steps"] <= rows + 30
+    assert len(load_dataset(tmp_path / "loop" / "data")) == report.env_steps

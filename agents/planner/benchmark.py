@@ -20,13 +20,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.checkpoints import PlannerModels, load_planner_models
+from agents.checkpoints import PlannerModels, load_planner_models, read_stage
 from agents.configs import apply_overrides
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.planner.loop import LoopConfig, run_loop
 from agents.registry import TrainReport
+from agents.training import EmbeddingTrainConfig
+from agents.training.forward import ForwardTrainConfig
 from slice_env import ENV_VERSION
 from slice_env.records import write_json_atomic
 
@@ -45,7 +47,9 @@ class LatentCEMBenchmarkAgent:
     demonstrations as fit when every one takes its most cuts (the collection's largest slice
     count plus its STOP), at most the default collection's, in the default's proportion for the
     mixed env; ``pipeline`` settings replace any of it. With a ``checkpoint`` it plans with those
-    trained models instead and reports the env steps of the dataset they learned from.
+    trained models instead and reports the env steps of the dataset they learned from. With
+    ``loop.rounds > 0`` the model-based loop (``agents.planner.loop``) follows: the rounds start
+    from round 0's models (trained here, or the checkpoint's) and a copy of its dataset.
 
     Args:
         config: the planner's settings.
@@ -141,10 +145,32 @@ class LatentCEMBenchmarkAgent:
                     f"{self.name}: its models learned from {rows} env steps (the dataset at {record.get('path')}), "
                     f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
                 )
-            self.agent = LatentCEMAgent.from_models(models, self.config, checkpoint_dir=self.checkpoint)
-            return TrainReport(
-                env_steps=int(rows or 0), wall_time_s=time.perf_counter() - t0, details={"dataset": record}
-            )
+            details: dict[str, Any] = {"dataset": record}
+            ckpt, env_steps = self.checkpoint, int(rows or 0)
+            if self.loop.rounds > 0:
+                # The loop starts from these models as its round 0, and from the dataset they learned from.
+                if rows is None:
+                    raise ValueError(
+                        f"{self.name}: loop.rounds > 0 from a checkpoint needs the dataset its phi learned from, and "
+                        f"{record.get('path')!r} is gone: restore it, or set loop.rounds=0"
+                    )
+                ckpt, loop_record = run_loop(
+                    self._loop_dir(),
+                    record["path"],
+                    self.checkpoint,
+                    env_steps,
+                    budget_env_steps,
+                    self.loop,
+                    self.config,
+                    models.forward.train_config(ForwardTrainConfig),
+                    seed,
+                    embedding=read_stage(self.checkpoint, "embedding").train_config(EmbeddingTrainConfig),
+                )
+                env_steps, details["loop"] = int(loop_record["env_steps"]), loop_record
+                self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
+            else:
+                self.agent = LatentCEMAgent.from_models(models, self.config, checkpoint_dir=self.checkpoint)
+            return TrainReport(env_steps=env_steps, wall_time_s=time.perf_counter() - t0, details=details)
         probe = make_env()
         try:
             image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)
@@ -174,14 +200,8 @@ class LatentCEMBenchmarkAgent:
         ckpt, env_steps, loop_record = work / "ckpt", int(trained["env_steps"]), None
         if self.loop.rounds > 0:
             # The loop grows its own copy of round 0's dataset: round 0 stays shared and unchanged.
-            if self.workdir is not None:
-                loop_dir = self.workdir / "loop"
-            else:
-                if self._tmp is None:
-                    self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
-                loop_dir = Path(self._tmp.name) / "loop"
             ckpt, loop_record = run_loop(
-                loop_dir,
+                self._loop_dir(),
                 work / "data",
                 work / "ckpt",
                 env_steps,
@@ -208,6 +228,14 @@ class LatentCEMBenchmarkAgent:
         # do not depend on which job of the key ran first.
         wall = time.perf_counter() - t0 + (float(trained["wall_time_s"]) if reused else 0.0)
         return TrainReport(env_steps=env_steps, wall_time_s=wall, details=details)
+
+    def _loop_dir(self) -> Path:
+        """The loop's folder: ``workdir/loop``, or a temporary folder of this job (removed by ``close``)."""
+        if self.workdir is not None:
+            return self.workdir / "loop"
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
+        return Path(self._tmp.name) / "loop"
 
     def wrap_eval_env(self, env: Any) -> Any:
         assert self.agent is not None, "train() first"
