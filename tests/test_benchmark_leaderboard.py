@@ -160,3 +160,25 @@ def test_training_diagnostics_validate_and_are_drawn(boards: dict[str, Path], tm
     name = f"training_{entry['agent']}_{plots.safe_name(entry['env_id'])}.png"
     assert name in {p.name for p in paths}
     assert (tmp_path / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_entries_give_their_figures_per_vegetable(boards: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    board = leaderboard.load(boards["a"])
+    entry = next(e for e in board["entries"] if e["agent"] == "naive")
+    split = entry["per_vegetable"]
+    assert set(split) <= {"cucumber", "tomato"} and split
+    for vegetable, figures in split.items():
+        per_seed = [s["metrics"]["per_vegetable"][vegetable] for s in entry["seeds"]]
+        assert figures["episodes"] == [f["episodes"] for f in per_seed]
+        returns = [f["mean_return"] for f in per_seed]
+        assert figures["mean_return"]["mean"] == pytest.approx(sum(returns) / len(returns))
+        assert figures["normalized_score"]["iqm"] is None  # no oracle in this run: nothing to normalise by
+    # With references on a vegetable, its seeds are normalised by them.
+    rows = [{"metrics": s["metrics"]} for s in entry["seeds"]]
+    refs = {vegetable: {"random": 0.0, "oracle": 2.0} for vegetable in split}
+    normalised = leaderboard._per_vegetable(rows, refs, reps=200, seed=0)
+    for vegetable, figures in normalised.items():
+        assert figures["normalized_score"]["mean"] == pytest.approx(split[vegetable]["mean_return"]["mean"] / 2.0)
+    assert main(["leaderboard", "show", str(boards["a"])]) == 0
+    text = capsys.readouterr().out
+    assert "per vegetable" in text and f"{sorted(split)[0]} on-class" in text

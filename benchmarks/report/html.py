@@ -150,6 +150,10 @@ def render(board: Mapping[str, Any], plot_paths: Sequence[Path] = ()) -> str:
         else:
             parts.append("<p>no random and oracle results for this env: no normalised scores (ranked by return)</p>")
         parts.append(_table(table.table_rows(board, env_id), references))
+        per_vegetable = table.vegetable_rows(board, env_id)
+        if per_vegetable:
+            parts.append("<h3>per vegetable (the episodes split by what they sliced)</h3>")
+            parts.append(_table(per_vegetable, references))
         env_plots = [p for p in plot_paths if p.stem.endswith("_" + plots.safe_name(env_id))]
         if env_plots:
             parts.append("<div class='plots'>" + "".join(_image(p) for p in env_plots) + "</div>")

@@ -31,7 +31,7 @@ from benchmarks.report import stats
 from slice_env.records import to_jsonable, write_json_atomic
 
 FORMAT = "slice-bench-leaderboard"
-SCHEMA_VERSION = "1.0.0"
+SCHEMA_VERSION = "1.1.0"
 SCHEMA_PATH = Path(__file__).resolve().parent / "schemas" / "leaderboard.schema.json"
 # Metrics aggregated with an IQM and its bootstrap CI (scores), and those summarised without (bookkeeping).
 SCORE_METRICS = ("mean_return", "normalized_score", "on_class_rate", "mean_abs_error_mm", "stop_rate")
@@ -181,6 +181,58 @@ def _references(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]
     }
 
 
+PER_VEGETABLE_METRICS = ("normalized_score", "mean_return", "on_class_rate", "mean_abs_error_mm")
+"""The figures an entry gives per vegetable (``per_vegetable``), from the jobs' ``metrics.per_vegetable``."""
+
+
+def _references_per_vegetable(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per env and vegetable: the references' mean return over their seeds on that vegetable's
+    episodes (from job records that split their episodes by vegetable)."""
+    role_of = {name: role for role, name in score_references().items()}
+    refs: dict[str, dict[str, dict[str, list[float]]]] = {}
+    for r in rows:
+        role = role_of.get(r["agent"])
+        for vegetable, figures in (r["metrics"].get("per_vegetable") or {}).items():
+            if role is not None:
+                per = refs.setdefault(r["env_id"], {}).setdefault(vegetable, {})
+                per.setdefault(REFERENCE_KEYS[role], []).append(figures["mean_return"])
+    return {
+        env: {
+            vegetable: {key: sum(v) / len(v) for key, v in d.items()}
+            for vegetable, d in per_env.items()
+            if set(d) == set(REFERENCE_KEYS.values())
+        }
+        for env, per_env in refs.items()
+    }
+
+
+def _per_vegetable(
+    group: Sequence[Mapping[str, Any]], refs: Mapping[str, Mapping[str, float]], reps: int, seed: int
+) -> dict[str, Any] | None:
+    """An entry's figures per vegetable (IQM and CI over seeds), when every seed's record splits them."""
+    splits = [r["metrics"].get("per_vegetable") for r in group]
+    if not all(splits):
+        return None
+    out: dict[str, Any] = {}
+    for vegetable in sorted(set.intersection(*(set(s) for s in splits))):
+        figures = [s[vegetable] for s in splits]
+        ref = refs.get(vegetable)
+        values = {
+            "normalized_score": [
+                stats.normalized_score(f["mean_return"], ref["random"], ref["oracle"]) if ref else None for f in figures
+            ],
+            **{name: [f.get(name) for f in figures] for name in PER_VEGETABLE_METRICS if name != "normalized_score"},
+        }
+        out[vegetable] = {
+            "episodes": [int(f["episodes"]) for f in figures],
+            **{
+                name: stats.summarize(values[name], reps=reps, seed=seed, with_ci=True)
+                for name in PER_VEGETABLE_METRICS
+            },
+        }
+    return out
+
+
 def assemble(
     rows: Iterable[Mapping[str, Any]],
     runs: Sequence[Mapping[str, Any]] = (),
@@ -198,6 +250,7 @@ def assemble(
     """
     rows = [dict(r) for r in rows]
     refs = _references(rows)
+    refs_per_vegetable = _references_per_vegetable(rows)
     groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
     for r in rows:
         ref = refs.get(r["env_id"])
@@ -230,6 +283,7 @@ def assemble(
             }
             for r in group
         }
+        per_vegetable = _per_vegetable(group, refs_per_vegetable.get(env_id, {}), bootstrap_reps, bootstrap_seed)
         entries.append(
             {
                 "agent": agent,
@@ -248,6 +302,7 @@ def assemble(
                 "hyperparameters": first["hyperparameters"],
                 "seeds": [{k: v for k, v in r.items() if k != "_entry"} for r in group],
                 "aggregates": _summaries(group, bootstrap_reps, bootstrap_seed),
+                **({"per_vegetable": per_vegetable} if per_vegetable is not None else {}),
                 "provenance": {
                     "git_commits": sorted({r["provenance"]["git_commit"] or "unknown" for r in group}),
                     "package_versions": group[0]["provenance"]["package_versions"],
@@ -274,6 +329,7 @@ def assemble(
             "bootstrap_seed": int(bootstrap_seed),
         },
         "references": refs,
+        "references_per_vegetable": refs_per_vegetable,
         "entries": entries,
         "comparisons": _comparisons(entries, bootstrap_reps, bootstrap_seed),
         "overall": _overall(entries, bootstrap_reps, bootstrap_seed),

@@ -51,6 +51,42 @@ def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
     return rows
 
 
+def vegetable_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
+    """The env's entries (ranked as in :func:`table_rows`) on each vegetable's episodes: IQM
+    normalised score with its 95 % CI, on-class rate and mean |actual - target| (means over
+    seeds); empty when no entry splits its episodes by vegetable."""
+    entries = ranked(board, env_id)
+    vegetables = sorted({v for e in entries for v in e.get("per_vegetable", {})})
+    if not vegetables:
+        return []
+    rows = []
+    for e in entries:
+        row = {"agent": e["agent"], "budget": str(e["budget"])}
+        for vegetable in vegetables:
+            figures = e.get("per_vegetable", {}).get(vegetable)
+            if figures is None:
+                row.update({f"{vegetable} normalized": "-", f"{vegetable} on-class": "-", f"{vegetable} |err| mm": "-"})
+                continue
+            norm = figures["normalized_score"]
+            ci = norm.get("iqm_ci95")
+            row[f"{vegetable} normalized"] = (
+                f"{_fmt(norm['iqm'])} [{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else _fmt(norm["iqm"])
+            )
+            row[f"{vegetable} on-class"] = _fmt(figures["on_class_rate"]["mean"])
+            row[f"{vegetable} |err| mm"] = _fmt(figures["mean_abs_error_mm"]["mean"])
+        rows.append(row)
+    return rows
+
+
+def _markdown(rows: list[dict[str, str]]) -> list[str]:
+    header = list(rows[0])
+    return [
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+        *("| " + " | ".join(r[h] for h in header) + " |" for r in rows),
+    ]
+
+
 def format_table(board: Mapping[str, Any]) -> str:
     """Markdown tables, one per env, ranked; then duplicates and failures."""
     lines = [f"leaderboard ({board['scale']}): {board['note']}", ""]
@@ -58,10 +94,10 @@ def format_table(board: Mapping[str, Any]) -> str:
         rows = table_rows(board, env_id)
         if not rows:
             continue
-        header = list(rows[0])
-        lines += [f"## {env_id}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        lines += ["| " + " | ".join(r[h] for h in header) + " |" for r in rows]
-        lines.append("")
+        lines += [f"## {env_id}", "", *_markdown(rows), ""]
+        per_vegetable = vegetable_rows(board, env_id)
+        if per_vegetable:
+            lines += [f"### {env_id}, per vegetable", "", *_markdown(per_vegetable), ""]
     if board["duplicates"]:
         lines.append(f"{len(board['duplicates'])} duplicate seed result(s) kept once:")
         for d in board["duplicates"]:
