@@ -160,17 +160,22 @@ def _a2c_space(trial: Any) -> dict[str, Any]:
     }
 
 
-def _off_policy_common(trial: Any) -> dict[str, Any]:
+def _off_policy_common(
+    trial: Any,
+    learning_rates: tuple[float, float] = (3e-5, 3e-3),
+    gammas: tuple[float, ...] = (0.9, 0.95, 0.99),
+    warm_up: tuple[float, ...] = (0.05, 0.1, 0.2),
+) -> dict[str, Any]:
     return {
         "action_space": trial.suggest_categorical("action_space", ACTION_SPACE_CHOICES),
-        "learning_rate": trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", *learning_rates, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [64, 128]),
-        "gamma": trial.suggest_categorical("gamma", [0.9, 0.95, 0.99]),
+        "gamma": trial.suggest_categorical("gamma", list(gammas)),
         "tau": trial.suggest_categorical("tau", [0.005, 0.01, 0.02]),
         # learning_starts is capped at this fraction of the budget (agents.sb3): more uniform
         # warm-up data before the first update.
         "learning_starts": 100000,
-        "learning_starts_max_fraction": trial.suggest_categorical("learning_starts_fraction", [0.05, 0.1, 0.2]),
+        "learning_starts_max_fraction": trial.suggest_categorical("learning_starts_fraction", list(warm_up)),
     }
 
 
@@ -182,10 +187,13 @@ def _sac_space(trial: Any) -> dict[str, Any]:
 
 
 def _td3_space(trial: Any) -> dict[str, Any]:
+    # A first study over the common space (results/tuning/td3_first_space: 3 trials) ended every
+    # trial with the actor pinned at -1 (4 mm): this one adds short horizons (the reward is paid
+    # per slice), lower learning rates, more uniform warm-up and wider exploration noise.
     return {
-        **_off_policy_common(trial),
+        **_off_policy_common(trial, (1e-5, 1e-3), (0.5, 0.8, 0.9, 0.95, 0.99), (0.1, 0.2, 0.3)),
         "noise_type": "normal",
-        "noise_std": trial.suggest_float("noise_std", 0.1, 0.8),
+        "noise_std": trial.suggest_float("noise_std", 0.1, 1.0),
         "policy_delay": trial.suggest_categorical("policy_delay", [1, 2, 4]),
         "target_policy_noise": trial.suggest_categorical("target_policy_noise", [0.1, 0.2, 0.4]),
     }
