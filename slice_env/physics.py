@@ -39,9 +39,8 @@ from slice_env import scene
 from slice_env.task import GRIP_LENGTH_M
 from slice_env.vegetables import VEGETABLE_NAMES, VegetableShape
 
-# World orientation of a hanging tool's wrist-site frame: site x -> world +x (blade normal),
-# site y -> world -y (along the edge), site z -> world -z (out of the wrist, pointing down).
-TOOL_DOWN_MAT = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+# World orientation of a hanging tool's wrist-site frame (w, x, y, z): site x -> world +x (blade
+# normal), site y -> world -y (along the edge), site z -> world -z (out of the wrist, pointing down).
 TOOL_DOWN_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
 
 # IK seeds: an elbow-up configuration for each arm, found once by a search from random starts.
@@ -361,12 +360,6 @@ class SlicePhysics:
         return np.array(out, dtype=np.int64)
 
     # ------------------------------------------------------------------ kinematics
-    def tool_pose(self, data: mujoco.MjData | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """World position and rotation matrix of the cutting arm's nominal tool site."""
-        d = self.data if data is None else data
-        sid = self.cutting_arm.site
-        return d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()
-
     def solve_ik(
         self,
         arm: ArmIds,
@@ -823,12 +816,6 @@ class SlicePhysics:
         self._steps_to_check = REST_CHECK_STEPS
         self._fast_slice_possible = False
         self._touch_check_steps = self._steps_to_touch_check = 1
-
-    def _slice_speeds(self, n: int = scene.NUM_SLICE_POOL) -> np.ndarray:
-        """MuJoCo's sleep measure of the first ``n`` pool bodies: max |qvel * dof_length| (m/s)."""
-        a = self._pool_dof0
-        qvel = self.data.qvel[a : a + 6 * n].reshape(n, 6)
-        return np.max(np.abs(qvel * self._slice_dof_length[:n]), axis=1)
 
     def _contact_pairs(self) -> list[list[int]]:
         """Contact partners, per contact: slice index, ``_BOARD`` or ``_OTHER`` for each side."""

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from slice_env.labels import VegetableType
+from slice_env.labels import vegetable_type
 from slice_env.task import cuttable_length_m
 
 COMMAND_RESOLUTION_MM = 0.1
@@ -91,8 +91,7 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
                 on_class += int(info["on_class"])
                 errors.append(abs(float(info["actual_thickness_m"]) - float(info["target_thickness_m"])) * 1000.0)
                 error_steps.append(steps - 1)
-                kind = VegetableType.TOMATO if info["vegetable"] == "tomato" else VegetableType.CUCUMBER
-                cuttable = cuttable_length_m(remaining, kind)
+                cuttable = cuttable_length_m(remaining, vegetable_type(info["vegetable"]))
                 cut_records.append(
                     [steps - 1, errors[-1], cuttable * 1000.0, float(info["target_thickness_m"]) * 1000.0]
                 )
