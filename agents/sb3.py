@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import copy
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -319,6 +319,24 @@ def _stop_at_budget(budget: int, n_envs: int) -> Any:
     return StopAtBudget()
 
 
+def _at_smaller_budgets(budgets: Sequence[int], n_envs: int, reached: Callable[[int], None]) -> Any:
+    """An SB3 callback that calls ``reached(b)`` for each budget ``b`` at the step where a training of
+    budget ``b`` alone stops (:func:`_stop_at_budget`'s test): the policy is then the one that training ends with."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class AtSmallerBudgets(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.pending = sorted(int(b) for b in budgets)
+
+        def _on_step(self) -> bool:
+            while self.pending and self.num_timesteps + n_envs > self.pending[0]:
+                reached(self.pending.pop(0))
+            return True
+
+    return AtSmallerBudgets()
+
+
 class SB3Agent:
     """One Stable-Baselines3 algorithm as a benchmark agent (``agents.registry.BenchmarkAgent``).
 
@@ -340,8 +358,13 @@ class SB3Agent:
         self._effective: dict[str, Any] = {}
         self._train_envs: Any = None
 
-    def hyperparameters(self) -> dict[str, Any]:
-        """The YAML values, the overrides, the values used (budget-capped), the observation pipeline."""
+    def hyperparameters(self, budget: int | None = None) -> dict[str, Any]:
+        """The YAML values, the overrides, the values used (budget-capped), the observation pipeline.
+
+        ``budget``: the values used by a training of that budget (the record of a smaller budget
+        served on the way, :meth:`same_training`: the same but for the replay buffer's capacity,
+        which it never filled); default: this training's.
+        """
         import stable_baselines3
 
         out: dict[str, Any] = {
@@ -350,7 +373,7 @@ class SB3Agent:
             "env_entry": self.env_id,
             "values": copy.deepcopy(self.params),
             "overrides": copy.deepcopy(self.overrides),
-            "effective": dict(self._effective),
+            "effective": dict(self._effective) if budget is None else sb3_kwargs(self.algo, self.params, budget)[1],
             "action_space": self.action_space,
             "observation": {
                 "keys": list(OBSERVATION_KEYS),
@@ -364,13 +387,36 @@ class SB3Agent:
             out["policy_parameters"] = int(sum(p.numel() for p in self.model.policy.parameters()))
         return out
 
-    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int, callback: Any = None) -> TrainReport:
+    def same_training(self, smaller: int, larger: int) -> bool:
+        """Whether the training of budget ``larger`` passes, at ``smaller`` env steps, through the very
+        policy a training of budget ``smaller`` ends with, so that one training serves both
+        (``train``'s ``on_the_way``): no setting may follow the budget. A linear schedule
+        (``lin_``) does, and so do the off-policy values capped by it (``learning_starts``); the
+        replay buffer's capacity does not matter (it is not full before the smaller budget)."""
+        if any(str(self.params.get(k, "")).startswith("lin_") for k in ("learning_rate", "clip_range")):
+            return False
+        small = {k: v for k, v in sb3_kwargs(self.algo, self.params, smaller)[1].items() if k != "buffer_size"}
+        large = {k: v for k, v in sb3_kwargs(self.algo, self.params, larger)[1].items() if k != "buffer_size"}
+        return small == large
+
+    def train(
+        self,
+        make_env: EnvFactory,
+        budget_env_steps: int,
+        seed: int,
+        callback: Any = None,
+        on_the_way: Sequence[int] = (),
+        at_budget: Callable[[int, TrainReport], None] | None = None,
+    ) -> TrainReport:
         """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget.
 
         The report's details hold ``diagnostics`` (``agents.sb3_diagnostics``): the policy's
         actions and the training returns over training, at most 100 points. ``callback``, an SB3
         callback, runs after those (``slice-bench tune`` evaluates on the way with it); its
-        returning False ends the training there.
+        returning False ends the training there. For each budget of ``on_the_way`` (smaller ones,
+        each :meth:`same_training` as this one), ``at_budget(b, report)`` is called when the
+        training holds the policy a training of budget ``b`` alone ends with; ``report`` is that
+        training's so far (its diagnostics sampled on this budget's marks).
         """
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.monitor import Monitor
@@ -384,9 +430,27 @@ class SB3Agent:
         # seed= seeds torch, numpy, the action space and the envs (env i gets seed + i at its first reset).
         self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
         diagnostics = TrainingDiagnostics(int(budget_env_steps))
+
+        def reached(budget: int) -> None:
+            details = {
+                "n_envs": self.n_envs,
+                "diagnostics": diagnostics.record(),
+                "trained_on_the_way_to": budget_env_steps,
+            }
+            n_updates = getattr(self.model, "_n_updates", None)
+            if n_updates is not None:
+                details["gradient_updates"] = int(n_updates)
+            report = TrainReport(int(self.model.num_timesteps), time.perf_counter() - start, details)
+            assert at_budget is not None
+            at_budget(budget, report)
+
         if budget_env_steps > 0:
             callbacks = [diagnostics, _stop_at_budget(int(budget_env_steps), self.n_envs)]
             callbacks += [callback] if callback is not None else []
+            if on_the_way:
+                if at_budget is None:
+                    raise ValueError("on_the_way needs at_budget")
+                callbacks.append(_at_smaller_budgets(on_the_way, self.n_envs, reached))
             self.model.learn(total_timesteps=int(budget_env_steps), callback=CallbackList(callbacks))
         steps = int(self.model.num_timesteps)
         self._train_envs.close()

@@ -13,11 +13,12 @@ records (``benchmarks.report.publish``) reads them afterwards.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -133,6 +134,34 @@ def plan_jobs(config: RunConfig, store: ResultStore) -> tuple[list[JobSpec], lis
     return jobs, pending, skipped
 
 
+def serve_on_the_way(pending: Sequence[JobSpec]) -> list[JobSpec]:
+    """The pending jobs with, per (agent, env, seed, settings), the smaller budgets that the largest
+    budget's training serves folded into it (``JobSpec.on_the_way``): an agent serves them when it
+    says its trainings are the same up to the smaller budget (``same_training``, SB3's agents)."""
+    from agents.registry import make_agent
+
+    groups: dict[str, list[JobSpec]] = {}
+    for job in pending:
+        key = json.dumps(
+            {k: v for k, v in job.identity().items() if k != "budget"}, sort_keys=True, separators=(",", ":")
+        )
+        groups.setdefault(key, []).append(job)
+    out: list[JobSpec] = []
+    for group in groups.values():
+        group.sort(key=lambda j: j.budget)
+        largest = group[-1]
+        agent = make_agent(largest.agent, largest.env_id, largest.overrides) if len(group) > 1 else None
+        try:
+            same = getattr(agent, "same_training", None)
+            served = [j for j in group[:-1] if same is not None and same(j.budget, largest.budget)]
+        finally:
+            if agent is not None:
+                agent.close()
+        out += [j for j in group[:-1] if j not in served]
+        out.append(dataclasses.replace(largest, on_the_way=tuple(j.budget for j in served)) if served else largest)
+    return sorted(out, key=lambda j: -j.cost_hint_s)
+
+
 def run_benchmark(
     config: RunConfig,
     log: Callable[[str], None] | None = None,
@@ -161,6 +190,8 @@ def run_benchmark(
     started = utc_now()
     store = ResultStore(config.out)
     jobs, pending, skipped = plan_jobs(config, store)
+    if config.on_the_way:
+        pending = serve_on_the_way(pending)
     workers, threads = resolve_workers(config, len(pending))
     cache = str((store.out / "cache").resolve())
     pending = [dataclasses.replace(j, threads=threads, cache_dir=cache) for j in pending]
@@ -176,6 +207,8 @@ def run_benchmark(
     )
 
     def on_result(record: dict[str, Any]) -> None:
+        for passed in record.pop("on_the_way", []):  # the smaller budgets its training served
+            on_result(passed)
         record["run_id"] = run_id
         store.write(record)
         ran.append(record["job_id"])

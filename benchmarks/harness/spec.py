@@ -93,6 +93,10 @@ class RunConfig:
     """Bootstrap replicates of the confidence intervals."""
     bootstrap_seed: int = 0
     """Seed of the bootstrap resampling."""
+    on_the_way: bool = True
+    """Where an agent allows it (SB3 agents whose settings do not follow the budget), one training
+    per (agent, env, seed) serves every budget: the smaller ones are evaluated when it passes them,
+    with the records a training of that budget alone gives (--no-on-the-way: each budget afresh)."""
     retry_failed: bool = True
     """Rerun jobs whose result file records a failure (--no-retry-failed keeps the failure)."""
     report: bool = True
@@ -163,6 +167,10 @@ class JobSpec:
     fingerprint)."""
     cost_hint_s: float = 0.0
     """Estimated seconds (for scheduling only)."""
+    on_the_way: tuple[int, ...] = ()
+    """Smaller budgets of jobs that this job's training serves: evaluated when the training passes
+    them (``agents.sb3.SB3Agent.same_training``), each recorded as its own job (an execution detail:
+    not part of the fingerprint; ``run`` sets it, ``--no-on-the-way`` trains every budget afresh)."""
 
     @property
     def job_id(self) -> str:
@@ -204,7 +212,10 @@ class JobSpec:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> JobSpec:
         """The job of :meth:`to_dict`'s output (records written before a field existed get its default)."""
-        return cls(**dict(d))
+        d = dict(d)
+        if "on_the_way" in d:
+            d["on_the_way"] = tuple(int(b) for b in d["on_the_way"])
+        return cls(**d)
 
 
 def env_kwargs_for(config: RunConfig, privileged_state: bool) -> dict[str, Any]:

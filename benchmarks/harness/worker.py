@@ -10,6 +10,7 @@ average, times). A job that raises returns a ``failed`` record instead: the run 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import platform
@@ -53,6 +54,59 @@ def job_provenance() -> dict[str, Any]:
     }
 
 
+def _new_record(spec: JobSpec) -> dict[str, Any]:
+    return {
+        "format": JOB_FORMAT,
+        "format_version": JOB_FORMAT_VERSION,
+        "job_id": spec.job_id,
+        "fingerprint": spec.fingerprint(),
+        "spec": spec.to_dict(),
+        "started_utc": utc_now(),
+    }
+
+
+def _evaluated(
+    record: dict[str, Any], spec: JobSpec, agent: Any, report: Any, make_env: Any, on_the_way: bool = False
+) -> dict[str, Any]:
+    """``record`` with the agent's evaluation on the job's episodes and what its training reported
+    (``on_the_way``: a smaller budget that a longer training served; its settings as of that budget)."""
+    import slice_env
+
+    env = make_env()
+    try:
+        evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes))
+    finally:
+        env.close()
+    metrics = evaluation["metrics"]
+    metrics.update(
+        env_steps=int(report.env_steps),
+        train_wall_time_s=float(report.wall_time_s),
+        train_steps_per_s=report.env_steps / report.wall_time_s
+        if report.env_steps and report.wall_time_s > 0
+        else None,
+    )
+    extra = agent.inference_details() if hasattr(agent, "inference_details") else {}
+    record.update(
+        status="ok",
+        metrics=metrics,
+        train={"train_seed": train_seed(spec.seed), **dict(report.details)},
+        inference=extra,
+        hyperparameters=agent.hyperparameters(budget=spec.budget) if on_the_way else agent.hyperparameters(),
+        env={"id": spec.env_id, "version": slice_env.ENV_VERSION, "kwargs": dict(spec.env_kwargs)},
+        episodes=evaluation["episodes"],
+    )
+    return record
+
+
+def _finished(record: dict[str, Any], t0: float, load_start: float | None) -> dict[str, Any]:
+    record["finished_utc"] = utc_now()
+    record["wall_time_s"] = time.perf_counter() - t0
+    if record["status"] == "ok":
+        record["metrics"]["wall_time_s"] = record["wall_time_s"]
+    record["provenance"] = {**job_provenance(), "load_average_1m_start": load_start}
+    return to_jsonable(record)
+
+
 def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
     """Runs one job and returns its result record (never raises for a failure of the job itself).
 
@@ -61,25 +115,22 @@ def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
 
     Returns:
         The record written to ``OUT/jobs/<job_id>.json``: ``status`` ``ok`` with metrics, episodes,
-        hyperparameters and provenance, or ``failed`` with the error and its traceback.
+        hyperparameters and provenance, or ``failed`` with the error and its traceback. A job with
+        ``on_the_way`` budgets also returns, under ``on_the_way``, the records of those budgets'
+        jobs, evaluated when its training passed them (each as a job of that budget alone
+        records it; the runner writes them as their own files).
     """
     spec = JobSpec.from_dict(job)
-    started, t0 = utc_now(), time.perf_counter()
+    t0 = time.perf_counter()
     load_start = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-    record: dict[str, Any] = {
-        "format": JOB_FORMAT,
-        "format_version": JOB_FORMAT_VERSION,
-        "job_id": spec.job_id,
-        "fingerprint": spec.fingerprint(),
-        "spec": spec.to_dict(),
-        "started_utc": started,
-    }
+    record = _new_record(spec)
     agent = None
+    passed: list[dict[str, Any]] = []
     try:
         set_threads(spec.threads)
         import gymnasium as gym  # after set_threads: these load torch
 
-        import slice_env
+        import slice_env  # noqa: F401  (registers the envs)
         from agents.registry import get_spec, make_agent
 
         make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
@@ -87,35 +138,25 @@ def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
         if spec.cache_dir is not None and get_spec(spec.agent).shared_training is not None:
             agent.use_cache(spec.cache_dir)
         budget = spec.budget if get_spec(spec.agent).trains else 0
-        report = agent.train(make_env, budget, train_seed(spec.seed))
+        kwargs: dict[str, Any] = {}
+        if spec.on_the_way:
+
+            def at_budget(smaller: int, report: Any) -> None:
+                small = dataclasses.replace(spec, budget=int(smaller), on_the_way=())
+                passed.append(
+                    _finished(
+                        _evaluated(_new_record(small), small, agent, report, make_env, on_the_way=True), t0, load_start
+                    )
+                )
+
+            kwargs = {"on_the_way": tuple(spec.on_the_way), "at_budget": at_budget}
+        report = agent.train(make_env, budget, train_seed(spec.seed), **kwargs)
         if report.env_steps > budget:
             raise BudgetExceededError(
                 f"agent {spec.agent!r} interacted for {report.env_steps} env steps, over its budget of {budget}: "
                 "every env step an agent takes (data collection included) counts against the budget"
             )
-        env = make_env()
-        try:
-            evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes))
-        finally:
-            env.close()
-        metrics = evaluation["metrics"]
-        metrics.update(
-            env_steps=int(report.env_steps),
-            train_wall_time_s=float(report.wall_time_s),
-            train_steps_per_s=report.env_steps / report.wall_time_s
-            if report.env_steps and report.wall_time_s > 0
-            else None,
-        )
-        extra = agent.inference_details() if hasattr(agent, "inference_details") else {}
-        record.update(
-            status="ok",
-            metrics=metrics,
-            train={"train_seed": train_seed(spec.seed), **dict(report.details)},
-            inference=extra,
-            hyperparameters=agent.hyperparameters(),
-            env={"id": spec.env_id, "version": slice_env.ENV_VERSION, "kwargs": dict(spec.env_kwargs)},
-            episodes=evaluation["episodes"],
-        )
+        _evaluated(record, spec, agent, report, make_env)
     except Exception as err:  # the job failed; the run goes on and records why
         record.update(
             status="failed",
@@ -127,9 +168,7 @@ def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
                 agent.close()
             except Exception as err:  # closing must not turn a result into a failure
                 record.setdefault("warnings", []).append(f"agent.close() raised {type(err).__name__}: {err}")
-    record["finished_utc"] = utc_now()
-    record["wall_time_s"] = time.perf_counter() - t0
-    if record["status"] == "ok":
-        record["metrics"]["wall_time_s"] = record["wall_time_s"]
-    record["provenance"] = {**job_provenance(), "load_average_1m_start": load_start}
-    return to_jsonable(record)
+    record = _finished(record, t0, load_start)
+    if passed:
+        record["on_the_way"] = passed
+    return record
