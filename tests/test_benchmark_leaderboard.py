@@ -182,3 +182,12 @@ def test_entries_give_their_figures_per_vegetable(boards: dict[str, Path], capsy
     assert main(["leaderboard", "show", str(boards["a"])]) == 0
     text = capsys.readouterr().out
     assert "per vegetable" in text and f"{sorted(split)[0]} on-class" in text
+
+
+def test_show_as_markdown_prints_only_the_tables(boards: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["leaderboard", "show", "--format", "markdown", str(boards["a"])]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("### SliceVegetable-v0\n\n| rank | agent |") and "leaderboard (" not in text
+    assert "### SliceVegetable-v0, per vegetable" in text
+    assert main(["leaderboard", "show", str(boards["a"])]) == 0
+    assert text.strip() in capsys.readouterr().out.replace("## ", "### ")

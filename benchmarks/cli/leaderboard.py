@@ -20,6 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     show = sub.add_parser("show", help="print the ranked table")
     show.add_argument("file", type=Path, help="leaderboard.json")
+    show.add_argument(
+        "--format",
+        choices=("text", "markdown"),
+        default="text",
+        help="text: the tables with the scale note, duplicates and failures (default); markdown: the ranked "
+        "tables only, as the README's results section holds them",
+    )
     pool = sub.add_parser("merge", help="pool several leaderboards into one (duplicates reported, not doubled)")
     pool.add_argument("files", type=Path, nargs="+", help="leaderboard files, earlier ones win duplicates")
     pool.add_argument("--out", type=Path, required=True, help="merged leaderboard to write")
@@ -39,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         if args.action == "show":
-            print(table.format_table(leaderboard.load(args.file)), end="")
+            board = leaderboard.load(args.file)
+            print(table.format_markdown(board) if args.format == "markdown" else table.format_table(board), end="")
         elif args.action == "merge":
             boards = [leaderboard.load(p) for p in args.files]
             merged = merge.merge(boards, sources=[str(p) for p in args.files])

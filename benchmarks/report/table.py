@@ -87,17 +87,23 @@ def _markdown(rows: list[dict[str, str]]) -> list[str]:
     ]
 
 
-def format_table(board: Mapping[str, Any]) -> str:
-    """Markdown tables, one per env, ranked; then duplicates and failures."""
-    lines = [f"leaderboard ({board['scale']}): {board['note']}", ""]
+def format_markdown(board: Mapping[str, Any], heading: str = "###") -> str:
+    """The ranked tables only, one per env and one per env and vegetable, under ``heading`` titles."""
+    lines: list[str] = []
     for env_id in sorted({e["env_id"] for e in board["entries"]}):
         rows = table_rows(board, env_id)
         if not rows:
             continue
-        lines += [f"## {env_id}", "", *_markdown(rows), ""]
+        lines += [f"{heading} {env_id}", "", *_markdown(rows), ""]
         per_vegetable = vegetable_rows(board, env_id)
         if per_vegetable:
-            lines += [f"### {env_id}, per vegetable", "", *_markdown(per_vegetable), ""]
+            lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(per_vegetable), ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def format_table(board: Mapping[str, Any]) -> str:
+    """Markdown tables, one per env, ranked (:func:`format_markdown`); then duplicates and failures."""
+    lines = [f"leaderboard ({board['scale']}): {board['note']}", "", format_markdown(board, "##")]
     if board["duplicates"]:
         lines.append(f"{len(board['duplicates'])} duplicate seed result(s) kept once:")
         for d in board["duplicates"]:
