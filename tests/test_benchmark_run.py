@@ -367,3 +367,53 @@ def test_the_local_pool_runs_another_job_instead_of_one_that_would_wait(tmp_path
     # waited for the first's training, was started (once nothing else was left).
     assert all(start < first[1] and start < second[0] for start, _ in others)
     assert second[0] >= max(end for _, end in others)
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table from /proc")
+def test_sigterm_stops_the_pool_workers_too(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "benchmarks", "run", "--agents", "random", "--seeds", "2", "--eval-episodes", "2000"]
+    cmd += ["--image-size", "16", "--arm-visual", "primitive", "--workers", "2", "--no-report", "--out", str(tmp_path)]
+    run = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(workers) < 2:  # the pool's two workers (and its tracker)
+            time.sleep(0.5)
+            workers = [p for p in _children(run.pid) if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert len(workers) == 2, "the pool's workers did not start"
+        run.send_signal(signal.SIGTERM)
+        assert run.wait(timeout=30) == 128 + signal.SIGTERM
+        time.sleep(1.0)
+        alive = [
+            p
+            for p in workers
+            if Path(f"/proc/{p}").exists()
+            and "Z" not in Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        ]
+        assert not alive, f"worker processes {alive} outlived the run"
+        assert not list((tmp_path / "jobs").glob("*.json"))  # the jobs in flight left no record: a rerun runs them
+    finally:
+        if run.poll() is None:
+            run.kill()
+        for pid in {*_children(run.pid), *workers}:
+            if Path(f"/proc/{pid}").exists():
+                os.kill(pid, signal.SIGKILL)

@@ -77,6 +77,10 @@ def _list_agents() -> int:
     return 0
 
 
+def _terminated(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def resolve_run_config(args: argparse.Namespace) -> RunConfig:
     """The run's ``RunConfig``: the preset (or the defaults), then ``--config``, then ``--set`` and the named flags.
 
@@ -105,6 +109,11 @@ def resolve_run_config(args: argparse.Namespace) -> RunConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Runs (or resumes) the benchmark; 0 if every job succeeded, 1 if some failed, 2 for a bad command line."""
+    import signal
+
+    # SIGTERM (a scheduler, `kill`) ends the run as Ctrl-C does: the executor stops its workers
+    # instead of leaving them running their jobs to the end.
+    signal.signal(signal.SIGTERM, _terminated)
     from agents.registry import UnknownAgentError
     from benchmarks.harness.executors import ExecutorUnavailable
     from benchmarks.harness.runner import ResultConflictError, plan_jobs, run_benchmark, validate_config

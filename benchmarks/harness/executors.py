@@ -128,7 +128,14 @@ class LocalExecutor:
                     pool.shutdown(wait=False, cancel_futures=True)
                     pool = self._pool()
         except BaseException:
+            # Interrupted (Ctrl-C, or SIGTERM, which `slice-bench run` turns into SystemExit): the
+            # jobs in flight are lost (their records are not written, so a rerun runs them), and
+            # their worker processes must not go on running them.
+            workers = list(getattr(pool, "_processes", {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
+            for process in workers:
+                if process.is_alive():
+                    process.terminate()
             raise
         pool.shutdown(wait=True)
 
