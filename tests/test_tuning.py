@@ -106,6 +106,15 @@ def test_a_study_is_seeded_resumable_and_refuses_another_configuration(tmp_path:
     assert len(extended["trials"]) == 4 and extended["trials"][:3] == resumed["trials"][:3]
     with pytest.raises(TuningError, match="another configuration"):
         study(tmp_path / "a", 4, budget=64)
+    # A recheck trains the best complete trial again on tuning seed 1; the best is then its mean.
+    rechecked = study(tmp_path / "a", 4, recheck=1)
+    assert len(rechecked["trials"]) == 4 and [r["seed_index"] for r in rechecked["rechecks"]] == [1]
+    check = rechecked["rechecks"][0]
+    assert check["train_seed"] == tuning_train_seed(1) != tuning_train_seed(0)
+    top = max((t for t in extended["trials"] if t["state"] == "complete"), key=lambda t: t["value"])
+    assert check["trial"] == top["number"] == rechecked["best"]["number"]
+    assert rechecked["best"]["mean_over_seeds"] == pytest.approx((top["value"] + check["value"]) / 2)
+    assert "recheck" in (tmp_path / "a" / "best.yml").read_text().splitlines()[0]
 
 
 def test_a_trial_killed_while_running_is_tried_again_first(tmp_path: Path) -> None:

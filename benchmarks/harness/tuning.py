@@ -79,6 +79,9 @@ class TuneConfig:
     """Trials drawn at random before TPE models the results; the pruner waits for as many."""
     threads: int = 1
     """Torch/BLAS threads of the trials (1: two studies can share a 2-core machine)."""
+    recheck: int = 0
+    """After the trials: train the best this many complete trials again on another tuning seed; the
+    best is then the highest mean over both seeds (the one seed's luck otherwise picks the winner)."""
     timeout_min: float = 0.0
     """Start no new trial after this many minutes of this invocation (0: no limit)."""
     out: str = ""
@@ -105,9 +108,11 @@ class TuneConfig:
         return [max(1, round(self.budget * k / self.evaluations)) for k in range(1, self.evaluations + 1)]
 
 
-def tuning_train_seed() -> int:
-    """The training seed of every tuning trial (disjoint stream from the benchmark's ``train_seed``)."""
-    return int(np.random.SeedSequence(TUNE_TRAIN_SEED_ROOT).generate_state(1)[0]) & 0x7FFFFFFF
+def tuning_train_seed(index: int = 0) -> int:
+    """The training seed of the tuning trials (``index`` 0) and of their rechecks (1, 2, ...), a stream
+    disjoint from the benchmark's ``train_seed``."""
+    sequence = np.random.SeedSequence(TUNE_TRAIN_SEED_ROOT, spawn_key=(index,) if index else ())
+    return int(sequence.generate_state(1)[0]) & 0x7FFFFFFF
 
 
 def tuning_eval_seeds(episodes: int) -> list[int]:
@@ -250,7 +255,10 @@ def _evaluation_callback(agent: Any, env: Any, seeds: list[int], marks: list[int
 
 
 def run_trial(
-    config: TuneConfig, settings: Mapping[str, Any], report: Callable[[dict[str, Any], int], bool] | None = None
+    config: TuneConfig,
+    settings: Mapping[str, Any],
+    report: Callable[[dict[str, Any], int], bool] | None = None,
+    seed_index: int = 0,
 ) -> dict[str, Any]:
     """Trains one configuration and evaluates it at the config's checkpoints.
 
@@ -259,6 +267,7 @@ def run_trial(
         settings: the hyperparameter overrides (on top of ``agents/hyperparams/<algo>.yml``).
         report: called with each evaluation's metrics and its index (0, 1, ...) but the last's;
             returning False stops the training (a pruned trial).
+        seed_index: which tuning training seed (:func:`tuning_train_seed`; 0 for the trials).
 
     Returns:
         ``evaluations`` (``[{env_steps, mean_return, on_class_rate, mean_abs_error_mm, commands}]``),
@@ -286,7 +295,7 @@ def run_trial(
     env = make_env()
     try:
         callback = _evaluation_callback(agent, env, seeds, config.checkpoints()[:-1], keep)
-        train = agent.train(make_env, config.budget, tuning_train_seed(), callback=callback)
+        train = agent.train(make_env, config.budget, tuning_train_seed(seed_index), callback=callback)
         if not pruned:
             evaluations.append(_evaluation_row(evaluate(agent, env, seeds)["metrics"], train.env_steps))
         hyperparameters = agent.hyperparameters()
@@ -322,7 +331,7 @@ def study_identity(config: TuneConfig, fixed: Mapping[str, Any]) -> dict[str, An
     from slice_env import ENV_VERSION
 
     identity = dataclasses.asdict(config)
-    for key in ("trials", "timeout_min", "out", "threads"):
+    for key in ("trials", "timeout_min", "out", "threads", "recheck"):
         identity.pop(key)
     return to_jsonable(
         {
@@ -457,8 +466,39 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
     remaining = config.trials - len(finished_trials(study))
     if remaining > 0:
         study.optimize(objective, n_trials=None, callbacks=[after_trial], catch=(Exception,))
+    if len(finished_trials(study)) >= config.trials:
+        recheck(study, config, log)
     write_summary(study, config, fixed)
     return study
+
+
+def recheck(study: Any, config: TuneConfig, log: Callable[[str], None] = print) -> None:
+    """Trains the ``config.recheck`` best complete trials again on tuning seed 1 (kept in the study's
+    attributes, so a rerun does not repeat them)."""
+    from optuna.trial import TrialState
+
+    complete = sorted(study.get_trials(states=(TrialState.COMPLETE,)), key=lambda t: -t.value)
+    for t in complete[: config.recheck]:
+        key = f"recheck_{t.number}"
+        if key in study.user_attrs:
+            continue
+        t0 = time.perf_counter()
+        result = run_trial(config, t.user_attrs["settings"], seed_index=1)
+        last = result["evaluations"][-1]
+        study.set_user_attr(
+            key,
+            to_jsonable(
+                {
+                    "trial": t.number,
+                    "seed_index": 1,
+                    "train_seed": tuning_train_seed(1),
+                    "value": last["mean_return"],
+                    "evaluations": result["evaluations"],
+                    "wall_time_s": time.perf_counter() - t0,
+                }
+            ),
+        )
+        log(f"recheck of trial {t.number} on tuning seed 1: return {last['mean_return']:.3f} (seed 0: {t.value:.3f})")
 
 
 # -------------------------------------------------------------------------------- the record
@@ -485,7 +525,14 @@ def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[
             }
         )
     complete = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))]
-    best = max(complete, key=lambda t: t.value) if complete else None
+    rechecks = {int(v["trial"]): v for k, v in study.user_attrs.items() if k.startswith("recheck_")}
+
+    def score(t: Any) -> float:
+        return (t.value + rechecks[t.number]["value"]) / 2.0 if t.number in rechecks else t.value
+
+    # With rechecks, the best is the rechecked trial with the highest mean over both seeds.
+    pool = [t for t in complete if t.number in rechecks] or complete
+    best = max(pool, key=score) if pool else None
     counts = {state: sum(1 for t in trials if t["state"] == state) for state in ("complete", "pruned", "fail")}
     return to_jsonable(
         {
@@ -503,12 +550,16 @@ def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[
             },
             "seeds": {"train": tuning_train_seed(), "eval_episodes": tuning_eval_seeds(config.eval_episodes)},
             "counts": counts,
-            "machine_time_s": float(sum(t["wall_time_s"] or 0.0 for t in trials)),
+            "machine_time_s": float(
+                sum(t["wall_time_s"] or 0.0 for t in trials) + sum(r["wall_time_s"] for r in rechecks.values())
+            ),
+            "rechecks": [rechecks[n] for n in sorted(rechecks)],
             "best": None
             if best is None
             else {
                 "number": best.number,
                 "value": best.value,
+                "mean_over_seeds": score(best) if best.number in rechecks else None,
                 "params": dict(best.params),
                 "settings": best.user_attrs.get("settings"),
                 "evaluations": best.user_attrs.get("evaluations"),
@@ -529,10 +580,16 @@ def best_yaml(summary: Mapping[str, Any]) -> str:
 
     best = summary["best"]
     config = summary["config"]
+    again = (
+        f", mean {best['mean_over_seeds']:.3f} over it and a recheck on a second tuning seed"
+        if best.get("mean_over_seeds") is not None
+        else ""
+    )
     head = (
         f"# The best of {summary['counts']['complete']} complete trials ({summary['counts']['pruned']} pruned) of "
         f"slice-bench tune {config['algo']}: trial {best['number']}, mean return {best['value']:.3f} at "
-        f"{config['budget']} env steps over {config['eval_episodes']} tuning episodes. Every trial: summary.json.\n"
+        f"{config['budget']} env steps over {config['eval_episodes']} tuning episodes{again}. Every trial: "
+        "summary.json.\n"
     )
     return head + yaml.safe_dump({config["env_id"]: best["settings"]}, sort_keys=True)
 
