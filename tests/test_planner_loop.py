@@ -127,3 +127,28 @@ def test_the_loop_can_start_from_trained_models(two_runs, tmp_path) -> None:
     assert loop["round0_env_steps"] == rows and [r["round"] for r in loop["rounds"]] == [1]
     assert rows < report.env_steps == loop["env_steps"] <= rows + 30
     assert len(load_dataset(tmp_path / "loop" / "data")) == report.env_steps
+
+
+def test_the_two_latent_agents_share_one_loop_through_the_cache(two_runs, tmp_path) -> None:
+    (details, _), _, _ = two_runs
+    round0 = Path(details["workdir"])
+    rows = len(load_dataset(round0 / "data"))
+    settings = {
+        "checkpoint": str(round0 / "ckpt"),
+        **{k: v for k, v in TINY_LATENT.items() if k in ("candidates", "elites", "iterations")},
+        "loop": {"rounds": 1, "round_env_steps": 30, "candidates": 16, "iterations": 2, "refit_epochs": 1},
+    }
+    reports, weights = [], []
+    for adaptation in (False, True):
+        agent = make_benchmark_agent("SliceVegetable-v0", settings, adaptation=adaptation)
+        agent.use_cache(tmp_path)
+        try:
+            reports.append(agent.train(make_env, rows + 40, seed=5))
+            weights.append({k: v.clone() for k, v in agent.agent.forward.state_dict().items()})
+        finally:
+            agent.close()
+    assert [r.details["loop_cache"]["reused"] for r in reports] == [False, True]
+    assert reports[0].details["loop"] == reports[1].details["loop"] and reports[0].env_steps == reports[1].env_steps
+    assert reports[1].wall_time_s >= reports[0].details["loop"]["wall_time_s"]  # a reuse reports the loop's time
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert len(list((tmp_path / "latent_loop").iterdir())) == 1

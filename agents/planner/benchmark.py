@@ -25,7 +25,7 @@ from agents.configs import apply_overrides
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
-from agents.planner.loop import LoopConfig, run_loop
+from agents.planner.loop import LoopConfig, planner_of_rounds, run_loop
 from agents.registry import TrainReport
 from agents.training import EmbeddingTrainConfig
 from agents.training.forward import ForwardTrainConfig
@@ -154,23 +154,25 @@ class LatentCEMBenchmarkAgent:
                         f"{self.name}: loop.rounds > 0 from a checkpoint needs the dataset its phi learned from, and "
                         f"{record.get('path')!r} is gone: restore it, or set loop.rounds=0"
                     )
-                ckpt, loop_record = run_loop(
-                    self._loop_dir(),
-                    record["path"],
+                ckpt, loop_record, loop_reused = self._loop(
+                    {"checkpoint": str(Path(self.checkpoint).resolve())},
+                    Path(record["path"]),
                     self.checkpoint,
                     env_steps,
                     budget_env_steps,
-                    self.loop,
-                    self.config,
                     models.forward.train_config(ForwardTrainConfig),
+                    read_stage(self.checkpoint, "embedding").train_config(EmbeddingTrainConfig),
                     seed,
-                    embedding=read_stage(self.checkpoint, "embedding").train_config(EmbeddingTrainConfig),
                 )
                 env_steps, details["loop"] = int(loop_record["env_steps"]), loop_record
+                details["loop_cache"] = {"reused": loop_reused}
                 self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
             else:
                 self.agent = LatentCEMAgent.from_models(models, self.config, checkpoint_dir=self.checkpoint)
-            return TrainReport(env_steps=env_steps, wall_time_s=time.perf_counter() - t0, details=details)
+            wall = time.perf_counter() - t0
+            if details.get("loop_cache", {}).get("reused"):
+                wall += float(details["loop"]["wall_time_s"])  # as a reused pipeline reports its training's
+            return TrainReport(env_steps=env_steps, wall_time_s=wall, details=details)
         probe = make_env()
         try:
             image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)
@@ -197,20 +199,18 @@ class LatentCEMBenchmarkAgent:
             trained, reused = _train_record(work, config, self.name), False
         else:
             trained, reused = _train_shared(work, config, self.name)
-        ckpt, env_steps, loop_record = work / "ckpt", int(trained["env_steps"]), None
+        ckpt, env_steps, loop_record, loop_reused = work / "ckpt", int(trained["env_steps"]), None, False
         if self.loop.rounds > 0:
             # The loop grows its own copy of round 0's dataset: round 0 stays shared and unchanged.
-            ckpt, loop_record = run_loop(
-                self._loop_dir(),
+            ckpt, loop_record, loop_reused = self._loop(
+                {"pipeline": _pipeline_key(config, self.env_id)},
                 work / "data",
                 work / "ckpt",
                 env_steps,
                 budget_env_steps,
-                self.loop,
-                self.config,
                 config.forward,
+                config.embedding,
                 seed,
-                embedding=config.embedding,
             )
             env_steps = int(loop_record["env_steps"])
         self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
@@ -222,20 +222,68 @@ class LatentCEMBenchmarkAgent:
         }
         if loop_record is not None:
             details["loop"] = loop_record
+            details["loop_cache"] = {"reused": loop_reused}
         if shared is not None:
             details["pipeline_cache"] = {"reused": reused, "trained_by": trained.get("trained_by")}
-        # A reused pipeline reports the time its training took, so that per-seed training figures
-        # do not depend on which job of the key ran first.
+        # A reused pipeline (or loop) reports the time its training took, so that per-seed training
+        # figures do not depend on which job of the key ran first.
         wall = time.perf_counter() - t0 + (float(trained["wall_time_s"]) if reused else 0.0)
+        wall += float(loop_record["wall_time_s"]) if loop_reused and loop_record else 0.0
         return TrainReport(env_steps=env_steps, wall_time_s=wall, details=details)
 
-    def _loop_dir(self) -> Path:
-        """The loop's folder: ``workdir/loop``, or a temporary folder of this job (removed by ``close``)."""
-        if self.workdir is not None:
-            return self.workdir / "loop"
-        if self._tmp is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
-        return Path(self._tmp.name) / "loop"
+    def _loop(
+        self,
+        round0: dict[str, Any],
+        data: Path,
+        ckpt: Path,
+        round0_env_steps: int,
+        budget: int,
+        forward: ForwardTrainConfig,
+        embedding: EmbeddingTrainConfig,
+        seed: int,
+    ) -> tuple[Path, dict[str, Any], bool]:
+        """Runs the model-based loop after round 0 (``round0`` identifies it): ``(ckpt, record, reused)``.
+
+        Its folder is ``workdir/loop``; with the benchmark's cache, ``OUT/cache/latent_loop/<key>``
+        (the key hashes round 0, the loop's settings, the rounds' planner, the budget, the seed, the
+        env version and torch's threads), shared as round 0 is: ``latent_cem`` and
+        ``latent_cem_adaptive`` collect the same rounds (``planner_of_rounds``), so one job runs
+        them under the folder's lock and the other reuses them; else a temporary folder.
+        """
+        args = (data, ckpt, round0_env_steps, budget, self.loop, self.config, forward, seed)
+        if self.workdir is not None or self.cache_dir is None:
+            if self.workdir is not None:
+                folder = self.workdir / "loop"
+            else:
+                if self._tmp is None:
+                    self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
+                folder = Path(self._tmp.name) / "loop"
+            out, record = run_loop(folder, *args, embedding=embedding)
+            return out, record, False
+        identity = {
+            **round0,
+            "loop": self.loop.to_dict(),
+            "planner": planner_of_rounds(self.config, self.loop).to_dict(),
+            "budget": int(budget),
+            "seed": int(seed),
+            "env_id": self.env_id,
+            "env_version": ENV_VERSION,
+            "torch": {"version": torch.__version__, "threads": torch.get_num_threads()},
+        }
+        key = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:20]
+        folder = self.cache_dir / "latent_loop" / key
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / "lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                done = folder / "loop.json"
+                if done.is_file():
+                    record = json.loads(done.read_text(encoding="utf-8"))
+                    return Path(record["ckpt"]), record, True
+                out, record = run_loop(folder, *args, embedding=embedding)
+                return out, record, False
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
     def wrap_eval_env(self, env: Any) -> Any:
         assert self.agent is not None, "train() first"

@@ -103,6 +103,19 @@ class LoopConfig:
         return dataclasses.asdict(self)
 
 
+def planner_of_rounds(planner: PlannerConfig, loop: LoopConfig) -> PlannerConfig:
+    """The planner the rounds act with: ``loop``'s cheaper CEM, and no online adaptation (the executed
+    commands carry exploration noise, which the adaptation would read as the knife's error), so
+    ``latent_cem`` and ``latent_cem_adaptive`` collect the same rounds."""
+    return dataclasses.replace(
+        planner,
+        candidates=loop.candidates,
+        elites=min(planner.elites, loop.candidates),
+        iterations=loop.iterations,
+        adaptation=False,
+    )
+
+
 def round_budgets(left: int, loop: LoopConfig) -> list[int]:
     """The env steps each round may use: ``round_env_steps`` while the ``left`` budget lasts, the
     last round what remains, no round without room for one whole episode."""
@@ -210,15 +223,7 @@ def run_loop(
     shutil.copytree(round0_data, data)
     collect = load_dataset(data).config
     ckpt = Path(round0_ckpt)
-    # The rounds plan without the online adaptation: their executed commands carry exploration
-    # noise, which the adaptation would read as the knife's error.
-    rounds_planner = dataclasses.replace(
-        planner,
-        candidates=loop.candidates,
-        elites=min(planner.elites, loop.candidates),
-        iterations=loop.iterations,
-        adaptation=False,
-    )
+    rounds_planner = planner_of_rounds(planner, loop)
     refit = dataclasses.replace(forward, epochs=loop.refit_epochs)
     used = int(round0_env_steps)
     rows = []
@@ -269,6 +274,8 @@ def run_loop(
         )
     record = {
         "loop": loop.to_dict(),
+        "ckpt": str(ckpt),
+        "wall_time_s": sum(sum(r["wall_time_s"].values()) - r["wall_time_s"]["plan"] for r in rows),
         "round0_env_steps": int(round0_env_steps),
         "env_steps": used,
         "rounds": rows,
