@@ -213,8 +213,10 @@ def test_the_action_space_setting_reaches_the_training_env() -> None:
     assert info["commanded_thickness_m"] == pytest.approx(np.sqrt(0.004 * 0.08), rel=1e-6)  # the log scale's middle
     view.close()
     agent.close()
-    default = SB3Agent("ppo", "SliceVegetable-v0")
-    assert default.hyperparameters()["action_space"] == "linear"  # today's interface stays the default
+    # The interface is each file's: PPO's study chose log; a file without the key acts linearly.
+    assert SB3Agent("ppo", "SliceVegetable-v0").hyperparameters()["action_space"] == "log"
+    linear = SB3Agent("ppo", "SliceVegetable-v0", {"action_space": "linear"})
+    assert linear.hyperparameters()["observation"]["action"].startswith("RescaleAction")
 
 
 def test_sb3_agent_sees_pixels_and_target_only() -> None:

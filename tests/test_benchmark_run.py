@@ -19,6 +19,7 @@ import pytest
 
 from agents.references import ConstantRatioPolicy
 from agents.registry import agent_names, get_spec
+from agents.sb3 import load_hyperparams
 from benchmarks.cli import main
 from benchmarks.cli.run import add_arguments, resolve_run_config
 from benchmarks.harness.executors import LocalExecutor, next_job
@@ -91,7 +92,9 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
         )
         if get_spec(name).kind == "model-free":
             assert record["hyperparameters"]["observation"]["image_size"] == 36
-            assert record["hyperparameters"]["action_space"] == "linear"
+            assert record["hyperparameters"]["action_space"] == load_hyperparams(name, "SliceVegetable-v0").get(
+                "action_space", "linear"
+            )
             diagnostics = record["train"]["diagnostics"]
             assert 1 <= len(diagnostics["points"]["env_steps"]) <= 100 and diagnostics["points"]["env_steps"][-1] == 48
         if trains:

@@ -1,27 +1,35 @@
 # Stable-Baselines3 PPO on the slicing envs (rl-baselines3-zoo format: one entry per env id).
 # Read by agents/sb3.py; every value is recorded with the benchmark's results. Keys that SB3 does
-# not take (n_envs, image_size) are documented in agents/sb3.py.
+# not take (n_envs, image_size, action_space) are documented in agents/sb3.py.
 #
-# Why these values: an episode is 5-24 cuts (one cut per step) and the benchmark's budgets are
-# 1e3-2e4 env steps on a 2-core CPU. SB3's default rollout (n_steps 2048 x 4 envs = 8192 steps)
-# would leave a 16k-step run two policy updates; 128 steps x 4 envs = 512 steps per update gives 32.
-# Four epochs instead of ten keep the CNN's gradient work per env step near the env's own cost:
-# 93 env steps/s in the benchmark (128 px env, 64 px view, one thread per job, two jobs at once).
+# Tuned: `slice-bench tune --algo ppo --budget 10000 --trials 30 --recheck 3` (results/tuning/ppo/:
+# 30 trials, 15 pruned, 52 minutes on one core; trial 20, mean return 5.73 on the tuning seed and
+# 5.68 on the recheck's, over 50 tuning episodes at 10k env steps; the values below are its,
+# rounded to 3 digits). What the study says: every trial whose initial log-std was above about -2
+# ended with the Gaussian's mode at the 4 mm bound (the failure of the untuned defaults, whose
+# return was 0.37 at 20k); the good ones start narrow (log_std_init -2.2 to -2.9), act through the
+# log-thickness interface and tanh-squashed gSDE (fixed in the search), and keep rollouts of 256
+# steps x 4 envs. The single best trial (29, 5.92) fell to 2.22 on the recheck's seed.
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 4                   # DummyVecEnv inside the job's process
   image_size: 64              # the agent downscales the env's pixels to 64 px (cv2.INTER_AREA)
-  n_steps: 128                # per env: 512 env steps per rollout
-  batch_size: 64
-  n_epochs: 4
-  learning_rate: !!float 3e-4
-  gamma: 0.99                 # episodes are short; the return counts slices cut to spec
-  gae_lambda: 0.95
+  action_space: log           # slice_env.LogThicknessAction: [-1, 1] linear in log(thickness)
+  use_sde: true               # gSDE ...
+  sde_sample_freq: 4          # ... its noise weights drawn anew every 4 steps
+  n_steps: 256                # per env: 1024 env steps per rollout
+  batch_size: 32
+  n_epochs: 8
+  learning_rate: !!float 1.36e-3
+  gamma: 0.99
+  gae_lambda: 1.0
   clip_range: 0.2
-  ent_coef: 0.0
+  ent_coef: !!float 2.93e-4
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs:
+    squash_output: true       # tanh-squashed Gaussian (needs gSDE): no mean past a bound
+    log_std_init: -2.52       # a narrow start: wider ones drifted to the bound
     features_extractor_kwargs:
       cnn_output_dim: 256     # CombinedExtractor's default
     net_arch:
