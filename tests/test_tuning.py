@@ -137,3 +137,17 @@ def test_cli_refuses_settings_of_another_algorithm(tmp_path: Path, capsys: pytes
     assert main(["tune", "--algo", "ppo", "--out", str(tmp_path), "--set", "ppo.nosuch=1"]) == 2
     assert "unknown hyperparameter" in capsys.readouterr().err
     assert not (tmp_path / "journal.log").exists()
+
+
+def test_a_constant_policy_is_never_the_best_trial() -> None:
+    from benchmarks.harness.tuning import summarize
+
+    study = optuna.create_study(direction="maximize")
+    for value, constant in ((4.0, True), (3.0, False)):
+        trial = study.ask()
+        trial.suggest_float("learning_rate", 1e-4, 1e-3)
+        trial.set_user_attr("settings", {"learning_rate": trial.params["learning_rate"]})
+        trial.set_user_attr("evaluations", [{"mean_return": value, "commands": {"constant_policy": constant}}])
+        study.tell(trial, value)
+    best = summarize(study, TuneConfig(algo="a2c"), {})["best"]
+    assert best["value"] == 3.0  # the constant trial scored higher, and is degenerate

@@ -472,12 +472,20 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
     return study
 
 
+def _constant(trial: Any) -> bool:
+    """Whether the trial's policy ended constant (one command whatever it sees): a degenerate policy,
+    never chosen while another is not."""
+    evaluations = trial.user_attrs.get("evaluations") or [{}]
+    return bool(evaluations[-1].get("commands", {}).get("constant_policy"))
+
+
 def recheck(study: Any, config: TuneConfig, log: Callable[[str], None] = print) -> None:
-    """Trains the ``config.recheck`` best complete trials again on tuning seed 1 (kept in the study's
-    attributes, so a rerun does not repeat them)."""
+    """Trains the ``config.recheck`` best complete trials (not constant ones, :func:`_constant`) again
+    on tuning seed 1 (kept in the study's attributes, so a rerun does not repeat them)."""
     from optuna.trial import TrialState
 
     complete = sorted(study.get_trials(states=(TrialState.COMPLETE,)), key=lambda t: -t.value)
+    complete = [t for t in complete if not _constant(t)] or complete
     for t in complete[: config.recheck]:
         key = f"recheck_{t.number}"
         if key in study.user_attrs:
@@ -530,7 +538,9 @@ def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[
     def score(t: Any) -> float:
         return (t.value + rechecks[t.number]["value"]) / 2.0 if t.number in rechecks else t.value
 
-    # With rechecks, the best is the rechecked trial with the highest mean over both seeds.
+    # A trial whose policy ends constant is never the best while another complete trial is not
+    # (_constant). With rechecks, the best is the rechecked trial with the highest mean over both seeds.
+    complete = [t for t in complete if not _constant(t)] or complete
     pool = [t for t in complete if t.number in rechecks] or complete
     best = max(pool, key=score) if pool else None
     counts = {state: sum(1 for t in trials if t["state"] == state) for state in ("complete", "pruned", "fail")}
