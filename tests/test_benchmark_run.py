@@ -420,3 +420,20 @@ def test_sigterm_stops_the_pool_workers_too(tmp_path: Path) -> None:
         for pid in {*_children(run.pid), *workers}:
             if Path(f"/proc/{pid}").exists():
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_a_record_made_under_other_defaults_is_not_resumed(tmp_path: Path, monkeypatch) -> None:
+    import shutil
+
+    import agents.sb3 as sb3
+
+    config = RunConfig(agents=("ppo",), budgets=(48,), seeds=1, out=str(tmp_path / "out"))
+    before = {j.job_id: j.fingerprint() for j in expand_jobs(config)}
+    edited = tmp_path / "hyperparams"
+    shutil.copytree(sb3.HYPERPARAMS_DIR, edited)
+    text = (edited / "ppo.yml").read_text().replace("n_epochs: 8", "n_epochs: 3")
+    (edited / "ppo.yml").write_text(text)
+    monkeypatch.setattr(sb3, "HYPERPARAMS_DIR", edited)
+    after = {j.job_id: j.fingerprint() for j in expand_jobs(config)}
+    assert before.keys() == after.keys() and all(before[k] != after[k] for k in before)
+    assert next(iter(expand_jobs(config))).settings["values"]["n_epochs"] == 3

@@ -5,21 +5,27 @@
 # SAC (sac.yml): batch 64, one gradient step every 4 env steps; measured in the benchmark (one
 # thread per job, two jobs at once): 25 env steps/s past learning_starts. Gaussian exploration
 # noise 0.1.
+#
+# Not tuned on its own: it takes what TD3's study taught (results/tuning/td3/, td3.yml) about its
+# deterministic tanh actor, which DDPG shares: a learning rate near 4e-5 (above 1e-4 the actor
+# saturated at -1, every command 4 mm, as the untuned DDPG did), gamma 0.9, a fifth of the budget
+# of warm-up, batches of 128, wide noise and the log-thickness interface.
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1
   image_size: 64              # the agent downscales the env's pixels to 64 px (cv2.INTER_AREA)
+  action_space: log           # slice_env.LogThicknessAction, as TD3's study chose
   buffer_size: 20000          # capped at the budget
-  learning_starts: 1000
-  learning_starts_max_fraction: 0.1
-  batch_size: 64
+  learning_starts: 2000       # uniform warm-up ...
+  learning_starts_max_fraction: 0.2   # ... at most a fifth of the budget
+  batch_size: 128
   train_freq: 4
   gradient_steps: 1
-  learning_rate: !!float 1e-3
-  gamma: 0.99
+  learning_rate: !!float 3.8e-5
+  gamma: 0.9
   tau: 0.005
   noise_type: normal
-  noise_std: 0.1
+  noise_std: 0.536
   policy_kwargs:
     features_extractor_kwargs:
       cnn_output_dim: 256

@@ -155,6 +155,10 @@ class JobSpec:
     """``gymnasium.make`` keyword arguments (the same for every agent except ``privileged_state``)."""
     overrides: Mapping[str, Any] = field(default_factory=dict)
     """This agent's hyperparameter overrides."""
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    """The agent's settings as it is built from the overrides, before training (:func:`agent_settings`:
+    an SB3 agent's YAML values, a reference's parameters): part of the fingerprint, so that a record
+    made under other defaults (an edited ``agents/hyperparams/*.yml``) is not taken for this job's."""
     threads: int = 1
     """Torch/BLAS threads in the worker (an execution detail: not part of the fingerprint)."""
     cache_dir: str | None = None
@@ -196,6 +200,7 @@ class JobSpec:
                 "eval_episodes": self.eval_episodes,
                 "env_kwargs": dict(self.env_kwargs),
                 "overrides": dict(self.overrides),
+                "settings": dict(self.settings),
                 "protocol_version": PROTOCOL_VERSION,
             }
         )
@@ -261,12 +266,29 @@ def cost_hint_s(spec: AgentSpec, budget: int, eval_episodes: int) -> float:
     return budget * spec.cost_hint_s_per_step + eval_episodes * spec.eval_cost_s_per_episode
 
 
+SETTINGS_NOT_IDENTITY = ("stable_baselines3", "policy_parameters", "effective")
+"""Entries of an agent's ``hyperparameters()`` that are versions, results or budget-derived values, not settings."""
+
+
+def agent_settings(agent: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The agent's ``hyperparameters()`` as built from ``overrides`` (without :data:`SETTINGS_NOT_IDENTITY`)."""
+    from agents.registry import make_agent
+
+    built = make_agent(agent, env_id, overrides)
+    try:
+        values = built.hyperparameters()
+    finally:
+        built.close()
+    return to_jsonable({k: v for k, v in values.items() if k not in SETTINGS_NOT_IDENTITY})
+
+
 def expand_jobs(config: RunConfig) -> list[JobSpec]:
     """Every job of a configuration (references once per seed at budget 0), longest first."""
     jobs = []
     for env_id in config.envs:
         for agent in run_agents(config):
             spec = get_spec(agent)
+            settings = agent_settings(agent, env_id, config.overrides.get(agent, {}))
             budgets = config.budgets if spec.trains else (0,)
             for budget in budgets:
                 for seed in range(config.first_seed, config.first_seed + config.seeds):
@@ -279,6 +301,7 @@ def expand_jobs(config: RunConfig) -> list[JobSpec]:
                             eval_episodes=config.eval_episodes,
                             env_kwargs=env_kwargs_for(config, spec.privileged_state),
                             overrides=config.overrides.get(agent, {}),
+                            settings=settings,
                             shared_training=spec.shared_training,
                             cost_hint_s=cost_hint_s(spec, int(budget), config.eval_episodes),
                         )
