@@ -90,7 +90,7 @@ def test_hyperparameter_errors_name_the_problem() -> None:
     with pytest.raises(HyperparameterError, match="td3: unknown policy_kwargs \\['log_std_init'\\]"):
         load_hyperparams("td3", "SliceVegetable-v0", {"policy_kwargs": {"log_std_init": -1.0}})  # deterministic actor
     with pytest.raises(HyperparameterError, match="squash_output needs gSDE \\(use_sde: true\\)"):
-        load_hyperparams("a2c", "SliceVegetable-v0", {"policy_kwargs": {"squash_output": True}})
+        load_hyperparams("a2c", "SliceVegetable-v0", {"use_sde": False, "policy_kwargs": {"squash_output": True}})
     with pytest.raises(HyperparameterError, match="set it at the top level"):
         load_hyperparams("ppo", "SliceVegetable-v0", {"policy_kwargs": {"use_sde": True}})
     # SB3's own options against saturation pass where SB3 takes them (training them: below).
@@ -103,10 +103,10 @@ def test_hyperparameter_errors_name_the_problem() -> None:
 def test_off_policy_settings_follow_the_budget() -> None:
     params = load_hyperparams("td3", "SliceVegetable-v0")
     kwargs, effective = sb3_kwargs("td3", params, budget_env_steps=500)
-    assert effective == {"learning_starts": 50, "buffer_size": 500}  # 10 % of the budget; the budget
+    assert effective == {"learning_starts": 100, "buffer_size": 500}  # 20 % of the budget; the budget
     assert kwargs["action_noise"] is not None and kwargs["policy"] == "MultiInputPolicy"
     kwargs, effective = sb3_kwargs("td3", params, budget_env_steps=50_000)
-    assert effective == {"learning_starts": 1000, "buffer_size": 20000}
+    assert effective == {"learning_starts": 2000, "buffer_size": 20000}
     schedule = sb3_kwargs("ppo", {**load_hyperparams("ppo", "SliceVegetable-v0"), "learning_rate": "lin_1e-3"}, 100)[0]
     assert schedule["learning_rate"](1.0) == pytest.approx(1e-3) and schedule["learning_rate"](0.5) == pytest.approx(
         5e-4
@@ -145,7 +145,17 @@ def test_sb3_training_keeps_the_budget_and_is_seeded() -> None:
 
 
 _DIAGNOSED = {
-    "gaussian": ("ppo", {"n_steps": 8, "batch_size": 16, "n_epochs": 1, "policy_kwargs": {"log_std_init": 3.0}}, 32),
+    "gaussian": (  # PPO's file uses squashed gSDE: the plain clipped Gaussian is asked for here
+        "ppo",
+        {
+            "n_steps": 8,
+            "batch_size": 16,
+            "n_epochs": 1,
+            "use_sde": False,
+            "policy_kwargs": {"log_std_init": 3.0, "squash_output": False},
+        },
+        32,
+    ),
     "gsde_squashed": (
         "ppo",
         {
