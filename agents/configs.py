@@ -56,6 +56,15 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, An
     return unflatten({**flatten(base), **flatten(overrides)})
 
 
+def require_ints(config: Any, minimum: int, names: tuple[str, ...], prefix: str = "") -> None:
+    """Raises ``ValueError`` naming the first field of ``names`` that is not an int >= ``minimum`` (0 or 1)."""
+    kind = "a non-negative" if minimum == 0 else "a positive"
+    for name in names:
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+            raise ValueError(f"{prefix}{name} must be {kind} int, got {value!r}")
+
+
 def field_docs(cls: type) -> dict[str, str]:
     """The docstring under each field of a dataclass (PEP 257 attribute docstrings), by field name."""
     try:

@@ -349,56 +349,23 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     planned = int(rng.integers(lo_n, hi_n + 1))
     wants_stop = bool(rng.random() < config.stop_probability)
 
-    obs, info = env.reset(seed=env_seed, options={"vegetable": vegetable})
-    shape_obj = env.unwrapped.physics.vegetable
-    shape = np.array([shape_obj.length_m, shape_obj.radius_m], dtype=np.float32)
-    veg_id = VEGETABLES.index(vegetable)
+    ended = ["planned"]
 
-    cuts = CutRows()
-    end = "planned"
-    extra: dict[str, Any] = {}
-    for step in range(planned + 1):
+    def choose(obs: Any, info: Any, step: int) -> float | None:
         cuttable = float(info["cuttable_length_m"])
         if step < planned:
             high = min(hi_t, cuttable - _FIT_MARGIN_M)
             if high < lo_t:
-                end = "no_room"  # nothing of the range fits any more
-                break
-            thickness = float(rng.uniform(lo_t, high))
-        elif wants_stop and cuttable + _STOP_MARGIN_M < hi_t:
-            thickness = float(rng.uniform(cuttable + _STOP_MARGIN_M, hi_t))
-        else:
-            break
-        action = np.array([thickness], dtype=np.float32)
-        next_obs, _reward, terminated, truncated, next_info = env.step(action)
-        cuts.add(obs, info, next_obs, next_info, demo=demo, step=step, vegetable=veg_id, shape=shape)
-        obs, info = next_obs, next_info
-        if next_info["stop"]:
-            end = "stop"
-            break
-        if truncated:
-            end = "truncated"
-            if "physics_error" in next_info:
-                extra["physics_error"] = str(next_info["physics_error"])
-            break
-        if terminated:
-            end = "no_room"
-            break
+                ended[0] = "no_room"  # nothing of the range fits any more
+                return None
+            return float(rng.uniform(lo_t, high))
+        if step == planned and wants_stop and cuttable + _STOP_MARGIN_M < hi_t:
+            return float(rng.uniform(cuttable + _STOP_MARGIN_M, hi_t))
+        return None
 
-    rows = cuts.to_tensordict()
-    record = {
-        "demo": demo,
-        "vegetable": vegetable,
-        "seed": env_seed,
-        "planned_slices": planned,
-        "rows": int(rows.batch_size[0]),
-        "slices": int(rows["slice_created"].sum()),
-        "stops": int(rows["stop"].sum()),
-        "end": end,
-        "length_m": float(shape_obj.length_m),
-        "radius_m": float(shape_obj.radius_m),
-        **extra,
-    }
+    rows, record, _ = _record_cuts(env, choose, demo=demo, seed=env_seed, vegetable=vegetable, planned=planned)
+    if record["end"] is None:
+        record["end"] = ended[0]
     return rows, record
 
 
@@ -990,50 +957,64 @@ def record_episode(
         None, ``end`` is "stop", "no_room" (the env ended the episode: no target slice fits) or
         "truncated", and it adds ``target_class``, ``return`` and ``on_class_slices``.
     """
+    rows, record, extra = _record_cuts(
+        env, lambda obs, info, _step: float(choose(obs, info)), demo=demo, seed=seed, vegetable=vegetable
+    )
+    return rows, {**record, **extra}
+
+
+def _record_cuts(
+    env, choose: Any, *, demo: int, seed: int, vegetable: str | None, planned: int | None = None
+) -> tuple[TensorDict, dict[str, Any], dict[str, Any]]:
+    """The one episode loop of every collection: reset, then ``choose(obs, info, step)``'s thickness
+    each step, every cut a row (:class:`CutRows`), until ``choose`` returns None or the env ends
+    the episode.
+
+    Returns:
+        ``(rows, record, extra)``: the rows; the demonstration's record, whose ``end`` is "stop"
+        (a STOP), "truncated" (``physics_error`` added when there was one), "no_room" (the env
+        terminated: no slice fits) or None (``choose`` ended it); and ``target_class``, ``return``
+        and ``on_class_slices`` of the episode.
+    """
     obs, info = env.reset(seed=int(seed), options={"vegetable": vegetable} if vegetable else None)
     shape_obj = env.unwrapped.physics.vegetable
     shape = np.array([shape_obj.length_m, shape_obj.radius_m], dtype=np.float32)
     vegetable = str(info["vegetable"])
+    veg_id = VEGETABLES.index(vegetable)
     cuts = CutRows()
-    total, on_class, step, extra = 0.0, 0, 0, {}
-    while True:
-        action = np.array([float(choose(obs, info))], dtype=np.float32)
-        next_obs, reward, terminated, truncated, next_info = env.step(action)
-        cuts.add(
-            obs, info, next_obs, next_info, demo=demo, step=step, vegetable=VEGETABLES.index(vegetable), shape=shape
-        )
+    end, total, on_class, step, errors = None, 0.0, 0, 0, {}
+    while (thickness := choose(obs, info, step)) is not None:
+        next_obs, reward, terminated, truncated, next_info = env.step(np.array([thickness], dtype=np.float32))
+        cuts.add(obs, info, next_obs, next_info, demo=demo, step=step, vegetable=veg_id, shape=shape)
         total += float(reward)
         on_class += int(bool(next_info["slice_created"]) and bool(next_info["on_class"]))
         obs, info, step = next_obs, next_info, step + 1
         if next_info["stop"]:
             end = "stop"
-            break
-        if truncated:
+        elif truncated:
             end = "truncated"
             if "physics_error" in next_info:
-                extra["physics_error"] = str(next_info["physics_error"])
-            break
-        if terminated:
+                errors["physics_error"] = str(next_info["physics_error"])
+        elif terminated:
             end = "no_room"
+        if end is not None:
             break
     rows = cuts.to_tensordict()
     record = {
         "demo": demo,
         "vegetable": vegetable,
         "seed": int(seed),
-        "planned_slices": None,
+        "planned_slices": planned,
         "rows": int(rows.batch_size[0]),
         "slices": int(rows["slice_created"].sum()),
         "stops": int(rows["stop"].sum()),
         "end": end,
         "length_m": float(shape_obj.length_m),
         "radius_m": float(shape_obj.radius_m),
-        "target_class": int(info["target_class"]),
-        "return": total,
-        "on_class_slices": on_class,
-        **extra,
+        **errors,
     }
-    return rows, record
+    extra = {"target_class": int(info["target_class"]), "return": total, "on_class_slices": on_class}
+    return rows, record, extra
 
 
 def append_episodes(

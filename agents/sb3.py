@@ -319,9 +319,10 @@ def _stop_at_budget(budget: int, n_envs: int) -> Any:
     return StopAtBudget()
 
 
-def _at_smaller_budgets(budgets: Sequence[int], n_envs: int, reached: Callable[[int], None]) -> Any:
+def _at_smaller_budgets(budgets: Sequence[int], n_envs: int, reached: Callable[[int], bool | None]) -> Any:
     """An SB3 callback that calls ``reached(b)`` for each budget ``b`` at the step where a training of
-    budget ``b`` alone stops (:func:`_stop_at_budget`'s test): the policy is then the one that training ends with."""
+    budget ``b`` alone stops (:func:`_stop_at_budget`'s test): the policy is then the one that training
+    ends with. ``reached`` returning False ends this training there."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class AtSmallerBudgets(BaseCallback):
@@ -331,7 +332,8 @@ def _at_smaller_budgets(budgets: Sequence[int], n_envs: int, reached: Callable[[
 
         def _on_step(self) -> bool:
             while self.pending and self.num_timesteps + n_envs > self.pending[0]:
-                reached(self.pending.pop(0))
+                if reached(self.pending.pop(0)) is False:
+                    return False
             return True
 
     return AtSmallerBudgets()
@@ -404,20 +406,21 @@ class SB3Agent:
         make_env: EnvFactory,
         budget_env_steps: int,
         seed: int,
-        callback: Any = None,
         on_the_way: Sequence[int] = (),
-        at_budget: Callable[[int, TrainReport], None] | None = None,
+        at_budget: Callable[[int, TrainReport], bool | None] | None = None,
     ) -> TrainReport:
         """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget.
 
         The report's details hold ``diagnostics`` (``agents.sb3_diagnostics``): the policy's
-        actions and the training returns over training, at most 100 points. ``callback``, an SB3
-        callback, runs after those (``slice-bench tune`` evaluates on the way with it); its
-        returning False ends the training there. For each budget of ``on_the_way`` (smaller ones,
-        each :meth:`same_training` as this one), ``at_budget(b, report)`` is called when the
-        training holds the policy a training of budget ``b`` alone ends with; ``report`` is that
-        training's so far (its diagnostics sampled on this budget's marks).
+        actions and the training returns over training, at most 100 points. For each budget of
+        ``on_the_way`` (smaller ones), ``at_budget(b, report)`` is called when the training holds
+        the policy a training of budget ``b`` alone ends with (that policy, when the budgets are
+        :meth:`same_training`); ``report`` is the training's so far (its diagnostics sampled on
+        this budget's marks). It runs under ``torch.random.fork_rng``, so that evaluating the
+        policy there never moves training's generators; its returning False ends the training
+        there (``slice-bench tune`` prunes a trial so).
         """
+        import torch
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -431,7 +434,7 @@ class SB3Agent:
         self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
         diagnostics = TrainingDiagnostics(int(budget_env_steps))
 
-        def reached(budget: int) -> None:
+        def reached(budget: int) -> bool | None:
             details = {
                 "n_envs": self.n_envs,
                 "diagnostics": diagnostics.record(),
@@ -442,11 +445,11 @@ class SB3Agent:
                 details["gradient_updates"] = int(n_updates)
             report = TrainReport(int(self.model.num_timesteps), time.perf_counter() - start, details)
             assert at_budget is not None
-            at_budget(budget, report)
+            with torch.random.fork_rng():
+                return at_budget(budget, report)
 
         if budget_env_steps > 0:
             callbacks = [diagnostics, _stop_at_budget(int(budget_env_steps), self.n_envs)]
-            callbacks += [callback] if callback is not None else []
             if on_the_way:
                 if at_budget is None:
                     raise ValueError("on_the_way needs at_budget")

@@ -6,7 +6,6 @@ import os
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -136,4 +135,4 @@ def test_append_refuses_rows_of_another_format(dataset_dir, episodes) -> None:
     broken = rows.exclude("labels_before")
     with pytest.raises(data_mod.DatasetError, match="labels_before"):
         append_episodes(dataset_dir, [(broken, record)], {"round": 1})
-    assert np.all([p.name != "ds" + APPEND_SUFFIX for p in dataset_dir.parent.iterdir()])
+    assert not dataset_dir.with_name(dataset_dir.name + APPEND_SUFFIX).exists()  # refused before building

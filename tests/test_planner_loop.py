@@ -108,16 +108,21 @@ def test_the_loop_is_seeded(two_runs) -> None:
         assert torch.equal(tensor, out_b["weights"][name]), name
 
 
-def test_the_loop_can_start_from_trained_models(two_runs, tmp_path) -> None:
+def _from_round0(two_runs) -> tuple[dict, int]:
+    """Settings of a one-round loop (30 env steps) from the first run's round 0, and its rows."""
     (details, _), _, _ = two_runs
     round0 = Path(details["workdir"])
-    rows = len(load_dataset(round0 / "data"))
     settings = {
         "checkpoint": str(round0 / "ckpt"),
-        "workdir": str(tmp_path),
         **{k: v for k, v in TINY_LATENT.items() if k in ("candidates", "elites", "iterations")},
         "loop": {"rounds": 1, "round_env_steps": 30, "candidates": 16, "iterations": 2, "refit_epochs": 1},
     }
+    return settings, len(load_dataset(round0 / "data"))
+
+
+def test_the_loop_can_start_from_trained_models(two_runs, tmp_path) -> None:
+    settings, rows = _from_round0(two_runs)
+    settings["workdir"] = str(tmp_path)
     agent = make_benchmark_agent("SliceVegetable-v0", settings)
     try:
         report = agent.train(make_env, rows + 40, seed=5)
@@ -130,14 +135,7 @@ def test_the_loop_can_start_from_trained_models(two_runs, tmp_path) -> None:
 
 
 def test_the_two_latent_agents_share_one_loop_through_the_cache(two_runs, tmp_path) -> None:
-    (details, _), _, _ = two_runs
-    round0 = Path(details["workdir"])
-    rows = len(load_dataset(round0 / "data"))
-    settings = {
-        "checkpoint": str(round0 / "ckpt"),
-        **{k: v for k, v in TINY_LATENT.items() if k in ("candidates", "elites", "iterations")},
-        "loop": {"rounds": 1, "round_env_steps": 30, "candidates": 16, "iterations": 2, "refit_epochs": 1},
-    }
+    settings, rows = _from_round0(two_runs)
     reports, weights = [], []
     for adaptation in (False, True):
         agent = make_benchmark_agent("SliceVegetable-v0", settings, adaptation=adaptation)

@@ -53,8 +53,6 @@ def test_every_draw_of_a_search_space_is_a_valid_configuration(algo: str) -> Non
 
 
 def test_the_evaluation_on_the_way_leaves_training_unchanged() -> None:
-    from benchmarks.harness.tuning import _evaluation_callback
-
     config = TuneConfig(algo="ppo", budget=48, evaluations=3, eval_episodes=2)
     result = run_trial(config, TINY)
     assert [row["env_steps"] for row in result["evaluations"]] == [16, 32, 48]
@@ -65,6 +63,7 @@ def test_the_evaluation_on_the_way_leaves_training_unchanged() -> None:
     import torch
 
     from agents.sb3 import SB3Agent
+    from benchmarks.harness.evaluation import evaluate
     from benchmarks.harness.tuning import env_kwargs
 
     make_env = functools.partial(gym.make, "SliceVegetable-v0", **env_kwargs())
@@ -73,12 +72,21 @@ def test_the_evaluation_on_the_way_leaves_training_unchanged() -> None:
     watched = SB3Agent("ppo", "SliceVegetable-v0", TINY)
     env = make_env()
     seen = []
-    callback = _evaluation_callback(watched, env, tuning_eval_seeds(2), [16, 32], lambda m, i: seen.append(i) or True)
-    watched.train(make_env, 48, tuning_train_seed(), callback=callback)
-    env.close()
+
+    def evaluated(_budget: int, so_far) -> bool:
+        evaluate(watched, env, tuning_eval_seeds(2))
+        seen.append(so_far.env_steps)
+        return True
+
+    watched.train(make_env, 48, tuning_train_seed(), on_the_way=[16, 32], at_budget=evaluated)
     assert seen == [16, 32]  # the env steps of each evaluation
     for a, b in zip(plain.model.policy.parameters(), watched.model.policy.parameters(), strict=True):
         assert torch.equal(a, b)
+    # A pruned trial: at_budget returning False ends the training at that budget.
+    pruned = SB3Agent("ppo", "SliceVegetable-v0", TINY)
+    report = pruned.train(make_env, 48, tuning_train_seed(), on_the_way=[16, 32], at_budget=lambda b, r: False)
+    env.close()
+    assert report.env_steps == 16
 
 
 def test_a_study_is_seeded_resumable_and_refuses_another_configuration(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ from agents.configs import apply_overrides
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
-from agents.planner.loop import LoopConfig, planner_of_rounds, run_loop
+from agents.planner.loop import LOOP_RECORD, LoopConfig, planner_of_rounds, run_loop
 from agents.registry import TrainReport
 from agents.training import EmbeddingTrainConfig
 from agents.training.forward import ForwardTrainConfig
@@ -267,23 +267,10 @@ class LatentCEMBenchmarkAgent:
             "budget": int(budget),
             "seed": int(seed),
             "env_id": self.env_id,
-            "env_version": ENV_VERSION,
-            "torch": {"version": torch.__version__, "threads": torch.get_num_threads()},
         }
-        key = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:20]
-        folder = self.cache_dir / "latent_loop" / key
-        folder.mkdir(parents=True, exist_ok=True)
-        with open(folder / "lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            try:
-                done = folder / "loop.json"
-                if done.is_file():
-                    record = json.loads(done.read_text(encoding="utf-8"))
-                    return Path(record["ckpt"]), record, True
-                out, record = run_loop(folder, *args, embedding=embedding)
-                return out, record, False
-            finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
+        folder = self.cache_dir / "latent_loop" / _cache_key(identity)
+        record, reused = _once_under_lock(folder, LOOP_RECORD, lambda: run_loop(folder, *args, embedding=embedding))
+        return Path(record["ckpt"]), record, reused
 
     def wrap_eval_env(self, env: Any) -> Any:
         assert self.agent is not None, "train() first"
@@ -313,13 +300,21 @@ class LatentCEMBenchmarkAgent:
             self._tmp = None
 
 
-def _pipeline_key(config: PipelineConfig, env_id: str) -> str:
-    """What decides a trained pipeline: its configuration, the env and torch's thread count (CPU
-    reductions differ bitwise between thread counts)."""
-    identity = {"pipeline": config.to_dict(), "env_id": env_id, "env_version": ENV_VERSION}
-    identity["torch"] = {"version": torch.__version__, "threads": torch.get_num_threads()}
+def _cache_key(identity: dict[str, Any]) -> str:
+    """A folder name for what ``identity`` decides, with the env's version and torch's thread count
+    (CPU reductions differ bitwise between thread counts)."""
+    identity = {
+        **identity,
+        "env_version": ENV_VERSION,
+        "torch": {"version": torch.__version__, "threads": torch.get_num_threads()},
+    }
     text = json.dumps(identity, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _pipeline_key(config: PipelineConfig, env_id: str) -> str:
+    """What decides a trained pipeline: its configuration and the env (:func:`_cache_key`)."""
+    return _cache_key({"pipeline": config.to_dict(), "env_id": env_id})
 
 
 def _train_record(work: Path, config: PipelineConfig, name: str) -> dict[str, Any]:
@@ -335,21 +330,30 @@ def _train_record(work: Path, config: PipelineConfig, name: str) -> dict[str, An
     }
 
 
-def _train_shared(work: Path, config: PipelineConfig, name: str) -> tuple[dict[str, Any], bool]:
-    """Trains the pipeline in the shared folder ``work`` unless another job has: returns its record
-    (env steps, wall time, stages) and whether it was reused. One job at a time holds the folder's
-    lock; a job killed while training leaves its partial work, which the next one resumes."""
-    work.mkdir(parents=True, exist_ok=True)
-    record_path = work / PIPELINE_RECORD
-    with open(work / "lock", "w") as lock:
+def _once_under_lock(folder: Path, record_name: str, compute: Any) -> tuple[dict[str, Any], bool]:
+    """``folder/record_name``'s record, made by ``compute()`` (which writes it, atomically, as it ends)
+    unless another job made it: ``(record, reused)``. One job at a time holds the folder's lock; a job
+    killed while computing leaves its partial work, which the next one resumes or redoes."""
+    folder.mkdir(parents=True, exist_ok=True)
+    record_path = folder / record_name
+    with open(folder / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            if record_path.is_file():
-                return json.loads(record_path.read_text(encoding="utf-8")), True
-            write_json_atomic(record_path, _train_record(work, config, name))
-            return json.loads(record_path.read_text(encoding="utf-8")), False
+            reused = record_path.is_file()
+            if not reused:
+                compute()
+            return json.loads(record_path.read_text(encoding="utf-8")), reused
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _train_shared(work: Path, config: PipelineConfig, name: str) -> tuple[dict[str, Any], bool]:
+    """Trains the pipeline in the shared folder ``work`` unless another job has (:func:`_once_under_lock`):
+    its record (env steps, wall time, stages) and whether it was reused."""
+    record_path = work / PIPELINE_RECORD
+    return _once_under_lock(
+        work, PIPELINE_RECORD, lambda: write_json_atomic(record_path, _train_record(work, config, name))
+    )
 
 
 def _dataset_rows(path: str | None) -> int | None:

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from agents.configs import ConfigError
+from agents.configs import ConfigError, require_ints
 from agents.forward_model import LatentReward
 
 ADAPTATION_PRIOR_STD = 0.05
@@ -69,11 +69,9 @@ class PlannerConfig:
     """Seeds the planner's draws (each episode reseeds from its env seed when the agent is reset with one)."""
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "candidates", "elites", "iterations", "adaptation_steps", "adaptation_after"):
-            minimum = 0 if name == "adaptation_steps" else 1
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < minimum:
-                kind = "a non-negative" if minimum == 0 else "a positive"
-                raise ValueError(f"{name} must be {kind} int, got {getattr(self, name)!r}")
+        require_ints(self, 1, ("horizon", "candidates", "elites", "iterations"))
+        require_ints(self, 0, ("adaptation_steps",))
+        require_ints(self, 1, ("adaptation_after",))
         if self.elites > self.candidates or self.elites < 2:
             raise ValueError(f"elites must be in [2, candidates], got {self.elites} of {self.candidates}")
         if not (self.init_std > 0 and self.min_std >= 0):

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.configs import require_ints
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, record_episode
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
@@ -51,6 +52,8 @@ from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
 
 LOOP_TAG = 0x100B
 """Entropy word that separates the loop's draws from the collection's and the training's."""
+LOOP_RECORD = "loop.json"
+"""The loop's record in its folder, written (atomically) once its rounds are done."""
 LONGEST_EPISODE = NUM_SLICE_POOL
 """The env's time limit in steps: an episode of the loop starts only if this many steps are left."""
 
@@ -81,16 +84,13 @@ class LoopConfig:
     """psi's epochs on the grown dataset when it is refit."""
 
     def __post_init__(self) -> None:
-        for name in ("rounds", "psi_refit_every"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
-                raise ValueError(f"loop.{name} must be an int >= 0, got {getattr(self, name)!r}")
+        require_ints(self, 0, ("rounds", "psi_refit_every"), "loop.")
         if not 0.0 < self.round0_share <= 1.0:
             raise ValueError(f"loop.round0_share must be in (0, 1], got {self.round0_share!r}")
         if self.noise_start < 0 or self.noise_end < 0:
             raise ValueError("loop.noise_start and loop.noise_end must be >= 0")
-        for name in ("round_env_steps", "candidates", "iterations", "refit_epochs", "psi_refit_epochs"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"loop.{name} must be an int >= 1, got {getattr(self, name)!r}")
+        names = ("round_env_steps", "candidates", "iterations", "refit_epochs", "psi_refit_epochs")
+        require_ints(self, 1, names, "loop.")
 
     def noise(self, round_index: int) -> float:
         """The exploration noise of round ``round_index`` (1-based)."""
@@ -281,5 +281,5 @@ def run_loop(
         "rounds": rows,
         "rounds_planner": {"candidates": rounds_planner.candidates, "iterations": rounds_planner.iterations},
     }
-    write_json_atomic(work / "loop.json", record)
+    write_json_atomic(work / LOOP_RECORD, record)
     return ckpt, record

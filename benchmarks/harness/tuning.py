@@ -233,27 +233,6 @@ def trial_settings(algo: str, params: Mapping[str, Any], fixed: Mapping[str, Any
 
 
 # ---------------------------------------------------------------------------------- a trial
-def _evaluation_callback(agent: Any, env: Any, seeds: list[int], marks: list[int], report: Callable) -> Any:
-    """An SB3 callback that evaluates the policy at each of ``marks`` env steps; ``report`` says whether to go on."""
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class EvaluateOnTheWay(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.pending = list(marks)
-
-        def _on_step(self) -> bool:
-            if not self.pending or self.num_timesteps < self.pending[0]:
-                return True
-            self.pending.pop(0)
-            with torch.random.fork_rng():  # evaluation never moves training's generators
-                metrics = evaluate(agent, env, seeds)["metrics"]
-            return bool(report(metrics, int(self.num_timesteps)))
-
-    return EvaluateOnTheWay()
-
-
 def run_trial(
     config: TuneConfig,
     settings: Mapping[str, Any],
@@ -271,8 +250,8 @@ def run_trial(
 
     Returns:
         ``evaluations`` (``[{env_steps, mean_return, on_class_rate, mean_abs_error_mm, commands}]``),
-        ``pruned``, ``train_wall_time_s``, ``train_env_steps``, ``diagnostics`` (the end of training's
-        point of ``agents.sb3_diagnostics``) and ``hyperparameters`` (the agent's record).
+        ``pruned``, ``train_wall_time_s``, ``train_env_steps`` and ``diagnostics`` (the end of
+        training's point of ``agents.sb3_diagnostics``).
     """
     import gymnasium as gym
 
@@ -285,20 +264,26 @@ def run_trial(
     evaluations: list[dict[str, Any]] = []
     pruned = False
 
-    def keep(metrics: dict[str, Any], steps: int) -> bool:
+    def on_the_way(_budget: int, so_far: Any) -> bool:
         nonlocal pruned
-        evaluations.append(_evaluation_row(metrics, steps))
-        go_on = report(metrics, len(evaluations) - 1) if report is not None else True
-        pruned = not go_on
-        return go_on
+        metrics = evaluate(agent, env, seeds)["metrics"]
+        evaluations.append(_evaluation_row(metrics, so_far.env_steps))
+        pruned = not (report(metrics, len(evaluations) - 1) if report is not None else True)
+        return not pruned
 
     env = make_env()
     try:
-        callback = _evaluation_callback(agent, env, seeds, config.checkpoints()[:-1], keep)
-        train = agent.train(make_env, config.budget, tuning_train_seed(seed_index), callback=callback)
+        # The evaluations along the way are SB3Agent.train's: at each checkpoint the policy a
+        # training of that budget alone would end with.
+        train = agent.train(
+            make_env,
+            config.budget,
+            tuning_train_seed(seed_index),
+            on_the_way=config.checkpoints()[:-1],
+            at_budget=on_the_way,
+        )
         if not pruned:
             evaluations.append(_evaluation_row(evaluate(agent, env, seeds)["metrics"], train.env_steps))
-        hyperparameters = agent.hyperparameters()
     finally:
         env.close()
         agent.close()
@@ -310,7 +295,6 @@ def run_trial(
         "train_wall_time_s": float(train.wall_time_s),
         "train_env_steps": int(train.env_steps),
         "diagnostics": last,
-        "hyperparameters": hyperparameters,
     }
 
 
