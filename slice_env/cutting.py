@@ -39,7 +39,7 @@ import numpy as np
 
 from slice_env import scene
 from slice_env.dmp import DMPConfig, JointDMP
-from slice_env.physics import CUTTING_ARM_SEED, HOLDING_ARM_SEED, SliceGeometry, SlicePhysics
+from slice_env.physics import CUTTING_ARM_SEED, HOLDING_ARM_SEED, IKError, SliceGeometry, SlicePhysics
 from slice_env.task import cuttable_length_m
 from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M
 
@@ -334,24 +334,28 @@ class CuttingController:
                 return CutOutcome(thickness_m, nan, nan, nan, nan, False, False, error)
         advance = thickness_m + tracking_noise_m
         cut_tool_x = contact_x - advance
-        q_above = self._ik(np.array([cut_tool_x, 0.0, self._above_height()]), q_pre)
-        q_bottom = self._ik(np.array([cut_tool_x, 0.0, STROKE_BOTTOM_Z]), q_above)
+        assert ph.vegetable is not None
+        try:
+            q_above = self._ik(np.array([cut_tool_x, 0.0, self._above_height()]), q_pre)
+            q_bottom = self._ik(np.array([cut_tool_x, 0.0, STROKE_BOTTOM_Z]), q_above)
+        except IKError:
+            # Out of the arm's reach (about 0.3 m on the -x side of the free end's start): only a
+            # command far longer than what is left sends the knife there, past the tongs, and that
+            # is a STOP; the arm goes home from where it touched. A cut within the piece that
+            # cannot be reached would be a scene bug: it raises.
+            if cuttable_length_m(ph.world_x_to_u(cut_tool_x), ph.vegetable.kind) >= 0.0:
+                raise
+            self.believed_end_x = cut_tool_x
+            return self._stop(thickness_m, advance, contact_x)
         q_down, qd_down = self._stroke(q_above, q_bottom)
         cut_u = ph.world_x_to_u(self._crossing_x(q_down))
         self.believed_end_x = cut_tool_x
         self.q_home = self._ik(self._home_pos(cut_tool_x), q_above)
         error = None
-        assert ph.vegetable is not None
         if cuttable_length_m(cut_u, ph.vegetable.kind) < 0.0:
             # STOP: the blade would come down on the tongs (the piece it leaves would have less than
-            # nothing to cut). The arm goes home without cutting.
-            if self.fidelity == "full":
-                q_now = ph.data.qpos[ph.cutting_arm.qpos].copy()
-                error = self._full_follow(self._joint_path(q_now, self.q_home, DURATIONS["retract"]))
-            else:
-                self._place_arm(self.q_home)
-            nan = float("nan")
-            return CutOutcome(thickness_m, advance, contact_x, nan, nan, False, True, error)
+            # nothing to cut).
+            return self._stop(thickness_m, advance, contact_x)
         if self.fidelity == "full":
             cut_u, created, error = self._full_cut(contact_x, q_above, q_down, qd_down, cut_u)
             if created and error is None:
@@ -374,6 +378,18 @@ class CuttingController:
             stop=False,
             physics_error=error,
         )
+
+    def _stop(self, thickness_m: float, advance: float, contact_x: float) -> CutOutcome:
+        """The STOP outcome: the arm goes home without cutting."""
+        ph = self.physics
+        error = None
+        if self.fidelity == "full":
+            q_now = ph.data.qpos[ph.cutting_arm.qpos].copy()
+            error = self._full_follow(self._joint_path(q_now, self.q_home, DURATIONS["retract"]))
+        else:
+            self._place_arm(self.q_home)
+        nan = float("nan")
+        return CutOutcome(thickness_m, advance, contact_x, nan, nan, False, True, error)
 
     def _spawn(self, cut_u: float) -> None:
         ph = self.physics

@@ -236,7 +236,9 @@ class SliceVegetableEnv(gym.Env):
       stacks instead of 4 (pixels within one grey level of 0.3.0's for the same state), and a
       straight stretch of the held piece or of a slice's skin as one cylinder; no
       ``mj_setConst`` per slice (``stat.meaninertia`` stays as compiled); ``segmentation_boxes``
-      defaults to False; ``snapshot()`` / ``restore()``.
+      defaults to False; ``snapshot()`` / ``restore()``. Amended without a new version, since
+      every step that did not raise is unchanged: a command that sends the knife out of the arm's
+      reach (past the tongs at the end of a long cucumber) is a STOP; it raised ``IKError``.
     * 0.3.0: the slice reward counts material cut to spec (see Rewards; it was
       ``clip(1 - |t - T| / T, -1, 1)``); ``info["on_class"]``. Observations and dynamics as 0.2.0.
     * 0.2.0: side camera framed per vegetable, a key light from the cutting side, paler tomato

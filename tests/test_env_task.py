@@ -92,6 +92,25 @@ def test_a_command_above_the_cuttable_length_is_a_stop(vegetable: str) -> None:
         env.close()
 
 
+@pytest.mark.parametrize("fidelity", ["fast", "full"])
+def test_the_longest_command_at_the_end_of_a_long_cucumber_is_a_stop(fidelity: str) -> None:
+    """Such a command would send the knife past the arm's reach (it raised IKError once, in a SAC
+    training): it is a STOP, as any command past the tongs is."""
+    env = SliceVegetableEnv(vegetable="mixed", arm_visual="primitive", image_size=48, fidelity=fidelity)
+    try:
+        _, info = env.reset(seed=105)  # a 239 mm cucumber
+        assert info["vegetable"] == "cucumber" and info["remaining_length_m"] > 0.235
+        steps = 0
+        while info["cuttable_length_m"] >= 0.012:
+            _, _, terminated, _, info = env.step(np.array([0.01], dtype=np.float32))
+            assert info["slice_created"] and not terminated
+            steps += 1
+        _, reward, terminated, _, info = env.step(np.array([ACTION_HIGH_M], dtype=np.float32))
+        assert info["stop"] and terminated and reward == RewardConfig().stop_penalty and steps >= 20
+    finally:
+        env.close()
+
+
 # ---------------------------------------------------------------------------- the random draws
 @pytest.mark.parametrize("vegetable", ["mixed", "cucumber", "tomato"])
 def test_reset_draws_the_episode_start_and_nothing_else(vegetable: str) -> None:
