@@ -300,6 +300,34 @@ def test_cli_presets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert config.overrides["ppo"] == QUICK.overrides["ppo"] and config.preset == "quick"
 
 
+def test_extra_budgets_lengthen_some_agents_curves_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # The standard preset runs PPO and A2C also at 100k; the others at its three budgets.
+    args = ["run", "--preset", "standard", "--agents", "ppo", "sac", "naive", "--seeds", "1", "--dry-run"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    todo = {line.split()[1] for line in capsys.readouterr().out.splitlines() if line.startswith("todo")}
+    assert {j for j in todo if j.startswith("ppo")} == {
+        f"ppo__SliceVegetable-v0__b{b}__s0" for b in (2000, 5000, 20000, 100000)
+    }
+    assert {j for j in todo if j.startswith("sac")} == {
+        f"sac__SliceVegetable-v0__b{b}__s0" for b in (2000, 5000, 20000)
+    }
+    assert {j for j in todo if j.startswith("naive")} == {"naive__SliceVegetable-v0__b0__s0"}
+    config = RunConfig(agents=("ppo",), budgets=(400,), seeds=1, extra_budgets=("ppo=800", "sac=900"))
+    assert [j.budget for j in sorted(expand_jobs(config), key=lambda j: j.budget)] == [
+        400,
+        800,
+    ]  # sac is not in the run
+    for bad, message in (
+        ("ppo=0", "AGENT=BUDGET entries with a positive integer"),
+        ("ppo:100", "AGENT=BUDGET entries"),
+        ("pop=100", "'pop', not a registered agent"),
+        ("naive=100", "naive is a reference policy"),
+    ):
+        assert main(["run", "--agents", "ppo", "--budgets", "400", "--extra-budgets", bad, "--out", str(tmp_path)]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "jobs").exists()
+
+
 def _dies_on_seed_1(job: dict) -> dict:
     """Stands in for execute_job in a pool worker: the worker process dies on the seed-1 job."""
     if job["seed"] == 1:

@@ -10,10 +10,11 @@ its fields (``--preset quick --seeds 3``) and merges into its agents' settings (
   latent agents train their three networks for a few epochs on what their budget collects, phi on
   the simulator's boxes (a detector trained this little may find no held piece, which would leave
   phi nothing to learn from), and plan with a smaller CEM.
-* ``standard``: the leaderboard to cite: 5 seeds, budgets 2k, 5k and 20k env steps, 50
+* ``standard``: the leaderboard to cite: 5 seeds, budgets 2k, 5k and 20k env steps (PPO and A2C
+  also 100k: the long model-free curve, one training serving its smaller budgets on the way), 50
   evaluation episodes per seed, 128 px env images (the SB3 agents see 64 px), written to
-  ``results/standard`` (the committed leaderboard; add ``--agents ppo a2c --budgets 100000`` for
-  the long model-free curve).
+  ``results/standard`` (the committed leaderboard, made in chunks of seeds: ``--first-seed K
+  --seeds N``).
 * ``paper``: the paper's pipeline and figures in one command (``benchmarks.cli.paper``): the default
   dataset and an independent collection, detector, psi, phi, and eval-embedding / eval-forward.
 """
@@ -45,6 +46,7 @@ QUICK = RunConfig(
 STANDARD = RunConfig(
     agents=(),
     budgets=(2000, 5000, 20000),
+    extra_budgets=("ppo=100000", "a2c=100000"),
     seeds=5,
     eval_episodes=50,
     out="results/standard",

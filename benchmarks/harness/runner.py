@@ -24,7 +24,15 @@ from typing import Any
 
 from agents.registry import check_settings, get_spec
 from benchmarks.harness.executors import make_executor
-from benchmarks.harness.spec import EXECUTORS, BenchmarkConfigError, JobSpec, RunConfig, expand_jobs, run_agents
+from benchmarks.harness.spec import (
+    EXECUTORS,
+    BenchmarkConfigError,
+    JobSpec,
+    RunConfig,
+    expand_jobs,
+    parse_extra_budgets,
+    run_agents,
+)
 from benchmarks.harness.store import ResultStore
 from benchmarks.harness.worker import job_provenance
 from benchmarks.provenance import utc_now
@@ -62,6 +70,11 @@ def validate_config(config: RunConfig) -> None:
         raise BenchmarkConfigError(f"budgets must be positive integers (env steps), got {config.budgets}")
     if len(set(config.budgets)) != len(config.budgets):
         raise BenchmarkConfigError(f"budgets repeat: {config.budgets}")
+    for name, extra in parse_extra_budgets(config.extra_budgets).items():
+        if not get_spec(name).trains:
+            raise BenchmarkConfigError(f"--extra-budgets {name}=...: {name} is a reference policy, it has no budget")
+        if len(set(extra)) != len(extra):
+            raise BenchmarkConfigError(f"--extra-budgets repeats a budget of {name}: {extra}")
     if config.seeds < 1 or config.first_seed < 0:
         raise BenchmarkConfigError(f"need --seeds >= 1 and --first-seed >= 0, got {config.seeds}, {config.first_seed}")
     if config.eval_episodes < 1:

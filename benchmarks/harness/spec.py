@@ -61,6 +61,9 @@ class RunConfig:
     budgets: tuple[int, ...] = (2000, 20000)
     """Training budgets in env steps; each is its own training run (a learning curve over budgets).
     Reference policies have nothing to train and run once per seed at budget 0."""
+    extra_budgets: tuple[str, ...] = ()
+    """More budgets for some agents only, as AGENT=BUDGET (ppo=100000: PPO's curve also at 100k env
+    steps); an agent the run does not include is left out."""
     seeds: int = 5
     """Number of seeds per (agent, env, budget)."""
     first_seed: int = 0
@@ -261,6 +264,34 @@ def run_agents(config: RunConfig) -> tuple[str, ...]:
     return config.agents or agent_names()
 
 
+def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
+    """``RunConfig.extra_budgets`` as ``{agent: (budget, ...)}``.
+
+    Raises:
+        BenchmarkConfigError: an entry that is not AGENT=POSITIVE_INT, or an agent that is not registered.
+    """
+    out: dict[str, list[int]] = {}
+    for entry in entries:
+        agent, sep, budget = str(entry).partition("=")
+        if not sep or not budget.strip().isdigit() or int(budget) < 1:
+            raise BenchmarkConfigError(
+                f"--extra-budgets takes AGENT=BUDGET entries with a positive integer budget (ppo=100000), got {entry!r}"
+            )
+        if agent.strip() not in agent_names():
+            raise BenchmarkConfigError(
+                f"--extra-budgets names {agent.strip()!r}, not a registered agent; agents: {', '.join(agent_names())}"
+            )
+        out.setdefault(agent.strip(), []).append(int(budget))
+    return {agent: tuple(budgets) for agent, budgets in out.items()}
+
+
+def agent_budgets(config: RunConfig, agent: str) -> tuple[int, ...]:
+    """The budgets ``agent`` runs at: ``config.budgets`` and its ``extra_budgets``, ascending (a reference: ``(0,)``)."""
+    if not get_spec(agent).trains:
+        return (0,)
+    return tuple(sorted({*config.budgets, *parse_extra_budgets(config.extra_budgets).get(agent, ())}))
+
+
 def cost_hint_s(spec: AgentSpec, budget: int, eval_episodes: int) -> float:
     """A job's rough seconds on one core (scheduling only: the longest jobs start first)."""
     return budget * spec.cost_hint_s_per_step + eval_episodes * spec.eval_cost_s_per_episode
@@ -289,8 +320,7 @@ def expand_jobs(config: RunConfig) -> list[JobSpec]:
         for agent in run_agents(config):
             spec = get_spec(agent)
             settings = agent_settings(agent, env_id, config.overrides.get(agent, {}))
-            budgets = config.budgets if spec.trains else (0,)
-            for budget in budgets:
+            for budget in agent_budgets(config, agent):
                 for seed in range(config.first_seed, config.first_seed + config.seeds):
                     jobs.append(
                         JobSpec(

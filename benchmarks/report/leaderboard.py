@@ -49,7 +49,7 @@ REFERENCE_KEYS = {"floor": "random", "ceiling": "oracle"}
 SCALE_NOTES = {
     "smoke": "smoke-scale numbers: tiny budgets and few seeds that check the pipeline end to end; "
     "they say nothing about how good an agent can get",
-    "standard": "the standard leaderboard: 5 seeds, budgets up to 20k env steps, 50 evaluation episodes per seed",
+    "standard": "the standard leaderboard: 5 seeds, budgets up to 20k env steps (PPO and A2C to 100k), 50 evaluation episodes per seed",
     "custom": "a custom configuration (see each run's config)",
     "mixed": "merged from runs of different scales (see each run's config)",
 }
