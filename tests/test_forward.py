@@ -363,6 +363,33 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     order = np.lexsort((rows["step"].numpy(), rows["demo"].numpy()))  # the sequences' (demo, step) order
     after = cuttable_lengths_m(rows["remaining_length_after_m"].numpy(), rows["vegetable"].numpy())[order]
     assert torch.equal(seq.cuttable_m[:, 1:][seq.mask], torch.from_numpy(after).float())
+    # The loop's refits embed only new demonstrations: the sequences are those of embedding all again.
+    from agents.training.forward import SequenceCache
+
+    psi = EmbeddingModel(SMALL).eval()
+    full = forward_sequences(rows, psi, None, "simulator")
+    demo = torch.as_tensor(rows["demo"]).long()
+    short = demo == torch.unique(demo)[0]  # the first demonstrations, of other lengths than the rest
+    cache = SequenceCache()
+    calls = []
+    for part in (rows[torch.nonzero(demo <= torch.unique(demo)[1]).flatten()], rows):
+        calls.append(cache.sequences(part, "train", psi, None, "simulator"))
+    assert len(calls[0]) == 2 and not bool(short.all())
+
+    def same(a, b) -> bool:
+        return all(
+            torch.equal(
+                torch.nan_to_num(getattr(a, f.name).float(), 9.0), torch.nan_to_num(getattr(b, f.name).float(), 9.0)
+            )
+            for f in dataclasses.fields(a)
+        )
+
+    assert same(calls[1], full)
+    other_psi = EmbeddingModel(SMALL).eval()  # other weights: the cache starts again
+    assert same(
+        cache.sequences(rows, "train", other_psi, None, "simulator"),
+        forward_sequences(rows, other_psi, None, "simulator"),
+    )
 
 
 def test_finetuning_psi_moves_psi_and_keeps_its_heads(tmp_path) -> None:

@@ -18,7 +18,9 @@ phi), which the benchmark's jobs of one configuration share. :func:`run_loop` th
 3. **refit**: every ``psi_refit_every``-th round (0: never) psi is trained ``psi_refit_epochs``
    epochs on the grown dataset from its last weights; then phi ``refit_epochs`` epochs, from the
    previous round's weights, into ``round_NN/ckpt/`` beside copies of the detector (round 0's)
-   and of the psi it plans with.
+   and of the psi it plans with. While psi stays, a refit embeds only the round's new
+   demonstrations (``agents.training.forward.SequenceCache``; the sequences are bitwise those of
+   embedding the whole dataset again).
 
 Everything is seeded from the job's seed: the episodes' env seeds and the exploration noise come
 from ``SeedSequence(seed, spawn_key=(LOOP_TAG, round))``, the refits from the forward config's
@@ -45,7 +47,7 @@ from agents.data import CollectConfig, append_episodes, load_dataset, make_env, 
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.training import EmbeddingTrainConfig, train_embedding
-from agents.training.forward import ForwardTrainConfig, train_forward
+from agents.training.forward import ForwardTrainConfig, SequenceCache, train_forward
 from slice_env import NUM_SLICE_POOL
 from slice_env.records import write_json_atomic
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
@@ -65,7 +67,10 @@ class LoopConfig:
     rounds: int = 0
     """Rounds of act-record-refit after round 0, at most (0: round 0 only, the scripted pipeline)."""
     round_env_steps: int = 1000
-    """Env steps each round may use; the loop ends earlier when the budget has no room for another episode."""
+    """Env steps round 1 may use; the loop ends earlier when the budget has no room for another episode."""
+    round_growth: float = 1.0
+    """Each round may use this many times the env steps of the one before (1: equal rounds; 2: each
+    round doubles, so a large budget takes few refits)."""
     round0_share: float = 0.5
     """Share of the budget round 0's scripted collection may use when the loop runs (its size follows it)."""
     noise_start: float = 0.3
@@ -85,6 +90,8 @@ class LoopConfig:
 
     def __post_init__(self) -> None:
         require_ints(self, 0, ("rounds", "psi_refit_every"), "loop.")
+        if not (isinstance(self.round_growth, (int, float)) and self.round_growth >= 1.0):
+            raise ValueError(f"loop.round_growth must be a number >= 1, got {self.round_growth!r}")
         if not 0.0 < self.round0_share <= 1.0:
             raise ValueError(f"loop.round0_share must be in (0, 1], got {self.round0_share!r}")
         if self.noise_start < 0 or self.noise_end < 0:
@@ -117,11 +124,13 @@ def planner_of_rounds(planner: PlannerConfig, loop: LoopConfig) -> PlannerConfig
 
 
 def round_budgets(left: int, loop: LoopConfig) -> list[int]:
-    """The env steps each round may use: ``round_env_steps`` while the ``left`` budget lasts, the
-    last round what remains, no round without room for one whole episode."""
+    """The env steps each round may use: ``round_env_steps`` times ``round_growth`` to the power of
+    the round's index less one, while the ``left`` budget lasts, the last round what remains, no
+    round without room for one whole episode."""
     shares, left = [], int(left)
     while len(shares) < loop.rounds and left >= LONGEST_EPISODE:
-        shares.append(min(loop.round_env_steps, left))
+        share = int(round(loop.round_env_steps * loop.round_growth ** len(shares)))
+        shares.append(min(share, left))
         left -= shares[-1]
     return shares
 
@@ -226,6 +235,7 @@ def run_loop(
     rounds_planner = planner_of_rounds(planner, loop)
     refit = dataclasses.replace(forward, epochs=loop.refit_epochs)
     used = int(round0_env_steps)
+    embedded = SequenceCache()  # the refits embed only the new demonstrations while psi stays
     rows = []
     for r, share in enumerate(round_budgets(budget - used, loop), start=1):
         t0 = time.perf_counter()
@@ -253,7 +263,9 @@ def run_loop(
             train_embedding(grown, next_ckpt, psi, progress=False, init_from=ckpt / "embedding" / "best.pt")
         else:
             _copy_stage(ckpt, next_ckpt, "embedding")
-        result = train_forward(grown, next_ckpt, refit, progress=False, init_from=ckpt / "forward" / "best.pt")
+        result = train_forward(
+            grown, next_ckpt, refit, progress=False, init_from=ckpt / "forward" / "best.pt", cache=embedded
+        )
         del grown
         ckpt = next_ckpt
         rows.append(

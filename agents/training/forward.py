@@ -330,6 +330,89 @@ def forward_sequences(
     return seq
 
 
+_PAD_VALUES = {
+    "slice_class": -1,
+    "remaining_class": -1,
+    "log_relative_thickness": float("nan"),
+    "cuttable_m": float("nan"),
+}
+"""What :func:`forward_sequences` leaves past a demonstration's end, per field (zeros / False elsewhere)."""
+
+
+def _padded(seq: ForwardSequences, length: int) -> ForwardSequences:
+    """``seq`` with its step axis padded to ``length`` (``length + 1`` for the per-image fields)."""
+    steps = int(seq.action.shape[1])
+    if steps == length:
+        return seq
+    out = {}
+    for f in dataclasses.fields(seq):
+        value = getattr(seq, f.name)
+        if value.dim() < 2:
+            out[f.name] = value
+            continue
+        grow = length - steps  # the per-image fields are one longer than the per-step ones: the same growth
+        pad = torch.full((value.shape[0], grow, *value.shape[2:]), _PAD_VALUES.get(f.name, 0), dtype=value.dtype)
+        out[f.name] = torch.cat([value, pad], dim=1)
+    return ForwardSequences(**out)
+
+
+def concat_sequences(parts: list[ForwardSequences]) -> ForwardSequences:
+    """Demonstrations of several :class:`ForwardSequences` in one, in the given order, padded to the longest."""
+    length = max(int(p.action.shape[1]) for p in parts)
+    padded = [_padded(p, length) for p in parts]
+    return ForwardSequences(
+        **{f.name: torch.cat([getattr(p, f.name) for p in padded]) for f in dataclasses.fields(ForwardSequences)}
+    )
+
+
+class SequenceCache:
+    """Embedded demonstrations kept between trainings of phi on a growing dataset.
+
+    The model-based loop (``agents.planner.loop``) refits phi after each round on a dataset that only
+    gained demonstrations; with psi and the detector unchanged, the old demonstrations' embeddings
+    are the same, so only the new ones go through the pipeline (which is most of a refit's time:
+    every image through the detector and psi). A change of psi, the detector or the box source
+    empties the cache. The sequences come out in demonstration order, as :func:`forward_sequences`
+    lays them out; a demonstration that left a split is dropped from it.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple[str, ...] = ()
+        self._splits: dict[str, tuple[torch.Tensor, ForwardSequences]] = {}
+
+    def sequences(
+        self, rows: Any, split: str, model: EmbeddingModel, detector: SegmentationNet | None, boxes: str
+    ) -> ForwardSequences:
+        """:func:`forward_sequences` of ``rows`` (the dataset's ``split``), embedding only the demonstrations it has not seen."""
+        key = (
+            model_fingerprint(model.state_dict()),
+            model_fingerprint(detector.state_dict()) if detector is not None and boxes == "detector" else "",
+            boxes,
+        )
+        if key != self._key:
+            self._key, self._splits = key, {}
+        demo = torch.as_tensor(rows["demo"]).long()
+        demos = torch.unique(demo)
+        known_ids, known = self._splits.get(split, (torch.zeros(0, dtype=torch.long), None))
+        fresh = ~torch.isin(demo, known_ids)
+        parts, ids = [], []
+        if known is not None:
+            keep = torch.isin(known_ids, demos)
+            parts.append(known.subset(torch.nonzero(keep).flatten()))
+            ids.append(known_ids[keep])
+        if bool(fresh.any()):
+            new_rows = rows[torch.nonzero(fresh).flatten()]
+            parts.append(forward_sequences(new_rows, model, detector, boxes))
+            ids.append(torch.unique(demo[fresh]))
+        if not parts:
+            return forward_sequences(rows, model, detector, boxes)
+        all_ids = torch.cat(ids)
+        order = torch.argsort(all_ids)
+        seq = concat_sequences(parts).subset(order) if len(parts) > 1 else parts[0].subset(order)
+        self._splits[split] = (all_ids[order], seq)
+        return seq
+
+
 # ---------------------------------------------------------------------------------------- loss
 @dataclass
 class RolloutLoss:
@@ -546,6 +629,7 @@ class ForwardStage(TrainingStage):
         model: EmbeddingModel,
         detector: SegmentationNet | None,
         embedding_config: EmbeddingTrainConfig,
+        cache: SequenceCache | None = None,
     ) -> None:
         if config.model.embedding_dim != model.config.embedding_dim:
             config = dataclasses.replace(
@@ -555,13 +639,17 @@ class ForwardStage(TrainingStage):
         self.embedding_model = model
         self.detector = detector
         self.embedding_config = embedding_config
-        self.train_seq = forward_sequences(dataset.split("train"), model, detector, config.boxes)
+
+        def embedded(rows: Any, split: str) -> ForwardSequences:
+            if cache is None:
+                return forward_sequences(rows, model, detector, config.boxes)
+            return cache.sequences(rows, split, model, detector, config.boxes)
+
+        self.train_seq = embedded(dataset.split("train"), "train")
         validation = dataset.split("validation")
         # A tiny collection (a benchmark budget of a few demonstrations) may have no validation
         # demonstration: the stage then selects on the training loss.
-        self.val_seq = (
-            forward_sequences(validation, model, detector, config.boxes) if int(validation.batch_size[0]) else None
-        )
+        self.val_seq = embedded(validation, "validation") if int(validation.batch_size[0]) else None
         if len(self.train_seq) == 0:
             raise TrainingError(f"no demonstrations in the train split of {getattr(dataset, 'path', 'the dataset')}")
         if config.read_loss_weight > 0 and model.thickness_estimator() is None:
@@ -680,6 +768,7 @@ def train_forward(
     progress: bool = True,
     max_epochs_this_call: int | None = None,
     init_from: str | Path | None = None,
+    cache: SequenceCache | None = None,
 ) -> StageResult:
     """Trains phi on the dataset's demonstrations into ``CKPT_DIR/forward/``.
 
@@ -692,6 +781,8 @@ def train_forward(
         progress: tqdm progress bar.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         init_from: a phi checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
+        cache: embedded demonstrations of an earlier call on a dataset this one grew from (the
+            model-based loop's refits): only the new demonstrations are embedded.
 
     Returns:
         A ``StageResult``.
@@ -713,7 +804,7 @@ def train_forward(
     model = embedding_model_from(embedding)
     embedding_config = embedding.train_config(EmbeddingTrainConfig)
     detector = load_detector(checkpoint_dir) if config.boxes == "detector" else None
-    stage = ForwardStage(dataset, config, model, detector, embedding_config)
+    stage = ForwardStage(dataset, config, model, detector, embedding_config, cache)
     return run_stage(
         stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from
     )
