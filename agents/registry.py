@@ -129,6 +129,9 @@ class AgentSpec:
     """A training group: the jobs of one env and seed of agents in the same group may share one
     training (``use_cache``: one job trains, the others wait on its lock, then reuse it), so the
     benchmark does not start them side by side while another job could run."""
+    default: bool = True
+    """In the default agent set (what a run without ``--agents`` runs); False: an ablation, registered
+    and run by name (``--agents NAME``), with the reason in its ``description``."""
 
     def __post_init__(self) -> None:
         if ":" not in self.factory:
@@ -175,6 +178,11 @@ def register(spec: AgentSpec, *, replace: bool = False) -> AgentSpec:
 def agent_names() -> tuple[str, ...]:
     """Registered names, in registration order (references first, then the learned agents)."""
     return tuple(_REGISTRY)
+
+
+def default_agent_names() -> tuple[str, ...]:
+    """The default agent set: the registered agents without the ablations (``AgentSpec.default``)."""
+    return tuple(name for name, spec in _REGISTRY.items() if spec.default)
 
 
 def get_spec(name: str) -> AgentSpec:
@@ -319,7 +327,8 @@ for _name, _adaptive, _description in (
     (
         "latent_cem_adaptive",
         True,
-        "latent_cem with online adaptation of the forward model during each episode (paper IV.B)",
+        "latent_cem with online adaptation of the forward model during each episode (paper IV.B); an "
+        "ablation, not in the default set: every adaptation tried scored below the plain planner",
     ),
 ):
     register(
@@ -332,5 +341,6 @@ for _name, _adaptive, _description in (
             trains=True,
             cost_hint_s_per_step=1.0,
             shared_training="latent_pipeline",  # both variants plan with the models of one pipeline
+            default=not _adaptive,  # docs/experiments.md: the adaptive planner stays below the plain one
         )
     )

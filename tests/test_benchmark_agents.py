@@ -58,6 +58,10 @@ def test_registry_rules() -> None:
     assert oracle.eval_cost_s_per_episode > naive.eval_cost_s_per_episode  # it looks ahead at every step
     jobs = expand_jobs(RunConfig(agents=("random", "naive", "oracle"), seeds=1))
     assert jobs[0].agent == "oracle"  # the longest job starts first
+    # The default set (a run without --agents) leaves the ablations out; they run by name.
+    assert registry.default_agent_names() == tuple(n for n in names if n != "latent_cem_adaptive")
+    assert "ablation" in registry.get_spec("latent_cem_adaptive").description
+    assert {j.agent for j in expand_jobs(RunConfig(seeds=1))} == set(registry.default_agent_names())
     shared = {n: registry.get_spec(n).shared_training for n in names}
     assert {n for n, group in shared.items() if group} == {"latent_cem", "latent_cem_adaptive"}
     with pytest.raises(ValueError, match="unknown hyperparameter"):

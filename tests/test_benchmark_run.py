@@ -55,7 +55,9 @@ def _png(path: Path) -> bool:
 
 
 def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
-    config = RunConfig(budgets=(48,), seeds=1, workers=2, out=str(tmp_path), overrides=SB3_TINY, **TINY)
+    config = RunConfig(
+        agents=agent_names(), budgets=(48,), seeds=1, workers=2, out=str(tmp_path), overrides=SB3_TINY, **TINY
+    )
     outcome = run_benchmark(config)
     report = publish_run(config)
     board = leaderboard.load(report.leaderboard_path)  # validates against the schema

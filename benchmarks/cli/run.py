@@ -73,7 +73,8 @@ def _list_agents() -> int:
     for name in agent_names():
         spec = get_spec(name)
         budget = "trains within the budget" if spec.trains else "nothing to train (budget 0)"
-        print(f"{name:<20} {spec.kind:<12} {budget:<26} {spec.description}")
+        kind = spec.kind if spec.default else f"{spec.kind}, ablation"
+        print(f"{name:<20} {kind:<22} {budget:<26} {spec.description}")
     return 0
 
 

@@ -4,13 +4,13 @@ A preset is a :class:`benchmarks.harness.spec.RunConfig`; what the command line 
 its fields (``--preset quick --seeds 3``) and merges into its agents' settings (``--preset quick
 --set ppo.n_steps=16`` keeps the preset's other settings).
 
-* ``quick``: every registered agent trained for real at smoke scale (tiny budgets, 2 seeds), the
+* ``quick``: every registered agent (the ablations too) trained for real at smoke scale (tiny budgets, 2 seeds), the
   README's main command; its leaderboard and page say that its numbers are smoke-scale. PPO's
   rollout is shortened (128 steps x 4 envs would leave a 400-step budget no update at all); the
   latent agents train their three networks for a few epochs on what their budget collects, phi on
   the simulator's boxes (a detector trained this little may find no held piece, which would leave
   phi nothing to learn from), and plan with a smaller CEM.
-* ``standard``: the leaderboard to cite: 5 seeds, budgets 2k, 5k and 20k env steps (PPO and A2C
+* ``standard``: the leaderboard to cite: the default agent set, 5 seeds, budgets 2k, 5k and 20k env steps (PPO and A2C
   also 100k: the long model-free curve, one training serving its smaller budgets on the way), 50
   evaluation episodes per seed, 128 px env images (the SB3 agents see 64 px), written to
   ``results/standard`` (the committed leaderboard, made in chunks of seeds: ``--first-seed K
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from agents.registry import agent_names
 from benchmarks.harness.spec import BenchmarkConfigError, RunConfig
 
 _QUICK_LATENT: dict[str, Any] = {
@@ -34,7 +35,7 @@ _QUICK_LATENT: dict[str, Any] = {
     "iterations": 4,
 }
 QUICK = RunConfig(
-    agents=(),
+    agents=agent_names(),
     budgets=(400, 1200),
     seeds=2,
     eval_episodes=20,

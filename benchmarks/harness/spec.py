@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.registry import AgentSpec, agent_names, get_spec
+from agents.registry import AgentSpec, agent_names, default_agent_names, get_spec
 from benchmarks.provenance import utc_now
 from slice_env.records import to_jsonable
 
@@ -55,7 +55,8 @@ class RunConfig:
     """What ``slice-bench run`` runs: agents x envs x budgets x seeds, and how."""
 
     agents: tuple[str, ...] = ()
-    """Registered agent names (``slice-bench run --list-agents``); empty: every registered agent."""
+    """Registered agent names (``slice-bench run --list-agents``); empty: the default set (every
+    registered agent but the ablations)."""
     envs: tuple[str, ...] = ("SliceVegetable-v0",)
     """Gymnasium env ids (the slicing envs: SliceVegetable-v0, SliceCucumber-v0, SliceTomato-v0)."""
     budgets: tuple[int, ...] = (2000, 20000)
@@ -260,8 +261,8 @@ def failed_record(job: JobSpec, error: BaseException, note: str) -> dict[str, An
 
 
 def run_agents(config: RunConfig) -> tuple[str, ...]:
-    """The configuration's agents: its list, or every registered agent."""
-    return config.agents or agent_names()
+    """The configuration's agents: its list, or the default set (``agents.registry.default_agent_names``)."""
+    return config.agents or default_agent_names()
 
 
 def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
