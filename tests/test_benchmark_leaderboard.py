@@ -191,3 +191,42 @@ def test_show_as_markdown_prints_only_the_tables(boards: dict[str, Path], capsys
     assert "### SliceVegetable-v0, per vegetable" in text
     assert main(["leaderboard", "show", str(boards["a"])]) == 0
     assert text.strip() in capsys.readouterr().out.replace("## ", "### ")
+
+
+def test_sample_efficiency_names_the_budget_the_model_free_agents_need() -> None:
+    def entry(agent: str, kind: str, budget: int, iqm: float | None) -> dict:
+        return {
+            "agent": agent,
+            "agent_kind": kind,
+            "env_id": "E",
+            "budget": budget,
+            "aggregates": {"normalized_score": {"iqm": iqm}},
+        }
+
+    entries = [
+        entry("latent_cem", "model-based", 2000, 0.7),
+        entry("latent_cem", "model-based", 20000, 0.9),  # its smallest budget sets the target
+        entry("ppo", "model-free", 2000, 0.3),
+        entry("ppo", "model-free", 20000, 0.7),  # reaches it exactly
+        entry("sac", "model-free", 2000, 0.2),
+        entry("sac", "model-free", 5000, None),  # no score: left out
+        entry("sac", "model-free", 100000, 0.8),
+        entry("random", "reference", 0, 0.0),
+    ]
+    (row,) = leaderboard.sample_efficiency(entries)
+    assert row["agent"] == "latent_cem" and row["budget"] == 2000 and row["normalized_score_iqm"] == 0.7
+    assert row["model_free"] == [{"agent": "ppo", "budget_needed": 20000}, {"agent": "sac", "budget_needed": 100000}]
+    assert (row["best"], row["budget_needed"], row["ratio"], row["more_than"]) == ("ppo", 20000, 10.0, None)
+    (row,) = leaderboard.sample_efficiency([*entries[:2], entry("ppo", "model-free", 100000, 0.5)])
+    assert (row["best"], row["budget_needed"], row["ratio"], row["more_than"]) == (None, None, None, 100000)
+    from benchmarks.report.table import sample_efficiency_lines
+
+    board = {"sample_efficiency": [row, {**row, "env_id": "F", "best": "ppo", "budget_needed": 5000, "ratio": 2.5}]}
+    assert sample_efficiency_lines(board, "E") == [
+        "Sample efficiency: no model-free agent reaches latent_cem's IQM normalised score at 2000 env steps (0.70) "
+        "within 100000 env steps."
+    ]
+    assert sample_efficiency_lines(board, "F")[0].endswith(
+        "ppo needs 5000 env steps to reach latent_cem's IQM "
+        "normalised score at 2000 env steps (0.70): 2.5 times as many."
+    )

@@ -154,6 +154,7 @@ def render(board: Mapping[str, Any], plot_paths: Sequence[Path] = ()) -> str:
         if per_vegetable:
             parts.append("<h3>per vegetable (the episodes split by what they sliced)</h3>")
             parts.append(_table(per_vegetable, references))
+        parts += [f"<p>{_e(line)}</p>" for line in table.sample_efficiency_lines(board, env_id)]
         env_plots = [p for p in plot_paths if p.stem.endswith("_" + plots.safe_name(env_id))]
         if env_plots:
             parts.append("<div class='plots'>" + "".join(_image(p) for p in env_plots) + "</div>")

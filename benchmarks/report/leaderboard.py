@@ -6,7 +6,9 @@ with a 95 % stratified bootstrap CI; ``benchmarks.report.stats``), the normalise
 ``(R - random) / (oracle - random)`` per env, the agent's hyperparameters and the env's
 arguments and version. ``comparisons`` holds the probability of improvement between agents at
 the same env and budget (reference policies, budget 0, join every budget's comparisons), and
-``overall`` the IQM of the normalised score over all envs (strata = envs) when there are several.
+``overall`` the IQM of the normalised score over all envs (strata = envs) when there are several,
+and ``sample_efficiency`` how many env steps the model-free agents need to reach each
+model-based agent's score at its smallest budget (:func:`sample_efficiency`).
 The normalised score's floor and ceiling are the agents whose registry spec says so
 (``AgentSpec.score_reference``: random and oracle).
 
@@ -31,7 +33,7 @@ from benchmarks.report import stats
 from slice_env.records import to_jsonable, write_json_atomic
 
 FORMAT = "slice-bench-leaderboard"
-SCHEMA_VERSION = "1.1.0"
+SCHEMA_VERSION = "1.2.0"
 SCHEMA_PATH = Path(__file__).resolve().parent / "schemas" / "leaderboard.schema.json"
 # Metrics aggregated with an IQM and its bootstrap CI (scores), and those summarised without (bookkeeping).
 SCORE_METRICS = ("mean_return", "normalized_score", "on_class_rate", "mean_abs_error_mm", "stop_rate")
@@ -333,6 +335,7 @@ def assemble(
         "entries": entries,
         "comparisons": _comparisons(entries, bootstrap_reps, bootstrap_seed),
         "overall": _overall(entries, bootstrap_reps, bootstrap_seed),
+        "sample_efficiency": sample_efficiency(entries),
         "duplicates": list(duplicates),
         "failures": list(failures),
         "runs": [_run_summary(r) for r in runs],
@@ -394,6 +397,48 @@ def _overall(entries: Sequence[Mapping[str, Any]], reps: int, seed: int) -> list
                 "n": sum(len(v) for v in strata.values()),
             }
         )
+    return out
+
+
+def _iqm_score(entry: Mapping[str, Any]) -> float | None:
+    return entry["aggregates"]["normalized_score"]["iqm"]
+
+
+def sample_efficiency(entries: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per env and model-based agent: the env steps the model-free agents need to reach its IQM
+    normalised score at its smallest budget.
+
+    A model-free agent "needs" the smallest of its measured budgets whose IQM normalised score is
+    at least that target (point estimates: the grid of budgets, no interpolation); the best is the
+    one that needs the fewest, and ``ratio`` is its budget over the model-based agent's. When none
+    gets there, ``budget_needed`` is None and ``more_than`` the largest budget measured.
+    """
+    out = []
+    for env_id in sorted({e["env_id"] for e in entries}):
+        in_env = [e for e in entries if e["env_id"] == env_id and _iqm_score(e) is not None and e["budget"] > 0]
+        model_free = [e for e in in_env if e["agent_kind"] == "model-free"]
+        for agent in sorted({e["agent"] for e in in_env if e["agent_kind"] == "model-based"}):
+            base = min((e for e in in_env if e["agent"] == agent), key=lambda e: e["budget"])
+            target = float(_iqm_score(base))
+            needs = []
+            for name in sorted({e["agent"] for e in model_free}):
+                reached = [e["budget"] for e in model_free if e["agent"] == name and _iqm_score(e) >= target]
+                needs.append({"agent": name, "budget_needed": min(reached) if reached else None})
+            reached_any = [n for n in needs if n["budget_needed"] is not None]
+            best = min(reached_any, key=lambda n: (n["budget_needed"], n["agent"])) if reached_any else None
+            out.append(
+                {
+                    "env_id": env_id,
+                    "agent": agent,
+                    "budget": int(base["budget"]),
+                    "normalized_score_iqm": target,
+                    "model_free": needs,
+                    "best": best["agent"] if best else None,
+                    "budget_needed": best["budget_needed"] if best else None,
+                    "ratio": best["budget_needed"] / base["budget"] if best else None,
+                    "more_than": None if best else max((e["budget"] for e in model_free), default=None),
+                }
+            )
     return out
 
 

@@ -87,8 +87,26 @@ def _markdown(rows: list[dict[str, str]]) -> list[str]:
     ]
 
 
+def sample_efficiency_lines(board: Mapping[str, Any], env_id: str) -> list[str]:
+    """One sentence per model-based agent of the env: what the best model-free agent needs to reach its score."""
+    lines = []
+    for row in board.get("sample_efficiency", []):
+        if row["env_id"] != env_id:
+            continue
+        reach = f"{row['agent']}'s IQM normalised score at {row['budget']} env steps ({row['normalized_score_iqm']:.2f})"
+        if row["best"] is None:
+            lines.append(f"Sample efficiency: no model-free agent reaches {reach} within {row['more_than']} env steps.")
+        else:
+            lines.append(
+                f"Sample efficiency: {row['best']} needs {row['budget_needed']} env steps to reach {reach}: "
+                f"{row['ratio']:g} times as many."
+            )
+    return lines
+
+
 def format_markdown(board: Mapping[str, Any], heading: str = "###") -> str:
-    """The ranked tables only, one per env and one per env and vegetable, under ``heading`` titles."""
+    """The ranked tables only, one per env and one per env and vegetable, under ``heading`` titles,
+    and the sample-efficiency sentences (:func:`sample_efficiency_lines`)."""
     lines: list[str] = []
     for env_id in sorted({e["env_id"] for e in board["entries"]}):
         rows = table_rows(board, env_id)
@@ -98,6 +116,9 @@ def format_markdown(board: Mapping[str, Any], heading: str = "###") -> str:
         per_vegetable = vegetable_rows(board, env_id)
         if per_vegetable:
             lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(per_vegetable), ""]
+        efficiency = sample_efficiency_lines(board, env_id)
+        if efficiency:
+            lines += [*efficiency, ""]
     return "\n".join(lines).rstrip() + "\n"
 
 
