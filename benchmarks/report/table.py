@@ -93,7 +93,9 @@ def sample_efficiency_lines(board: Mapping[str, Any], env_id: str) -> list[str]:
     for row in board.get("sample_efficiency", []):
         if row["env_id"] != env_id:
             continue
-        reach = f"{row['agent']}'s IQM normalised score at {row['budget']} env steps ({row['normalized_score_iqm']:.2f})"
+        reach = (
+            f"{row['agent']}'s IQM normalised score at {row['budget']} env steps ({row['normalized_score_iqm']:.2f})"
+        )
         if row["best"] is None:
             lines.append(f"Sample efficiency: no model-free agent reaches {reach} within {row['more_than']} env steps.")
         else:
