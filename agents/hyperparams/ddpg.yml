@@ -10,6 +10,11 @@
 # deterministic tanh actor, which DDPG shares: a learning rate near 4e-5 (above 1e-4 the actor
 # saturated at -1, every command 4 mm, as the untuned DDPG did), gamma 0.9, a fifth of the budget
 # of warm-up, batches of 128, wide noise and the log-thickness interface.
+#
+# Training less often does not pay: TD3 with train_freq 8 (half the gradient steps) on benchmark seed 7
+# at 20k (`slice-bench run --preset standard --agents td3 --budgets 20000 --seeds 1 --first-seed 7
+# --set td3.train_freq=8`) took 593 s against 1,162 s but scored 4.39 (normalised 0.68, on-class 0.69,
+# |err| 5.5 mm) against 5.29 (0.81, 0.95, 1.5 mm) with train_freq 4, so every off-policy file keeps 4.
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1

@@ -9,6 +9,11 @@
 # 15 minutes per 20k-step seed. train_freq 8 would give 43 steps/s (learning quality unmeasured).
 # The replay buffer holds the whole budget (64 px uint8 obs and next obs: 25 kB a transition,
 # 0.5 GB at 20k).
+#
+# Training less often does not pay: TD3 with train_freq 8 (half the gradient steps) on benchmark seed 7
+# at 20k (`slice-bench run --preset standard --agents td3 --budgets 20000 --seeds 1 --first-seed 7
+# --set td3.train_freq=8`) took 593 s against 1,162 s but scored 4.39 (normalised 0.68, on-class 0.69,
+# |err| 5.5 mm) against 5.29 (0.81, 0.95, 1.5 mm) with train_freq 4, so every off-policy file keeps 4.
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1

@@ -15,6 +15,11 @@
 # batches of 128, wide exploration noise (0.3-0.54) and the log-thickness interface. Trial 11's
 # values (return 5.07 over 50 tuning episodes at 10k); the warm-up is its 2,000 steps, capped at a
 # fifth of smaller budgets. Not rechecked on a second seed (the 3-hour tuning budget was spent).
+#
+# Training less often does not pay: TD3 with train_freq 8 (half the gradient steps) on benchmark seed 7
+# at 20k (`slice-bench run --preset standard --agents td3 --budgets 20000 --seeds 1 --first-seed 7
+# --set td3.train_freq=8`) took 593 s against 1,162 s but scored 4.39 (normalised 0.68, on-class 0.69,
+# |err| 5.5 mm) against 5.29 (0.81, 0.95, 1.5 mm) with train_freq 4, so every off-policy file keeps 4.
 SliceVegetable-v0: &slice-defaults
   policy: MultiInputPolicy    # Dict obs: NatureCNN on the pixels + the target one-hot
   n_envs: 1
