@@ -6,7 +6,7 @@
 # batch 64 every 4 env steps (16x less gradient work per env step) ran at 55 env steps/s with two
 # threads and a 64 px env; in the benchmark (128 px env, this 64 px view, one thread per job, two
 # jobs at once) it trains at 24 env steps/s past learning_starts (measured 2026-12-15, load 1.3-3):
-# 15 minutes per 20k-step seed. train_freq 8 would give 43 steps/s (learning quality unmeasured).
+# 15 minutes per 20k-step seed. train_freq 8 would give 43 steps/s, but costs score (below).
 # The replay buffer holds the whole budget (64 px uint8 obs and next obs: 25 kB a transition,
 # 0.5 GB at 20k).
 #
