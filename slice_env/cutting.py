@@ -345,7 +345,7 @@ class CuttingController:
             # cannot be reached would be a scene bug: it raises.
             if cuttable_length_m(ph.world_x_to_u(cut_tool_x), ph.vegetable.kind) >= 0.0:
                 raise
-            self.believed_end_x = cut_tool_x
+            self.believed_end_x = cut_tool_x  # as the STOP below; q_home stays the last cut's (a STOP ends the episode)
             return self._stop(thickness_m, advance, contact_x)
         q_down, qd_down = self._stroke(q_above, q_bottom)
         cut_u = ph.world_x_to_u(self._crossing_x(q_down))

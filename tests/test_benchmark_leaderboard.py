@@ -215,16 +215,20 @@ def test_sample_efficiency_names_the_budget_the_model_free_agents_need() -> None
     ]
     (row,) = leaderboard.sample_efficiency(entries)
     assert row["agent"] == "latent_cem" and row["budget"] == 2000 and row["normalized_score_iqm"] == 0.7
-    assert row["model_free"] == [{"agent": "ppo", "budget_needed": 20000}, {"agent": "sac", "budget_needed": 100000}]
+    assert row["model_free"] == [
+        {"agent": "ppo", "budget_needed": 20000, "largest_budget": 20000},
+        {"agent": "sac", "budget_needed": 100000, "largest_budget": 100000},
+    ]
     assert (row["best"], row["budget_needed"], row["ratio"], row["more_than"]) == ("ppo", 20000, 10.0, None)
     (row,) = leaderboard.sample_efficiency([*entries[:2], entry("ppo", "model-free", 100000, 0.5)])
     assert (row["best"], row["budget_needed"], row["ratio"], row["more_than"]) == (None, None, None, 100000)
+    assert leaderboard.sample_efficiency(entries[:2] + entries[-1:]) == []  # no model-free entry: nothing to say
     from benchmarks.report.table import sample_efficiency_lines
 
     board = {"sample_efficiency": [row, {**row, "env_id": "F", "best": "ppo", "budget_needed": 5000, "ratio": 2.5}]}
     assert sample_efficiency_lines(board, "E") == [
         "Sample efficiency: no model-free agent reaches latent_cem's IQM normalised score at 2000 env steps (0.70) "
-        "within 100000 env steps."
+        "at the budgets measured (up to: ppo 100000)."
     ]
     assert sample_efficiency_lines(board, "F")[0].endswith(
         "ppo needs 5000 env steps to reach latent_cem's IQM "

@@ -322,6 +322,7 @@ def test_extra_budgets_lengthen_some_agents_curves_only(tmp_path: Path, capsys: 
     for bad, message in (
         ("ppo=0", "AGENT=BUDGET entries with a positive integer"),
         ("ppo:100", "AGENT=BUDGET entries"),
+        ("ppo=\u00b2", "AGENT=BUDGET entries"),  # a digit to str.isdigit, not to int()
         ("pop=100", "'pop', not a registered agent"),
         ("naive=100", "naive is a reference policy"),
     ):

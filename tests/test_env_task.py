@@ -17,6 +17,7 @@ from gymnasium.utils import seeding
 import slice_env
 from slice_env import SliceVegetableEnv, scene
 from slice_env.env import PRIVILEGED_STATE_FIELDS
+from slice_env.physics import IKError
 from slice_env.task import (
     ACTION_HIGH_M,
     ACTION_LOW_M,
@@ -101,12 +102,26 @@ def test_the_longest_command_at_the_end_of_a_long_cucumber_is_a_stop(fidelity: s
         _, info = env.reset(seed=105)  # a 239 mm cucumber
         assert info["vegetable"] == "cucumber" and info["remaining_length_m"] > 0.235
         steps = 0
-        while info["cuttable_length_m"] >= 0.012:
-            _, _, terminated, _, info = env.step(np.array([0.01], dtype=np.float32))
+        while info["cuttable_length_m"] >= 0.008:  # 10 mm cuts, 5 mm at the end: little is left
+            command = 0.01 if info["cuttable_length_m"] > 0.02 else 0.005
+            _, _, terminated, _, info = env.step(np.array([command], dtype=np.float32))
             assert info["slice_created"] and not terminated
             steps += 1
+        controller = env._controller
+        raised = []
+        ik = controller._ik
+
+        def watched(pos, q):
+            try:
+                return ik(pos, q)
+            except IKError:
+                raised.append(pos[0])
+                raise
+
+        controller._ik = watched
         _, reward, terminated, _, info = env.step(np.array([ACTION_HIGH_M], dtype=np.float32))
         assert info["stop"] and terminated and reward == RewardConfig().stop_penalty and steps >= 20
+        assert raised and raised[0] < -0.3  # it was the unreachable cut, not the geometric STOP rule
     finally:
         env.close()
 

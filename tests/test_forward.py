@@ -371,10 +371,25 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     demo = torch.as_tensor(rows["demo"]).long()
     short = demo == torch.unique(demo)[0]  # the first demonstrations, of other lengths than the rest
     cache = SequenceCache()
-    calls = []
-    for part in (rows[torch.nonzero(demo <= torch.unique(demo)[1]).flatten()], rows):
-        calls.append(cache.sequences(part, "train", psi, None, "simulator"))
+    calls, embedded = [], []
+    import agents.training.forward as forward_module
+
+    def counted(part, *args):
+        embedded.append(int(part.batch_size[0]))
+        return forward_sequences(part, *args)
+
+    first = rows[torch.nonzero(demo <= torch.unique(demo)[1]).flatten()]
+    original, forward_module.forward_sequences = forward_module.forward_sequences, counted
+    try:
+        for part in (first, rows, rows):
+            calls.append(cache.sequences(part, "train", psi, None, "simulator"))
+    finally:
+        forward_module.forward_sequences = original
     assert len(calls[0]) == 2 and not bool(short.all())
+    n_first = int(first.batch_size[0])
+    assert embedded == [n_first, int(rows.batch_size[0]) - n_first]  # each row once; the third call none
+    lengths = seq.mask.sum(dim=1)
+    assert int(lengths[:2].max()) != int(lengths[2:].max())  # parts of different lengths: the padding ran
 
     def same(a, b) -> bool:
         return all(

@@ -44,8 +44,9 @@ def test_round_budgets_and_noise_schedule() -> None:
     assert round_budgets(210, loop) == [100, 100]  # 10 steps hold no whole episode (24)
     assert round_budgets(1000, LoopConfig(rounds=0)) == []
     assert round_budgets(2000, LoopConfig(rounds=9, round_env_steps=100, round_growth=2.0)) == [100, 200, 400, 800, 500]
-    with pytest.raises(ValueError, match="round_growth must be a number >= 1"):
-        LoopConfig(round_growth=0.5)
+    for bad in (0.5, float("inf"), True):
+        with pytest.raises(ValueError, match="round_growth must be a finite number >= 1"):
+            LoopConfig(round_growth=bad)
     loop = LoopConfig(rounds=3, noise_start=0.3, noise_end=0.1)
     assert [round(loop.noise(r), 6) for r in (1, 2, 3)] == [0.3, 0.2, 0.1]
     with pytest.raises(ValueError, match="loop.rounds"):

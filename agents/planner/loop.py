@@ -90,8 +90,9 @@ class LoopConfig:
 
     def __post_init__(self) -> None:
         require_ints(self, 0, ("rounds", "psi_refit_every"), "loop.")
-        if not (isinstance(self.round_growth, (int, float)) and self.round_growth >= 1.0):
-            raise ValueError(f"loop.round_growth must be a number >= 1, got {self.round_growth!r}")
+        growth = self.round_growth
+        if isinstance(growth, bool) or not isinstance(growth, (int, float)) or not 1.0 <= growth < math.inf:
+            raise ValueError(f"loop.round_growth must be a finite number >= 1, got {self.round_growth!r}")
         if not 0.0 < self.round0_share <= 1.0:
             raise ValueError(f"loop.round0_share must be in (0, 1], got {self.round0_share!r}")
         if self.noise_start < 0 or self.noise_end < 0:

@@ -274,7 +274,8 @@ def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
     out: dict[str, list[int]] = {}
     for entry in entries:
         agent, sep, budget = str(entry).partition("=")
-        if not sep or not budget.strip().isdigit() or int(budget) < 1:
+        budget = budget.strip()
+        if not sep or not (budget.isascii() and budget.isdigit()) or int(budget) < 1:
             raise BenchmarkConfigError(
                 f"--extra-budgets takes AGENT=BUDGET entries with a positive integer budget (ppo=100000), got {entry!r}"
             )

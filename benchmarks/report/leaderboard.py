@@ -411,19 +411,29 @@ def sample_efficiency(entries: Sequence[Mapping[str, Any]]) -> list[dict[str, An
     A model-free agent "needs" the smallest of its measured budgets whose IQM normalised score is
     at least that target (point estimates: the grid of budgets, no interpolation); the best is the
     one that needs the fewest, and ``ratio`` is its budget over the model-based agent's. When none
-    gets there, ``budget_needed`` is None and ``more_than`` the largest budget measured.
+    gets there, ``budget_needed`` is None and ``more_than`` the largest budget measured (each
+    agent's own largest is in ``model_free``). An env without model-free entries has no row.
     """
     out = []
     for env_id in sorted({e["env_id"] for e in entries}):
         in_env = [e for e in entries if e["env_id"] == env_id and _iqm_score(e) is not None and e["budget"] > 0]
         model_free = [e for e in in_env if e["agent_kind"] == "model-free"]
+        if not model_free:
+            continue
         for agent in sorted({e["agent"] for e in in_env if e["agent_kind"] == "model-based"}):
             base = min((e for e in in_env if e["agent"] == agent), key=lambda e: e["budget"])
             target = float(_iqm_score(base))
             needs = []
             for name in sorted({e["agent"] for e in model_free}):
-                reached = [e["budget"] for e in model_free if e["agent"] == name and _iqm_score(e) >= target]
-                needs.append({"agent": name, "budget_needed": min(reached) if reached else None})
+                mine = [e for e in model_free if e["agent"] == name]
+                reached = [e["budget"] for e in mine if _iqm_score(e) >= target]
+                needs.append(
+                    {
+                        "agent": name,
+                        "budget_needed": min(reached) if reached else None,
+                        "largest_budget": max(e["budget"] for e in mine),
+                    }
+                )
             reached_any = [n for n in needs if n["budget_needed"] is not None]
             best = min(reached_any, key=lambda n: (n["budget_needed"], n["agent"])) if reached_any else None
             out.append(

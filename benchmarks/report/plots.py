@@ -170,10 +170,14 @@ def performance_profile(board: Mapping[str, Any], env_id: str, path: Path) -> Pa
 
 
 def improvement_matrix(board: Mapping[str, Any], env_id: str, path: Path) -> Path:
-    """P(row agent > column agent) at the largest budget (references included)."""
+    """P(row agent > column agent) at the largest budget that the most agents share (references
+    included): with PPO and A2C alone at 100k, the standard leaderboard's matrix is at 20k."""
     plt = _pyplot()
-    budgets = [c["budget"] for c in board["comparisons"] if c["env_id"] == env_id]
-    top = max(budgets) if budgets else 0
+    agents_at: dict[int, set[str]] = {}
+    for c in board["comparisons"]:
+        if c["env_id"] == env_id:
+            agents_at.setdefault(c["budget"], set()).update((c["x"]["agent"], c["y"]["agent"]))
+    top = max(agents_at, key=lambda b: (len(agents_at[b]), b)) if agents_at else 0
     comps = [c for c in board["comparisons"] if c["env_id"] == env_id and c["budget"] == top]
     names = sorted({c["x"]["agent"] for c in comps} | {c["y"]["agent"] for c in comps})
     index = {n: i for i, n in enumerate(names)}

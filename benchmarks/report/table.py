@@ -97,7 +97,10 @@ def sample_efficiency_lines(board: Mapping[str, Any], env_id: str) -> list[str]:
             f"{row['agent']}'s IQM normalised score at {row['budget']} env steps ({row['normalized_score_iqm']:.2f})"
         )
         if row["best"] is None:
-            lines.append(f"Sample efficiency: no model-free agent reaches {reach} within {row['more_than']} env steps.")
+            measured = ", ".join(f"{n['agent']} {n['largest_budget']}" for n in row["model_free"])
+            lines.append(
+                f"Sample efficiency: no model-free agent reaches {reach} at the budgets measured (up to: {measured})."
+            )
         else:
             lines.append(
                 f"Sample efficiency: {row['best']} needs {row['budget_needed']} env steps to reach {reach}: "
