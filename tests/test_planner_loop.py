@@ -49,6 +49,7 @@ def test_round_budgets_and_noise_schedule() -> None:
             LoopConfig(round_growth=bad)
     loop = LoopConfig(rounds=3, noise_start=0.3, noise_end=0.1)
     assert [round(loop.noise(r), 6) for r in (1, 2, 3)] == [0.3, 0.2, 0.1]
+    assert [round(loop.noise(r, 2), 6) for r in (1, 2)] == [0.3, 0.1]  # over the rounds a budget holds
     with pytest.raises(ValueError, match="loop.rounds"):
         LoopConfig(rounds=-1)
     with pytest.raises(ValueError, match="LoopConfig has no field 'nosuch'"):

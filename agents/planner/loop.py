@@ -9,7 +9,8 @@ phi), which the benchmark's jobs of one configuration share. :func:`run_loop` th
    ``iterations``) plans every step of seeded episodes on the collection's env (segmentation
    labels and boxes on: they are the rows' training labels); the executed command is the
    planner's times ``exp(noise * e)``, ``e ~ N(0, 1)``, ``noise`` annealed linearly from
-   ``noise_start`` (round 1) to ``noise_end`` (round R), clipped to the action range. An episode
+   ``noise_start`` (round 1) to ``noise_end`` (the last round the budget holds), clipped to the
+   action range. An episode
    starts only while the round's share still holds the env's longest episode (24 steps), so the
    budget is never passed;
 2. **record**: every cut becomes a dataset row (``agents.data.record_episode``), and the round's
@@ -76,7 +77,7 @@ class LoopConfig:
     noise_start: float = 0.3
     """Exploration: std of the log-normal factor on the executed command in round 1."""
     noise_end: float = 0.05
-    """... and in the last round (linear in between)."""
+    """... and in the last round the budget holds (linear in between)."""
     candidates: int = 64
     """The rounds' CEM candidates (the evaluation keeps the planner's own)."""
     iterations: int = 4
@@ -100,11 +101,14 @@ class LoopConfig:
         names = ("round_env_steps", "candidates", "iterations", "refit_epochs", "psi_refit_epochs")
         require_ints(self, 1, names, "loop.")
 
-    def noise(self, round_index: int) -> float:
-        """The exploration noise of round ``round_index`` (1-based)."""
-        if self.rounds <= 1:
+    def noise(self, round_index: int, rounds: int | None = None) -> float:
+        """The exploration noise of round ``round_index`` (1-based) of ``rounds`` (default
+        ``self.rounds``; the loop passes the rounds its budget holds, so that every budget's last
+        round explores with ``noise_end``)."""
+        rounds = self.rounds if rounds is None else int(rounds)
+        if rounds <= 1:
             return self.noise_start
-        t = (round_index - 1) / (self.rounds - 1)
+        t = (round_index - 1) / (rounds - 1)
         return self.noise_start + t * (self.noise_end - self.noise_start)
 
     def to_dict(self) -> dict[str, Any]:
@@ -238,18 +242,20 @@ def run_loop(
     used = int(round0_env_steps)
     embedded = SequenceCache()  # the refits embed only the new demonstrations while psi stays
     rows = []
-    for r, share in enumerate(round_budgets(budget - used, loop), start=1):
+    shares = round_budgets(budget - used, loop)
+    for r, share in enumerate(shares, start=1):
+        noise = loop.noise(r, len(shares))
         t0 = time.perf_counter()
         agent = LatentCEMAgent.from_checkpoint(ckpt, rounds_planner)
         try:
-            episodes, stats = collect_round(agent, collect, share, loop.noise(r), seed, r)
+            episodes, stats = collect_round(agent, collect, share, noise, seed, r)
         finally:
             agent.close()
         t_collect = time.perf_counter() - t0
         t_plan = stats.pop("plan_time_s")
         if not episodes:
             break
-        append_episodes(data, episodes, {"loop_round": r, "seed": int(seed), "noise": loop.noise(r)})
+        append_episodes(data, episodes, {"loop_round": r, "seed": int(seed), "noise": noise})
         used += stats["env_steps"]
         t1 = time.perf_counter()
         next_ckpt = work / f"round_{r:02d}" / "ckpt"
