@@ -234,3 +234,25 @@ def test_sample_efficiency_names_the_budget_the_model_free_agents_need() -> None
         "ppo needs 5000 env steps to reach latent_cem's IQM "
         "normalised score at 2000 env steps (0.70): 2.5 times as many."
     )
+
+
+def test_publish_only_writes_the_leaderboard_of_the_jobs_done(boards: dict[str, Path], tmp_path: Path, capsys) -> None:
+    import shutil
+
+    out = tmp_path / "chunked"
+    shutil.copytree(boards["a"].parent, out)  # seeds 0-1 of random and naive are done
+    (out / "leaderboard.json").unlink()
+    args = ["run", "--agents", "random", "naive", "--eval-episodes", "2", "--image-size", "16"]
+    args += ["--arm-visual", "primitive", "--seeds", "3", "--bootstrap-reps", "200", "--out", str(out)]
+    assert main([*args, "--publish-only"]) == 0
+    assert "publishing 4 of 6 jobs (2 not done yet)" in capsys.readouterr().out
+    board = leaderboard.load(out / "leaderboard.json")  # validates
+    assert {e["agent"]: [s["seed"] for s in e["seeds"]] for e in board["entries"]} == {
+        "naive": [0, 1],
+        "random": [0, 1],
+    }
+    assert sorted(p.name for p in (out / "jobs").iterdir()) == sorted(
+        p.name for p in (boards["a"].parent / "jobs").iterdir()
+    )
+    assert main([*args, "--publish-only", "--eval-episodes", "3"]) == 2  # records of another configuration
+    assert "different configuration" in capsys.readouterr().err

@@ -51,6 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--list-agents", action="store_true", help="print the registered agents and exit")
     parser.add_argument("--dry-run", action="store_true", help="print the jobs (and which are done) and exit")
+    parser.add_argument(
+        "--publish-only",
+        action="store_true",
+        help="run no job: write the leaderboard, plots and page of the jobs already done in OUT (a run made "
+        "in chunks of seeds, between chunks)",
+    )
     add_dataclass_arguments(
         parser,
         RunConfig,
@@ -156,6 +162,16 @@ def run(args: argparse.Namespace) -> int:
             for job in jobs:
                 print(f"{'todo' if job.job_id in todo else 'done'}  {job.job_id}")
             print(f"{len(jobs)} jobs, {len(pending)} to run, {len(skipped)} done ({config.out})")
+            return 0
+        if args.publish_only:
+            validate_config(config)
+            jobs, pending, skipped = plan_jobs(
+                config, ResultStore(config.out)
+            )  # refuses records of another configuration
+            say(f"publishing {len(skipped)} of {len(jobs)} jobs ({len(pending)} not done yet)")
+            report = publish_run(config, log=say)
+            print()
+            print(table.format_table(leaderboard.load(report.leaderboard_path)))
             return 0
         outcome = run_benchmark(config, log=say)
         report = publish_run(config, log=say) if config.report else None
