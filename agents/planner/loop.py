@@ -10,9 +10,8 @@ phi), which the benchmark's jobs of one configuration share. :func:`run_loop` th
    labels and boxes on: they are the rows' training labels); the executed command is the
    planner's times ``exp(noise * e)``, ``e ~ N(0, 1)``, ``noise`` annealed linearly from
    ``noise_start`` (round 1) to ``noise_end`` (the last round the budget holds), clipped to the
-   action range. An episode
-   starts only while the round's share still holds the env's longest episode (24 steps), so the
-   budget is never passed;
+   action range. An episode starts only while the round's share still holds the env's longest
+   episode (24 steps), so the budget is never passed;
 2. **record**: every cut becomes a dataset row (``agents.data.record_episode``), and the round's
    episodes are appended to the loop's copy of the dataset (``agents.data.append_episodes``:
    atomic, the manifest's splits and hashes kept consistent);
