@@ -1,7 +1,8 @@
 """``slice-bench leaderboard {show,merge,html,validate}``: read, pool and publish leaderboard files.
 
 * ``show FILE``: the ranked tables (per env: IQM normalised score with its 95 % CI, return, on-class
-  rate, thickness error, STOP rate, env steps, speeds), then duplicates and failures.
+  rate, thickness error, STOP rate, env steps, speeds), then duplicates and failures; ``--format
+  markdown --into PAGE`` writes them into PAGE's leaderboard block (the README's results).
 * ``merge FILE ... --out FILE``: pools the seeds of several leaderboards (other machines, other seed
   ranges); the same (agent, env, budget, seed) twice is kept once and reported.
 * ``html FILE --out PAGE``: the self-contained page (plots made on the way, into ``--plots``).
@@ -27,6 +28,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="text: the tables with the scale note, duplicates and failures (default); markdown: the ranked "
         "tables only, as the README's results section holds them",
     )
+    show.add_argument(
+        "--into",
+        type=Path,
+        default=None,
+        metavar="PAGE",
+        help="with --format markdown: write the ranked tables (#### headings, no per-vegetable tables) between "
+        "PAGE's '<!-- leaderboard:begin -->' and '<!-- leaderboard:end -->' lines instead of printing them "
+        "(how README.md's results are made)",
+    )
     pool = sub.add_parser("merge", help="pool several leaderboards into one (duplicates reported, not doubled)")
     pool.add_argument("files", type=Path, nargs="+", help="leaderboard files, earlier ones win duplicates")
     pool.add_argument("--out", type=Path, required=True, help="merged leaderboard to write")
@@ -43,11 +53,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen action; 2 (and the reason on stderr) for an invalid or unreadable leaderboard."""
     from benchmarks.report import html, leaderboard, merge, plots, table
+    from slice_env.atomic import atomic_write
 
     try:
         if args.action == "show":
             board = leaderboard.load(args.file)
-            print(table.format_markdown(board) if args.format == "markdown" else table.format_table(board), end="")
+            if args.into is not None:
+                if args.format != "markdown":
+                    print("slice-bench leaderboard show: --into needs --format markdown", file=sys.stderr)
+                    return 2
+                try:
+                    page = table.embed_markdown(args.into.read_text(encoding="utf-8"), board)
+                except (OSError, ValueError) as err:
+                    print(f"slice-bench leaderboard show: {args.into}: {err}", file=sys.stderr)
+                    return 2
+                atomic_write(args.into, lambda f: f.write(page))
+                print(f"wrote the tables of {args.file} into {args.into}")
+            else:
+                print(table.format_markdown(board) if args.format == "markdown" else table.format_table(board), end="")
         elif args.action == "merge":
             boards = [leaderboard.load(p) for p in args.files]
             merged = merge.merge(boards, sources=[str(p) for p in args.files])

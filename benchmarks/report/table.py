@@ -21,8 +21,21 @@ def _fmt(value: Any, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+def _command_spread(entry: Mapping[str, Any]) -> str:
+    """The std of the commands over each seed's evaluation episodes, mean over seeds, in mm, and how
+    many seeds ended in a constant policy (the jobs' ``metrics.commands``)."""
+    spreads = [s["metrics"].get("commands") for s in entry["seeds"]]
+    spreads = [c for c in spreads if c]
+    if not spreads:
+        return "-"
+    cell = _fmt(sum(c["std_mm"] for c in spreads) / len(spreads), 1)
+    constant = sum(bool(c["constant_policy"]) for c in spreads)
+    return f"{cell}, {constant} constant" if constant else cell
+
+
 def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
-    """The ranked table's cells for one env (used by ``leaderboard show`` and the HTML page)."""
+    """The ranked table's cells for one env (used by ``leaderboard show`` and the HTML page); ``cmd
+    std mm`` is the spread of the commands over the evaluation episodes (:func:`_command_spread`)."""
     rows = []
     for rank, e in enumerate(ranked(board, env_id), start=1):
         a = e["aggregates"]
@@ -43,6 +56,7 @@ def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
                 "on-class": _fmt(a["on_class_rate"]["mean"]),
                 "|err| mm": _fmt(a["mean_abs_error_mm"]["mean"]),
                 "STOP": _fmt(a["stop_rate"]["mean"]),
+                "cmd std mm": _command_spread(e),
                 "env steps": _fmt(a["env_steps"]["mean"], 0),
                 "train steps/s": _fmt(a["train_steps_per_s"]["mean"], 1),
                 "act/s": _fmt(a["inference_actions_per_s"]["mean"], 0),
@@ -78,12 +92,16 @@ def vegetable_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]
     return rows
 
 
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")  # a bare pipe inside a cell would split it (|err| mm)
+
+
 def _markdown(rows: list[dict[str, str]]) -> list[str]:
     header = list(rows[0])
     return [
-        "| " + " | ".join(header) + " |",
+        "| " + " | ".join(map(_cell, header)) + " |",
         "|" + "---|" * len(header),
-        *("| " + " | ".join(r[h] for h in header) + " |" for r in rows),
+        *("| " + " | ".join(_cell(r[h]) for h in header) + " |" for r in rows),
     ]
 
 
@@ -109,18 +127,18 @@ def sample_efficiency_lines(board: Mapping[str, Any], env_id: str) -> list[str]:
     return lines
 
 
-def format_markdown(board: Mapping[str, Any], heading: str = "###") -> str:
-    """The ranked tables only, one per env and one per env and vegetable, under ``heading`` titles,
-    and the sample-efficiency sentences (:func:`sample_efficiency_lines`)."""
+def format_markdown(board: Mapping[str, Any], heading: str = "###", per_vegetable: bool = True) -> str:
+    """The ranked tables only, one per env and (``per_vegetable``) one per env and vegetable, under
+    ``heading`` titles, and the sample-efficiency sentences (:func:`sample_efficiency_lines`)."""
     lines: list[str] = []
     for env_id in sorted({e["env_id"] for e in board["entries"]}):
         rows = table_rows(board, env_id)
         if not rows:
             continue
         lines += [f"{heading} {env_id}", "", *_markdown(rows), ""]
-        per_vegetable = vegetable_rows(board, env_id)
-        if per_vegetable:
-            lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(per_vegetable), ""]
+        split = vegetable_rows(board, env_id) if per_vegetable else []
+        if split:
+            lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(split), ""]
         efficiency = sample_efficiency_lines(board, env_id)
         if efficiency:
             lines += [*efficiency, ""]
@@ -142,3 +160,28 @@ def format_table(board: Mapping[str, Any]) -> str:
         lines.append(f"{len(board['failures'])} failed job(s):")
         lines += [f"  {f['job_id']}: {f['error_type']}: {f['message']}" for f in board["failures"]]
     return "\n".join(lines).rstrip() + "\n"
+
+
+#: The lines that frame a leaderboard's markdown inside a page such as the README.
+BLOCK_BEGIN = "<!-- leaderboard:begin -->"
+BLOCK_END = "<!-- leaderboard:end -->"
+
+
+def _block_span(text: str) -> tuple[int, int]:
+    begin, end = text.find(BLOCK_BEGIN), text.find(BLOCK_END)
+    if begin < 0 or end < begin:
+        raise ValueError(f"no {BLOCK_BEGIN} ... {BLOCK_END} block: add the two lines where the tables go")
+    return begin + len(BLOCK_BEGIN), end
+
+
+def embedded_markdown(text: str) -> str:
+    """The markdown between :data:`BLOCK_BEGIN` and :data:`BLOCK_END` in ``text``, without the framing newlines."""
+    start, stop = _block_span(text)
+    return text[start:stop].strip("\n") + "\n"
+
+
+def embed_markdown(text: str, board: Mapping[str, Any], heading: str = "####", per_vegetable: bool = False) -> str:
+    """``text`` with its leaderboard block replaced by :func:`format_markdown` of ``board`` (by default
+    without the per-vegetable tables, which the page and ``leaderboard show`` give)."""
+    start, stop = _block_span(text)
+    return text[:start] + "\n" + format_markdown(board, heading, per_vegetable) + text[stop:]
