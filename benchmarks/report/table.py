@@ -25,7 +25,7 @@ def _command_spread(entry: Mapping[str, Any]) -> str:
     """The std of the commands over each seed's evaluation episodes, mean over seeds, in mm, and how
     many seeds ended in a constant policy (the jobs' ``metrics.commands``)."""
     spreads = [s["metrics"].get("commands") for s in entry["seeds"]]
-    spreads = [c for c in spreads if c]
+    spreads = [c for c in spreads if c and c.get("std_mm") is not None]  # None: a seed that never commanded
     if not spreads:
         return "-"
     cell = _fmt(sum(c["std_mm"] for c in spreads) / len(spreads), 1)
@@ -96,12 +96,13 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")  # a bare pipe inside a cell would split it (|err| mm)
 
 
-def _markdown(rows: list[dict[str, str]]) -> list[str]:
+def _markdown(rows: list[dict[str, str]], escape: bool = True) -> list[str]:
+    cell = _cell if escape else str
     header = list(rows[0])
     return [
-        "| " + " | ".join(map(_cell, header)) + " |",
+        "| " + " | ".join(map(cell, header)) + " |",
         "|" + "---|" * len(header),
-        *("| " + " | ".join(_cell(r[h]) for h in header) + " |" for r in rows),
+        *("| " + " | ".join(cell(r[h]) for h in header) + " |" for r in rows),
     ]
 
 
@@ -127,18 +128,21 @@ def sample_efficiency_lines(board: Mapping[str, Any], env_id: str) -> list[str]:
     return lines
 
 
-def format_markdown(board: Mapping[str, Any], heading: str = "###", per_vegetable: bool = True) -> str:
+def format_markdown(
+    board: Mapping[str, Any], heading: str = "###", per_vegetable: bool = True, escape: bool = True
+) -> str:
     """The ranked tables only, one per env and (``per_vegetable``) one per env and vegetable, under
-    ``heading`` titles, and the sample-efficiency sentences (:func:`sample_efficiency_lines`)."""
+    ``heading`` titles, and the sample-efficiency sentences (:func:`sample_efficiency_lines`);
+    ``escape=False`` leaves the pipes inside cells bare (for a terminal, not a markdown page)."""
     lines: list[str] = []
     for env_id in sorted({e["env_id"] for e in board["entries"]}):
         rows = table_rows(board, env_id)
         if not rows:
             continue
-        lines += [f"{heading} {env_id}", "", *_markdown(rows), ""]
+        lines += [f"{heading} {env_id}", "", *_markdown(rows, escape), ""]
         split = vegetable_rows(board, env_id) if per_vegetable else []
         if split:
-            lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(split), ""]
+            lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(split, escape), ""]
         efficiency = sample_efficiency_lines(board, env_id)
         if efficiency:
             lines += [*efficiency, ""]
@@ -147,7 +151,7 @@ def format_markdown(board: Mapping[str, Any], heading: str = "###", per_vegetabl
 
 def format_table(board: Mapping[str, Any]) -> str:
     """Markdown tables, one per env, ranked (:func:`format_markdown`); then duplicates and failures."""
-    lines = [f"leaderboard ({board['scale']}): {board['note']}", "", format_markdown(board, "##")]
+    lines = [f"leaderboard ({board['scale']}): {board['note']}", "", format_markdown(board, "##", escape=False)]
     if board["duplicates"]:
         lines.append(f"{len(board['duplicates'])} duplicate seed result(s) kept once:")
         for d in board["duplicates"]:
@@ -168,10 +172,19 @@ BLOCK_END = "<!-- leaderboard:end -->"
 
 
 def _block_span(text: str) -> tuple[int, int]:
-    begin, end = text.find(BLOCK_BEGIN), text.find(BLOCK_END)
-    if begin < 0 or end < begin:
-        raise ValueError(f"no {BLOCK_BEGIN} ... {BLOCK_END} block: add the two lines where the tables go")
-    return begin + len(BLOCK_BEGIN), end
+    """Where the block's content lies: after the line ``BLOCK_BEGIN``, up to the line ``BLOCK_END``;
+    exactly one such pair, each marker a line of its own."""
+    lines = text.splitlines(keepends=True)
+    begins = [i for i, line in enumerate(lines) if line.strip() == BLOCK_BEGIN]
+    ends = [i for i, line in enumerate(lines) if line.strip() == BLOCK_END]
+    if len(begins) != 1 or len(ends) != 1 or ends[0] < begins[0]:
+        raise ValueError(
+            f"needs exactly one {BLOCK_BEGIN} line followed by one {BLOCK_END} line (found {len(begins)} and "
+            f"{len(ends)}): put the two lines where the tables go"
+        )
+    start = sum(len(line) for line in lines[: begins[0] + 1])
+    stop = sum(len(line) for line in lines[: ends[0]])
+    return start, stop
 
 
 def embedded_markdown(text: str) -> str:
@@ -184,4 +197,4 @@ def embed_markdown(text: str, board: Mapping[str, Any], heading: str = "####", p
     """``text`` with its leaderboard block replaced by :func:`format_markdown` of ``board`` (by default
     without the per-vegetable tables, which the page and ``leaderboard show`` give)."""
     start, stop = _block_span(text)
-    return text[:start] + "\n" + format_markdown(board, heading, per_vegetable) + text[stop:]
+    return text[:start] + format_markdown(board, heading, per_vegetable) + text[stop:]
