@@ -189,8 +189,10 @@ def test_show_as_markdown_prints_only_the_tables(boards: dict[str, Path], capsys
     text = capsys.readouterr().out
     assert text.startswith("### SliceVegetable-v0\n\n| rank | agent |") and "leaderboard (" not in text
     assert "### SliceVegetable-v0, per vegetable" in text
+    assert "\\|err\\| mm" in text  # a bare pipe would split the markdown cell
     assert main(["leaderboard", "show", str(boards["a"])]) == 0
-    assert text.strip() in capsys.readouterr().out.replace("## ", "### ")
+    terminal = capsys.readouterr().out
+    assert "\\|" not in terminal and text.replace("\\|", "|").strip() in terminal.replace("## ", "### ")
 
 
 def test_sample_efficiency_names_the_budget_the_model_free_agents_need() -> None:

@@ -1,0 +1,49 @@
+"""The committed standard leaderboard (``results/standard/``): it validates, and the README's results
+table is the one it generates. (Its completeness, 5 seeds x 50 episodes for every entry, is checked
+once the run's last chunks are in.)"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+
+from benchmarks.report import leaderboard, table
+
+ROOT = Path(__file__).resolve().parents[1]
+BOARD = ROOT / "results" / "standard" / "leaderboard.json"
+
+
+@pytest.fixture(scope="module")
+def board() -> dict:
+    return leaderboard.load(BOARD)  # raises LeaderboardError if it does not validate
+
+
+def test_readme_results_are_the_committed_leaderboards(board: dict) -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert table.embedded_markdown(readme) == table.format_markdown(board, "####", per_vegetable=False), (
+        "README.md's leaderboard block is stale: slice-bench leaderboard show results/standard/leaderboard.json "
+        "--format markdown --into README.md"
+    )
+
+
+def test_embedding_replaces_only_the_block(board: dict) -> None:
+    page = f"before\n{table.BLOCK_BEGIN}\nold\n{table.BLOCK_END}\nafter\n"
+    text = table.embed_markdown(page, board)
+    assert text.startswith(f"before\n{table.BLOCK_BEGIN}\n") and text.endswith(f"{table.BLOCK_END}\nafter\n")
+    assert "old" not in text and table.embedded_markdown(text) == table.format_markdown(board, "####", False)
+    assert table.embed_markdown(text, board) == text  # idempotent
+    for bad in ("no block here\n", page + page, f"{table.BLOCK_END}\n{table.BLOCK_BEGIN}\n"):
+        with pytest.raises(ValueError, match="exactly one"):
+            table.embed_markdown(bad, board)
+
+
+def test_command_spread_column_flags_constant_seeds(board: dict) -> None:
+    entry = copy.deepcopy(board["entries"][0])
+    spreads = [s["metrics"]["commands"] for s in entry["seeds"]]
+    spreads[0].update(std_mm=0.0, constant_policy=True)
+    spreads[1].update(count=0, std_mm=None, constant_policy=False)  # a seed that only STOPped: no spread
+    row = table.table_rows({"entries": [entry]}, entry["env_id"])[0]
+    expected = sum(c["std_mm"] for c in spreads if c["std_mm"] is not None) / (len(spreads) - 1)
+    assert row["cmd std mm"] == f"{expected:.1f}, 1 constant"
