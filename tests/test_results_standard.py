@@ -22,7 +22,7 @@ def board() -> dict:
 
 def test_readme_results_are_the_committed_leaderboards(board: dict) -> None:
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    assert table.embedded_markdown(readme) == table.format_markdown(board, "####", per_vegetable=False), (
+    assert table.embed_markdown(readme, board) == readme, (
         "README.md's leaderboard block is stale: slice-bench leaderboard show results/standard/leaderboard.json "
         "--format markdown --into README.md"
     )
@@ -47,3 +47,18 @@ def test_command_spread_column_flags_constant_seeds(board: dict) -> None:
     row = table.table_rows({"entries": [entry]}, entry["env_id"])[0]
     expected = sum(c["std_mm"] for c in spreads if c["std_mm"] is not None) / (len(spreads) - 1)
     assert row["cmd std mm"] == f"{expected:.1f}, 1 constant"
+
+
+def test_show_into_writes_the_block_and_refuses_a_page_without_one(tmp_path: Path) -> None:
+    from benchmarks.cli import main
+
+    page = tmp_path / "page.md"
+    page.write_text(f"# results\n{table.BLOCK_BEGIN}\n{table.BLOCK_END}\n", encoding="utf-8")
+    assert main(["leaderboard", "show", str(BOARD), "--format", "markdown", "--into", str(page)]) == 0
+    assert table.embedded_markdown(page.read_text(encoding="utf-8")) == table.format_markdown(
+        leaderboard.load(BOARD), "####", per_vegetable=False
+    )
+    page.write_text("no block\n", encoding="utf-8")
+    assert main(["leaderboard", "show", str(BOARD), "--format", "markdown", "--into", str(page)]) == 2
+    assert page.read_text(encoding="utf-8") == "no block\n"  # left as it was
+    assert main(["leaderboard", "show", str(BOARD), "--into", str(page)]) == 2  # --into needs markdown
