@@ -27,6 +27,9 @@ SliceVegetable-v0: &slice-defaults
   ent_coef: !!float 2.93e-4
   vf_coef: 0.5
   max_grad_norm: 0.5
+  target_kl: 0.05             # not tuned: added after the standard run's 100k training on seed 3 diverged
+                              # (a NaN policy mean after 1,190 s of its ~1,400); SB3
+                              # stops an update's epochs once a minibatch's approx KL passes 1.5 x this
   policy_kwargs:
     squash_output: true       # tanh-squashed Gaussian (needs gSDE): no mean past a bound
     log_std_init: -2.52       # a narrow start: wider ones drifted to the bound
