@@ -33,6 +33,10 @@ column                   meaning
 ``mode_at_bound_share``  the same for the deterministic action (clipped as ``predict`` clips it)
 ``episodes``             training episodes finished since the previous point (from ``Monitor``)
 ``return_mean``          their mean return (``None`` when none finished)
+``update_approx_kl``     PPO only (else ``None``): the approximate KL of the last update before the
+                         point, as SB3 logs it (``train/approx_kl``: the mean over its minibatches);
+                         ``None`` before the first update
+``update_clip_fraction`` PPO only: the share of that update's samples whose ratio was clipped
 =======================  ==========================================================================
 
 The batch is evaluated under ``torch.random.fork_rng``: sampling for the statistics never moves
@@ -66,7 +70,11 @@ COLUMNS = (
     "mode_at_bound_share",
     "episodes",
     "return_mean",
+    "update_approx_kl",
+    "update_clip_fraction",
 )
+UPDATE_STATISTICS = {"update_approx_kl": "train/approx_kl", "update_clip_fraction": "train/clip_fraction"}
+"""The columns read from SB3's logger: what its last ``train()`` recorded (PPO logs both; the others neither)."""
 STATISTICS = ("gaussian", "squashed_gaussian", "deterministic")
 """What ``action_mean`` / ``action_std`` describe (the ``action_statistics`` field)."""
 
@@ -181,10 +189,16 @@ class TrainingDiagnostics(BaseCallback):
             "mode_at_bound_share": _round(stats.get("mode_at_bound_share")),
             "episodes": len(returns),
             "return_mean": _round(float(np.mean(returns))) if returns else None,
+            **self._update_stats(),
         }
         for name in COLUMNS:
             self.points[name].append(row[name])
         self._returns_since = []
+
+    def _update_stats(self) -> dict[str, float | None]:
+        """What SB3's logger holds of the last update (at a rollout's end it is not dumped yet)."""
+        logged = getattr(getattr(self.model, "logger", None), "name_to_value", {})
+        return {name: _round(float(logged[key])) if key in logged else None for name, key in UPDATE_STATISTICS.items()}
 
     def _batch(self) -> tuple[dict[str, np.ndarray] | None, np.ndarray | None]:
         """The newest observations and the actions executed on them, or ``(None, None)`` when none are stored."""

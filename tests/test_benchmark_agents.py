@@ -158,7 +158,7 @@ _DIAGNOSED = {
             "use_sde": False,
             "policy_kwargs": {"log_std_init": 3.0, "squash_output": False},
         },
-        32,
+        64,  # two rollouts: the second's point holds the first update's KL
     ),
     "gsde_squashed": (
         "ppo",
@@ -169,7 +169,7 @@ _DIAGNOSED = {
             "use_sde": True,
             "policy_kwargs": {"squash_output": True, "log_std_init": -2.0},
         },
-        32,
+        64,
     ),
     "sac": ("sac", {"learning_starts": 8}, 32),
     "td3": ("td3", {"learning_starts": 8, "train_freq": 1, "gradient_steps": 0}, 150),  # a point per step: capped
@@ -191,6 +191,11 @@ def test_sb3_training_records_the_action_distribution(case: str) -> None:
     for name in ("at_bound_share", "mode_at_bound_share"):
         assert all(0.0 <= v <= 1.0 for v in points[name])
     last = {name: values[-1] for name, values in points.items()}
+    if algo == "ppo":  # the last update's statistics, from SB3's logger: none before the first update
+        assert points["update_approx_kl"][0] is None and last["update_approx_kl"] >= 0.0
+        assert 0.0 <= last["update_clip_fraction"] <= 1.0
+    else:
+        assert set(points["update_approx_kl"]) == set(points["update_clip_fraction"]) == {None}
     if case == "gaussian":  # sigma = e^3 = 20 in [-1, 1]: nearly every sample is clipped, the mean is not
         assert record["action_statistics"] == "gaussian"
         assert last["policy_std"] == pytest.approx(np.exp(3.0), rel=0.01) and last["at_bound_share"] > 0.8

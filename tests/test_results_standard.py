@@ -1,6 +1,6 @@
-"""The committed standard leaderboard (``results/standard/``): it validates, and the README's results
-table is the one it generates. (Its completeness, 5 seeds x 50 episodes for every entry, is checked
-once the run's last chunks are in.)"""
+"""The committed standard leaderboard (``results/standard/``): it validates, it is complete (every
+agent of the default set at each of its budgets, 5 seeds x 50 episodes, no failure), and the README's
+results table is the one it generates."""
 
 from __future__ import annotations
 
@@ -62,3 +62,18 @@ def test_show_into_writes_the_block_and_refuses_a_page_without_one(tmp_path: Pat
     assert main(["leaderboard", "show", str(BOARD), "--format", "markdown", "--into", str(page)]) == 2
     assert page.read_text(encoding="utf-8") == "no block\n"  # left as it was
     assert main(["leaderboard", "show", str(BOARD), "--into", str(page)]) == 2  # --into needs markdown
+
+
+def test_every_agent_of_the_standard_run_has_its_seeds_budgets_and_episodes(board: dict) -> None:
+    from agents.registry import default_agent_names
+    from benchmarks.harness.presets import STANDARD
+    from benchmarks.harness.spec import agent_budgets
+
+    assert board["failures"] == [], "a failed job: the next chunk reruns it (slice-bench run --preset standard ...)"
+    held = {(entry["agent"], entry["budget"]): entry for entry in board["entries"]}
+    expected = {(agent, budget) for agent in default_agent_names() for budget in agent_budgets(STANDARD, agent)}
+    assert set(held) == expected
+    for (agent, budget), entry in held.items():
+        assert entry["env_id"] == "SliceVegetable-v0" and entry["eval_episodes"] == STANDARD.eval_episodes
+        assert sorted(seed["seed"] for seed in entry["seeds"]) == list(range(STANDARD.seeds)), (agent, budget)
+        assert all(seed["metrics"]["eval_episodes"] == STANDARD.eval_episodes for seed in entry["seeds"])

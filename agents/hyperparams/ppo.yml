@@ -27,9 +27,12 @@ SliceVegetable-v0: &slice-defaults
   ent_coef: !!float 2.93e-4
   vf_coef: 0.5
   max_grad_norm: 0.5
-  target_kl: 0.05             # not tuned: added after the standard run's 100k training on seed 3 diverged
-                              # (a NaN policy mean after 1,190 s of its ~1,400); SB3
-                              # stops an update's epochs once a minibatch's approx KL passes 1.5 x this
+  target_kl: 1.0              # not tuned: a guard against a runaway update, not a trust region. The
+                              # standard run's 100k training on seed 3 diverged without it (NaN policy
+                              # mean); SB3 ends an update's epochs once a minibatch's approx KL passes
+                              # 1.5 x this. The tuned lr's updates log approx KL 0.1-0.8 (train.diagnostics
+                              # update_approx_kl), so 0.05 stopped nearly every update after one epoch
+                              # (seed 3: 101 epochs in 100k instead of 776; 20k return 1.64 against 4.06)
   policy_kwargs:
     squash_output: true       # tanh-squashed Gaussian (needs gSDE): no mean past a bound
     log_std_init: -2.52       # a narrow start: wider ones drifted to the bound
