@@ -27,12 +27,15 @@ SliceVegetable-v0: &slice-defaults
   ent_coef: !!float 2.93e-4
   vf_coef: 0.5
   max_grad_norm: 0.5
-  target_kl: 1.0              # not tuned: a guard against a runaway update, not a trust region. The
-                              # standard run's 100k training on seed 3 diverged without it (NaN policy
-                              # mean); SB3 ends an update's epochs once a minibatch's approx KL passes
-                              # 1.5 x this. The tuned lr's updates log approx KL 0.1-0.8 (train.diagnostics
-                              # update_approx_kl), so 0.05 stopped nearly every update after one epoch
-                              # (seed 3: 101 epochs in 100k instead of 776; 20k return 1.64 against 4.06)
+  target_kl: 1.0              # not tuned: added after the standard run's 100k training on seed 3
+                              # diverged to a NaN policy mean without it (and 100k scored below 20k on 3
+                              # of 4 seeds). SB3 ends an update's epochs once a minibatch's approx KL
+                              # passes 1.5 x this. The tuned lr moves far per update (median approx KL
+                              # 0.3-0.5 per update, train.diagnostics update_approx_kl), so the guard
+                              # ends about a third of the epochs by 20k and 60 % over 100k, and the
+                              # policy's std stays near 0.04-0.06 instead of falling to 0.02; 0.05
+                              # stopped nearly every update after one epoch (seed 3: 20k return 1.64
+                              # against 4.06). docs/experiments.md, 2026-12-24.
   policy_kwargs:
     squash_output: true       # tanh-squashed Gaussian (needs gSDE): no mean past a bound
     log_std_init: -2.52       # a narrow start: wider ones drifted to the bound
