@@ -60,6 +60,8 @@ AT_BOUND_TOLERANCE = 1e-3
 MAX_POINTS = 100
 MAX_OBSERVATIONS = 256
 SQUASHED_SAMPLES = 8
+UPDATE_STATISTICS = {"update_approx_kl": "train/approx_kl", "update_clip_fraction": "train/clip_fraction"}
+"""The columns read from SB3's logger: what its last ``train()`` recorded (PPO logs both; the others neither)."""
 COLUMNS = (
     "env_steps",
     "action_mean",
@@ -70,11 +72,8 @@ COLUMNS = (
     "mode_at_bound_share",
     "episodes",
     "return_mean",
-    "update_approx_kl",
-    "update_clip_fraction",
+    *UPDATE_STATISTICS,
 )
-UPDATE_STATISTICS = {"update_approx_kl": "train/approx_kl", "update_clip_fraction": "train/clip_fraction"}
-"""The columns read from SB3's logger: what its last ``train()`` recorded (PPO logs both; the others neither)."""
 STATISTICS = ("gaussian", "squashed_gaussian", "deterministic")
 """What ``action_mean`` / ``action_std`` describe (the ``action_statistics`` field)."""
 
