@@ -11,7 +11,8 @@ its fields (``--preset quick --seeds 3``) and merges into its agents' settings (
   the simulator's boxes (a detector trained this little may find no held piece, which would leave
   phi nothing to learn from), and plan with a smaller CEM.
 * ``standard``: the leaderboard to cite: the default agent set, 5 seeds, budgets 2k, 5k and 20k env steps (PPO and A2C
-  also 100k: the long model-free curve, one training serving its smaller budgets on the way), 50
+  also 100k, DDPG and TD3 also 50k: the long model-free curve; one training serves the smaller
+  budgets whose settings it shares on the way: PPO and A2C all three, DDPG and TD3 the 20k), 50
   evaluation episodes per seed, 128 px env images (the SB3 agents see 64 px), written to
   ``results/standard`` (the committed leaderboard, made in chunks of seeds: ``--first-seed K
   --seeds N``).
@@ -47,7 +48,7 @@ QUICK = RunConfig(
 STANDARD = RunConfig(
     agents=(),
     budgets=(2000, 5000, 20000),
-    extra_budgets=("ppo=100000", "a2c=100000"),
+    extra_budgets=("ppo=100000", "a2c=100000", "ddpg=50000", "td3=50000"),
     seeds=5,
     eval_episodes=50,
     out="results/standard",
