@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.data import CollectConfig, collect_dataset, load_dataset
+from agents.data import CollectConfig, collect_dataset, load_dataset, manifest_rows, read_manifest
 from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, StageResult, train_detector, train_embedding
 from agents.training.forward import ForwardTrainConfig, train_forward
 
@@ -80,7 +80,7 @@ def train_pipeline(
         )
     work = Path(work_dir)
     data_dir, ckpt = work / "data", work / "ckpt"
-    if (data_dir / "manifest.json").is_file():
+    if read_manifest(data_dir) is not None:
         dataset = load_dataset(data_dir)
         if dataset.config.fingerprint() != config.collect.fingerprint():
             raise ValueError(
@@ -94,5 +94,5 @@ def train_pipeline(
         "embedding": train_embedding(dataset, ckpt, config.embedding, resume=True, progress=progress),
         "forward": train_forward(dataset, ckpt, config.forward, resume=True, progress=progress),
     }
-    rows = int(dataset.manifest["counts"]["total"]["rows"])
+    rows = manifest_rows(dataset.manifest)
     return PipelineResult(data_dir=data_dir, checkpoint_dir=ckpt, env_steps=rows, stages=stages)

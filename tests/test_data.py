@@ -13,6 +13,8 @@ import pytest
 import torch
 
 import agents.data as data_mod
+import agents.data.demonstrator as demonstrator_mod
+import agents.data.store as store_mod
 from agents.data import (
     BOX_KEYS,
     LABEL_IDS,
@@ -26,7 +28,9 @@ from agents.data import (
     collect_dataset,
     load_dataset,
     make_splits,
+    manifest_rows,
     partial_path,
+    read_manifest,
 )
 from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
 from slice_env.records import PACKAGES
@@ -126,7 +130,7 @@ def test_same_seed_same_bytes_other_seed_differs(base_dir, tmp_path):
 # ------------------------------------------------------------------------------ atomicity / resume
 def test_killed_collection_leaves_partial_and_resume_is_exact(base_dir, tmp_path, monkeypatch):
     out = tmp_path / "ds"
-    original = data_mod.collect_demonstration
+    original = demonstrator_mod.collect_demonstration
     finished: list[int] = []
 
     def dies_after_two(env, config, demo):
@@ -136,10 +140,10 @@ def test_killed_collection_leaves_partial_and_resume_is_exact(base_dir, tmp_path
         finished.append(demo)
         return result
 
-    monkeypatch.setattr(data_mod, "collect_demonstration", dies_after_two)
+    monkeypatch.setattr(demonstrator_mod, "collect_demonstration", dies_after_two)
     with pytest.raises(RuntimeError, match="simulated kill"):
         collect_dataset(out, TINY, progress=False)
-    monkeypatch.setattr(data_mod, "collect_demonstration", original)
+    monkeypatch.setattr(demonstrator_mod, "collect_demonstration", original)
 
     partial = partial_path(out)
     assert not out.exists() and partial.is_dir()
@@ -170,7 +174,7 @@ def test_kill_between_manifest_and_rename_resumes(tmp_path, monkeypatch):
     def killed(partial, out_dir):
         raise RuntimeError("killed before the rename")
 
-    monkeypatch.setattr(data_mod, "_publish", killed)
+    monkeypatch.setattr(store_mod, "_publish", killed)
     with pytest.raises(RuntimeError):
         collect_dataset(out, cfg, progress=False)
     monkeypatch.undo()
@@ -379,6 +383,22 @@ def test_cuts_fit_the_held_piece(tmp_path):
 def test_missing_directory(tmp_path):
     with pytest.raises(DatasetError, match="slice-bench collect"):
         load_dataset(tmp_path / "nothing")
+
+
+def test_read_manifest(base_dir, ds, tmp_path):
+    # The manifest reader other modules use instead of the JSON: None where no dataset is (yet).
+    manifest = read_manifest(base_dir)
+    assert manifest == ds.manifest and manifest_rows(manifest) == len(ds) > 0
+    assert read_manifest(tmp_path / "missing") is None
+    (tmp_path / "ds.partial" / "shards").mkdir(parents=True)
+    assert read_manifest(tmp_path / "ds") is None and read_manifest(tmp_path / "ds.partial") is None
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "manifest.json").write_text(json.dumps({"format": "someone-else/images"}))
+    with pytest.raises(NotADatasetError, match="not a slicing dataset"):
+        read_manifest(tmp_path / "other")
+    (tmp_path / "other" / "manifest.json").write_text("{")
+    with pytest.raises(CorruptDatasetError, match="unreadable"):
+        read_manifest(tmp_path / "other")
 
 
 def test_directory_with_shards_but_no_manifest(tmp_path):

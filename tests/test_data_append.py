@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import agents.data as data_mod
+import agents.data.store as store_mod
 from agents.checkpoints import dataset_fingerprint
 from agents.data import (
     APPEND_SUFFIX,
@@ -111,7 +112,7 @@ def test_a_killed_append_leaves_the_dataset_as_it_was(dataset_dir, episodes, mon
     def killed(build, out):  # killed after the grown dataset was built, before it was published
         raise RuntimeError("killed")
 
-    monkeypatch.setattr(data_mod, "_publish", killed)
+    monkeypatch.setattr(store_mod, "_publish", killed)
     with pytest.raises(RuntimeError):
         append_episodes(dataset_dir, episodes, {"round": 1})
     monkeypatch.undo()

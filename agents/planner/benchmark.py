@@ -22,6 +22,7 @@ import torch
 
 from agents.checkpoints import PlannerModels, load_planner_models, read_stage
 from agents.configs import apply_overrides
+from agents.data import manifest_rows, read_manifest
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
@@ -358,12 +359,8 @@ def _train_shared(work: Path, config: PipelineConfig, name: str) -> tuple[dict[s
 
 def _dataset_rows(path: str | None) -> int | None:
     """Env steps (rows) of the dataset at ``path``, from its manifest, or None when it is gone."""
-    if not path:
-        return None
-    manifest = Path(path) / "manifest.json"
-    if not manifest.is_file():
-        return None
-    return int(json.loads(manifest.read_text(encoding="utf-8"))["counts"]["total"]["rows"])
+    manifest = read_manifest(path) if path else None
+    return None if manifest is None else manifest_rows(manifest)
 
 
 def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: bool = False) -> LatentCEMBenchmarkAgent:

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from agents.configs import require_ints
-from agents.data import CollectConfig, append_episodes, load_dataset, make_env, record_episode
+from agents.data import CollectConfig, append_episodes, load_dataset, make_env, manifest_rows, record_episode
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.training import EmbeddingTrainConfig, train_embedding
@@ -279,7 +279,7 @@ def run_loop(
                 "round": r,
                 "env_steps_so_far": used,
                 **stats,
-                "rows_in_dataset": int(load_dataset(data, verify=False).manifest["counts"]["total"]["rows"]),
+                "rows_in_dataset": manifest_rows(load_dataset(data, verify=False).manifest),
                 "psi_refit": psi_refit,
                 "phi_val_loss": result.best_metrics.get("loss"),
                 "phi_best_epoch": result.best_epoch,

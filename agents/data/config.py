@@ -1,0 +1,222 @@
+"""What a collection is: its configuration (``CollectConfig``), every demonstration's seeds, the splits.
+
+Demonstration ``i`` (cucumbers first, then tomatoes) takes its seeds from
+``SeedSequence(config.seed, spawn_key=(i,))`` (:func:`demo_seeds`), never from a global RNG, so it is
+the same whichever demonstrations were collected before it, in this process or another. The splits
+are drawn by demonstration, per vegetable, from the config seed (:func:`make_splits`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slice_env.task import ACTION_HIGH_M as _ACTION_HIGH_M
+from slice_env.task import ACTION_LOW_M as _ACTION_LOW_M
+
+SPLITS = ("train", "validation", "test")
+_SPLIT_TAG = 0x5B1175  # entropy word that separates the split draw from the demonstrations' seeds
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """How the slicing dataset is collected (defaults: the paper's dataset, III.C)."""
+
+    n_cucumber_demos: int = 100
+    """Number of cucumber demonstrations (paper: 50; see ``n_tomato_demos``)."""
+    n_tomato_demos: int = 150
+    """Number of tomato demonstrations (paper: 25, a real-robot budget; here a demonstration costs
+    a fraction of a second): a tomato's thin classes differ by a pixel or two in the image. Training
+    balances the vegetables within each epoch (``agents.training.balanced_epoch_order``)."""
+    cucumber_slices: tuple[int, int] = (3, 7)
+    """Inclusive range of the number of cuts planned per cucumber demonstration, drawn uniformly
+    (mean 5, as in the paper); a STOP or an exhausted vegetable can end a demonstration sooner."""
+    tomato_slices: tuple[int, int] = (2, 4)
+    """Inclusive range of the number of cuts planned per tomato demonstration (mean 3, as in the paper)."""
+    cucumber_thickness_m: tuple[float, float] = (0.004, 0.08)
+    """Range of the commanded thickness of each cucumber slice (paper: 0.4-8 cm). Each cut draws
+    uniformly from the part of this range the held piece can still give (its cuttable length less
+    2 mm), as a demonstrator would: the planned cuts then fit the vegetable."""
+    tomato_thickness_m: tuple[float, float] = (0.004, 0.03)
+    """Range of the commanded thickness of each tomato slice (paper: 0.4-3 cm), drawn as for cucumbers."""
+    stop_probability: float = 0.5
+    """Probability that a demonstration ends with one command the set-up cannot execute (drawn
+    uniformly above the cuttable length, within the range above): the STOP examples the forward
+    model needs (paper IV.B)."""
+    image_size: int = 128
+    """Side of the square side-camera images (pixels), 16-512."""
+    seed: int = 0
+    """Root seed (non-negative): every demonstration's seed and the split draw derive from it."""
+    fidelity: str = "fast"
+    """Env fidelity: "fast" (kinematic arm) or "full" (the DMP runs on the simulated arm)."""
+    arm_visual: str = "mesh"
+    """How the arms are drawn: "mesh" (the Jaco meshes) or "primitive" (cheaper stand-ins)."""
+    camera: str = "side"
+    """The env camera the images come from ("side", "cutting_wrist", "holding_wrist"); the models
+    trained on them refuse observations of another camera."""
+    split_fractions: tuple[float, float, float] = (0.6, 0.15, 0.25)
+    """Fractions of each vegetable's demonstrations in train / validation / test (sum 1)."""
+
+    def __post_init__(self) -> None:
+        # Accept lists (e.g. from JSON) for the tuple fields; store tuples so the config stays hashable.
+        for name in (
+            "cucumber_slices",
+            "tomato_slices",
+            "cucumber_thickness_m",
+            "tomato_thickness_m",
+            "split_fractions",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, (list, np.ndarray)):
+                object.__setattr__(self, name, tuple(value.tolist() if isinstance(value, np.ndarray) else value))
+        for name in ("n_cucumber_demos", "n_tomato_demos"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 0:
+                raise ValueError(f"{name} must be a non-negative int, got {value!r}")
+        if self.n_cucumber_demos + self.n_tomato_demos == 0:
+            raise ValueError("at least one demonstration is needed: n_cucumber_demos + n_tomato_demos is 0")
+        for name in ("cucumber_slices", "tomato_slices"):
+            value = getattr(self, name)
+            if (
+                not isinstance(value, tuple)
+                or len(value) != 2
+                or not all(_is_int(v) for v in value)
+                or not 1 <= value[0] <= value[1]
+            ):
+                raise ValueError(f"{name} must be a pair (low, high) of ints with 1 <= low <= high, got {value!r}")
+        for name in ("cucumber_thickness_m", "tomato_thickness_m"):
+            value = getattr(self, name)
+            if (
+                not isinstance(value, tuple)
+                or len(value) != 2
+                or not all(_is_real(v) for v in value)
+                or not _ACTION_LOW_M <= value[0] <= value[1] <= _ACTION_HIGH_M
+            ):
+                raise ValueError(
+                    f"{name} must be a pair (low, high) of metres with {_ACTION_LOW_M} <= low <= high <= "
+                    f"{_ACTION_HIGH_M} (the env's action range), got {value!r}"
+                )
+        if not _is_int(self.image_size) or not 16 <= self.image_size <= 512:
+            raise ValueError(f"image_size must be an int in [16, 512], got {self.image_size!r}")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
+        if self.fidelity not in ("fast", "full"):
+            raise ValueError(f"fidelity must be 'fast' or 'full', got {self.fidelity!r}")
+        if self.camera not in ("side", "cutting_wrist", "holding_wrist"):
+            raise ValueError(f"camera must be 'side', 'cutting_wrist' or 'holding_wrist', got {self.camera!r}")
+        if self.arm_visual not in ("mesh", "primitive"):
+            raise ValueError(f"arm_visual must be 'mesh' or 'primitive', got {self.arm_visual!r}")
+        fr = self.split_fractions
+        if (
+            not isinstance(fr, tuple)
+            or len(fr) != 3
+            or not all(_is_real(v) and v >= 0 for v in fr)
+            or abs(sum(fr) - 1.0) > 1e-6
+        ):
+            raise ValueError(
+                f"split_fractions must be three non-negative numbers (train, validation, test) summing to 1, got {fr!r}"
+            )
+
+    @property
+    def n_demos(self) -> int:
+        return self.n_cucumber_demos + self.n_tomato_demos
+
+    def vegetable_of(self, demo: int) -> str:
+        """Vegetable of demonstration ``demo`` (cucumbers come first)."""
+        if not 0 <= demo < self.n_demos:
+            raise IndexError(f"demo {demo} out of range [0, {self.n_demos})")
+        return "cucumber" if demo < self.n_cucumber_demos else "tomato"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists); ``from_dict`` inverts it."""
+        return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CollectConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown CollectConfig fields {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+    def fingerprint(self) -> str:
+        """sha256 of the canonical JSON of the config (identifies shards of the same collection)."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_real(v: Any) -> bool:
+    return (
+        isinstance(v, (int, float, np.integer, np.floating))
+        and not isinstance(v, (bool, np.bool_))
+        and math.isfinite(v)
+    )
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+# ---------------------------------------------------------------------------------------- seeding
+def demo_seed_sequence(config: CollectConfig, demo: int) -> np.random.SeedSequence:
+    """The SeedSequence of demonstration ``demo``: ``SeedSequence(config.seed, spawn_key=(demo,))``."""
+    return np.random.SeedSequence(config.seed, spawn_key=(demo,))
+
+
+def demo_seeds(config: CollectConfig, demo: int) -> tuple[int, np.random.Generator]:
+    """The env seed of demonstration ``demo`` and the generator of its slice count and thicknesses."""
+    ss = demo_seed_sequence(config, demo)
+    env_seed = int(ss.generate_state(1, dtype=np.uint64)[0])
+    rng = np.random.default_rng(ss.spawn(1)[0])
+    return env_seed, rng
+
+
+def make_splits(config: CollectConfig) -> dict[str, list[int]]:
+    """Demonstration ids of each split, stratified per vegetable, drawn from the config seed.
+
+    For each vegetable its demonstrations are permuted and cut into train / validation / test by
+    ``config.split_fractions`` (largest-remainder rounding). Splits are by demonstration, so all
+    slices of one vegetable stay in one split.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SPLIT_TAG]))
+    groups = (
+        list(range(config.n_cucumber_demos)),
+        list(range(config.n_cucumber_demos, config.n_demos)),
+    )
+    return _stratified_splits(groups, config.split_fractions, rng)
+
+
+def _stratified_splits(
+    groups: tuple[list[int], ...], fractions: tuple[float, ...], rng: np.random.Generator
+) -> dict[str, list[int]]:
+    """Each group of demonstration ids permuted and cut into the splits by ``fractions`` (largest remainder)."""
+    splits: dict[str, list[int]] = {name: [] for name in SPLITS}
+    for ids in groups:
+        n = len(ids)
+        exact = [f * n for f in fractions]
+        counts = [math.floor(x) for x in exact]
+        order = sorted(range(3), key=lambda k: (-(exact[k] - counts[k]), k))
+        for k in order[: n - sum(counts)]:
+            counts[k] += 1
+        perm = rng.permutation(n) if n else np.zeros(0, dtype=np.int64)
+        start = 0
+        for name, c in zip(SPLITS, counts, strict=True):
+            splits[name].extend(ids[int(j)] for j in perm[start : start + c])
+            start += c
+    return {name: sorted(v) for name, v in splits.items()}
