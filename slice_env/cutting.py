@@ -9,7 +9,7 @@ arm's joint space:
    heights, but not where its end is);
 3. *lift* above the vegetable and *advance* the commanded thickness ``d`` (plus tracking noise);
 4. *cut*: the cutting stroke down to the board and back up, one DMP per joint fitted to
-   demonstrations (``fit_cutting_dmp``), and a *retract* to home;
+   demonstrations (``slice_env.dmp.fit_cutting_dmp``), and a *retract* to home;
 5. *pull back*: after a slice, the holding arm draws the vegetable back ``PULL_BACK_M`` (8 mm, up
    to ``MAX_PULL_BACK_M`` per episode), so consecutive slices lie apart on the board.
 
@@ -28,29 +28,25 @@ by conservative advancement of the blade geometry (``mj_geomDistance``).
 from __future__ import annotations
 
 import copy
-import json
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from slice_env import scene
-from slice_env.dmp import DMPConfig, JointDMP
-from slice_env.physics import CUTTING_ARM_SEED, HOLDING_ARM_SEED, IKError, SliceGeometry, SlicePhysics
+from slice_env.dmp import DMP_ASSET as DMP_ASSET  # this and the "as" imports below: the DMP fitting lived here
+from slice_env.dmp import STROKE_BOTTOM_Z, JointDMP, min_jerk
+from slice_env.dmp import fit_cutting_dmp as fit_cutting_dmp
+from slice_env.dmp import generate_demonstrations as generate_demonstrations
+from slice_env.dmp import load_cutting_dmp as load_cutting_dmp
+from slice_env.physics import CUTTING_ARM_SEED, HOLDING_ARM_SEED, IKError, SliceGeometry, SlicePhysics, physics_error
 from slice_env.task import cuttable_length_m
-from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M
-
-DMP_ASSET = "cutting_dmp.json"
 
 HOME_OFFSET_X = 0.02  # between cuts the knife waits this far beyond the end it last cut ...
 HOME_RAISE_M = 0.02  # ... and this far above its lift height
 APPROACH_MARGIN_M = 0.015  # start the approach this far beyond the believed end
 FIRST_APPROACH_X = scene.FREE_END_X + 0.01  # just beyond every uncut vegetable's free end
 LIFT_CLEARANCE_M = 0.012
-STROKE_BOTTOM_Z = scene.BOARD_TOP_Z + 0.0015  # the edge stops just above the board
 KERF_M = 0.002  # a new slice starts this far out from the cut face (the blade's wedge)
 # The blade's push on a new slice (linear xyz, angular xyz in m/s, rad/s): the knife's draw sweeps
 # it toward the camera, away from the held piece, and tips thin slices outward onto their face.
@@ -97,65 +93,6 @@ class CutOutcome:
     slice_created: bool
     stop: bool
     physics_error: str | None = None
-
-
-def load_cutting_dmp(path: str | Path | None = None) -> JointDMP:
-    """The fitted cutting-stroke DMP shipped with the package (or one saved at ``path``)."""
-    if path is not None:
-        return JointDMP.load(path)
-    with resources.as_file(resources.files("slice_env") / "assets" / DMP_ASSET) as p:
-        return JointDMP.load(p)
-
-
-def _min_jerk(s: np.ndarray) -> np.ndarray:
-    return 10 * s**3 - 15 * s**4 + 6 * s**5
-
-
-def generate_demonstrations(
-    physics: SlicePhysics, rng: np.random.Generator, n_demos: int = 10, dt: float = scene.TIMESTEP_S
-) -> list[np.ndarray]:
-    """Demonstrations of the cutting stroke, as a person guiding the arm might give them.
-
-    Each is a downward cut from above a vegetable to the board at a random place along the cutting
-    zone, with human variation: duration, a time warp of the speed profile, a slicing draw along
-    the edge and a small forward wobble. Joint trajectories come from inverse kinematics of the
-    nominal tool site along the path, warm-started sample to sample.
-    """
-    demos = []
-    q = physics.solve_ik(physics.cutting_arm, np.array([0.0, 0.0, 0.12]), CUTTING_ARM_SEED)
-    for _ in range(n_demos):
-        x = rng.uniform(scene.FREE_END_X - CUCUMBER_LENGTH_RANGE_M[1] + 0.03, scene.FREE_END_X)
-        top = rng.uniform(0.05, 0.1)
-        duration = rng.uniform(0.4, 0.55)
-        warp = rng.uniform(-0.3, 0.3)  # early or late speed peak; |warp| < 1 keeps time monotone
-        draw = rng.uniform(0.005, 0.015)
-        wobble = rng.uniform(-0.001, 0.001)
-        n = int(round(duration / dt)) + 1
-        t = np.linspace(0.0, 1.0, n)
-        s = t + warp * t * (1.0 - t)
-        z = top + (STROKE_BOTTOM_Z - top) * _min_jerk(s)
-        bump = np.sin(np.pi * _min_jerk(s))  # starts and ends at rest, like the descent
-        traj = np.empty((n, 6))
-        for k in range(n):
-            target = np.array([x + wobble * bump[k], draw * bump[k], z[k]])
-            q = physics.solve_ik(physics.cutting_arm, target, q)
-            traj[k] = q
-        demos.append(traj)
-    return demos
-
-
-def fit_cutting_dmp(seed: int = 0, out: str | Path | None = None) -> JointDMP:
-    """Generates the demonstrations and fits the cutting DMP by ridge regression.
-
-    ``python -m slice_env.cutting`` writes the package asset with ``seed=0``.
-    """
-    model, names = scene.compile_scene()
-    physics = SlicePhysics(model, names)
-    demos = generate_demonstrations(physics, np.random.default_rng(seed))
-    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False, formulation="hoffmann", alpha_x=8.0))
-    if out is not None:
-        dmp.save(out)
-    return dmp
 
 
 class CuttingController:
@@ -424,7 +361,7 @@ class CuttingController:
         q_knife = ph.data.qpos[ph.cutting_arm.qpos].copy()
         zero = np.zeros_like(q_knife)
         path, _ = self._joint_path(q0, q1, DURATIONS["pull_back"])
-        progress = _min_jerk(np.linspace(0.0, 1.0, len(path)))
+        progress = min_jerk(np.linspace(0.0, 1.0, len(path)))
         for q_ref, s in zip(path, progress, strict=True):
             ph.move_held_piece(x0 - step * s)
             self.q_hold = q_ref
@@ -484,7 +421,7 @@ class CuttingController:
         duration = self._duration(q1 - q0, min_duration)
         n = max(int(round(duration / scene.TIMESTEP_S)), 2)
         s = np.linspace(0.0, 1.0, n)
-        shape = _min_jerk(s)
+        shape = min_jerk(s)
         dshape = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
         return q0 + np.outer(shape, q1 - q0), np.outer(dshape, q1 - q0)
 
@@ -570,25 +507,3 @@ class CuttingController:
         if err is None:
             err = self._full_follow(self._joint_path(q_above, self.q_home, DURATIONS["retract"]))
         return cut_u, created, err
-
-
-def physics_error(data: mujoco.MjData) -> str | None:
-    """A description of any MuJoCo warning raised or non-finite state, else ``None``."""
-    counts = data.warning.number  # one array read; a loop over the warning structs costs ~70 us
-    if counts.any():
-        i = int(np.flatnonzero(counts)[0])
-        return f"MuJoCo warning {mujoco.mjtWarning(i).name} (x{int(counts[i])})"
-    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
-        return "non-finite simulation state"
-    return None
-
-
-def _main() -> None:
-    out = Path(__file__).parent / "assets" / DMP_ASSET
-    out.parent.mkdir(exist_ok=True)
-    dmp = fit_cutting_dmp(seed=0, out=out)
-    print(json.dumps({"written": str(out), "n_joints": dmp.n_joints, "duration_s": dmp.duration_s}))
-
-
-if __name__ == "__main__":
-    _main()

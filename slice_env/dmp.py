@@ -1,4 +1,4 @@
-"""Joint-space discrete DMPs: fitting to demonstrations, cached fast rollouts and JSON persistence.
+"""Joint-space discrete DMPs (fitting to demonstrations, cached fast rollouts, JSON persistence) and the cutting stroke's DMP.
 
 One Dynamic Movement Primitive (Ijspeert, Nakanishi, Hoffmann, Pastor, Schaal 2013) per joint, all
 joints sharing one canonical system. With ``tau`` the movement duration, per joint::
@@ -53,6 +53,13 @@ End of the movement
     position is within a few 1e-5 of the amplitude of the goal (guaranteed by nothing but the fit:
     the tests check 2e-4) and the final velocity is near zero; ``tests/test_dmp.py`` has the
     measured figures.
+
+The cutting stroke
+    ``generate_demonstrations`` makes the strokes a person guiding the arm might give (inverse
+    kinematics of the nominal tool site, ``SlicePhysics.solve_ik``), ``fit_cutting_dmp`` fits one
+    DMP to them, and ``load_cutting_dmp`` loads the fitted asset the package ships
+    (``assets/cutting_dmp.json``). ``python -m slice_env.dmp`` refits and writes it (seed 0
+    reproduces it).
 """
 
 from __future__ import annotations
@@ -61,11 +68,15 @@ import json
 import math
 import os
 from dataclasses import asdict, dataclass, fields
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from slice_env import scene
 from slice_env.atomic import atomic_write
+from slice_env.physics import CUTTING_ARM_SEED, SlicePhysics
+from slice_env.vegetables import CUCUMBER_LENGTH_RANGE_M
 
 AMPLITUDE_EPS = 1e-6
 """Amplitudes ``|g - y0|`` below this (rad) scale the forcing term by 1 instead of ``g - y0``."""
@@ -514,3 +525,79 @@ def _positive_duration(value: float, name: str) -> float:
     if not _is_real(value) or not math.isfinite(value) or not value > 0:
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return float(value)
+
+
+# ------------------------------------------------------------------------------ the cutting stroke
+DMP_ASSET = "cutting_dmp.json"
+STROKE_BOTTOM_Z = scene.BOARD_TOP_Z + 0.0015  # the edge stops just above the board (demonstrations and controller)
+
+
+def load_cutting_dmp(path: str | Path | None = None) -> JointDMP:
+    """The fitted cutting-stroke DMP shipped with the package (or one saved at ``path``)."""
+    if path is not None:
+        return JointDMP.load(path)
+    with resources.as_file(resources.files("slice_env") / "assets" / DMP_ASSET) as p:
+        return JointDMP.load(p)
+
+
+def min_jerk(s: np.ndarray) -> np.ndarray:
+    """The minimum-jerk profile over the phase ``s`` in [0, 1]: from 0 to 1, at rest at both ends."""
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def generate_demonstrations(
+    physics: SlicePhysics, rng: np.random.Generator, n_demos: int = 10, dt: float = scene.TIMESTEP_S
+) -> list[np.ndarray]:
+    """Demonstrations of the cutting stroke, as a person guiding the arm might give them.
+
+    Each is a downward cut from above a vegetable to the board at a random place along the cutting
+    zone, with human variation: duration, a time warp of the speed profile, a slicing draw along
+    the edge and a small forward wobble. Joint trajectories come from inverse kinematics of the
+    nominal tool site along the path, warm-started sample to sample.
+    """
+    demos = []
+    q = physics.solve_ik(physics.cutting_arm, np.array([0.0, 0.0, 0.12]), CUTTING_ARM_SEED)
+    for _ in range(n_demos):
+        x = rng.uniform(scene.FREE_END_X - CUCUMBER_LENGTH_RANGE_M[1] + 0.03, scene.FREE_END_X)
+        top = rng.uniform(0.05, 0.1)
+        duration = rng.uniform(0.4, 0.55)
+        warp = rng.uniform(-0.3, 0.3)  # early or late speed peak; |warp| < 1 keeps time monotone
+        draw = rng.uniform(0.005, 0.015)
+        wobble = rng.uniform(-0.001, 0.001)
+        n = int(round(duration / dt)) + 1
+        t = np.linspace(0.0, 1.0, n)
+        s = t + warp * t * (1.0 - t)
+        z = top + (STROKE_BOTTOM_Z - top) * min_jerk(s)
+        bump = np.sin(np.pi * min_jerk(s))  # starts and ends at rest, like the descent
+        traj = np.empty((n, 6))
+        for k in range(n):
+            target = np.array([x + wobble * bump[k], draw * bump[k], z[k]])
+            q = physics.solve_ik(physics.cutting_arm, target, q)
+            traj[k] = q
+        demos.append(traj)
+    return demos
+
+
+def fit_cutting_dmp(seed: int = 0, out: str | Path | None = None) -> JointDMP:
+    """Generates the demonstrations and fits the cutting DMP by ridge regression.
+
+    ``python -m slice_env.dmp`` writes the package asset with ``seed=0``.
+    """
+    model, names = scene.compile_scene()
+    physics = SlicePhysics(model, names)
+    demos = generate_demonstrations(physics, np.random.default_rng(seed))
+    dmp = JointDMP.fit(demos, scene.TIMESTEP_S, DMPConfig(amplitude_scaling=False, formulation="hoffmann", alpha_x=8.0))
+    if out is not None:
+        dmp.save(out)
+    return dmp
+
+
+def _main() -> None:
+    out = Path(__file__).parent / "assets" / DMP_ASSET
+    out.parent.mkdir(exist_ok=True)
+    dmp = fit_cutting_dmp(seed=0, out=out)
+    print(json.dumps({"written": str(out), "n_joints": dmp.n_joints, "duration_s": dmp.duration_s}))
+
+
+if __name__ == "__main__":
+    _main()

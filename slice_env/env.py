@@ -20,9 +20,10 @@ import numpy as np
 from gymnasium import spaces
 
 from slice_env import scene
-from slice_env.cutting import CutOutcome, CuttingController, load_cutting_dmp, physics_error
+from slice_env.cutting import CutOutcome, CuttingController
+from slice_env.dmp import load_cutting_dmp
 from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_HELD_PIECE, LABEL_KNIFE, LABEL_TONGS
-from slice_env.physics import PhysicsSnapshot, SlicePhysics
+from slice_env.physics import PhysicsSnapshot, SlicePhysics, physics_error
 from slice_env.rendering import SceneRenderer, label_boxes
 from slice_env.task import (
     ACTION_HIGH_M,

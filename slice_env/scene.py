@@ -9,10 +9,10 @@ side camera looks from the front (-y), three-quarters from the cutting side, fra
 kind (``SIDE_CAMERA_FRAMING``).
 
 Geometry that changes during an episode (the held piece shrinking, slices appearing) is made of
-primitives sized at run time (``physics.py``): meshes cannot be resized in MuJoCo.
+primitives sized at run time (``physics.py``, ``slices.py``): meshes cannot be resized in MuJoCo.
 
 Collision groups (``contype``/``conaffinity`` bits): 1 = static scene (board, table, held piece,
-tongs), 2 = slices, 4 = knife blade, 8 = slices at rest (``physics.py`` freezes a settled slice:
+tongs), 2 = slices, 4 = knife blade, 8 = slices at rest (``resting.py`` freezes a settled slice:
 it then touches only moving slices). Slices touch the scene and each other; the blade touches only
 the held piece (its touch sensor finds the end) -- it passes through fallen slices, which a real
 knife would push aside. The arms do not collide: they move on planned paths away from everything.
@@ -48,7 +48,7 @@ NUM_HELD_SEGMENTS = 40
 NUM_SLICE_POOL = 24  # = the episode's step limit; parked pool bodies sleep (MuJoCo), so they cost ~nothing
 SLICE_SKIN_SEGMENTS = 3
 # Collision bits of a slice's collider: moving (it touches the scene, moving and resting slices)
-# and resting (frozen by physics.py: it touches only moving slices; the board and its resting
+# and resting (frozen by resting.py: it touches only moving slices; the board and its resting
 # neighbours carried only its weight, which a frozen slice no longer has).
 SLICE_CONTYPE, SLICE_CONAFFINITY = 2, 3 | 8
 RESTING_SLICE_CONTYPE, RESTING_SLICE_CONAFFINITY = 8, 0

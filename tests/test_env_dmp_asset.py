@@ -9,14 +9,8 @@ import numpy as np
 import pytest
 
 from slice_env import scene
-from slice_env.cutting import (
-    DURATIONS,
-    STROKE_BOTTOM_Z,
-    fit_cutting_dmp,
-    generate_demonstrations,
-    load_cutting_dmp,
-)
-from slice_env.dmp import JointDMP
+from slice_env.cutting import DURATIONS
+from slice_env.dmp import STROKE_BOTTOM_Z, JointDMP, fit_cutting_dmp, generate_demonstrations, load_cutting_dmp
 from slice_env.physics import CUTTING_ARM_SEED, SlicePhysics
 
 

@@ -78,7 +78,7 @@ def test_frozen_slices_are_where_physics_leaves_them(env) -> None:
         for i in frozen[::2]:  # every other one keeps the test short
             env.restore(snap)
             start = d.xpos[ph.slice_bodies[i]].copy()
-            ph._thaw(i)
+            ph.resting._thaw(i)
             ph.freezing_enabled = False
             for _ in range(60):
                 ph.step()
@@ -111,11 +111,11 @@ def test_frozen_slices_lie_on_the_board_or_on_slices(env) -> None:
                 body, collider = ph.slice_bodies[i], ph.slice_colliders[i]
                 assert (
                     np.all(d.qvel[ph.slice_dof[i] : ph.slice_dof[i] + 6] == 0.0)
-                    or d.tree_asleep[ph._slice_trees[i]] < 0
+                    or d.tree_asleep[ph.resting._slice_trees[i]] < 0
                 )
                 assert m.body_gravcomp[body] == 1.0 and m.geom_contype[collider] == scene.RESTING_SLICE_CONTYPE
                 assert m.geom_conaffinity[collider] == scene.RESTING_SLICE_CONAFFINITY
-                supports = ph._supports[int(i)][0]
+                supports = ph.resting._supports[int(i)][0]
                 if len(supports) == 0:
                     assert abs(d.xmat[body, 6]) >= 0.9, f"seed {seed}: slice {i} frozen on its rim"
                 frozen_seen += 1
@@ -139,7 +139,7 @@ def test_a_struck_frozen_slice_moves_like_a_free_one(env) -> None:
         lying = [
             int(i)
             for i in ph.resting_slices
-            if abs(d.xmat[ph.slice_bodies[i], 6]) > 0.9 and not ph._supports[int(i)][0]
+            if abs(d.xmat[ph.slice_bodies[i], 6]) > 0.9 and not ph.resting._supports[int(i)][0]
         ]
         if not lying:
             continue
@@ -151,8 +151,8 @@ def test_a_struck_frozen_slice_moves_like_a_free_one(env) -> None:
             if not frozen:
                 ph.thaw_all()
                 ph.freezing_enabled = False
-            if ph._resting[thrown]:
-                ph._thaw(thrown)
+            if ph.resting._resting[thrown]:
+                ph.resting._thaw(thrown)
             body = ph.slice_bodies[target]
             start = d.xpos[body].copy()
             gap = m.geom_size[ph.slice_colliders[[target, thrown]], 0].sum() + 0.008
@@ -163,7 +163,7 @@ def test_a_struck_frozen_slice_moves_like_a_free_one(env) -> None:
             thawed_before_touch = None
             for _ in range(60):
                 ph.step()
-                if frozen and thawed_before_touch is None and not ph._resting[target]:
+                if frozen and thawed_before_touch is None and not ph.resting._resting[target]:
                     dist = mujoco.mj_geomDistance(
                         m, d, ph.slice_colliders[target], ph.slice_colliders[thrown], 0.05, None
                     )

@@ -78,12 +78,12 @@ def measure_profile(
     cProfile's top functions.
 
     The physics is split into the ``mj_step`` calls and the bookkeeping of slices at rest
-    (``SlicePhysics._check_rest`` and ``_thaw_touched``); the Python loop around them is in
+    (``RestingSlices._check_rest`` and ``_thaw_touched``); the Python loop around them is in
     ``other``.
     """
     import mujoco
 
-    from slice_env import cutting, physics, rendering
+    from slice_env import cutting, physics, rendering, resting
     from slice_env import env as env_module
 
     fidelity, size, arm_visual = config
@@ -94,8 +94,8 @@ def measure_profile(
         (cutting.CuttingController, "_crossing_x", "cut_crossing"),
         (physics.SlicePhysics, "spawn_slice", "spawn_slice"),
         (mujoco, "mj_step", "physics_mj_step"),
-        (physics.SlicePhysics, "_check_rest", "slices_at_rest"),
-        (physics.SlicePhysics, "_thaw_touched", "slices_at_rest"),
+        (resting.RestingSlices, "_check_rest", "slices_at_rest"),
+        (resting.RestingSlices, "_thaw_touched", "slices_at_rest"),
         (cutting, "physics_error", "physics_error_check"),
         (env_module, "physics_error", "physics_error_check"),
         (rendering.SceneRenderer, "rgb", "render_rgb"),
