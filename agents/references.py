@@ -7,6 +7,7 @@ made with ``privileged_state=True`` (the learned agents never see it).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -116,20 +117,49 @@ def best_split(cuttable_m: float, steps_left: int, target_m: float, closeness_lo
     return int(n[best]), float(values[best])
 
 
+NOISE_MODES = ("fresh", "expected", "clairvoyant")
+"""What the oracle's tries meet as the arm's tracking noise (:class:`OraclePolicy`'s ``noise``)."""
+NOISE_CLIP_STD = 3.0
+"""``slice_env.task.draw_tracking_noise_m`` clips the tracking noise at this many standard deviations."""
+_NOISE_STREAM_KEY = 0x0AC1E
+# The spawn key of the oracle's own noise stream: SeedSequence(seed) alone is the env's own stream
+# (Gymnasium seeds np_random with it), whose draws are the real cuts' noise.
+
+
 class OraclePolicy:
-    """Plans on the true simulator: the upper bound of the normalised score.
+    """Plans on the true simulator from its state: the upper bound of the normalised score.
 
     At every step it saves the whole env state (``env.unwrapped.snapshot()``), tries commands on
     the real simulator, restores the state after each try (``restore(snapshot)``: bitwise exact,
-    the env's random generator included, so a try meets the same tracking noise as the real cut
-    will) and commands the best one. Which thickness to aim for:
+    the env's random generator included) and commands the best one. What a try meets as the arm's
+    tracking noise (``noise``) decides what the oracle knows:
+
+    * ``"fresh"`` (the default; the benchmark's ``oracle``): before each try the env's generator
+      is set to a fresh state drawn from a stream of the oracle's own, seeded per episode from
+      :meth:`reset`'s seed (``SeedSequence(seed, spawn_key=(0x0AC1E,))``, never the env's own
+      stream). A try then meets noise from the same distribution as the real cut, never the real
+      cut's own draw; ``samples`` tries per command average it out (their mean reward and value-to-go
+      score the command, their mean thickness corrects it). The restore puts the env's generator
+      back, so the real step draws exactly what it would have without the oracle.
+    * ``"expected"``: the tries meet no tracking noise (the env's ``execution_error`` with
+      ``tracking_noise_std_m = 0`` during the try): each command is scored at its expected cut.
+    * ``"clairvoyant"`` (the benchmark's ``oracle_clairvoyant``): a try meets the env's own next
+      draw, the very noise the real cut will meet, so the oracle picks the command that lands best
+      under it: it knows the future, which no policy can.
+
+    Which thickness to aim for:
 
     * the target's nominal thickness ``T`` (the greedy choice, the most reward for this slice);
-    * with ``value_to_go=True`` (default), also ``C / n*``: the thickness that splits the cuttable
-      length ``C`` into the ``n*`` equal slices earning the most (:func:`best_split`). When ``C`` is
-      not a whole number of target slices, ``n*`` slightly thinner (or thicker) slices beat ``n``
-      target slices and a useless remainder. Without it (the one-step greedy oracle), what is left
-      when that is less than ``1.5 T``, rather than a STOP.
+    * with ``value_to_go=True`` (default), also ``C / n*``: the thickness that splits the usable
+      length ``C`` (the cuttable length less ``margin_m``) into the ``n*`` equal slices earning the
+      most (:func:`best_split`). When ``C`` is not a whole number of target slices, ``n*`` slightly
+      thinner (or thicker) slices beat ``n`` target slices and a useless remainder. Without it (the
+      one-step greedy oracle), what is left when that is less than ``1.5 T``, rather than a STOP.
+
+    The margin keeps the last cut of a split, which takes all of ``C``, off the tongs whatever noise
+    the real cut meets: an oracle that does not know the noise must leave room for it (the noise
+    is clipped at ``NOISE_CLIP_STD`` standard deviations). With a margin, every aim is at most
+    ``C``. The clairvoyant oracle needs none: it knows where the real cut lands.
 
     For each aim ``d`` it searches the command whose simulated actual thickness is ``d``: command
     ``d``, read the actual thickness ``a``, correct by the error (``command += d - a``), up to
@@ -140,24 +170,54 @@ class OraclePolicy:
     It reads the vegetable and the cuttable length from the privileged state (make the env with
     ``privileged_state=True``) and must be bound to its env (:meth:`bind`) before acting.
 
+    Measured on the standard preset's 250 evaluation episodes (5 seeds x 50, paired): see
+    docs/results.md, "The oracle".
+
     Args:
         iterations: simulated tries per aimed thickness (>= 1; 2: one correction of the bias).
         value_to_go: also aim for the best equal split of the rest (a deeper plan); False is the
             one-step greedy oracle.
+        noise: ``"fresh"``, ``"expected"`` or ``"clairvoyant"`` (``NOISE_MODES``, see above).
+        samples: tries per command with ``noise="fresh"`` (>= 1), averaged; 1 for the other modes.
+        margin_m: room left for the noise on the last cut of a split, in metres; ``None``: the
+            noise's clip, ``NOISE_CLIP_STD`` times the env's ``tracking_noise_std_m`` (1.5 mm), for
+            ``fresh`` and ``expected``, and 0 for ``clairvoyant``.
     """
 
-    def __init__(self, iterations: int = 2, value_to_go: bool = True) -> None:
-        if not isinstance(iterations, (int, np.integer)) or iterations < 1:
+    def __init__(
+        self,
+        iterations: int = 2,
+        value_to_go: bool = True,
+        noise: str = "fresh",
+        samples: int = 1,
+        margin_m: float | None = None,
+    ) -> None:
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
             raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
+        if noise not in NOISE_MODES:
+            raise ValueError(f"noise must be one of {', '.join(NOISE_MODES)}, got {noise!r}")
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+            raise ValueError(f"samples must be an int >= 1, got {samples!r}")
+        if samples > 1 and noise != "fresh":
+            raise ValueError(f"samples > 1 averages fresh noise: it needs noise='fresh', got noise={noise!r}")
+        if margin_m is not None and not (isinstance(margin_m, (int, float)) and 0.0 <= margin_m < ACTION_HIGH_M):
+            raise ValueError(f"margin_m must be None or a length in [0, {ACTION_HIGH_M}) m, got {margin_m!r}")
         self.iterations = int(iterations)
         self.value_to_go = bool(value_to_go)
+        self.noise = noise
+        self.samples = int(samples)
+        self.margin_m = None if margin_m is None else float(margin_m)
         self._env: Any = None
         self._max_steps = 0
         self._steps = 0
+        self._rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=(_NOISE_STREAM_KEY,)))
         self.simulated_steps = 0
         """Simulated (tried and undone) env steps since :meth:`bind`: the price of the lookahead."""
         self.last_plan: dict[str, float] = {}
-        """The last decision: the command, its simulated reward and its score (reward + value-to-go)."""
+        """The last decision: the command, its simulated reward and its score (reward + value-to-go),
+        means over its tries."""
+        self.last_tries: list[tuple[float, float]] = []
+        """The last decision's tries: ``(command, simulated actual thickness)`` (NaN without a slice)."""
 
     def bind(self, env: Any) -> None:
         """Attaches the env whose simulator the oracle plans on (the one it acts in).
@@ -177,56 +237,104 @@ class OraclePolicy:
         self.simulated_steps = 0
 
     def reset(self, seed: int | None = None) -> None:
-        del seed  # deterministic given the env's state
+        """Starts an episode; ``seed`` (the episode's env seed) seeds the oracle's own noise stream."""
         self._steps = 0
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_NOISE_STREAM_KEY,)))
+
+    def margin(self) -> float:
+        """The room left for the noise on a split's last cut (``margin_m``, or its default), in metres."""
+        if self.margin_m is not None:
+            return self.margin_m
+        if self.noise == "clairvoyant":
+            return 0.0
+        return NOISE_CLIP_STD * float(self._env.execution_error.tracking_noise_std_m)
 
     def _try(self, snapshot: Any, command_m: float) -> tuple[float, dict[str, Any], bool]:
-        _, reward, terminated, truncated, info = self._env.step(_action(command_m))
-        self._env.restore(snapshot)
+        env = self._env
+        if self.noise == "fresh":
+            bit_generator = env.np_random.bit_generator
+            bit_generator.state = type(bit_generator)(int(self._rng.integers(2**63))).state
+        execution_error = env.execution_error
+        if self.noise == "expected":
+            env.execution_error = dataclasses.replace(execution_error, tracking_noise_std_m=0.0)
+        try:
+            _, reward, terminated, truncated, info = env.step(_action(command_m))
+        finally:
+            env.execution_error = execution_error
+            env.restore(snapshot)
         self.simulated_steps += 1
         return float(reward), info, bool(terminated or truncated)
+
+    def _score(self, snapshot: Any, command_m: float, steps_left: int, target: float, margin: float) -> dict[str, Any]:
+        """The command's tries: mean reward, mean score (reward + value-to-go), mean thickness of those
+        that made a slice (NaN if none did)."""
+        sigma = float(self._env.reward_config.closeness_log_std)
+        rewards, scores, actuals = [], [], []
+        for _ in range(self.samples):
+            reward, info, done = self._try(snapshot, command_m)
+            score = reward
+            if info["slice_created"]:
+                actuals.append(float(info["actual_thickness_m"]))
+                if self.value_to_go and not done:
+                    score += best_split(float(info["cuttable_length_m"]) - margin, steps_left - 1, target, sigma)[1]
+            self.last_tries.append((command_m, actuals[-1] if info["slice_created"] else float("nan")))
+            rewards.append(reward)
+            scores.append(score)
+        return {
+            "reward": float(np.mean(rewards)),
+            "score": float(np.mean(scores)),
+            "actual": float(np.mean(actuals)) if actuals else float("nan"),
+        }
 
     def act(self, obs: dict[str, Any]) -> np.ndarray:
         if self._env is None:
             raise RuntimeError("OraclePolicy.act before bind(env): bind it to the env it acts in")
         target = target_thickness_m(obs)
         cuttable = cuttable_length_m(obs)
+        margin = self.margin()
+        usable = cuttable - margin
         sigma = float(self._env.reward_config.closeness_log_std)
         steps_left = max(self._max_steps - self._steps, 1)
         aims = [target]
         if self.value_to_go:
-            n, _ = best_split(cuttable, steps_left, target, sigma)
+            n, _ = best_split(usable, steps_left, target, sigma)
             if n >= 1:
-                aims.append(min(cuttable / n, ACTION_HIGH_M))
+                aims.append(min(usable / n, ACTION_HIGH_M))
         elif cuttable < 1.5 * target:
             aims.append(cuttable - LAST_CUT_MARGIN_M)  # greedy: the rest, rather than a STOP
+        if margin > 0.0:
+            # Leave the noise its room (the clairvoyant oracle, margin 0, tries T as it always did).
+            aims = [min(aim, usable) for aim in aims if usable >= ACTION_LOW_M] or [ACTION_LOW_M]
         snapshot = self._env.snapshot()
-        best_score, best_command, best_reward = -np.inf, float(_action(target)[0]), float("nan")
+        best_score, best_command, best_reward = -np.inf, float(_action(aims[0])[0]), float("nan")
         tried: set[float] = set()
+        self.last_tries = []
         for aim in dict.fromkeys(round(a, 6) for a in aims):
             command = float(_action(aim)[0])
             for _ in range(self.iterations):
                 if command in tried:
                     break
                 tried.add(command)
-                reward, info, done = self._try(snapshot, command)
-                score = reward
-                if self.value_to_go and not done and info["slice_created"]:
-                    left = float(info["cuttable_length_m"])
-                    score += best_split(left, steps_left - 1, target, sigma)[1]
-                if score > best_score:
-                    best_score, best_command, best_reward = score, command, reward
-                if not info["slice_created"]:
+                result = self._score(snapshot, command, steps_left, target, margin)
+                if result["score"] > best_score:
+                    best_score, best_command, best_reward = result["score"], command, result["reward"]
+                if not np.isfinite(result["actual"]):
                     command = float(_action(command - LAST_CUT_MARGIN_M)[0])  # a STOP: aim shorter
                     continue
-                command = float(_action(command + aim - float(info["actual_thickness_m"]))[0])
+                command = float(_action(command + aim - result["actual"])[0])
         self._steps += 1
         self.last_plan = {"command_m": best_command, "score": best_score, "reward": best_reward}
         return _action(best_command)
 
     def config(self) -> dict[str, Any]:
         """The oracle's settings (recorded with results)."""
-        return {"iterations": self.iterations, "value_to_go": self.value_to_go}
+        return {
+            "iterations": self.iterations,
+            "value_to_go": self.value_to_go,
+            "noise": self.noise,
+            "samples": self.samples,
+            "margin_m": self.margin_m,
+        }
 
 
 class ReferenceAgent:
@@ -236,7 +344,7 @@ class ReferenceAgent:
     env in :meth:`wrap_eval_env`.
 
     Args:
-        name: ``random``, ``naive`` or ``oracle``.
+        name: ``random``, ``naive``, ``oracle`` or ``oracle_clairvoyant``.
         policy: the policy object.
     """
 
@@ -281,14 +389,21 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], policy: str) ->
 
     Args:
         env_id: unused (the references work on every slicing env).
-        overrides: settings: ``ratio`` for naive; ``iterations``, ``value_to_go`` for oracle.
-        policy: ``random``, ``naive`` or ``oracle``.
+        overrides: settings: ``ratio`` for naive; ``iterations``, ``value_to_go``, ``noise``,
+            ``samples``, ``margin_m`` for oracle; ``iterations``, ``value_to_go`` for
+            oracle_clairvoyant (its tries always meet the real cut's noise).
+        policy: ``random``, ``naive``, ``oracle`` or ``oracle_clairvoyant``.
 
     Raises:
         ValueError: an unknown policy or setting.
     """
     del env_id
-    known = {"random": (), "naive": ("ratio",), "oracle": ("iterations", "value_to_go")}
+    known = {
+        "random": (),
+        "naive": ("ratio",),
+        "oracle": ("iterations", "value_to_go", "noise", "samples", "margin_m"),
+        "oracle_clairvoyant": ("iterations", "value_to_go"),
+    }
     if policy not in known:
         raise ValueError(f"unknown reference policy {policy!r}; known: {', '.join(known)}")
     unknown = set(overrides) - set(known[policy])
@@ -299,4 +414,6 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], policy: str) ->
         return ReferenceAgent(policy, RandomPolicy())
     if policy == "naive":
         return ReferenceAgent(policy, ConstantRatioPolicy(float(overrides.get("ratio", 1.0))))
+    if policy == "oracle_clairvoyant":
+        return ReferenceAgent(policy, OraclePolicy(noise="clairvoyant", **overrides))
     return ReferenceAgent(policy, OraclePolicy(**overrides))

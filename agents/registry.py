@@ -23,8 +23,8 @@ are named by ``"module:attribute"`` strings so that the registry imports nothing
 Ray cluster) carries only the agent's name.
 
 What the harness treats differently between agents is a field of :class:`AgentSpec`, never a
-name: whether it trains, whether it reads the privileged state, whether it is a reference of the
-normalised score, whether its jobs share a training, and what its jobs roughly cost.
+name: whether it trains, whether it reads the privileged state (and what it reads beyond the
+observation, ``privileged``), whether it is a reference of the normalised score, whether its jobs share a training, and what its jobs roughly cost.
 """
 
 from __future__ import annotations
@@ -118,6 +118,11 @@ class AgentSpec:
     privileged_state: bool = False
     """The agent reads ``obs["state"]`` (the vegetable, the knife's bias...): its envs are made with
     ``privileged_state=True``. Only reference policies may; learned agents see pixels and target."""
+    privileged: str = ""
+    """What the policy reads beyond the observation (pixels and target), in words, or ``""`` for
+    nothing: shown by ``slice-bench run --list-agents``, carried into each leaderboard entry and
+    marked on the page and in the README's table (``naive†``). Required where ``privileged_state``
+    is set; only reference policies may have it."""
     cost_hint_s_per_step: float = 0.01
     """Rough seconds per training env step on one core, used only to start the longest jobs first."""
     eval_cost_s_per_episode: float = 0.08
@@ -140,6 +145,12 @@ class AgentSpec:
             raise ValueError(f"AgentSpec.kind must be reference, model-free or model-based, got {self.kind!r}")
         if self.privileged_state and self.kind != "reference":
             raise ValueError(f"agent {self.name!r}: only reference policies may read the privileged state")
+        if self.privileged and self.kind != "reference":
+            raise ValueError(f"agent {self.name!r}: only reference policies may read more than the observation")
+        if self.privileged_state and not self.privileged.strip():
+            raise ValueError(
+                f"agent {self.name!r} reads the privileged state: say what it reads in AgentSpec.privileged"
+            )
         if self.score_reference not in (None, "floor", "ceiling"):
             raise ValueError(f"agent {self.name!r}: score_reference must be floor, ceiling or None")
         if self.score_reference is not None and self.trains:
@@ -267,6 +278,7 @@ register(
         kind="reference",
         trains=False,
         privileged_state=True,
+        privileged="the vegetable and the exact remaining length (privileged state)",
         cost_hint_s_per_step=0.0,
     )
 )
@@ -275,13 +287,33 @@ register(
         name="oracle",
         factory="agents.references:make_benchmark_agent",
         kwargs={"policy": "oracle"},
-        description="plans on the true simulator (snapshot/restore lookahead): the upper bound (normalised score 1)",
+        description="plans on the true simulator from its state (snapshot/restore lookahead), its tries meeting "
+        "fresh tracking noise, not the next cut's: the upper bound (normalised score 1)",
         kind="reference",
         trains=False,
         privileged_state=True,
+        privileged="the simulator's state (it tries commands on the true simulator, then restores it)",
         cost_hint_s_per_step=0.0,
         eval_cost_s_per_episode=0.72,  # a lookahead of the simulator at every step
         score_reference="ceiling",
+    )
+)
+# What foresight would buy: the oracle whose tries meet the env's own next draw of the tracking
+# noise. No policy can know it, so it is neither in the default set nor a normaliser.
+register(
+    AgentSpec(
+        name="oracle_clairvoyant",
+        factory="agents.references:make_benchmark_agent",
+        kwargs={"policy": "oracle_clairvoyant"},
+        description="the oracle whose tries meet the very tracking noise the real cut will meet (it foresees "
+        "the next cut): what foresight would buy; not in the default set, not a normaliser",
+        kind="reference",
+        trains=False,
+        privileged_state=True,
+        privileged="the simulator's state and its random generator: each try meets the next cut's own noise",
+        cost_hint_s_per_step=0.0,
+        eval_cost_s_per_episode=0.72,
+        default=False,
     )
 )
 # The floor a learned agent must beat: it reads the target class only, so beating it needs the image.

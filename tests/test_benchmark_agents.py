@@ -33,7 +33,10 @@ def test_unknown_agent_lists_the_known_ones(capsys: pytest.CaptureFixture[str]) 
         assert name in message
     assert main(["run", "--agents", "nope", "--out", "unused"]) == 2
     err = capsys.readouterr().err
-    assert "unknown agent 'nope'" in err and "known agents: random, naive, oracle, target_only, ppo" in err
+    assert (
+        "unknown agent 'nope'" in err
+        and "known agents: random, naive, oracle, oracle_clairvoyant, target_only, ppo" in err
+    )
 
 
 def test_registry_rules() -> None:
@@ -43,6 +46,10 @@ def test_registry_rules() -> None:
         registry.register(registry.get_spec("ppo"))
     with pytest.raises(ValueError, match="only reference policies may read the privileged state"):
         registry.AgentSpec("x", "m:f", "d", kind="model-free", trains=True, privileged_state=True)
+    with pytest.raises(ValueError, match="only reference policies may read more than the observation"):
+        registry.AgentSpec("x", "m:f", "d", kind="model-free", trains=True, privileged="the future")
+    with pytest.raises(ValueError, match="say what it reads in AgentSpec.privileged"):
+        registry.AgentSpec("x", "m:f", "d", kind="reference", trains=False, privileged_state=True)
     with pytest.raises(ValueError, match="'module:attribute'"):
         registry.AgentSpec("x", "no_colon", "d", kind="model-free", trains=True)
     with pytest.raises(ValueError, match="a reference of the score has nothing to train"):
@@ -51,7 +58,8 @@ def test_registry_rules() -> None:
         spec = registry.get_spec(name)
         assert callable(registry.resolve_factory(spec))
         assert spec.trains == (spec.kind != "reference" or name == "target_only")  # a sweep within the budget
-        assert spec.privileged_state == (name in ("naive", "oracle"))
+        assert spec.privileged_state == (name in ("naive", "oracle", "oracle_clairvoyant"))
+        assert bool(spec.privileged) == spec.privileged_state  # every privileged reader says what it reads
     # What the harness treats differently is a capability of the spec, not a name.
     assert registry.score_references() == {"floor": "random", "ceiling": "oracle"}
     oracle, naive = registry.get_spec("oracle"), registry.get_spec("naive")
@@ -59,7 +67,10 @@ def test_registry_rules() -> None:
     jobs = expand_jobs(RunConfig(agents=("random", "naive", "oracle"), seeds=1))
     assert jobs[0].agent == "oracle"  # the longest job starts first
     # The default set (a run without --agents) leaves the ablations out; they run by name.
-    assert registry.default_agent_names() == tuple(n for n in names if n != "latent_cem_adaptive")
+    assert registry.default_agent_names() == tuple(
+        n for n in names if n not in ("latent_cem_adaptive", "oracle_clairvoyant")
+    )  # the clairvoyant oracle is a reference of what foresight buys, run by name
+    assert registry.get_spec("oracle_clairvoyant").score_reference is None
     assert "ablation" in registry.get_spec("latent_cem_adaptive").description
     assert {j.agent for j in expand_jobs(RunConfig(seeds=1))} == set(registry.default_agent_names())
     shared = {n: registry.get_spec(n).shared_training for n in names}
@@ -67,6 +78,20 @@ def test_registry_rules() -> None:
     with pytest.raises(ValueError, match="unknown hyperparameter"):
         registry.check_settings("ppo", "SliceVegetable-v0", {"n_stepz": 3})
     registry.check_settings("ppo", "SliceVegetable-v0", {"n_steps": 3})  # builds the agent, trains nothing
+
+
+def test_list_agents_says_what_each_reads_beyond_the_observation(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--list-agents"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    for name in registry.agent_names():
+        spec = registry.get_spec(name)
+        (i,) = [k for k, line in enumerate(lines) if line.split()[0] == (f"{name}†" if spec.privileged else name)]
+        reads = lines[i + 1].strip()
+        assert reads == f"reads beyond the observation: {spec.privileged or 'nothing (pixels and target only)'}"
+    assert "the vegetable and the exact remaining length" in registry.get_spec("naive").privileged
+    assert "simulator's state" in registry.get_spec("oracle").privileged
+    assert "next cut's own noise" in registry.get_spec("oracle_clairvoyant").privileged
+    assert not registry.get_spec("ppo").privileged and not registry.get_spec("latent_cem").privileged
 
 
 def test_hyperparameter_files_load_for_every_env() -> None:
@@ -255,6 +280,20 @@ def test_reference_agents() -> None:
     assert naive.policy.ratio == 1.0 and naive.hyperparameters()["ratio"] == 1.0
     with pytest.raises(ValueError, match="has no setting \\['iterations'\\]; its settings: ratio"):
         make_benchmark_agent("SliceVegetable-v0", {"iterations": 2}, policy="naive")
+    oracle = registry.make_agent("oracle", "SliceVegetable-v0", {"noise": "expected"})
+    assert oracle.hyperparameters()["noise"] == "expected"
+    seer = registry.make_agent("oracle_clairvoyant", "SliceVegetable-v0")
+    assert seer.hyperparameters() == {
+        "policy": "oracle_clairvoyant",
+        "class": "OraclePolicy",
+        "iterations": 2,
+        "value_to_go": True,
+        "noise": "clairvoyant",
+        "samples": 1,
+        "margin_m": None,
+    }
+    with pytest.raises(ValueError, match="has no setting \\['noise'\\]"):
+        registry.make_agent("oracle_clairvoyant", "SliceVegetable-v0", {"noise": "fresh"})
     random_agent = registry.make_agent("random", "SliceVegetable-v0")
     obs = {"target": np.eye(5, dtype=np.float32)[1]}
     random_agent.reset(11)

@@ -73,14 +73,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _list_agents() -> int:
-    """Prints the registry: name, kind, whether it trains, description."""
+    """Prints the registry: name (``†`` when it reads more than the observation), kind, whether it
+    trains, description, and what a privileged agent reads."""
     from agents.registry import agent_names, get_spec
 
     for name in agent_names():
         spec = get_spec(name)
         budget = "trains within the budget" if spec.trains else "nothing to train (budget 0)"
-        kind = spec.kind if spec.default else f"{spec.kind}, ablation"
-        print(f"{name:<20} {kind:<22} {budget:<26} {spec.description}")
+        kind = spec.kind if spec.default else f"{spec.kind}, not default"
+        label = f"{name}†" if spec.privileged else name
+        print(f"{label:<20} {kind:<22} {budget:<26} {spec.description}")
+        print(f"{'':<20} reads beyond the observation: {spec.privileged or 'nothing (pixels and target only)'}")
+    print("not default: run only by name (--agents NAME); † reads more than the observation (a privileged reference)")
     return 0
 
 
