@@ -48,11 +48,14 @@ def test_page_shows_the_table_and_plots_in_a_browser(tmp_path: Path) -> None:
     assert "smoke-scale numbers" in dom
     board = leaderboard.load(report.leaderboard_path)
     ranked = [e["agent"] for e in table.ranked(board, "SliceVegetable-v0")]
-    cells = re.findall(r"<tr[^>]*><td[^>]*>(\d+)</td><td class=\"name\">(\w+)</td>", dom)
-    assert [agent for _, agent in cells[: len(ranked)]] == ranked  # the ranked table, in order
+    cells = re.findall(r"<tr[^>]*><td[^>]*>(\d+)</td><td class=\"name\">(\w+)(†?)</td>", dom)
+    assert [agent for _, agent, _ in cells[: len(ranked)]] == ranked  # the ranked table, in order
+    marks = {agent: mark for _, agent, mark in cells[: len(ranked)]}
+    assert marks == {"naive": "†", "random": ""}  # naive reads the privileged state: marked, with the footnote
+    assert "† reads more than the observation" in dom and "Δ return vs naive [95% CI]" in dom
     assert "provenance of each entry" in dom
     for entry in board["entries"]:
-        assert f"{entry['agent']} · SliceVegetable-v0 · budget 0 · 2 seed(s)" in dom
+        assert f"{table.agent_label(entry)} · SliceVegetable-v0 · budget 0 · 2 seed(s)" in dom
         commit = entry["seeds"][0]["provenance"]["git_commit"]
         assert (commit or "unknown")[:12] in dom and entry["seeds"][0]["provenance"]["machine"]["hostname"] in dom
     shot = tmp_path / "page.png"

@@ -75,7 +75,8 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
             assert seed["metrics"]["env_steps"] == (48 if trains else 0)  # the budget, exactly
         assert seed["metrics"]["eval_episodes"] == 2
         assert entry["env"]["kwargs"]["segmentation_boxes"] is False
-        assert entry["env"]["kwargs"]["privileged_state"] == (name in ("naive", "oracle"))
+        assert entry["env"]["kwargs"]["privileged_state"] == (name in ("naive", "oracle", "oracle_clairvoyant"))
+        assert entry["privileged"] == get_spec(name).privileged
         record = json.loads((tmp_path / "jobs" / f"{seed['job_id']}.json").read_text())
         # Every agent met the same two evaluation episodes; training used another seed stream.
         assert [e["seed"] for e in record["episodes"]] == eval_episode_seeds(0, 2)
@@ -126,7 +127,8 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
     assert {f"training_{a}_SliceVegetable-v0.png" for a in ("ppo", "a2c", "sac", "td3", "ddpg")} <= set(plots)
     assert all(_png(p) for p in report.plot_paths)
     page = report.html_path.read_text()
-    assert all(f">{name}<" in page for name in agents) and "<script src" not in page
+    assert all(f">{name}{'†' if get_spec(name).privileged else ''}<" in page for name in agents)
+    assert "<script src" not in page
     run_record = outcome.run_record
     assert run_record["jobs_run"] == len(outcome.jobs) and run_record["timing"]["summed_job_wall_time_s"] > 0
 

@@ -66,6 +66,7 @@ def test_normalized_score_and_summary() -> None:
     assert stats.normalized_score(3.0, random_score=1.0, oracle_score=5.0) == pytest.approx(0.5)
     assert stats.normalized_score(1.0, 1.0, 5.0) == 0.0 and stats.normalized_score(5.0, 1.0, 5.0) == 1.0
     assert stats.normalized_score(2.0, 1.0, 1.0) is None
+    assert stats.normalized_score(6.0, 1.0, 5.0) == pytest.approx(1.25)  # above the oracle: not clipped
     summary = stats.summarize([4.0, None, 1.0, 2.0, float("nan"), 3.0, 100.0], reps=200)
     assert summary["n"] == 5 and summary["n_missing"] == 2
     assert summary["mean"] == pytest.approx(22.0)
@@ -76,6 +77,28 @@ def test_normalized_score_and_summary() -> None:
     assert 1.0 <= low <= 3.0 <= high <= 100.0
     empty = stats.summarize([None, None])
     assert empty["n"] == 0 and empty["mean"] is None and empty["iqm_ci95"] is None
+
+
+def test_paired_difference_is_the_mean_difference_with_a_seeded_stratified_ci() -> None:
+    # Two seeds' pairs: differences [1, 2, 3] and [5, 9]: the mean over the 5 pairs is 20 / 5 = 4.
+    mean, (low, high) = stats.paired_difference({"s0": [1.0, 2.0, 3.0], "s1": [5.0, 9.0]}, reps=3000, seed=4)
+    assert mean == pytest.approx(4.0)
+    # Each replicate keeps 3 pairs of seed 0 and 2 of seed 1: its mean lies in
+    # [(3 * 1 + 2 * 5) / 5, (3 * 3 + 2 * 9) / 5] = [2.6, 5.4], tighter than any 5 of the pooled pairs ([1, 9]).
+    assert 2.6 <= low < mean < high <= 5.4
+    # Seeded: the same seed, the same interval; another seed, another one.
+    again = stats.paired_difference({"s0": [1.0, 2.0, 3.0], "s1": [5.0, 9.0]}, reps=3000, seed=4)
+    assert again == (mean, (low, high))
+    noisy = np.random.default_rng(0).normal(size=(2, 30))
+    assert stats.paired_difference(noisy, seed=5) == stats.paired_difference(noisy, seed=5)
+    assert stats.paired_difference(noisy, seed=5)[1] != stats.paired_difference(noisy, seed=6)[1]
+    # Stratified: seed a's pairs all differ by 0, seed b's all by 10: every replicate draws two of
+    # each, so the interval is exactly [5, 5] (resampling the four pooled pairs would not be).
+    assert stats.paired_difference([[0.0, 0.0], [10.0, 10.0]], reps=500, seed=1) == (5.0, (5.0, 5.0))
+    # The exact bootstrap of one stratum {0, 1}: means 0, 0.5, 1 with probabilities 1/4, 1/2, 1/4.
+    assert stats.paired_difference([0.0, 1.0], reps=4000, seed=2) == (0.5, (0.0, 1.0))
+    with pytest.raises(ValueError, match="reps"):
+        stats.paired_difference([1.0], reps=0)
 
 
 def test_performance_profile_fraction_above_threshold() -> None:

@@ -3,8 +3,9 @@
 * ``show FILE``: the ranked tables (per env: IQM normalised score with its 95 % CI, return, on-class
   rate, thickness error, STOP rate, env steps, speeds), then duplicates and failures; ``--format
   markdown --into PAGE`` writes them into PAGE's leaderboard block (the README's results).
-* ``merge FILE ... --out FILE``: pools the seeds of several leaderboards (other machines, other seed
-  ranges); the same (agent, env, budget, seed) twice is kept once and reported.
+* ``merge FILE ... --out FILE [--paired-against AGENT[@BUDGET]]``: pools the seeds of several
+  leaderboards (other machines, other seed ranges); the same (agent, env, budget, seed) twice is
+  kept once and reported; every aggregate, the paired differences included, is recomputed.
 * ``html FILE --out PAGE``: the self-contained page (plots made on the way, into ``--plots``).
 * ``validate FILE ...``: checks files against the JSON Schema.
 """
@@ -40,6 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     pool = sub.add_parser("merge", help="pool several leaderboards into one (duplicates reported, not doubled)")
     pool.add_argument("files", type=Path, nargs="+", help="leaderboard files, earlier ones win duplicates")
     pool.add_argument("--out", type=Path, required=True, help="merged leaderboard to write")
+    pool.add_argument(
+        "--paired-against",
+        default=None,
+        metavar="AGENT[@BUDGET]",
+        help="the reference of the paired differences, recomputed over the pooled episodes (default: the first "
+        "file's, naive for files made before it was recorded)",
+    )
     page = sub.add_parser("html", help="write the self-contained HTML page")
     page.add_argument("file", type=Path, help="leaderboard.json")
     page.add_argument("--out", type=Path, required=True, help="HTML file to write")
@@ -73,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                 print(table.format_markdown(board) if args.format == "markdown" else table.format_table(board), end="")
         elif args.action == "merge":
             boards = [leaderboard.load(p) for p in args.files]
-            merged = merge.merge(boards, sources=[str(p) for p in args.files])
+            merged = merge.merge(boards, sources=[str(p) for p in args.files], paired_against=args.paired_against)
             leaderboard.write(merged, args.out)
             print(f"merged {len(args.files)} leaderboards into {args.out}: {len(merged['entries'])} entries")
             if merged["duplicates"]:

@@ -31,6 +31,7 @@ from benchmarks.harness.spec import (
     RunConfig,
     expand_jobs,
     parse_extra_budgets,
+    parse_paired_against,
     run_agents,
 )
 from benchmarks.harness.store import ResultStore
@@ -57,6 +58,7 @@ def validate_config(config: RunConfig) -> None:
         get_spec(name)  # UnknownAgentError lists the known ones
     for name in config.overrides:
         get_spec(name)
+    get_spec(parse_paired_against(config.paired_against)[0])  # the paired differences' reference
     if not config.envs:
         raise BenchmarkConfigError("no env ids: pass --envs SliceVegetable-v0 (or SliceCucumber-v0, SliceTomato-v0)")
     known_envs = sorted(k for k in gym.registry if k.startswith("Slice"))

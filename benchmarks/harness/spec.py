@@ -97,6 +97,9 @@ class RunConfig:
     """Bootstrap replicates of the confidence intervals."""
     bootstrap_seed: int = 0
     """Seed of the bootstrap resampling."""
+    paired_against: str = "naive"
+    """The reference of the leaderboard's paired differences in mean return (each entry against it,
+    episode by episode): AGENT (at its smallest budget) or AGENT@BUDGET (latent_cem@2000)."""
     on_the_way: bool = True
     """Where an agent allows it (SB3 agents whose settings do not follow the budget), one training
     per (agent, env, seed) serves every budget: the smaller ones are evaluated when it passes them,
@@ -123,10 +126,26 @@ class RunConfig:
                 f'{{"ppo": {{"n_steps": 64}}}}, got {overrides!r}'
             )
         object.__setattr__(self, "overrides", json.loads(json.dumps(to_jsonable(overrides))))
+        parse_paired_against(self.paired_against)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return to_jsonable(dataclasses.asdict(self))
+
+
+def parse_paired_against(text: str) -> tuple[str, int | None]:
+    """``RunConfig.paired_against`` as ``(agent, budget)``; the budget is ``None`` for AGENT alone
+    (its smallest budget).
+
+    Raises:
+        BenchmarkConfigError: not AGENT or AGENT@BUDGET with a non-negative integer budget.
+    """
+    agent, sep, budget = str(text).strip().partition("@")
+    if not agent or any(c.isspace() for c in agent) or (sep and not (budget.isascii() and budget.isdigit())):
+        raise BenchmarkConfigError(
+            f"--paired-against takes AGENT or AGENT@BUDGET (naive, latent_cem@2000), got {text!r}"
+        )
+    return agent, int(budget) if sep else None
 
 
 # -------------------------------------------------------------------------------------- jobs

@@ -53,7 +53,8 @@ def _table(rows: Sequence[Mapping[str, str]], reference_agents: set[str]) -> str
     cells = "".join(f'<th class="{"name" if h == "agent" else ""}">{_e(h)}</th>' for h in header)
     body = []
     for r in rows:
-        cls = ' class="reference"' if r["agent"] in reference_agents and r["budget"] == "0" else ""
+        name = r["agent"].removesuffix(table.PRIVILEGE_MARK)
+        cls = ' class="reference"' if name in reference_agents and r["budget"] == "0" else ""
         tds = "".join(f'<td class="{"name" if h == "agent" else ""}">{_e(r[h])}</td>' for h in header)
         body.append(f"<tr{cls}>{tds}</tr>")
     return f"<table><thead><tr>{cells}</tr></thead><tbody>{''.join(body)}</tbody></table>"
@@ -109,9 +110,22 @@ def _entry_details(entry: Mapping[str, Any]) -> str:
             "commit",
         )
     )
-    title = f"{entry['agent']} · {entry['env_id']} · budget {entry['budget']} · {len(entry['seeds'])} seed(s)"
+    title = f"{table.agent_label(entry)} · {entry['env_id']} · budget {entry['budget']} · {len(entry['seeds'])} seed(s)"
+    reads = table.privileged(entry)
+    paired = entry.get("paired_difference")
+    paired_text = ""
+    if paired is not None:
+        against = paired["against"]
+        split = "; ".join(f"{v} {table.paired_cell(f)}" for v, f in paired["per_vegetable"].items())
+        paired_text = (
+            f"<p class='paired'>paired difference in mean return against {_e(against['agent'])} (budget "
+            f"{against['budget']}), over {paired['n_pairs']} episode pairs of {paired['n_seeds']} seed(s): "
+            f"{_e(table.paired_cell(paired))} (95 % CI); {_e(split)}.</p>"
+        )
     return (
         f"<details><summary>{_e(title)}</summary>"
+        f"<p class='privileged'>reads beyond the observation: {_e(reads or 'nothing (pixels and target only)')}</p>"
+        f"{paired_text}"
         f"<p>{_e(entry['agent_description'])} ({_e(entry['agent_kind'])}); env version {_e(entry['env']['version'])}; "
         f"{entry['eval_episodes']} evaluation episodes per seed; commits {_e(', '.join(prov['git_commits']))}; "
         f"from {_e(prov['started_utc'])} to {_e(prov['finished_utc'])}; package versions "
@@ -150,6 +164,14 @@ def render(board: Mapping[str, Any], plot_paths: Sequence[Path] = ()) -> str:
         else:
             parts.append("<p>no random and oracle results for this env: no normalised scores (ranked by return)</p>")
         parts.append(_table(table.table_rows(board, env_id), references))
+        note = table.privilege_note(board, env_id)
+        if note:
+            parts.append(f"<p class='privilege-note'>{_e(note)}</p>")
+        if board.get("paired_against"):
+            parts.append(
+                f"<p>Δ return: the paired difference in mean return against {_e(board['paired_against'])}, episode by "
+                f"episode ({_e(board['statistics'].get('paired_difference', ''))}).</p>"
+            )
         per_vegetable = table.vegetable_rows(board, env_id)
         if per_vegetable:
             parts.append("<h3>per vegetable (the episodes split by what they sliced)</h3>")

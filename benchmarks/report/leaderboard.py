@@ -7,10 +7,20 @@ with a 95 % stratified bootstrap CI; ``benchmarks.report.stats``), the normalise
 arguments and version. ``comparisons`` holds the probability of improvement between agents at
 the same env and budget (reference policies, budget 0, join every budget's comparisons), and
 ``overall`` the IQM of the normalised score over all envs (strata = envs) when there are several,
-and ``sample_efficiency`` how many env steps the model-free agents need to reach each
-model-based agent's score at its smallest budget (:func:`sample_efficiency`).
+and ``sample_efficiency`` the first budget at which each model-free agent is no longer below each
+model-based agent at its smallest budget (:func:`sample_efficiency`).
 The normalised score's floor and ceiling are the agents whose registry spec says so
-(``AgentSpec.score_reference``: random and oracle).
+(``AgentSpec.score_reference``: random and oracle; not ``oracle_clairvoyant``), and it is not
+clipped: an agent above the oracle scores above 1.
+
+Every agent is evaluated on the same episode seeds, so two entries of one env can be compared
+episode by episode: each entry's ``paired_difference`` is its mean return less that of a reference
+entry (``paired_against``: naive by default), over the pairs (episode ``e`` of seed ``s``, the
+reference's episode ``e`` of seed ``s``), with a 95 % bootstrap CI over the pairs stratified by
+seed (:func:`benchmarks.report.stats.paired_difference`), overall and per vegetable. Each seed
+row keeps its episodes' seeds, vegetables and returns (``episodes``) so that a merge recomputes
+them. Each entry also says what its agent reads beyond the observation (``privileged``,
+``AgentSpec.privileged``; empty for nothing).
 
 The format is versioned (``schema_version``) and described by
 ``benchmarks/report/schemas/leaderboard.schema.json``; :func:`write` refuses to write a file that
@@ -27,13 +37,13 @@ from pathlib import Path
 from typing import Any
 
 from agents.registry import UnknownAgentError, get_spec, score_references
-from benchmarks.harness.spec import JobSpec
+from benchmarks.harness.spec import BenchmarkConfigError, JobSpec, parse_paired_against
 from benchmarks.provenance import utc_now
 from benchmarks.report import stats
 from slice_env.records import to_jsonable, write_json_atomic
 
 FORMAT = "slice-bench-leaderboard"
-SCHEMA_VERSION = "1.2.0"
+SCHEMA_VERSION = "1.3.0"
 SCHEMA_PATH = Path(__file__).resolve().parent / "schemas" / "leaderboard.schema.json"
 # Metrics aggregated with an IQM and its bootstrap CI (scores), and those summarised without (bookkeeping).
 SCORE_METRICS = ("mean_return", "normalized_score", "on_class_rate", "mean_abs_error_mm", "stop_rate")
@@ -115,6 +125,17 @@ def _entry_config(identity: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in identity.items() if k != "seed"}
 
 
+def _episode_columns(episodes: Sequence[Mapping[str, Any]] | None) -> dict[str, list[Any]] | None:
+    """A job record's evaluation episodes as columns (env seed, vegetable, return): what pairs them."""
+    if not episodes:
+        return None
+    return {
+        "seeds": [int(e["seed"]) for e in episodes],
+        "vegetables": [str(e["vegetable"]) for e in episodes],
+        "returns": [float(e["return"]) for e in episodes],
+    }
+
+
 def seed_row_from_job(record: Mapping[str, Any]) -> dict[str, Any]:
     """One per-seed row of the leaderboard from a job result file (``status == "ok"``)."""
     spec = JobSpec.from_dict(record["spec"])
@@ -134,6 +155,7 @@ def seed_row_from_job(record: Mapping[str, Any]) -> dict[str, Any]:
             "started_utc": record["started_utc"],
             "finished_utc": record["finished_utc"],
             "metrics": record["metrics"],
+            "episodes": _episode_columns(record.get("episodes")),
             "train": record.get("train", {}),
             "inference": record.get("inference", {}),
             "provenance": {
@@ -244,12 +266,22 @@ def assemble(
     bootstrap_reps: int = 2000,
     bootstrap_seed: int = 0,
     sources: Sequence[str] = (),
+    paired_against: str = "naive",
 ) -> dict[str, Any]:
     """Groups per-seed rows into entries and computes every aggregate.
 
+    Args:
+        paired_against: the reference of the paired differences, AGENT or AGENT@BUDGET
+            (``RunConfig.paired_against``); an env without it has none.
+
     Raises:
-        LeaderboardError: seeds of one (agent, env, budget) made with different settings.
+        LeaderboardError: seeds of one (agent, env, budget) made with different settings, an
+            invalid ``paired_against``, or paired episodes that sliced different vegetables.
     """
+    try:
+        against = parse_paired_against(paired_against)
+    except BenchmarkConfigError as err:
+        raise LeaderboardError(str(err)) from None
     rows = [dict(r) for r in rows]
     refs = _references(rows)
     refs_per_vegetable = _references_per_vegetable(rows)
@@ -291,6 +323,7 @@ def assemble(
                 "agent": agent,
                 "agent_kind": spec.kind if spec else "unregistered",
                 "agent_description": spec.description if spec else "",
+                "privileged": spec.privileged if spec else "",
                 "env_id": env_id,
                 "budget": budget,
                 "eval_episodes": int(first["identity"]["eval_episodes"]),
@@ -315,6 +348,11 @@ def assemble(
                 },
             }
         )
+    for entry in entries:
+        reference = _reference_entry(entries, entry["env_id"], *against)
+        entry["paired_difference"] = (
+            None if reference is None else paired_difference(entry, reference, bootstrap_reps, bootstrap_seed)
+        )
     board = {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -325,17 +363,25 @@ def assemble(
             "iqm": "interquartile mean over seeds: scipy.stats.trim_mean(x, 0.25)",
             "ci": "95 % percentile bootstrap, runs resampled within each env (stratified)",
             "normalized_score": "(R - R_random) / (R_oracle - R_random), R = a seed's mean evaluation return, "
-            "R_random and R_oracle the reference policies' mean over their seeds on the same env",
+            "R_random and R_oracle the reference policies' mean over their seeds on the same env (the oracle "
+            "whose tries meet fresh noise; oracle_clairvoyant is not a normaliser); not clipped",
             "probability_of_improvement": "P(X > Y) over seed pairs, ties 1/2, averaged over envs",
+            "paired_difference": "mean over episode pairs (episode e of seed s, the reference's episode e of seed "
+            "s, matched by env seed) of the return difference; 95 % percentile bootstrap CI, pairs resampled within "
+            "each seed (stratified): the evaluation episodes' uncertainty given these trainings",
+            "sample_efficiency": "a model-free agent's budget needed: its smallest budget whose paired difference "
+            "in mean return against the model-based agent at its smallest budget is not below 0 (95 % CI upper "
+            "bound >= 0)",
             "bootstrap_reps": int(bootstrap_reps),
             "bootstrap_seed": int(bootstrap_seed),
         },
         "references": refs,
         "references_per_vegetable": refs_per_vegetable,
+        "paired_against": str(paired_against),
         "entries": entries,
         "comparisons": _comparisons(entries, bootstrap_reps, bootstrap_seed),
         "overall": _overall(entries, bootstrap_reps, bootstrap_seed),
-        "sample_efficiency": sample_efficiency(entries),
+        "sample_efficiency": sample_efficiency(entries, bootstrap_reps, bootstrap_seed),
         "duplicates": list(duplicates),
         "failures": list(failures),
         "runs": [_run_summary(r) for r in runs],
@@ -404,34 +450,115 @@ def _iqm_score(entry: Mapping[str, Any]) -> float | None:
     return entry["aggregates"]["normalized_score"]["iqm"]
 
 
-def sample_efficiency(entries: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Per env and model-based agent: the env steps the model-free agents need to reach its IQM
-    normalised score at its smallest budget.
+def _reference_entry(
+    entries: Sequence[Mapping[str, Any]], env_id: str, agent: str, budget: int | None
+) -> Mapping[str, Any] | None:
+    """The env's entry of ``agent`` at ``budget`` (``None``: its smallest budget), if there is one."""
+    mine = [e for e in entries if e["env_id"] == env_id and e["agent"] == agent]
+    if budget is not None:
+        mine = [e for e in mine if e["budget"] == budget]
+    return min(mine, key=lambda e: e["budget"]) if mine else None
 
-    A model-free agent "needs" the smallest of its measured budgets whose IQM normalised score is
-    at least that target (point estimates: the grid of budgets, no interpolation); the best is the
-    one that needs the fewest, and ``ratio`` is its budget over the model-based agent's. When none
-    gets there, ``budget_needed`` is None and ``more_than`` the largest budget measured (each
-    agent's own largest is in ``model_free``). An env without model-free entries has no row.
+
+def episode_pairs(entry: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[int, list[tuple[str, float]]]:
+    """Per seed index that both entries hold: ``(vegetable, return - reference's return)`` of every
+    episode both ran, matched by the episode's env seed (the same seed index evaluates every agent on
+    the same episodes); seeds whose records hold no episodes are left out.
+
+    Raises:
+        LeaderboardError: a pair whose two episodes sliced different vegetables (not the same episode).
+    """
+    theirs = {s["seed"]: s.get("episodes") for s in reference["seeds"]}
+    out: dict[int, list[tuple[str, float]]] = {}
+    for row in entry["seeds"]:
+        mine, other = row.get("episodes"), theirs.get(row["seed"])
+        if not mine or not other:
+            continue
+        by_env_seed = dict(zip(other["seeds"], zip(other["vegetables"], other["returns"], strict=True), strict=True))
+        pairs = []
+        for env_seed, vegetable, value in zip(mine["seeds"], mine["vegetables"], mine["returns"], strict=True):
+            if env_seed not in by_env_seed:
+                continue
+            their_vegetable, their_value = by_env_seed[env_seed]
+            if their_vegetable != vegetable:
+                raise LeaderboardError(
+                    f"episode {env_seed} of seed {row['seed']} sliced a {vegetable} for {entry['agent']} and a "
+                    f"{their_vegetable} for {reference['agent']}: not the same episode (different envs?)"
+                )
+            pairs.append((vegetable, float(value) - float(their_value)))
+        if pairs:
+            out[int(row["seed"])] = pairs
+    return out
+
+
+def _paired_summary(strata: Sequence[Sequence[float]], reps: int, seed: int) -> dict[str, Any]:
+    mean, (low, high) = stats.paired_difference([list(s) for s in strata], reps=reps, seed=seed)
+    return {"mean_return": mean, "ci95": [low, high], "n_pairs": sum(len(s) for s in strata)}
+
+
+def paired_difference(
+    entry: Mapping[str, Any], reference: Mapping[str, Any], reps: int = 2000, seed: int = 0
+) -> dict[str, Any] | None:
+    """``entry``'s paired difference in mean return against ``reference`` (:func:`episode_pairs`),
+    overall and per vegetable, each with its 95 % bootstrap CI stratified by seed index
+    (:func:`benchmarks.report.stats.paired_difference`); ``None`` without a single pair."""
+    pairs = episode_pairs(entry, reference)
+    if not pairs:
+        return None
+    strata = [[d for _, d in pairs[s]] for s in sorted(pairs)]
+    out = {
+        "against": {"agent": reference["agent"], "budget": int(reference["budget"])},
+        **_paired_summary(strata, reps, seed),
+        "n_seeds": len(strata),
+        "per_vegetable": {},
+    }
+    for vegetable in sorted({v for p in pairs.values() for v, _ in p}):
+        split = [[d for v, d in pairs[s] if v == vegetable] for s in sorted(pairs)]
+        out["per_vegetable"][vegetable] = _paired_summary([s for s in split if s], reps, seed)
+    return out
+
+
+def sample_efficiency(entries: Sequence[Mapping[str, Any]], reps: int = 2000, seed: int = 0) -> list[dict[str, Any]]:
+    """Per env and model-based agent: the first budget at which each model-free agent is no longer
+    below it at its smallest budget.
+
+    "No longer below" is read from the paired difference in mean return (:func:`paired_difference`,
+    the model-free entry less the model-based one, over the episodes both ran): a model-free agent
+    "needs" the smallest of its measured budgets whose 95 % CI upper bound is at least 0, i.e. where
+    the evaluation episodes no longer show it worse (the grid of budgets, no interpolation). Where
+    the mean difference itself is still negative there, the agent is not shown better either: the
+    row keeps each budget's difference and interval (``paired``). The best is the agent that needs
+    the fewest, and ``ratio`` its budget over the model-based agent's. When none gets there,
+    ``budget_needed`` is None and ``more_than`` the largest budget measured. An env without
+    model-free entries has no row.
     """
     out = []
     for env_id in sorted({e["env_id"] for e in entries}):
-        in_env = [e for e in entries if e["env_id"] == env_id and _iqm_score(e) is not None and e["budget"] > 0]
+        in_env = [e for e in entries if e["env_id"] == env_id and e["budget"] > 0]
         model_free = [e for e in in_env if e["agent_kind"] == "model-free"]
         if not model_free:
             continue
         for agent in sorted({e["agent"] for e in in_env if e["agent_kind"] == "model-based"}):
             base = min((e for e in in_env if e["agent"] == agent), key=lambda e: e["budget"])
-            target = float(_iqm_score(base))
             needs = []
             for name in sorted({e["agent"] for e in model_free}):
-                mine = [e for e in model_free if e["agent"] == name]
-                reached = [e["budget"] for e in mine if _iqm_score(e) >= target]
+                paired = []
+                for e in sorted((e for e in model_free if e["agent"] == name), key=lambda e: e["budget"]):
+                    diff = paired_difference(e, base, reps, seed)
+                    paired.append(
+                        {
+                            "budget": int(e["budget"]),
+                            "mean_return": diff["mean_return"] if diff else None,
+                            "ci95": diff["ci95"] if diff else None,
+                        }
+                    )
+                reached = [p["budget"] for p in paired if p["ci95"] is not None and p["ci95"][1] >= 0.0]
                 needs.append(
                     {
                         "agent": name,
                         "budget_needed": min(reached) if reached else None,
-                        "largest_budget": max(e["budget"] for e in mine),
+                        "largest_budget": paired[-1]["budget"],
+                        "paired": paired,
                     }
                 )
             reached_any = [n for n in needs if n["budget_needed"] is not None]
@@ -441,7 +568,9 @@ def sample_efficiency(entries: Sequence[Mapping[str, Any]]) -> list[dict[str, An
                     "env_id": env_id,
                     "agent": agent,
                     "budget": int(base["budget"]),
-                    "normalized_score_iqm": target,
+                    "normalized_score_iqm": _iqm_score(base),
+                    "criterion": "paired_ci_high_not_below_0",
+                    "paired_available": any(p["ci95"] is not None for n in needs for p in n["paired"]),
                     "model_free": needs,
                     "best": best["agent"] if best else None,
                     "budget_needed": best["budget_needed"] if best else None,
@@ -478,6 +607,7 @@ def build(
     scale: str = "custom",
     bootstrap_reps: int = 2000,
     bootstrap_seed: int = 0,
+    paired_against: str = "naive",
 ) -> dict[str, Any]:
     """The leaderboard of a set of job result records (``OUT/jobs/*.json``).
 
@@ -486,6 +616,7 @@ def build(
         runs: the run records (``OUT/runs/*.json``) that produced them.
         scale: what the figures are (``RunConfig.scale``).
         bootstrap_reps, bootstrap_seed: the confidence intervals' bootstrap.
+        paired_against: the paired differences' reference (``RunConfig.paired_against``).
     """
     records = list(records)
     rows = [seed_row_from_job(r) for r in records if r.get("status") == "ok"]
@@ -508,4 +639,5 @@ def build(
         scale=scale,
         bootstrap_reps=bootstrap_reps,
         bootstrap_seed=bootstrap_seed,
+        paired_against=paired_against,
     )

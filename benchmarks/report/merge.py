@@ -49,7 +49,9 @@ def _outcome(row: Mapping[str, Any]) -> tuple[Any, ...]:
     return tuple(row["metrics"].get(k) for k in OUTCOME_METRICS)
 
 
-def merge(boards: Sequence[Mapping[str, Any]], sources: Sequence[str] = ()) -> dict[str, Any]:
+def merge(
+    boards: Sequence[Mapping[str, Any]], sources: Sequence[str] = (), paired_against: str | None = None
+) -> dict[str, Any]:
     """Pools the seeds of several leaderboards into one.
 
     The same (agent, env, budget, seed) in several inputs is kept once (from the first input
@@ -60,6 +62,8 @@ def merge(boards: Sequence[Mapping[str, Any]], sources: Sequence[str] = ()) -> d
     Args:
         boards: validated leaderboards.
         sources: a name per board (file paths), recorded.
+        paired_against: the paired differences' reference (AGENT or AGENT@BUDGET); ``None``: the
+            first board's (``naive`` for a board made before it was recorded).
 
     Returns:
         The merged leaderboard (aggregates recomputed over the pooled seeds).
@@ -105,6 +109,7 @@ def merge(boards: Sequence[Mapping[str, Any]], sources: Sequence[str] = ()) -> d
         bootstrap_reps=first["bootstrap_reps"],
         bootstrap_seed=first["bootstrap_seed"],
         sources=names,
+        paired_against=paired_against or boards[0].get("paired_against", "naive"),
     )
     merged["runs"] = list(runs.values())
     return merged

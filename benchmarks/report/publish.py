@@ -30,6 +30,7 @@ def publish(
     scale: str = "custom",
     bootstrap_reps: int = 2000,
     bootstrap_seed: int = 0,
+    paired_against: str = "naive",
 ) -> tuple[Path, list[Path], Path]:
     """Builds, validates and writes the leaderboard of ``records``, its plots and its page into ``out``.
 
@@ -37,14 +38,20 @@ def publish(
         records: job result records (``OUT/jobs/*.json``).
         runs: the run records (``OUT/runs/*.json``); those that made none of ``records`` are left out.
         out: the run's folder.
-        scale, bootstrap_reps, bootstrap_seed: as in :func:`benchmarks.report.leaderboard.build`.
+        scale, bootstrap_reps, bootstrap_seed, paired_against: as in
+            :func:`benchmarks.report.leaderboard.build`.
 
     Returns:
         ``(leaderboard.json, the PNGs, leaderboard.html)``.
     """
     out = Path(out)
     board = leaderboard.build(
-        records, runs=runs, scale=scale, bootstrap_reps=bootstrap_reps, bootstrap_seed=bootstrap_seed
+        records,
+        runs=runs,
+        scale=scale,
+        bootstrap_reps=bootstrap_reps,
+        bootstrap_seed=bootstrap_seed,
+        paired_against=paired_against,
     )
     path = leaderboard.write(board, out / "leaderboard.json")
     plot_paths = plots.write_plots(board, out / "plots")
@@ -69,6 +76,7 @@ def publish_run(config: RunConfig, log: Callable[[str], None] | None = None) -> 
         scale=config.scale,
         bootstrap_reps=config.bootstrap_reps,
         bootstrap_seed=config.bootstrap_seed,
+        paired_against=config.paired_against,
     )
     report = Report(path, html_path, plot_paths, time.perf_counter() - start)
     if log is not None:

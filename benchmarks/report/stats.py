@@ -12,7 +12,11 @@ Precipice", NeurIPS 2021), computed with numpy/scipy (rliable itself needs ``pan
 * **Probability of improvement** ``P(X > Y)``: per task, the fraction of run pairs ``(x_i, y_j)``
   with ``x_i > y_j``, ties counting 1/2 (the Mann-Whitney U statistic over ``n m``), averaged over
   the tasks.
-* **Normalised score**: ``(R - R_random) / (R_oracle - R_random)``: random 0, oracle 1.
+* **Normalised score**: ``(R - R_random) / (R_oracle - R_random)``: random 0, oracle 1 (not
+  clipped: an agent above the oracle scores above 1).
+* **Paired difference** (:func:`paired_difference`): where two agents were evaluated on the same
+  episodes, the mean over episode pairs of their return difference, with a percentile bootstrap
+  CI that resamples the pairs within each stratum (the seed index).
 
 Every random draw comes from a ``numpy.random.Generator`` made from the caller's seed.
 """
@@ -146,6 +150,37 @@ def probability_of_improvement_ci(
         per_task.append(((diff > 0).sum(axis=(1, 2)) + 0.5 * (diff == 0).sum(axis=(1, 2))) / (a.size * b.size))
     low, high = _percentiles(np.mean(per_task, axis=0), confidence)
     return float(low), float(high)
+
+
+def paired_difference(
+    differences: Scores | Sequence[float],
+    reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, tuple[float, float]]:
+    """The mean of paired differences and its stratified percentile bootstrap CI.
+
+    Each replicate draws, within every stratum, as many pairs as it holds, with replacement, pools
+    them and takes the mean (rliable's stratified bootstrap with the mean as its statistic). With
+    the benchmark's strata, the seed indices, the interval says how precisely the evaluation
+    episodes measure the difference between these trained agents; it does not resample the
+    trainings themselves.
+
+    Args:
+        differences: per stratum, the differences of its pairs (``x_i - y_i``); a flat list is one stratum.
+        reps: bootstrap replicates.
+        confidence: the interval's coverage.
+        seed: seeds the resampling.
+
+    Returns:
+        ``(mean, (low, high))``: the mean over all pairs pooled and its interval.
+    """
+    if reps < 1 or not 0 < confidence < 1:
+        raise ValueError(f"need reps >= 1 and 0 < confidence < 1, got {reps}, {confidence}")
+    groups = _strata(differences)
+    replicates = _resample(groups, reps, np.random.default_rng(seed)).mean(axis=1)
+    low, high = _percentiles(replicates, confidence)
+    return mean(groups), (float(low), float(high))
 
 
 def normalized_score(value: float, random_score: float, oracle_score: float) -> float | None:

@@ -1,9 +1,19 @@
-"""The leaderboard as tables: its entries ranked per env, for ``leaderboard show`` and the HTML page."""
+"""The leaderboard as tables: its entries ranked per env, for ``leaderboard show`` and the HTML page.
+
+An agent that reads more than the observation (``privileged``: naive, the oracles) is marked
+``naive†``, with a footnote under the table saying what each one reads; where the leaderboard
+holds paired differences (schema 1.3.0), a column gives each entry's against ``paired_against``.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from typing import Any
+
+from agents.registry import UnknownAgentError, get_spec
+
+PRIVILEGE_MARK = "†"
+"""Follows the name of an agent that reads more than the observation (pixels and target)."""
 
 
 def ranked(board: Mapping[str, Any], env_id: str) -> list[Mapping[str, Any]]:
@@ -19,6 +29,55 @@ def ranked(board: Mapping[str, Any], env_id: str) -> list[Mapping[str, Any]]:
 
 def _fmt(value: Any, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
+
+
+def privileged(entry: Mapping[str, Any]) -> str:
+    """What the entry's agent reads beyond the observation (``""``: nothing). A leaderboard made
+    before entries carried it (schema < 1.3.0) gets it from the registry (``""`` if unregistered)."""
+    if "privileged" in entry:
+        return str(entry["privileged"])
+    try:
+        return get_spec(entry["agent"]).privileged
+    except UnknownAgentError:
+        return ""
+
+
+def agent_label(entry: Mapping[str, Any]) -> str:
+    """The agent's name, with :data:`PRIVILEGE_MARK` when it reads more than the observation."""
+    return entry["agent"] + (PRIVILEGE_MARK if privileged(entry) else "")
+
+
+def privilege_note(board: Mapping[str, Any], env_id: str) -> str | None:
+    """The footnote of the † marks of the env's table (``None`` when no entry has one)."""
+    reads = {e["agent"]: privileged(e) for e in ranked(board, env_id)}
+    named = [f"{agent}: {text}" for agent, text in sorted(reads.items()) if text]
+    if not named:
+        return None
+    return (
+        f"{PRIVILEGE_MARK} reads more than the observation (the pixels and the target class), which the learned "
+        f"agents see alone: {'; '.join(named)}."
+    )
+
+
+def _signed(value: float) -> str:
+    return f"{value:+.2f}"
+
+
+def paired_cell(paired: Mapping[str, Any] | None, entry: Mapping[str, Any] | None = None) -> str:
+    """A paired difference as ``+0.12 [+0.03, +0.21]`` (``reference`` for the reference itself)."""
+    if paired is None:
+        return "-"
+    against = paired.get("against")
+    if entry is not None and against == {"agent": entry["agent"], "budget": entry["budget"]}:
+        return "reference"
+    low, high = paired["ci95"]
+    return f"{_signed(paired['mean_return'])} [{_signed(low)}, {_signed(high)}]"
+
+
+def paired_header(board: Mapping[str, Any], prefix: str = "") -> str | None:
+    """The paired-difference column's title (``None``: the leaderboard holds none, schema < 1.3.0)."""
+    against = board.get("paired_against")
+    return None if against is None else f"{prefix}Δ return vs {against} [95% CI]"
 
 
 def _command_spread(entry: Mapping[str, Any]) -> str:
@@ -37,6 +96,7 @@ def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
     """The ranked table's cells for one env (used by ``leaderboard show`` and the HTML page); ``cmd
     std mm`` is the spread of the commands over the evaluation episodes (:func:`_command_spread`)."""
     rows = []
+    header = paired_header(board)
     for rank, e in enumerate(ranked(board, env_id), start=1):
         a = e["aggregates"]
         norm = a["normalized_score"]
@@ -45,7 +105,7 @@ def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
         rows.append(
             {
                 "rank": str(rank),
-                "agent": e["agent"],
+                "agent": agent_label(e),
                 "budget": str(e["budget"]),
                 "seeds": str(len(e["seeds"])),
                 "normalized IQM [95% CI]": f"{_fmt(norm['iqm'])} [{_fmt(ci[0])}, {_fmt(ci[1])}]"
@@ -53,6 +113,7 @@ def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
                 else _fmt(norm["iqm"]),
                 "return mean ± std": f"{_fmt(ret['mean'])} ± {_fmt(ret['std'])}",
                 "return IQM": _fmt(ret["iqm"]),
+                **({header: paired_cell(e.get("paired_difference"), e)} if header else {}),
                 "on-class": _fmt(a["on_class_rate"]["mean"]),
                 "|err| mm": _fmt(a["mean_abs_error_mm"]["mean"]),
                 "STOP": _fmt(a["stop_rate"]["mean"]),
@@ -67,25 +128,34 @@ def table_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
 
 def vegetable_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]]:
     """The env's entries (ranked as in :func:`table_rows`) on each vegetable's episodes: IQM
-    normalised score with its 95 % CI, on-class rate and mean |actual - target| (means over
-    seeds); empty when no entry splits its episodes by vegetable."""
+    normalised score with its 95 % CI, the paired difference in mean return on that vegetable's
+    episodes (where the leaderboard holds them), on-class rate and mean |actual - target| (means
+    over seeds); empty when no entry splits its episodes by vegetable."""
     entries = ranked(board, env_id)
     vegetables = sorted({v for e in entries for v in e.get("per_vegetable", {})})
     if not vegetables:
         return []
     rows = []
     for e in entries:
-        row = {"agent": e["agent"], "budget": str(e["budget"])}
+        row = {"agent": agent_label(e), "budget": str(e["budget"])}
         for vegetable in vegetables:
+            header = paired_header(board, f"{vegetable} ")
             figures = e.get("per_vegetable", {}).get(vegetable)
             if figures is None:
-                row.update({f"{vegetable} normalized": "-", f"{vegetable} on-class": "-", f"{vegetable} |err| mm": "-"})
+                row[f"{vegetable} normalized"] = "-"
+                if header:
+                    row[header] = "-"
+                row.update({f"{vegetable} on-class": "-", f"{vegetable} |err| mm": "-"})
                 continue
             norm = figures["normalized_score"]
             ci = norm.get("iqm_ci95")
             row[f"{vegetable} normalized"] = (
                 f"{_fmt(norm['iqm'])} [{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else _fmt(norm["iqm"])
             )
+            if header:
+                paired = e.get("paired_difference")
+                split = (paired or {}).get("per_vegetable", {}).get(vegetable)
+                row[header] = paired_cell(split and {**split, "against": paired["against"]}, e)
             row[f"{vegetable} on-class"] = _fmt(figures["on_class_rate"]["mean"])
             row[f"{vegetable} |err| mm"] = _fmt(figures["mean_abs_error_mm"]["mean"])
         rows.append(row)
@@ -106,11 +176,46 @@ def _markdown(rows: list[dict[str, str]], escape: bool = True) -> list[str]:
     ]
 
 
+def _paired_figure(paired: Mapping[str, Any]) -> str:
+    low, high = paired["ci95"]
+    return f"{_signed(paired['mean_return'])} [{_signed(low)}, {_signed(high)}]"
+
+
+def _efficiency_line(row: Mapping[str, Any]) -> str:
+    """The sentence of a sample-efficiency row made from paired differences (schema >= 1.3.0)."""
+    base = f"{row['agent']} at {row['budget']} env steps"
+    if not row["paired_available"]:
+        return f"Sample efficiency: no paired differences against {base} (the job records hold no episodes)."
+    if row["best"] is None:
+        last = []
+        for n in row["model_free"]:
+            largest = n["paired"][-1]
+            figure = _paired_figure(largest) if largest["ci95"] is not None else "-"
+            last.append(f"{n['agent']} {largest['budget']} {figure}")
+        return (
+            f"Sample efficiency: every model-free agent stays below {base} at the budgets measured: the paired "
+            f"difference in mean return (episode by episode, 95 % CI) at each one's largest budget is "
+            f"{', '.join(last)}."
+        )
+    best = next(n for n in row["model_free"] if n["agent"] == row["best"])
+    at = next(p for p in best["paired"] if p["budget"] == row["budget_needed"])
+    return (
+        f"Sample efficiency: {row['best']} is first not below {base} at {row['budget_needed']} env steps "
+        f"({row['ratio']:g} times as many): its paired difference in mean return there, episode by episode, is "
+        f"{_paired_figure(at)} (95 % CI)."
+    )
+
+
 def sample_efficiency_lines(board: Mapping[str, Any], env_id: str) -> list[str]:
-    """One sentence per model-based agent of the env: what the best model-free agent needs to reach its score."""
+    """One sentence per model-based agent of the env: the first budget at which a model-free agent is
+    no longer below its score at its smallest budget (by the paired difference; by the IQM normalised
+    score in a leaderboard made before 1.3.0)."""
     lines = []
     for row in board.get("sample_efficiency", []):
         if row["env_id"] != env_id:
+            continue
+        if "criterion" in row:
+            lines.append(_efficiency_line(row))
             continue
         reach = (
             f"{row['agent']}'s IQM normalised score at {row['budget']} env steps ({row['normalized_score_iqm']:.2f})"
@@ -132,7 +237,8 @@ def format_markdown(
     board: Mapping[str, Any], heading: str = "###", per_vegetable: bool = True, escape: bool = True
 ) -> str:
     """The ranked tables only, one per env and (``per_vegetable``) one per env and vegetable, under
-    ``heading`` titles, and the sample-efficiency sentences (:func:`sample_efficiency_lines`);
+    ``heading`` titles, the footnote of the privileged agents (:func:`privilege_note`) and the
+    sample-efficiency sentences (:func:`sample_efficiency_lines`);
     ``escape=False`` leaves the pipes inside cells bare (for a terminal, not a markdown page)."""
     lines: list[str] = []
     for env_id in sorted({e["env_id"] for e in board["entries"]}):
@@ -140,6 +246,9 @@ def format_markdown(
         if not rows:
             continue
         lines += [f"{heading} {env_id}", "", *_markdown(rows, escape), ""]
+        note = privilege_note(board, env_id)
+        if note:
+            lines += [note, ""]
         split = vegetable_rows(board, env_id) if per_vegetable else []
         if split:
             lines += [f"{heading} {env_id}, per vegetable", "", *_markdown(split, escape), ""]
