@@ -262,7 +262,16 @@ class ExecutionErrorConfig:
 
     @classmethod
     def off(cls) -> ExecutionErrorConfig:
-        """No mount error and no noise: the knife does what the controller believes."""
+        """No mount error and no tracking noise; the controller's own offset remains.
+
+        Full-target slices still come out thinner than commanded: 0.56 mm on cucumbers, 0.42 mm on
+        tomatoes (means, sd 0.20 / 0.15 mm; ``scripts/measure_cut_offset.py``). The controller
+        advances the command from where the blade's face touched the free end, but the slice is cut
+        where the blade's mid-plane passes, half the blade's thickness (0.8 mm) further in, and the
+        joint-space cutting stroke drifts 0.2-0.4 mm back toward the held end on its way down. A
+        calibration error of the controller, not a kerf (no material is lost); its fix is the first
+        change of the next env version (docs/reference.md, "Execution error").
+        """
         return cls(0.0, 0.0, 0.0, 0.0)
 
 

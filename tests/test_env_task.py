@@ -228,3 +228,21 @@ def test_fingerprint_ignore_info_leaves_the_keys_out(tmp_path, monkeypatch) -> N
     monkeypatch.setattr(sys, "argv", [*argv, "--ignore-info", "remaining_length_m"])
     fp.main()
     assert json.loads(out.read_text()) == {"fast-64-primitive": both}
+
+
+def test_without_execution_error_slices_are_thinner_by_the_half_blade_less_the_strokes_drift() -> None:
+    """The constant offset that ``ExecutionErrorConfig.off()`` leaves (docs/reference.md, "Execution
+    error"): the tool stands half the blade's thickness off the end it touched, and the stroke's drift
+    gives part of it back; scripts/measure_cut_offset.py measures it and changes nothing."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / "measure_cut_offset.py"
+    spec = importlib.util.spec_from_file_location("measure_cut_offset", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    figures = module.measure(episodes=6, first_seed=0, fidelity="fast")
+    for vegetable in ("cucumber", "tomato"):
+        cuts = figures[vegetable]
+        gap, drift = cuts["contact_gap_mm"]["mean"], cuts["stroke_drift_mm"]["mean"]
+        assert cuts["contact_gap_mm"]["sd"] < 1e-6 and gap == pytest.approx(1000 * scene.BLADE_HALF_SIZE[0], abs=1e-6)
+        assert -0.6 < drift < -0.1  # toward the held end: the slice is thicker by it
+        assert cuts["actual_minus_commanded_mm"]["mean"] == pytest.approx(-gap - drift, abs=1e-6)
+        assert -0.7 < cuts["actual_minus_commanded_mm"]["mean"] < -0.3
