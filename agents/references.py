@@ -117,7 +117,7 @@ def best_split(cuttable_m: float, steps_left: int, target_m: float, closeness_lo
     return int(n[best]), float(values[best])
 
 
-NOISE_MODES = ("fresh", "expected", "clairvoyant")
+NOISE_MODES = ("expected", "fresh", "clairvoyant")
 """What the oracle's tries meet as the arm's tracking noise (:class:`OraclePolicy`'s ``noise``)."""
 NOISE_CLIP_STD = 3.0
 """``slice_env.task.draw_tracking_noise_m`` clips the tracking noise at this many standard deviations."""
@@ -134,15 +134,18 @@ class OraclePolicy:
     the env's random generator included) and commands the best one. What a try meets as the arm's
     tracking noise (``noise``) decides what the oracle knows:
 
-    * ``"fresh"`` (the default; the benchmark's ``oracle``): before each try the env's generator
-      is set to a fresh state drawn from a stream of the oracle's own, seeded per episode from
-      :meth:`reset`'s seed (``SeedSequence(seed, spawn_key=(0x0AC1E,))``, never the env's own
-      stream). A try then meets noise from the same distribution as the real cut, never the real
-      cut's own draw; ``samples`` tries per command average it out (their mean reward and value-to-go
-      score the command, their mean thickness corrects it). The restore puts the env's generator
-      back, so the real step draws exactly what it would have without the oracle.
-    * ``"expected"``: the tries meet no tracking noise (the env's ``execution_error`` with
-      ``tracking_noise_std_m = 0`` during the try): each command is scored at its expected cut.
+    * ``"expected"`` (the default; the benchmark's ``oracle``): the tries meet no tracking noise (the
+      env's ``execution_error`` with ``tracking_noise_std_m = 0`` during the try): each command is
+      scored at its expected cut, and one correction finds the command that lands on the aim under
+      the knife's hidden bias exactly (the noise has mean 0). The margin keeps the noise it ignores
+      from turning a split's last cut into a STOP.
+    * ``"fresh"``: before each try the env's generator is set to a fresh state drawn from a stream
+      of the oracle's own, seeded per episode from :meth:`reset`'s seed (``SeedSequence(seed,
+      spawn_key=(0x0AC1E,))``, never the env's own stream). A try then meets noise from the same
+      distribution as the real cut, never the real cut's own draw; ``samples`` tries per command
+      average it out (their mean reward and value-to-go score the command, their mean thickness
+      corrects it). The restore puts the env's generator back, so the real step draws exactly what
+      it would have without the oracle.
     * ``"clairvoyant"`` (the benchmark's ``oracle_clairvoyant``): a try meets the env's own next
       draw, the very noise the real cut will meet, so the oracle picks the command that lands best
       under it: it knows the future, which no policy can.
@@ -170,14 +173,39 @@ class OraclePolicy:
     It reads the vegetable and the cuttable length from the privileged state (make the env with
     ``privileged_state=True``) and must be bound to its env (:meth:`bind`) before acting.
 
-    Measured on the standard preset's 250 evaluation episodes (5 seeds x 50, paired): see
-    docs/results.md, "The oracle".
+    Why ``expected``: measured on the standard preset's 250 evaluation episodes (5 seeds x 50,
+    every variant on the same episodes; ``slice-bench run --preset standard --agents oracle
+    --set oracle.noise=... --seeds 5``; docs/results.md, "The oracle"), mean return, and the paired
+    difference against ``expected`` with its 95 % CI over episodes stratified by seed:
+
+    ==========================================  ======  ========================  ===========
+    tries meet                                  return  vs expected               STOP eps.
+    ==========================================  ======  ========================  ===========
+    the next cut's own noise (clairvoyant)      6.443   +0.31 [+0.26, +0.36]      0.000
+    no noise, margin 1.5 mm (``expected``)      6.134   0                         0.000
+    no noise, margin 1.0 mm                     6.149   +0.02 [-0.01, +0.04]      0.016
+    no noise, margin 0.5 mm                     6.006   -0.13 [-0.20, -0.06]      0.116
+    no noise, no margin                         5.702   -0.43 [-0.53, -0.34]      0.292
+    fresh noise, 4 tries per command averaged   6.068   -0.07 [-0.08, -0.05]      0.000
+    fresh noise, one try, margin 1.5 mm         5.926   -0.21 [-0.26, -0.16]      0.020
+    fresh noise, one try, no margin             5.705   -0.43 [-0.52, -0.35]      0.176
+    (naive)                                     5.465   -0.67 [-0.80, -0.55]      0.000
+    ==========================================  ======  ========================  ===========
+
+    ``expected`` is within 0.3 % of the best variant tried (the 1 mm margin, whose difference is
+    within the noise and which STOPs on 1.6 % of the episodes), costs one try per command like the
+    cheapest (3.8 simulated cuts per real one; four fresh tries per command simulate 15.2 and
+    score 1 % less), and its margin is the noise's own bound, not a value tuned on these episodes.
+    A fresh try's thickness carries one draw of the noise into the correction (``command += d -
+    a``), which adds noise to the real cut instead of removing the bias only; averaging tries
+    shrinks that, and no noise removes it. A third iteration changes nothing (6.134): one
+    correction already hits the aim.
 
     Args:
         iterations: simulated tries per aimed thickness (>= 1; 2: one correction of the bias).
         value_to_go: also aim for the best equal split of the rest (a deeper plan); False is the
             one-step greedy oracle.
-        noise: ``"fresh"``, ``"expected"`` or ``"clairvoyant"`` (``NOISE_MODES``, see above).
+        noise: ``"expected"``, ``"fresh"`` or ``"clairvoyant"`` (``NOISE_MODES``, see above).
         samples: tries per command with ``noise="fresh"`` (>= 1), averaged; 1 for the other modes.
         margin_m: room left for the noise on the last cut of a split, in metres; ``None``: the
             noise's clip, ``NOISE_CLIP_STD`` times the env's ``tracking_noise_std_m`` (1.5 mm), for
@@ -188,7 +216,7 @@ class OraclePolicy:
         self,
         iterations: int = 2,
         value_to_go: bool = True,
-        noise: str = "fresh",
+        noise: str = "expected",
         samples: int = 1,
         margin_m: float | None = None,
     ) -> None:

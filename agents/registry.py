@@ -288,7 +288,7 @@ register(
         factory="agents.references:make_benchmark_agent",
         kwargs={"policy": "oracle"},
         description="plans on the true simulator from its state (snapshot/restore lookahead), its tries meeting "
-        "fresh tracking noise, not the next cut's: the upper bound (normalised score 1)",
+        "no tracking noise (the expected cut), not the next cut's: the upper bound (normalised score 1)",
         kind="reference",
         trains=False,
         privileged_state=True,

@@ -37,7 +37,7 @@ def _rng_state(env) -> dict:
     return copy.deepcopy(env.unwrapped.np_random.bit_generator.state)
 
 
-@pytest.mark.parametrize("noise", ["fresh", "expected", "clairvoyant"])
+@pytest.mark.parametrize("noise", ["expected", "fresh", "clairvoyant"])
 def test_oracle_lookahead_leaves_the_env_as_it_was(noise: str) -> None:
     env = gym.make("SliceVegetable-v0", **ENV)
     oracle = OraclePolicy(noise=noise)
@@ -137,7 +137,7 @@ def test_the_oracles_tries_do_not_see_the_real_cuts_noise(noise: str) -> None:
 
 def test_fresh_noise_samples_average_several_tries_per_command() -> None:
     env = gym.make("SliceVegetable-v0", **ENV)
-    oracle = OraclePolicy(samples=3)
+    oracle = OraclePolicy(noise="fresh", samples=3)
     oracle.bind(env)
     obs, _ = env.reset(seed=8, options={"vegetable": "cucumber", "target_class": 1})
     oracle.reset(8)
@@ -185,7 +185,7 @@ def test_oracle_needs_a_bound_env_with_snapshots() -> None:
         oracle.bind(OldEnv())
     with pytest.raises(ValueError, match="iterations"):
         OraclePolicy(iterations=0)
-    with pytest.raises(ValueError, match="noise must be one of fresh, expected, clairvoyant"):
+    with pytest.raises(ValueError, match="noise must be one of expected, fresh, clairvoyant"):
         OraclePolicy(noise="psychic")
     with pytest.raises(ValueError, match="needs noise='fresh'"):
         OraclePolicy(noise="expected", samples=2)
