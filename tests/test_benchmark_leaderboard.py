@@ -430,3 +430,13 @@ def test_publish_only_writes_the_leaderboard_of_the_jobs_done(boards: dict[str, 
     assert naive["paired_difference"]["against"] == {"agent": "random", "budget": 0}
     assert main([*args, "--publish-only", "--paired-against", "nobody"]) == 2
     assert "unknown agent 'nobody'" in capsys.readouterr().err
+
+
+def test_a_score_above_the_oracles_is_printed_as_it_is(boards: dict[str, Path]) -> None:
+    """The oracle is the best planner that does not know the future: the clairvoyant one scores
+    above it, and neither the table nor the plots clip that."""
+    board = leaderboard.load(boards["a"])
+    entry = copy.deepcopy(next(e for e in board["entries"] if e["agent"] == "naive"))
+    entry["aggregates"]["normalized_score"].update(iqm=1.046, iqm_ci95=[1.022, 1.084])
+    (row,) = table.table_rows({"entries": [entry]}, entry["env_id"])
+    assert row["normalized IQM [95% CI]"] == "1.05 [1.02, 1.08]"
