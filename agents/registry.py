@@ -25,13 +25,34 @@ Ray cluster) carries only the agent's name.
 What the harness treats differently between agents is a field of :class:`AgentSpec`, never a
 name: whether it trains, whether it reads the privileged state (and what it reads beyond the
 observation, ``privileged``), whether it is a reference of the normalised score, whether its jobs share a training, and what its jobs roughly cost.
+
+Outside agents (your own, in your own package) need no change here: wherever the benchmark takes an
+agent's name, it also takes
+
+* ``module:attribute`` (``NAME=module:attribute`` to name it): a factory as above, or an
+  :class:`AgentSpec` (to say its kind, whether it trains, its description); the name is the
+  spec's, else NAME, else the attribute's;
+* the name of an entry point in the group :data:`ENTRY_POINT_GROUP` that an installed package
+  declares (``[project.entry-points."slice_bench.agents"] myagent = "mypkg.agents:make_agent"`` in
+  its ``pyproject.toml``), pointing at the same.
+
+Such an agent's spec records where it came from (:attr:`AgentSpec.origin`: the factory, the entry
+point, the distribution and its version, a hash of the factory's module), and its jobs' identity
+covers it. The factory is called with the keywords it accepts of ``env_id`` and ``overrides``, and
+what it returns must have every method of :class:`BenchmarkAgent` (:func:`make_agent` checks).
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib
+import importlib.metadata
+import inspect
+import re
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -74,7 +95,10 @@ class BenchmarkAgent(Protocol):
         ...
 
     def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
-        """Trains within ``budget_env_steps`` env steps on envs from ``make_env``, seeded from ``seed``."""
+        """Trains within ``budget_env_steps`` env steps on envs from ``make_env``, seeded from ``seed``.
+
+        It may also take a ``progress`` keyword: the harness then passes an ``agents.progress.Progress``
+        callable, which the agent calls to say how far it is (shown live by ``slice-bench run``)."""
         ...
 
     def wrap_eval_env(self, env: gym.Env) -> gym.Env:
@@ -93,6 +117,16 @@ class BenchmarkAgent(Protocol):
         """Frees what the agent holds (models, envs)."""
         ...
 
+
+AGENT_METHODS = ("hyperparameters", "train", "wrap_eval_env", "reset", "act", "close")
+"""The methods of :class:`BenchmarkAgent` (what :func:`make_agent` checks a built agent for)."""
+ENTRY_POINT_GROUP = "slice_bench.agents"
+"""The entry-point group through which an installed package declares agents by name (module docstring)."""
+AGENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""What an agent's name may be: it names its job files (``<agent>__<env>__b<budget>__s<seed>.json``)."""
+ORIGIN_IDENTITY = ("factory", "entry_point", "distribution", "version", "module_sha256", "trained_by_harness")
+"""The entries of :attr:`AgentSpec.origin` that decide a job's result (its fingerprint covers them); the
+others (``ref``, ``kind``, ``description``) say how to load it and what it is."""
 
 AgentKind = Literal["reference", "model-free", "model-based"]
 ScoreReference = Literal["floor", "ceiling"]
@@ -137,6 +171,11 @@ class AgentSpec:
     default: bool = True
     """In the default agent set (what a run without ``--agents`` runs); False: an ablation, registered
     and run by name (``--agents NAME``), with the reason in its ``description``."""
+    origin: Mapping[str, Any] | None = None
+    """``None`` for the agents registered here; for an outside agent (set by :func:`get_spec`): ``ref``
+    (what loads it again, in a worker), ``factory`` (the ``module:attribute`` named), ``entry_point``,
+    ``distribution`` and ``version`` (the installed package that provides it, or ``None``),
+    ``module_sha256`` (of the factory's module file), ``kind``, ``description``, ``trained_by_harness``."""
 
     def __post_init__(self) -> None:
         if ":" not in self.factory:
@@ -162,6 +201,11 @@ class UnknownAgentError(KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0])
+
+
+class AgentLoadError(ImportError):
+    """An outside agent that cannot be loaded (its module does not import, the attribute is missing or
+    is neither a factory nor an ``AgentSpec``); the message names the agent and what is wrong."""
 
 
 _REGISTRY: dict[str, AgentSpec] = {}
@@ -196,17 +240,177 @@ def default_agent_names() -> tuple[str, ...]:
     return tuple(name for name, spec in _REGISTRY.items() if spec.default)
 
 
+def installed_agents() -> dict[str, importlib.metadata.EntryPoint]:
+    """The entry points of :data:`ENTRY_POINT_GROUP` that installed packages declare, by name (nothing
+    is imported; a name that a registered agent has is left out: the registered one wins)."""
+    found: dict[str, importlib.metadata.EntryPoint] = {}
+    for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if entry_point.name not in _REGISTRY:
+            found.setdefault(entry_point.name, entry_point)
+    return found
+
+
+def is_outside(name: str) -> bool:
+    """Whether ``name`` is an outside agent: ``[NAME=]module:attribute``, or an installed entry point's name."""
+    return name not in _REGISTRY and (":" in name or name in installed_agents())
+
+
 def get_spec(name: str) -> AgentSpec:
-    """The spec of a registered agent.
+    """The spec of a registered agent, or of an outside one (module docstring).
+
+    Args:
+        name: a registered name, ``[NAME=]module:attribute``, or the name of an installed entry point.
 
     Raises:
-        UnknownAgentError: ``name`` is not registered (the message lists the known names).
+        UnknownAgentError: none of these (the message lists the known names).
+        AgentLoadError: an outside agent that cannot be loaded (the message says why).
+        ValueError: an outside agent's name that is not a valid name, or that a registered agent has.
     """
-    try:
+    if name in _REGISTRY:
         return _REGISTRY[name]
-    except KeyError:
-        known = ", ".join(_REGISTRY)
-        raise UnknownAgentError(f"unknown agent {name!r}; known agents: {known}") from None
+    if is_outside(name):
+        return _outside_spec(name)
+    known = ", ".join(_REGISTRY)
+    installed = ", ".join(installed_agents())
+    raise UnknownAgentError(
+        f"unknown agent {name!r}; known agents: {known}"
+        + (f"; installed (entry points): {installed}" if installed else "")
+        + f"; or your own as module:attribute of its factory (NAME=module:attribute to name it), or declared "
+        f"by an installed package in the {ENTRY_POINT_GROUP!r} entry-point group"
+    ) from None
+
+
+def split_reference(text: str) -> tuple[str | None, str]:
+    """``NAME=module:attribute`` as ``(NAME, "module:attribute")`` (``NAME`` ``None`` when not given).
+
+    Raises:
+        ValueError: not ``module:attribute``, or a NAME that is not a valid agent name (:data:`AGENT_NAME`).
+    """
+    name, sep, target = text.partition("=")
+    if not sep:
+        name, target = None, text
+    module_name, _, attribute = target.partition(":")
+    if not module_name or not attribute.isidentifier():
+        raise ValueError(f"{text!r}: write an outside agent as module:attribute (NAME=module:attribute to name it)")
+    if name is not None and not AGENT_NAME.fullmatch(name):
+        raise ValueError(f"{text!r}: an agent's name takes letters, digits, '_', '.' and '-' (it names files)")
+    return name, target
+
+
+@functools.cache
+def _distributions() -> Mapping[str, list[str]]:
+    return importlib.metadata.packages_distributions()
+
+
+def _distribution_of(module_name: str) -> tuple[str | None, str | None]:
+    """The installed distribution that provides ``module_name``, and its version (``None`` when none does)."""
+    names = _distributions().get(module_name.partition(".")[0], [])
+    if not names:
+        return None, None
+    try:
+        return names[0], importlib.metadata.version(names[0])
+    except importlib.metadata.PackageNotFoundError:
+        return names[0], None
+
+
+def _module_sha256(module: Any) -> str | None:
+    path = getattr(module, "__file__", None)
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+    except OSError:
+        return None
+
+
+def _import_target(label: str, target: str) -> Any:
+    """``module:attribute`` imported; ``label`` names the agent in the messages."""
+    module_name, _, attribute = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as err:  # a broken module raises anything; the message says what
+        raise AgentLoadError(
+            f"agent {label}: cannot import module {module_name!r} ({type(err).__name__}: {err})"
+        ) from err
+    try:
+        return getattr(module, attribute)
+    except AttributeError:
+        raise AgentLoadError(f"agent {label}: module {module_name!r} has no attribute {attribute!r}") from None
+
+
+def _outside_spec(text: str) -> AgentSpec:
+    """The spec of an outside agent (``[NAME=]module:attribute`` or an entry point's name), with its origin."""
+    installed = installed_agents()
+    entry_point = installed.get(text) if ":" not in text else None
+    if entry_point is not None:
+        name, target = entry_point.name, entry_point.value
+        split_reference(target)  # the entry point's value must be module:attribute too
+    else:
+        name, target = split_reference(text)
+    return _load_outside(name, target, entry_point.name if entry_point is not None else None)
+
+
+@functools.cache
+def _load_outside(name: str | None, target: str, entry_point: str | None) -> AgentSpec:
+    label = repr(name or target) + (f" ({target})" if name else "")
+    obj = _import_target(label, target)
+    if isinstance(obj, AgentSpec):
+        spec = obj if name is None else replace(obj, name=name)
+    elif callable(obj):
+        spec = AgentSpec(
+            name=name or target.partition(":")[2],
+            factory=target,
+            description=f"outside agent {target}",
+            kind="model-free",
+            trains=True,
+        )
+    else:
+        raise AgentLoadError(
+            f"agent {label}: {target} is a {type(obj).__name__}, neither a factory (a callable returning a "
+            "BenchmarkAgent) nor an agents.registry.AgentSpec"
+        )
+    if not AGENT_NAME.fullmatch(spec.name):
+        raise ValueError(f"agent {label}: its name {spec.name!r} is not a valid agent name: name it NAME={target}")
+    if spec.name in _REGISTRY:
+        raise ValueError(f"agent {label}: {spec.name!r} is the name of a registered agent; name yours: NAME={target}")
+    factory_module = spec.factory.partition(":")[0]
+    distribution, version = _distribution_of(factory_module)
+    if entry_point is not None:
+        found = next(
+            (e for e in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP) if e.name == entry_point), None
+        )
+        if found is not None and found.dist is not None:
+            distribution, version = found.dist.name, found.dist.version
+    origin = {
+        "ref": entry_point or f"{spec.name}={target}",
+        "factory": target,
+        "entry_point": entry_point,
+        "distribution": distribution,
+        "version": version,
+        "module_sha256": _module_sha256(importlib.import_module(factory_module)),
+        "kind": spec.kind,
+        "description": spec.description,
+        "trained_by_harness": True,
+    }
+    return replace(spec, origin=origin)
+
+
+def placeholder_spec(name: str, error: BaseException) -> AgentSpec:
+    """A spec for an outside agent that cannot be loaded, so that its jobs can be listed and recorded as
+    failed (with ``error``) while the others run."""
+    try:
+        given, target = split_reference(name)
+    except ValueError:
+        given, target = None, f"{name}:?"
+    label = given or (name if ":" not in name else target.partition(":")[2])
+    if not AGENT_NAME.fullmatch(label):
+        label = re.sub(r"[^A-Za-z0-9_.-]", "_", label) or "outside"
+    return AgentSpec(
+        name=label,
+        factory=target,
+        description=f"outside agent {target} (cannot be loaded)",
+        kind="model-free",
+        trains=True,
+        origin={"ref": name, "factory": target, "error": f"{type(error).__name__}: {error}"},
+    )
 
 
 def resolve_factory(spec: AgentSpec) -> Callable[..., BenchmarkAgent]:
@@ -215,6 +419,8 @@ def resolve_factory(spec: AgentSpec) -> Callable[..., BenchmarkAgent]:
     Raises:
         ImportError: the module or attribute does not exist (the message names the agent).
     """
+    if spec.origin is not None:
+        return _import_target(repr(spec.name), spec.factory)
     module_name, _, attribute = spec.factory.partition(":")
     module = importlib.import_module(module_name)
     try:
@@ -223,11 +429,24 @@ def resolve_factory(spec: AgentSpec) -> Callable[..., BenchmarkAgent]:
         raise ImportError(f"agent {spec.name!r}: {module_name} has no attribute {attribute!r}") from None
 
 
+def accepts_keyword(function: Callable[..., Any], name: str) -> bool:
+    """Whether ``function`` takes the keyword ``name`` (by name, or through ``**kwargs``)."""
+    try:
+        parameters = inspect.signature(function).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (a builtin): assume it does
+        return True
+    return any(
+        p.kind is inspect.Parameter.VAR_KEYWORD
+        or (p.name == name and p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY))
+        for p in parameters
+    )
+
+
 def make_agent(name: str, env_id: str, overrides: Mapping[str, Any] | None = None) -> BenchmarkAgent:
-    """Builds a registered agent for ``env_id``.
+    """Builds an agent for ``env_id``.
 
     Args:
-        name: registered agent name.
+        name: registered agent name, or an outside agent (:func:`get_spec`).
         env_id: the env it will be trained and evaluated on (picks its hyperparameters).
         overrides: hyperparameters replacing the agent's defaults (keys as in its YAML file).
 
@@ -236,9 +455,27 @@ def make_agent(name: str, env_id: str, overrides: Mapping[str, Any] | None = Non
 
     Raises:
         UnknownAgentError: ``name`` is not registered.
+        AgentLoadError: an outside agent that cannot be loaded.
+        TypeError: the factory returned something that is not a ``BenchmarkAgent`` (the message
+            names the methods it lacks), or an outside factory that takes no ``overrides`` got some.
     """
     spec = get_spec(name)
-    return resolve_factory(spec)(env_id=env_id, overrides=dict(overrides or {}), **dict(spec.kwargs))
+    factory = resolve_factory(spec)
+    kwargs: dict[str, Any] = {"env_id": env_id, "overrides": dict(overrides or {}), **dict(spec.kwargs)}
+    if spec.origin is not None:  # an outside factory may take fewer keywords
+        if overrides and not accepts_keyword(factory, "overrides"):
+            raise TypeError(
+                f"agent {spec.name!r}: its factory {spec.factory} takes no overrides, got {dict(overrides)}"
+            )
+        kwargs = {k: v for k, v in kwargs.items() if k in spec.kwargs or accepts_keyword(factory, k)}
+    agent = factory(**kwargs)
+    missing = [method for method in AGENT_METHODS if not callable(getattr(agent, method, None))]
+    if missing:
+        raise TypeError(
+            f"agent {spec.name!r}: its factory {spec.factory} returned a {type(agent).__name__}, not a "
+            f"BenchmarkAgent: it has no {', '.join(missing)} (agents.registry.BenchmarkAgent lists what an agent needs)"
+        )
+    return agent
 
 
 def check_settings(name: str, env_id: str, overrides: Mapping[str, Any] | None = None) -> None:

@@ -1,4 +1,10 @@
-"""An agent's evaluation: its deterministic policy on seeded episodes, and what the benchmark measures of it."""
+"""An agent's evaluation: its deterministic policy on seeded episodes, and what the benchmark measures of it.
+
+Every action is checked before the env gets it (:func:`check_action`): an action of the wrong shape,
+or one that is not a finite number, ends the evaluation with :class:`AgentActionError`. An error in
+the agent's ``wrap_eval_env``, ``reset`` or ``act`` carries a note that says which call raised it,
+at which episode seed and step (the job's failed record shows it).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +14,38 @@ from typing import Any
 
 import numpy as np
 
+from agents.progress import Progress
 from slice_env.labels import vegetable_type
 from slice_env.task import cuttable_length_m
+
+
+class AgentActionError(ValueError):
+    """An agent's ``act`` returned an action that its evaluation env cannot take (shape, NaN, not a number)."""
+
+
+def check_action(action: Any, space: Any) -> None:
+    """Refuses an action that is not a finite numeric array of ``space``'s shape (a scalar for a
+    one-element space, as the env itself takes).
+
+    Raises:
+        AgentActionError: what is wrong, and what the space wants.
+    """
+    try:
+        values = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise AgentActionError(
+            f"act() returned {type(action).__name__} {action!r:.80}, not a numeric array of shape {space.shape}"
+        ) from None
+    shape = tuple(getattr(space, "shape", None) or ())
+    allowed = {shape, ()} if int(np.prod(shape)) == 1 else {shape}
+    if values.shape not in allowed:
+        raise AgentActionError(
+            f"act() returned an action of shape {values.shape}; the evaluation env's action space is {space}, "
+            f"shape {shape}"
+        )
+    if not np.all(np.isfinite(values)):
+        raise AgentActionError(f"act() returned a non-finite action {values.tolist()}")
+
 
 COMMAND_RESOLUTION_MM = 0.1
 """Commands closer than this count as one (``distinct``), and a policy whose commands all lie within
@@ -47,13 +83,14 @@ def command_spread(commands_m: Sequence[float]) -> dict[str, Any]:
     }
 
 
-def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, Any]:
+def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int], progress: Progress | None = None) -> dict[str, Any]:
     """Runs the agent's deterministic policy on one seeded episode per seed.
 
     Args:
         agent: a ``BenchmarkAgent`` (already trained).
         env: the raw benchmark env; the agent wraps it (``wrap_eval_env``).
         episode_seeds: one env seed per episode.
+        progress: called as ``progress("evaluate", episodes done, episodes, "episodes")`` (``agents.progress``).
 
     Returns:
         ``{"metrics": ..., "episodes": [...]}``: mean return, on-class slice rate (on-class slices
@@ -65,23 +102,43 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
         mm, target mm]`` per slice (a cut with less than a target slice left is the remainder),
         and its ``commands_mm``: every step's command (after the env's clipping, to the micrometre).
     """
-    view = agent.wrap_eval_env(env)
+    try:
+        view = agent.wrap_eval_env(env)
+    except Exception as err:
+        err.add_note("raised by wrap_eval_env()")
+        raise
     episodes = []
     act_time = 0.0
     decisions = 0
     all_commands: list[float] = []
     start = time.perf_counter()
+    if progress is not None:
+        progress("evaluate", 0, len(episode_seeds), "episodes")
     for episode_seed in episode_seeds:
         obs, info = view.reset(seed=int(episode_seed))
-        agent.reset(int(episode_seed))
+        try:
+            agent.reset(int(episode_seed))
+        except Exception as err:
+            err.add_note(f"raised by reset() at episode seed {episode_seed}")
+            raise
         total, steps, slices, on_class, stop, errors, error_steps = 0.0, 0, 0, 0, False, [], []
         cut_records, commands = [], []
         remaining = float(info["remaining_length_m"])
         while True:
             t0 = time.perf_counter()
-            action = agent.act(obs)
+            where = f"episode seed {episode_seed}, step {steps}"
+            try:
+                action = agent.act(obs)
+            except Exception as err:
+                err.add_note(f"raised by act() at {where}")
+                raise
             act_time += time.perf_counter() - t0
             decisions += 1
+            try:
+                check_action(action, view.action_space)
+            except AgentActionError as err:
+                err.add_note(f"at {where}")
+                raise
             obs, reward, terminated, truncated, info = view.step(action)
             total += float(reward)
             steps += 1
@@ -117,6 +174,8 @@ def evaluate(agent: Any, env: Any, episode_seeds: Sequence[int]) -> dict[str, An
             }
         )
         all_commands.extend(commands)
+        if progress is not None:
+            progress("evaluate", len(episodes), len(episode_seeds), "episodes")
     wall = time.perf_counter() - start
     slices_total = sum(e["slices"] for e in episodes)
     steps_total = sum(e["steps"] for e in episodes)

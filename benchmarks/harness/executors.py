@@ -18,23 +18,44 @@ Ray workers on other machines need no shared file system.
   address where no cluster answers is refused before any job starts.
 * :class:`InlineExecutor` (``--executor inline``): the jobs one after another in this process, for
   a debugger and for quick tests; no isolation (a crash ends the run, GL state is shared).
+
+Each ``run`` also takes ``progress``, an object with ``started(job)``, ``update(event)`` and
+``tick()`` (``benchmarks.harness.progress.RunProgress``): the jobs' progress events reach it over a
+multiprocessing queue (local pool), a Ray queue (Ray) or directly (inline), and ``tick`` is called
+about once a second while jobs run. It changes nothing in the records.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import queue as queue_module
 import socket
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any
+from typing import Any, Protocol
 
+from agents.registry import accepts_keyword
 from benchmarks.harness.spec import JobSpec, RunConfig, failed_record
 from benchmarks.harness.worker import THREAD_VARIABLES, execute_job
 
 OnResult = Callable[[dict[str, Any]], None]
+TICK_S = 1.0
+"""How often the executors look at the progress channel while jobs run."""
+
+
+class ProgressSink(Protocol):
+    """What an executor tells about progress (``benchmarks.harness.progress.RunProgress``)."""
+
+    def started(self, job: JobSpec) -> None: ...
+
+    def update(self, event: dict[str, Any]) -> None: ...
+
+    def tick(self) -> None: ...
+
+
 RAY_INSTALL_HINT = (
     "--executor ray needs Ray, an optional extra: install it with "
     "`.venv/bin/pip install -e '.[ray]'` (or `pip install 'ray>=2.40,<3'`), or use --executor local"
@@ -48,10 +69,35 @@ class ExecutorUnavailable(RuntimeError):
 RAY_CONNECT_TIMEOUT_S = 5.0
 
 
-def _init_worker(threads: int) -> None:
+_PROGRESS_QUEUE: Any = None
+"""In a pool worker: the queue its jobs' progress events go to (set by :func:`_init_worker`)."""
+
+
+def _init_worker(threads: int, progress_queue: Any = None) -> None:
     # Before torch is imported in this fresh (spawned) process: its thread pools read these once.
     for var in THREAD_VARIABLES:
         os.environ[var] = str(threads)
+    global _PROGRESS_QUEUE
+    _PROGRESS_QUEUE = progress_queue
+
+
+def _pool_call(function: Callable[..., dict[str, Any]], job: dict[str, Any]) -> dict[str, Any]:
+    """What a pool worker runs: ``function(job)``, with ``progress=`` the queue's ``put`` when it takes one."""
+    if _PROGRESS_QUEUE is not None and accepts_keyword(function, "progress"):
+        return function(job, progress=_PROGRESS_QUEUE.put)
+    return function(job)
+
+
+def _drain(channel: Any, progress: ProgressSink | None) -> None:
+    """Hands every event waiting in a multiprocessing queue to ``progress``."""
+    if channel is None or progress is None:
+        return
+    while True:
+        try:
+            event = channel.get_nowait()
+        except (queue_module.Empty, OSError, EOFError, ValueError):
+            return
+        progress.update(event)
 
 
 def next_job(pending: Sequence[JobSpec], running: Iterable[JobSpec]) -> int:
@@ -90,27 +136,34 @@ class LocalExecutor:
         """What ran the jobs (recorded in the run record)."""
         return {"name": "local", "start_method": "spawn", "workers": self.workers, "threads": self.threads}
 
-    def _pool(self) -> ProcessPoolExecutor:
+    def _pool(self, channel: Any = None) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(self.threads,),
+            initargs=(self.threads, channel),
         )
 
-    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
-        """Runs ``jobs`` in order of the list (:func:`next_job`), ``workers`` at a time; ``on_result`` gets each record."""
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult, progress: ProgressSink | None = None) -> None:
+        """Runs ``jobs`` in order of the list (:func:`next_job`), ``workers`` at a time; ``on_result`` gets
+        each record, ``progress`` (if given) the jobs' progress events."""
         pending = list(jobs)
         if not pending:
             return
-        pool = self._pool()
+        channel = multiprocessing.get_context("spawn").Queue() if progress is not None else None
+        pool = self._pool(channel)
         in_flight: dict[Future, JobSpec] = {}
         try:
             while pending or in_flight:
                 while pending and len(in_flight) < self.workers:
                     job = pending.pop(next_job(pending, in_flight.values()))
-                    in_flight[pool.submit(self.function, job.to_dict())] = job
-                done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
+                    in_flight[pool.submit(_pool_call, self.function, job.to_dict())] = job
+                    if progress is not None:
+                        progress.started(job)
+                done, _ = wait(list(in_flight), timeout=TICK_S if progress else None, return_when=FIRST_COMPLETED)
+                _drain(channel, progress)
+                if progress is not None:
+                    progress.tick()
                 broken = False
                 for future in done:
                     job = in_flight.pop(future)
@@ -126,7 +179,7 @@ class LocalExecutor:
                         on_result(failed_record(job, BrokenProcessPool("pool broken"), "its worker pool broke"))
                     in_flight.clear()
                     pool.shutdown(wait=False, cancel_futures=True)
-                    pool = self._pool()
+                    pool = self._pool(channel)
         except BaseException:
             # Interrupted (Ctrl-C, or SIGTERM, which `slice-bench run` turns into SystemExit): the
             # jobs in flight are lost (their records are not written, so a rerun runs them), and
@@ -137,6 +190,9 @@ class LocalExecutor:
                 if process.is_alive():
                     process.terminate()
             raise
+        finally:
+            if channel is not None:
+                channel.close()
         pool.shutdown(wait=True)
 
 
@@ -198,8 +254,9 @@ class RayExecutor:
             **self._cluster,
         }
 
-    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
-        """Submits every job as a task and hands back records as tasks finish."""
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult, progress: ProgressSink | None = None) -> None:
+        """Submits every job as a task and hands back records as tasks finish; ``progress`` (if given)
+        gets the tasks' progress events through a Ray queue (an actor that takes no CPU)."""
         import ray
 
         if not jobs:
@@ -236,11 +293,19 @@ class RayExecutor:
                 "cluster_cpus": ray.cluster_resources().get("CPU"),
                 "nodes": len(ray.nodes()),
             }
-        task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
-        refs = {task.remote(job.to_dict()): job for job in jobs}
+        channel = None
+        if progress is not None:
+            from ray.util.queue import Queue
+
+            channel = Queue(actor_options={"num_cpus": 0})
+        task = ray.remote(num_cpus=1, max_retries=0)(_ray_job)
+        refs = {task.remote(job.to_dict(), channel): job for job in jobs}
         try:
             while refs:
-                done, _ = ray.wait(list(refs), num_returns=1)
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=TICK_S if progress else None)
+                _drain_ray(channel, progress)
+                if progress is not None:
+                    progress.tick()
                 for ref in done:
                     job = refs.pop(ref)
                     try:
@@ -253,8 +318,27 @@ class RayExecutor:
                 ray.cancel(ref, force=True)
             raise
         finally:
+            if channel is not None and not started_here:
+                channel.shutdown()
             if started_here:
                 ray.shutdown()
+
+
+def _ray_job(job: dict[str, Any], channel: Any = None) -> dict[str, Any]:
+    """What a Ray task runs: the job, its progress events put on ``channel`` (a ``ray.util.queue.Queue``)."""
+    return execute_job(job, progress=None if channel is None else channel.put_nowait)
+
+
+def _drain_ray(channel: Any, progress: ProgressSink | None) -> None:
+    """Hands every event waiting in a Ray queue to ``progress`` (a lost queue ends nothing)."""
+    if channel is None or progress is None:
+        return
+    try:
+        events = channel.get_nowait_batch(channel.qsize())
+    except Exception:  # the queue's actor died: progress is a side channel, the run goes on
+        return
+    for event in events:
+        progress.update(event)
 
 
 class InlineExecutor:
@@ -271,10 +355,12 @@ class InlineExecutor:
         """What ran the jobs."""
         return {"name": "inline", "workers": 1, "threads": self.threads}
 
-    def run(self, jobs: Sequence[JobSpec], on_result: OnResult) -> None:
-        """Runs each job in turn; ``on_result`` gets each record."""
+    def run(self, jobs: Sequence[JobSpec], on_result: OnResult, progress: ProgressSink | None = None) -> None:
+        """Runs each job in turn; ``on_result`` gets each record, ``progress`` (if given) its events directly."""
         for job in jobs:
-            on_result(execute_job(job.to_dict()))
+            if progress is not None:
+                progress.started(job)
+            on_result(execute_job(job.to_dict(), progress=None if progress is None else progress.update))
 
 
 def make_executor(config: RunConfig, workers: int, threads: int) -> LocalExecutor | RayExecutor | InlineExecutor:

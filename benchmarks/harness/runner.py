@@ -8,6 +8,11 @@ moment it returns, atomically, to ``OUT/jobs/<job_id>.json``. A killed run there
 the jobs in flight; a job that raises is recorded with its error (``status: failed``) and the
 others go on; rerunning the same command runs only what is missing or failed. The report of the
 records (``benchmarks.report.publish``) reads them afterwards.
+
+An outside agent (``[NAME=]module:attribute``, or an installed entry point) that cannot be loaded or
+built is not a configuration error: its jobs are recorded as failed with the reason, and the
+others run. With ``progress`` settings, a live view of the running jobs (``benchmarks.harness.progress``)
+shows their phases and the time left; it changes nothing in the records.
 """
 
 from __future__ import annotations
@@ -22,20 +27,24 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.registry import check_settings, get_spec
+from agents.registry import check_settings, get_spec, is_outside
 from benchmarks.harness.executors import make_executor
+from benchmarks.harness.progress import ProgressSettings, RunProgress
 from benchmarks.harness.spec import (
     EXECUTORS,
     BenchmarkConfigError,
     JobSpec,
     RunConfig,
+    agent_spec,
     expand_jobs,
+    failed_record,
+    outside_settings,
     parse_extra_budgets,
     parse_paired_against,
     run_agents,
 )
 from benchmarks.harness.store import ResultStore
-from benchmarks.harness.worker import job_provenance
+from benchmarks.harness.worker import failure, job_provenance
 from benchmarks.provenance import utc_now
 
 
@@ -54,10 +63,17 @@ def validate_config(config: RunConfig) -> None:
 
     import slice_env  # noqa: F401  (registers the envs)
 
-    for name in config.agents:
-        get_spec(name)  # UnknownAgentError lists the known ones
-    for name in config.overrides:
-        get_spec(name)
+    names: dict[str, str] = {}
+    for entry in (*config.agents, *config.overrides):
+        try:
+            spec = agent_spec(entry)[0]  # UnknownAgentError lists the known ones
+        except ValueError as err:  # an outside agent's name that is invalid or taken
+            raise BenchmarkConfigError(str(err)) from err
+        if entry in config.agents and names.setdefault(spec.name, entry) != entry:
+            raise BenchmarkConfigError(
+                f"--agents {names[spec.name]!r} and {entry!r} both name an agent {spec.name!r}: "
+                "name one of them (NAME=module:attribute)"
+            )
     get_spec(parse_paired_against(config.paired_against)[0])  # the paired differences' reference
     if not config.envs:
         raise BenchmarkConfigError("no env ids: pass --envs SliceVegetable-v0 (or SliceCucumber-v0, SliceTomato-v0)")
@@ -65,7 +81,7 @@ def validate_config(config: RunConfig) -> None:
     for env_id in config.envs:
         if env_id not in gym.registry:
             raise BenchmarkConfigError(f"unknown env id {env_id!r}; the slicing envs are {', '.join(known_envs)}")
-    trains = any(get_spec(a).trains for a in run_agents(config))
+    trains = any(agent_spec(a)[0].trains for a in run_agents(config))
     if trains and not config.budgets:
         raise BenchmarkConfigError("no budgets: pass --budgets N ... (training env steps)")
     if any((not isinstance(b, int)) or b < 1 for b in config.budgets):
@@ -73,7 +89,7 @@ def validate_config(config: RunConfig) -> None:
     if len(set(config.budgets)) != len(config.budgets):
         raise BenchmarkConfigError(f"budgets repeat: {config.budgets}")
     for name, extra in parse_extra_budgets(config.extra_budgets).items():
-        if not get_spec(name).trains:
+        if not agent_spec(name)[0].trains:
             raise BenchmarkConfigError(f"--extra-budgets {name}=...: {name} is a reference policy, it has no budget")
         if len(set(extra)) != len(extra):
             raise BenchmarkConfigError(f"--extra-budgets repeats a budget of {name}: {extra}")
@@ -90,6 +106,8 @@ def validate_config(config: RunConfig) -> None:
     if config.bootstrap_reps < 1:
         raise BenchmarkConfigError("--bootstrap-reps must be >= 1")
     for name in run_agents(config):
+        if is_outside(name):
+            continue  # checked by outside_problems: a broken outside agent fails its own jobs only
         for env_id in config.envs:
             try:
                 check_settings(name, env_id, config.overrides.get(name, {}))
@@ -97,6 +115,22 @@ def validate_config(config: RunConfig) -> None:
                 given = config.overrides.get(name)
                 shown = f" (given: {given})" if given else ""
                 raise BenchmarkConfigError(f"agent {name!r} on {env_id}: {err}{shown}") from err
+
+
+def outside_problems(config: RunConfig) -> dict[str, Exception]:
+    """The run's outside agents that cannot run, by their job name: one that cannot be loaded, whose
+    factory raises, or that does not build a ``BenchmarkAgent`` (the error names it and what is wrong)."""
+    problems: dict[str, Exception] = {}
+    for entry in run_agents(config):
+        if not is_outside(entry):
+            continue
+        spec, error = agent_spec(entry)
+        for env_id in config.envs:
+            if error is None:
+                error = outside_settings(entry, env_id, config.overrides.get(entry, {}))[1]
+        if error is not None:
+            problems[spec.name] = error
+    return problems
 
 
 def resolve_workers(config: RunConfig, n_jobs: int) -> tuple[int, int]:
@@ -181,6 +215,7 @@ def run_benchmark(
     config: RunConfig,
     log: Callable[[str], None] | None = None,
     executor: Any | None = None,
+    progress: ProgressSettings | None = None,
 ) -> RunOutcome:
     """Runs (or resumes) a benchmark's jobs and writes their records and the run's record.
 
@@ -188,6 +223,9 @@ def run_benchmark(
         config: what to run.
         log: called with one line per event (job finished, summary); ``None`` is silent.
         executor: an executor object (default: made from ``config.executor``).
+        progress: how to show the running jobs' progress (``benchmarks.harness.progress``: a live
+            display on a terminal, lines every minute in a log); ``None`` shows none. In bar mode
+            the log's lines go through the display (above it); the records do not depend on it.
 
     Returns:
         What ran, what was skipped, what failed, and the run's record (``OUT/runs/<run_id>.json``).
@@ -201,6 +239,7 @@ def run_benchmark(
     """
     say = log or (lambda _line: None)
     validate_config(config)
+    problems = outside_problems(config)
     run_start_wall = time.perf_counter()
     started = utc_now()
     store = ResultStore(config.out)
@@ -213,10 +252,19 @@ def run_benchmark(
     run_id = f"{started.replace(':', '').replace('-', '').replace('+0000', 'Z')}-{platform.node()}-{os.getpid()}"
     if skipped:
         say(f"resuming: {len(skipped)} of {len(jobs)} jobs already done in {store.jobs_dir}")
+    unbuildable = [j for j in pending if j.agent in problems]
+    pending = [j for j in pending if j.agent not in problems]
     ran: list[str] = []
     failed: list[str] = []
     job_walls: list[float] = []
     executor = executor or make_executor(config, workers, threads)
+    view = None
+    if progress is not None and progress.mode != "off":
+        view = RunProgress(pending, total=len(jobs), done=len(skipped), workers=workers, settings=progress)
+        if log is not None:
+            say = view.log
+    for name, error in problems.items():
+        say(f"agent {name!r} cannot run ({type(error).__name__}: {error}); its jobs are recorded as failed")
     say(
         f"{len(pending)} job(s) to run on {executor.describe()['name']} ({workers} worker(s), {threads} thread(s) each)"
     )
@@ -228,6 +276,8 @@ def run_benchmark(
         store.write(record)
         ran.append(record["job_id"])
         job_walls.append(float(record.get("wall_time_s") or 0.0))
+        if view is not None:
+            view.finished(record["job_id"], float(record.get("wall_time_s") or 0.0))
         n = len(ran) + len(skipped)
         if record["status"] == "ok":
             m = record["metrics"]
@@ -240,8 +290,19 @@ def run_benchmark(
             failed.append(record["job_id"])
             say(f"[{n}/{len(jobs)}] {record['job_id']}: FAILED {record['error']['type']}: {record['error']['message']}")
 
+    for job in unbuildable:
+        error = failure(job, problems[job.agent], "building the agent")
+        record = failed_record(job, problems[job.agent], "", traceback_text=error["traceback"])
+        on_result({**record, "error": error})
     exec_start = time.perf_counter()
-    executor.run(pending, on_result)
+    try:
+        if view is None:
+            executor.run(pending, on_result)
+        else:
+            executor.run(pending, on_result, progress=view)
+    finally:
+        if view is not None:
+            view.close()
     exec_wall = time.perf_counter() - exec_start
     outcome = RunOutcome(run_id=run_id, jobs=jobs, skipped=skipped, ran=ran, failed=failed, run_record={})
     summed = float(sum(job_walls))

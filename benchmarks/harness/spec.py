@@ -28,7 +28,17 @@ from typing import Any
 
 import numpy as np
 
-from agents.registry import AgentSpec, agent_names, default_agent_names, get_spec
+from agents.registry import (
+    ORIGIN_IDENTITY,
+    AgentLoadError,
+    AgentSpec,
+    agent_names,
+    default_agent_names,
+    get_spec,
+    installed_agents,
+    is_outside,
+    placeholder_spec,
+)
 from benchmarks.provenance import utc_now
 from slice_env.records import to_jsonable
 
@@ -55,7 +65,8 @@ class RunConfig:
     """What ``slice-bench run`` runs: agents x envs x budgets x seeds, and how."""
 
     agents: tuple[str, ...] = ()
-    """Registered agent names (``slice-bench run --list-agents``); empty: the default set (every
+    """Registered agent names (``slice-bench run --list-agents``), your own as ``[NAME=]module:attribute``
+    of its factory, or installed ones by their entry point's name; empty: the default set (every
     registered agent but the ablations)."""
     envs: tuple[str, ...] = ("SliceVegetable-v0",)
     """Gymnasium env ids (the slicing envs: SliceVegetable-v0, SliceCucumber-v0, SliceTomato-v0)."""
@@ -198,6 +209,10 @@ class JobSpec:
     """Smaller budgets of jobs that this job's training serves: evaluated when the training passes
     them (``agents.sb3.SB3Agent.same_training``), each recorded as its own job (an execution detail:
     not part of the fingerprint; ``run`` sets it, ``--no-on-the-way`` trains every budget afresh)."""
+    agent_origin: Mapping[str, Any] | None = None
+    """Where an outside agent comes from (``agents.registry.AgentSpec.origin``: its factory, entry point,
+    distribution and version, ...; a scored policy's says ``trained_by_harness: false``); ``None`` for
+    the registered agents. Its :data:`agents.registry.ORIGIN_IDENTITY` entries are part of the fingerprint."""
 
     @property
     def job_id(self) -> str:
@@ -213,20 +228,21 @@ class JobSpec:
         """What decides the job's result (hashed into :meth:`fingerprint`)."""
         from slice_env import ENV_VERSION  # slice_env loads MuJoCo: only when a job is identified
 
-        return to_jsonable(
-            {
-                "agent": self.agent,
-                "env_id": self.env_id,
-                "env_version": ENV_VERSION,
-                "budget": self.budget,
-                "seed": self.seed,
-                "eval_episodes": self.eval_episodes,
-                "env_kwargs": dict(self.env_kwargs),
-                "overrides": dict(self.overrides),
-                "settings": dict(self.settings),
-                "protocol_version": PROTOCOL_VERSION,
-            }
-        )
+        identity = {
+            "agent": self.agent,
+            "env_id": self.env_id,
+            "env_version": ENV_VERSION,
+            "budget": self.budget,
+            "seed": self.seed,
+            "eval_episodes": self.eval_episodes,
+            "env_kwargs": dict(self.env_kwargs),
+            "overrides": dict(self.overrides),
+            "settings": dict(self.settings),
+            "protocol_version": PROTOCOL_VERSION,
+        }
+        if self.agent_origin is not None:  # outside agents only: the registered agents' fingerprints stay
+            identity["agent_origin"] = {k: self.agent_origin.get(k) for k in ORIGIN_IDENTITY}
+        return to_jsonable(identity)
 
     def fingerprint(self) -> str:
         """sha256 of :meth:`identity` (canonical JSON)."""
@@ -234,8 +250,12 @@ class JobSpec:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (what crosses process and machine boundaries); :meth:`from_dict` inverts it."""
-        return to_jsonable(dataclasses.asdict(self))
+        """Plain data (what crosses process and machine boundaries); :meth:`from_dict` inverts it. A
+        registered agent's job has no ``agent_origin`` key (its records read as before the field existed)."""
+        d = to_jsonable(dataclasses.asdict(self))
+        if d["agent_origin"] is None:
+            del d["agent_origin"]
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> JobSpec:
@@ -259,8 +279,9 @@ def env_kwargs_for(config: RunConfig, privileged_state: bool) -> dict[str, Any]:
     }
 
 
-def failed_record(job: JobSpec, error: BaseException, note: str) -> dict[str, Any]:
-    """The record of a job that could not return its own (its worker died, Ray lost it)."""
+def failed_record(job: JobSpec, error: BaseException, note: str, traceback_text: str = "") -> dict[str, Any]:
+    """The record of a job that could not return its own (its worker died, Ray lost it) or that could
+    not start (an outside agent that cannot be built: ``note`` empty, the error names it)."""
     now = utc_now()
     return to_jsonable(
         {
@@ -273,7 +294,11 @@ def failed_record(job: JobSpec, error: BaseException, note: str) -> dict[str, An
             "finished_utc": now,
             "wall_time_s": 0.0,
             "status": "failed",
-            "error": {"type": type(error).__name__, "message": f"{note}: {error}", "traceback": ""},
+            "error": {
+                "type": type(error).__name__,
+                "message": f"{note}: {error}" if note else str(error),
+                "traceback": traceback_text,
+            },
             "provenance": {"hostname": platform.node()},
         }
     )
@@ -282,6 +307,23 @@ def failed_record(job: JobSpec, error: BaseException, note: str) -> dict[str, An
 def run_agents(config: RunConfig) -> tuple[str, ...]:
     """The configuration's agents: its list, or the default set (``agents.registry.default_agent_names``)."""
     return config.agents or default_agent_names()
+
+
+def agent_spec(agent: str) -> tuple[AgentSpec, AgentLoadError | None]:
+    """The spec of one of a run's agents (``agents.registry.get_spec``), and ``None``; for an outside
+    agent that cannot be loaded, a placeholder spec (``agents.registry.placeholder_spec``) and the error,
+    so that its jobs are listed, and recorded as failed, while the others run.
+
+    Raises:
+        agents.registry.UnknownAgentError: not a registered name, not an outside agent.
+        ValueError: an outside agent whose name is invalid or taken.
+    """
+    try:
+        return get_spec(agent), None
+    except AgentLoadError as err:
+        if not is_outside(agent):
+            raise
+        return placeholder_spec(agent, err), err
 
 
 def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
@@ -298,7 +340,7 @@ def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
             raise BenchmarkConfigError(
                 f"--extra-budgets takes AGENT=BUDGET entries with a positive integer budget (ppo=100000), got {entry!r}"
             )
-        if agent.strip() not in agent_names():
+        if agent.strip() not in agent_names() and agent.strip() not in installed_agents():
             raise BenchmarkConfigError(
                 f"--extra-budgets names {agent.strip()!r}, not a registered agent; agents: {', '.join(agent_names())}"
             )
@@ -308,7 +350,7 @@ def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
 
 def agent_budgets(config: RunConfig, agent: str) -> tuple[int, ...]:
     """The budgets ``agent`` runs at: ``config.budgets`` and its ``extra_budgets``, ascending (a reference: ``(0,)``)."""
-    if not get_spec(agent).trains:
+    if not agent_spec(agent)[0].trains:
         return (0,)
     return tuple(sorted({*config.budgets, *parse_extra_budgets(config.extra_budgets).get(agent, ())}))
 
@@ -334,27 +376,41 @@ def agent_settings(agent: str, env_id: str, overrides: Mapping[str, Any]) -> dic
     return to_jsonable({k: v for k, v in values.items() if k not in SETTINGS_NOT_IDENTITY})
 
 
+def outside_settings(agent: str, env_id: str, overrides: Mapping[str, Any]) -> tuple[dict[str, Any], Exception | None]:
+    """An outside agent's :func:`agent_settings`, and ``None``; or ``({}, the error)`` when it cannot be
+    loaded or built (its jobs are then recorded as failed with that error, the others run)."""
+    try:
+        return agent_settings(agent, env_id, overrides), None
+    except Exception as err:  # anything an outside factory raises: its jobs fail with it, the run goes on
+        return {}, err
+
+
 def expand_jobs(config: RunConfig) -> list[JobSpec]:
     """Every job of a configuration (references once per seed at budget 0), longest first."""
     jobs = []
     for env_id in config.envs:
         for agent in run_agents(config):
-            spec = get_spec(agent)
-            settings = agent_settings(agent, env_id, config.overrides.get(agent, {}))
+            spec, error = agent_spec(agent)
+            overrides = config.overrides.get(agent, {})
+            if spec.origin is None:
+                settings = agent_settings(agent, env_id, overrides)
+            else:
+                settings = {} if error is not None else outside_settings(agent, env_id, overrides)[0]
             for budget in agent_budgets(config, agent):
                 for seed in range(config.first_seed, config.first_seed + config.seeds):
                     jobs.append(
                         JobSpec(
-                            agent=agent,
+                            agent=spec.name,
                             env_id=env_id,
                             budget=int(budget),
                             seed=seed,
                             eval_episodes=config.eval_episodes,
                             env_kwargs=env_kwargs_for(config, spec.privileged_state),
-                            overrides=config.overrides.get(agent, {}),
+                            overrides=overrides,
                             settings=settings,
                             shared_training=spec.shared_training,
                             cost_hint_s=cost_hint_s(spec, int(budget), config.eval_episodes),
+                            agent_origin=spec.origin,
                         )
                     )
     return sorted(jobs, key=lambda j: -j.cost_hint_s)

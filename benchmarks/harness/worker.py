@@ -16,10 +16,11 @@ import os
 import platform
 import time
 import traceback
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from benchmarks.harness.evaluation import evaluate
+from benchmarks.harness.progress import JobProgress, Send
 from benchmarks.harness.spec import (
     JOB_FORMAT,
     JOB_FORMAT_VERSION,
@@ -66,7 +67,13 @@ def _new_record(spec: JobSpec) -> dict[str, Any]:
 
 
 def _evaluated(
-    record: dict[str, Any], spec: JobSpec, agent: Any, report: Any, make_env: Any, on_the_way: bool = False
+    record: dict[str, Any],
+    spec: JobSpec,
+    agent: Any,
+    report: Any,
+    make_env: Any,
+    on_the_way: bool = False,
+    progress: Any = None,
 ) -> dict[str, Any]:
     """``record`` with the agent's evaluation on the job's episodes and what its training reported
     (``on_the_way``: a smaller budget that a longer training served; its settings as of that budget)."""
@@ -74,7 +81,7 @@ def _evaluated(
 
     env = make_env()
     try:
-        evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes))
+        evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes), progress=progress)
     finally:
         env.close()
     metrics = evaluation["metrics"]
@@ -107,61 +114,97 @@ def _finished(record: dict[str, Any], t0: float, load_start: float | None) -> di
     return to_jsonable(record)
 
 
-def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
+def agent_label(spec: JobSpec) -> str:
+    """How error messages name the job's agent: ``agent 'mine' (my_agent:make_agent)`` for an outside one."""
+    origin = spec.agent_origin
+    return f"agent {spec.agent!r}" + (f" ({origin['factory']})" if origin and origin.get("factory") else "")
+
+
+def failure(spec: JobSpec, err: BaseException, stage: str) -> dict[str, Any]:
+    """A failed record's ``error``: the exception's type, a message naming the agent and where it failed
+    (with the notes the evaluation adds: the episode and step of a bad action), the traceback."""
+    notes = "".join(f" ({note})" for note in getattr(err, "__notes__", ()))
+    text = str(err)
+    named = text.startswith(f"agent {spec.agent!r}")  # the registry's errors name the agent already
+    return {
+        "type": type(err).__name__,
+        "message": f"{text}{notes}" if named else f"{agent_label(spec)} failed in {stage}: {text}{notes}",
+        "traceback": "".join(traceback.format_exception(err)),
+    }
+
+
+def run_job(
+    spec: JobSpec,
+    build: Callable[[], Any] | None = None,
+    progress: Send | None = None,
+    threads: bool = True,
+) -> dict[str, Any]:
     """Runs one job and returns its result record (never raises for a failure of the job itself).
 
     Args:
-        job: ``JobSpec.to_dict()`` (plain data, so it crosses process and machine boundaries).
+        spec: the job.
+        build: makes the agent (default: from the registry, by ``spec.agent``, or its
+            ``agent_origin`` for an outside agent); ``benchmarks.harness.scoring`` passes a policy's.
+        progress: where the job's progress events go (``benchmarks.harness.progress.JobProgress``);
+            ``None``: nowhere. The record does not depend on it.
+        threads: set torch's thread count to ``spec.threads`` (a worker process does; a policy scored
+            in the caller's process keeps the caller's).
 
     Returns:
-        The record written to ``OUT/jobs/<job_id>.json``: ``status`` ``ok`` with metrics, episodes,
-        hyperparameters and provenance, or ``failed`` with the error and its traceback. A job with
-        ``on_the_way`` budgets also returns, under ``on_the_way``, the records of those budgets'
-        jobs, evaluated when its training passed them (each as a job of that budget alone
-        records it; the runner writes them as their own files).
+        The record (:func:`execute_job`).
     """
-    spec = JobSpec.from_dict(job)
     t0 = time.perf_counter()
     load_start = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     record = _new_record(spec)
     agent = None
     passed: list[dict[str, Any]] = []
+    stage = "building the agent"
+    reporter = JobProgress(spec, progress)
     try:
-        set_threads(spec.threads)
+        reporter("setup")
+        if threads:
+            set_threads(spec.threads)
         import gymnasium as gym  # after set_threads: these load torch
 
         import slice_env  # noqa: F401  (registers the envs)
-        from agents.registry import get_spec, make_agent
+        from agents.registry import accepts_keyword, get_spec, make_agent
 
         make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
-        agent = make_agent(spec.agent, spec.env_id, spec.overrides)
-        if spec.cache_dir is not None and get_spec(spec.agent).shared_training is not None:
+        trains, shared = True, None
+        if build is None:
+            name = spec.agent_origin["ref"] if spec.agent_origin else spec.agent
+            registered = get_spec(name)
+            agent = make_agent(name, spec.env_id, spec.overrides)
+            trains, shared = registered.trains, registered.shared_training
+        else:
+            agent = build()
+        if spec.cache_dir is not None and shared is not None:
             agent.use_cache(spec.cache_dir)
-        budget = spec.budget if get_spec(spec.agent).trains else 0
+        budget = spec.budget if trains else 0
         kwargs: dict[str, Any] = {}
         if spec.on_the_way:
 
             def at_budget(smaller: int, report: Any) -> None:
                 small = dataclasses.replace(spec, budget=int(smaller), on_the_way=())
-                passed.append(
-                    _finished(
-                        _evaluated(_new_record(small), small, agent, report, make_env, on_the_way=True), t0, load_start
-                    )
+                evaluated = _evaluated(
+                    _new_record(small), small, agent, report, make_env, on_the_way=True, progress=reporter
                 )
+                passed.append(_finished(evaluated, t0, load_start))
 
             kwargs = {"on_the_way": tuple(spec.on_the_way), "at_budget": at_budget}
+        if accepts_keyword(agent.train, "progress"):
+            kwargs["progress"] = reporter
+        stage = "train()"
         report = agent.train(make_env, budget, train_seed(spec.seed), **kwargs)
         if report.env_steps > budget:
             raise BudgetExceededError(
-                f"agent {spec.agent!r} interacted for {report.env_steps} env steps, over its budget of {budget}: "
+                f"it interacted for {report.env_steps} env steps, over its budget of {budget}: "
                 "every env step an agent takes (data collection included) counts against the budget"
             )
-        _evaluated(record, spec, agent, report, make_env)
+        stage = "the evaluation"
+        _evaluated(record, spec, agent, report, make_env, progress=reporter)
     except Exception as err:  # the job failed; the run goes on and records why
-        record.update(
-            status="failed",
-            error={"type": type(err).__name__, "message": str(err), "traceback": traceback.format_exc()},
-        )
+        record.update(status="failed", error=failure(spec, err, stage))
     finally:
         if agent is not None:
             try:
@@ -172,3 +215,20 @@ def execute_job(job: Mapping[str, Any]) -> dict[str, Any]:
     if passed:
         record["on_the_way"] = passed
     return record
+
+
+def execute_job(job: Mapping[str, Any], progress: Send | None = None) -> dict[str, Any]:
+    """Runs one job and returns its result record (never raises for a failure of the job itself).
+
+    Args:
+        job: ``JobSpec.to_dict()`` (plain data, so it crosses process and machine boundaries).
+        progress: where the job's progress events go (a queue's ``put``; ``None``: nowhere).
+
+    Returns:
+        The record written to ``OUT/jobs/<job_id>.json``: ``status`` ``ok`` with metrics, episodes,
+        hyperparameters and provenance, or ``failed`` with the error (naming the agent and where it
+        failed) and its traceback. A job with ``on_the_way`` budgets also returns, under
+        ``on_the_way``, the records of those budgets' jobs, evaluated when its training passed them
+        (each as a job of that budget alone records it; the runner writes them as their own files).
+    """
+    return run_job(JobSpec.from_dict(job), progress=progress)
