@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.data import CollectConfig, collect_dataset, load_dataset, manifest_rows, read_manifest
+from agents.progress import Progress
 from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, StageResult, train_detector, train_embedding
 from agents.training.forward import ForwardTrainConfig, train_forward
 
@@ -58,14 +59,15 @@ class PipelineResult:
 
 
 def train_pipeline(
-    work_dir: str | Path, config: PipelineConfig | None = None, progress: bool = False
+    work_dir: str | Path, config: PipelineConfig | None = None, progress: bool | Progress = False
 ) -> PipelineResult:
     """Collects the dataset and trains the detector, psi and phi on it (resuming what exists).
 
     Args:
         work_dir: the folder of the dataset and the checkpoints.
         config: the four configs.
-        progress: progress bars.
+        progress: progress bars; or an ``agents.progress.Progress`` callable, told how far the collection
+            (demonstrations) and each stage (epochs) are.
 
     Returns:
         A ``PipelineResult``.

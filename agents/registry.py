@@ -31,7 +31,7 @@ agent's name, it also takes
 
 * ``module:attribute`` (``NAME=module:attribute`` to name it): a factory as above, or an
   :class:`AgentSpec` (to say its kind, whether it trains, its description); the name is the
-  spec's, else NAME, else the attribute's;
+  spec's, else NAME, else the module's last part (``my_agent`` for ``my_agent:make_agent``);
 * the name of an entry point in the group :data:`ENTRY_POINT_GROUP` that an installed package
   declares (``[project.entry-points."slice_bench.agents"] myagent = "mypkg.agents:make_agent"`` in
   its ``pyproject.toml``), pointing at the same.
@@ -321,6 +321,19 @@ def _module_sha256(module: Any) -> str | None:
         return None
 
 
+def module_fingerprint(module_name: str) -> tuple[str | None, str | None, str | None]:
+    """``(distribution, version, sha256 of the module's file)`` of an imported or importable module;
+    ``None`` for what is unknown (a module of no installed distribution, a module without a file)."""
+    if not module_name:
+        return None, None, None
+    distribution, version = _distribution_of(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except Exception:  # only a fingerprint: a module that does not import has none
+        return distribution, version, None
+    return distribution, version, _module_sha256(module)
+
+
 def _import_target(label: str, target: str) -> Any:
     """``module:attribute`` imported; ``label`` names the agent in the messages."""
     module_name, _, attribute = target.partition(":")
@@ -334,6 +347,11 @@ def _import_target(label: str, target: str) -> Any:
         return getattr(module, attribute)
     except AttributeError:
         raise AgentLoadError(f"agent {label}: module {module_name!r} has no attribute {attribute!r}") from None
+
+
+def _default_name(target: str) -> str:
+    """The name of an outside factory named without NAME=: its module's last part."""
+    return target.partition(":")[0].rpartition(".")[2]
 
 
 def _outside_spec(text: str) -> AgentSpec:
@@ -356,7 +374,7 @@ def _load_outside(name: str | None, target: str, entry_point: str | None) -> Age
         spec = obj if name is None else replace(obj, name=name)
     elif callable(obj):
         spec = AgentSpec(
-            name=name or target.partition(":")[2],
+            name=name or _default_name(target),
             factory=target,
             description=f"outside agent {target}",
             kind="model-free",
@@ -371,8 +389,7 @@ def _load_outside(name: str | None, target: str, entry_point: str | None) -> Age
         raise ValueError(f"agent {label}: its name {spec.name!r} is not a valid agent name: name it NAME={target}")
     if spec.name in _REGISTRY:
         raise ValueError(f"agent {label}: {spec.name!r} is the name of a registered agent; name yours: NAME={target}")
-    factory_module = spec.factory.partition(":")[0]
-    distribution, version = _distribution_of(factory_module)
+    distribution, version, module_sha256 = module_fingerprint(spec.factory.partition(":")[0])
     if entry_point is not None:
         found = next(
             (e for e in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP) if e.name == entry_point), None
@@ -385,7 +402,7 @@ def _load_outside(name: str | None, target: str, entry_point: str | None) -> Age
         "entry_point": entry_point,
         "distribution": distribution,
         "version": version,
-        "module_sha256": _module_sha256(importlib.import_module(factory_module)),
+        "module_sha256": module_sha256,
         "kind": spec.kind,
         "description": spec.description,
         "trained_by_harness": True,
@@ -400,7 +417,7 @@ def placeholder_spec(name: str, error: BaseException) -> AgentSpec:
         given, target = split_reference(name)
     except ValueError:
         given, target = None, f"{name}:?"
-    label = given or (name if ":" not in name else target.partition(":")[2])
+    label = given or (name if ":" not in name else _default_name(target))
     if not AGENT_NAME.fullmatch(label):
         label = re.sub(r"[^A-Za-z0-9_.-]", "_", label) or "outside"
     return AgentSpec(

@@ -56,6 +56,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from agents.progress import Progress
 from agents.registry import EnvFactory, TrainReport
 from agents.sb3_diagnostics import TrainingDiagnostics
 from slice_env.wrappers import LogThicknessAction
@@ -319,6 +320,19 @@ def _stop_at_budget(budget: int, n_envs: int) -> Any:
     return StopAtBudget()
 
 
+def _report_progress(progress: Progress, budget: int) -> Any:
+    """An SB3 callback that tells ``progress`` the env steps so far against the budget, at every vector step
+    (``agents.progress``; the harness throttles what it sends on)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ReportProgress(BaseCallback):
+        def _on_step(self) -> bool:
+            progress("train", int(self.num_timesteps), int(budget))
+            return True
+
+    return ReportProgress()
+
+
 def _at_smaller_budgets(budgets: Sequence[int], n_envs: int, reached: Callable[[int], bool | None]) -> Any:
     """An SB3 callback that calls ``reached(b)`` for each budget ``b`` at the step where a training of
     budget ``b`` alone stops (:func:`_stop_at_budget`'s test): the policy is then the one that training
@@ -408,6 +422,7 @@ class SB3Agent:
         seed: int,
         on_the_way: Sequence[int] = (),
         at_budget: Callable[[int, TrainReport], bool | None] | None = None,
+        progress: Progress | None = None,
     ) -> TrainReport:
         """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget.
 
@@ -418,7 +433,8 @@ class SB3Agent:
         :meth:`same_training`); ``report`` is the training's so far (its diagnostics sampled on
         this budget's marks). It runs under ``torch.random.fork_rng``, so that evaluating the
         policy there never moves training's generators; its returning False ends the training
-        there (``slice-bench tune`` prunes a trial so).
+        there (``slice-bench tune`` prunes a trial so). ``progress`` (``agents.progress``) hears the env
+        steps so far at every vector step.
         """
         import torch
         from stable_baselines3.common.callbacks import CallbackList
@@ -450,6 +466,8 @@ class SB3Agent:
 
         if budget_env_steps > 0:
             callbacks = [diagnostics, _stop_at_budget(int(budget_env_steps), self.n_envs)]
+            if progress is not None:
+                callbacks.append(_report_progress(progress, int(budget_env_steps)))
             if on_the_way:
                 if at_budget is None:
                     raise ValueError("on_the_way needs at_budget")

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.progress import Progress
 from agents.registry import EnvFactory, TrainReport
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, NUM_SLICE_CLASSES, TARGET_CLASSES
 from slice_env.vegetables import VegetableType
@@ -137,8 +138,11 @@ class TargetOnlyAgent:
             "reads": ["target"],
         }
 
-    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
-        """The sweep: rounds of one episode per (class, candidate) on the job's env, within ``budget_env_steps``."""
+    def train(
+        self, make_env: EnvFactory, budget_env_steps: int, seed: int, progress: Progress | None = None
+    ) -> TrainReport:
+        """The sweep: rounds of one episode per (class, candidate) on the job's env, within ``budget_env_steps``
+        (``progress``, ``agents.progress``, hears the env steps used after each episode)."""
         start = time.perf_counter()
         env = make_env()
         try:
@@ -164,6 +168,8 @@ class TargetOnlyAgent:
                         used += steps
                         if whole:
                             returns[klass][index].append(total)
+                        if progress is not None:
+                            progress("train", used, budget_env_steps)
                     if done:
                         break
                 if done:

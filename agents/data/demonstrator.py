@@ -36,6 +36,7 @@ from tensordict import TensorDict
 from agents.data.config import CollectConfig, demo_seeds
 from agents.data.rows import CutRows
 from agents.data.store import finished_shards, open_build, publish_build, write_collection_log, write_shard
+from agents.progress import Progress, callback_of
 from slice_env.labels import VEGETABLES
 
 _FIT_MARGIN_M = 0.002  # a planned cut stays this far inside the cuttable length (execution error)
@@ -179,7 +180,7 @@ def collect_dataset(
     config: CollectConfig | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: bool | Progress = True,
 ) -> Path:
     """Collects the slicing dataset into ``out_dir`` (atomically and resumably: ``agents.data.store``).
 
@@ -191,7 +192,8 @@ def collect_dataset(
             with the same config, nothing is done.
         overwrite: replace an existing complete ``DIR`` (only once the new one is complete), and
             without ``resume``, discard an existing ``DIR.partial``.
-        progress: show a tqdm progress bar.
+        progress: show a tqdm progress bar; or an ``agents.progress.Progress`` callable, told
+            ``("collect", demonstrations done, demonstrations, "demonstrations", env_steps=rows)`` after each.
 
     Returns:
         The path of the complete dataset.
@@ -215,7 +217,8 @@ def collect_dataset(
     env = None
     n_new_rows = 0
     t_collect = time.perf_counter()
-    bar = tqdm(total=config.n_demos, initial=len(done), desc="collect", unit="demo", disable=not progress)
+    hook = callback_of(progress)
+    bar = tqdm(total=config.n_demos, initial=len(done), desc="collect", unit="demo", disable=progress is not True)
     try:
         for demo in range(config.n_demos):
             if demo in done:
@@ -229,6 +232,9 @@ def collect_dataset(
             done[demo] = (rows, record)
             shard_times[demo] = wall
             n_new_rows += record["rows"]
+            if hook is not None:
+                collected = sum(r["rows"] for _, r in done.values())
+                hook("collect", len(done), config.n_demos, "demonstrations", env_steps=collected)
             bar.update(1)
             bar.set_postfix(rows=sum(r["rows"] for _, r in done.values()))
     finally:

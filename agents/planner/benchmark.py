@@ -27,6 +27,7 @@ from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.planner.loop import LOOP_RECORD, LoopConfig, planner_of_rounds, run_loop
+from agents.progress import Progress
 from agents.registry import TrainReport
 from agents.training import EmbeddingTrainConfig
 from agents.training.forward import ForwardTrainConfig
@@ -86,6 +87,7 @@ class LatentCEMBenchmarkAgent:
         self.cache_dir: Path | None = None
         self._tmp: Any = None
         self._trained: dict[str, Any] = {}
+        self._progress: Progress | None = None
 
     def use_cache(self, folder: str | Path) -> None:
         """Trains into (or reuses) ``folder/latent_pipeline/<key>``, where ``key`` hashes the pipeline's
@@ -135,8 +137,11 @@ class LatentCEMBenchmarkAgent:
         )
         return apply_overrides(config, self.pipeline)
 
-    def train(self, make_env: Any, budget_env_steps: int, seed: int) -> TrainReport:
+    def train(self, make_env: Any, budget_env_steps: int, seed: int, progress: Progress | None = None) -> TrainReport:
+        """Trains (or reuses) the pipeline within the budget, then the loop's rounds if any; ``progress``
+        (``agents.progress``) hears the collection, each stage's epochs, and a wait on a shared training."""
         t0 = time.perf_counter()
+        self._progress = progress
         if self.checkpoint is not None:
             models = self.models if self.models is not None else load_planner_models(self.checkpoint)
             record = models.forward.dataset
@@ -197,9 +202,9 @@ class LatentCEMBenchmarkAgent:
             self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
             work, shared = Path(self._tmp.name), None
         if shared is None:
-            trained, reused = _train_record(work, config, self.name), False
+            trained, reused = _train_record(work, config, self.name, progress), False
         else:
-            trained, reused = _train_shared(work, config, self.name)
+            trained, reused = _train_shared(work, config, self.name, progress)
         ckpt, env_steps, loop_record, loop_reused = work / "ckpt", int(trained["env_steps"]), None, False
         if self.loop.rounds > 0:
             # The loop grows its own copy of round 0's dataset: round 0 stays shared and unchanged.
@@ -252,6 +257,7 @@ class LatentCEMBenchmarkAgent:
         them under the folder's lock and the other reuses them; else a temporary folder.
         """
         args = (data, ckpt, round0_env_steps, budget, self.loop, self.config, forward, seed)
+        progress = self._progress
         if self.workdir is not None or self.cache_dir is None:
             if self.workdir is not None:
                 folder = self.workdir / "loop"
@@ -259,7 +265,7 @@ class LatentCEMBenchmarkAgent:
                 if self._tmp is None:
                     self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
                 folder = Path(self._tmp.name) / "loop"
-            out, record = run_loop(folder, *args, embedding=embedding)
+            out, record = run_loop(folder, *args, embedding=embedding, progress=progress)
             return out, record, False
         identity = {
             **round0,
@@ -270,7 +276,12 @@ class LatentCEMBenchmarkAgent:
             "env_id": self.env_id,
         }
         folder = self.cache_dir / "latent_loop" / _cache_key(identity)
-        record, reused = _once_under_lock(folder, LOOP_RECORD, lambda: run_loop(folder, *args, embedding=embedding))
+        record, reused = _once_under_lock(
+            folder,
+            LOOP_RECORD,
+            lambda: run_loop(folder, *args, embedding=embedding, progress=progress),
+            progress=progress,
+        )
         return Path(record["ckpt"]), record, reused
 
     def wrap_eval_env(self, env: Any) -> Any:
@@ -318,10 +329,10 @@ def _pipeline_key(config: PipelineConfig, env_id: str) -> str:
     return _cache_key({"pipeline": config.to_dict(), "env_id": env_id})
 
 
-def _train_record(work: Path, config: PipelineConfig, name: str) -> dict[str, Any]:
+def _train_record(work: Path, config: PipelineConfig, name: str, progress: Progress | None = None) -> dict[str, Any]:
     """Runs (or resumes) the pipeline in ``work``: its env steps, wall time, stages, and who trained it."""
     t0 = time.perf_counter()
-    result = train_pipeline(work, config)
+    result = train_pipeline(work, config, progress=progress or False)
     return {
         "env_steps": result.env_steps,
         "wall_time_s": time.perf_counter() - t0,
@@ -331,14 +342,22 @@ def _train_record(work: Path, config: PipelineConfig, name: str) -> dict[str, An
     }
 
 
-def _once_under_lock(folder: Path, record_name: str, compute: Any) -> tuple[dict[str, Any], bool]:
+def _once_under_lock(
+    folder: Path, record_name: str, compute: Any, progress: Progress | None = None
+) -> tuple[dict[str, Any], bool]:
     """``folder/record_name``'s record, made by ``compute()`` (which writes it, atomically, as it ends)
     unless another job made it: ``(record, reused)``. One job at a time holds the folder's lock; a job
-    killed while computing leaves its partial work, which the next one resumes or redoes."""
+    killed while computing leaves its partial work, which the next one resumes or redoes. ``progress``
+    hears that the job waits, when another holds the lock."""
     folder.mkdir(parents=True, exist_ok=True)
     record_path = folder / record_name
     with open(folder / "lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if progress is not None:
+                progress("train", 0, 0, "waiting for the shared training another job is doing")
+            fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             reused = record_path.is_file()
             if not reused:
@@ -348,12 +367,17 @@ def _once_under_lock(folder: Path, record_name: str, compute: Any) -> tuple[dict
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def _train_shared(work: Path, config: PipelineConfig, name: str) -> tuple[dict[str, Any], bool]:
+def _train_shared(
+    work: Path, config: PipelineConfig, name: str, progress: Progress | None = None
+) -> tuple[dict[str, Any], bool]:
     """Trains the pipeline in the shared folder ``work`` unless another job has (:func:`_once_under_lock`):
     its record (env steps, wall time, stages) and whether it was reused."""
     record_path = work / PIPELINE_RECORD
     return _once_under_lock(
-        work, PIPELINE_RECORD, lambda: write_json_atomic(record_path, _train_record(work, config, name))
+        work,
+        PIPELINE_RECORD,
+        lambda: write_json_atomic(record_path, _train_record(work, config, name, progress)),
+        progress=progress,
     )
 
 

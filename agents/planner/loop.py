@@ -35,7 +35,7 @@ import dataclasses
 import math
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ from agents.configs import require_ints
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, manifest_rows, record_episode
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
+from agents.progress import Progress
 from agents.training import EmbeddingTrainConfig, train_embedding
 from agents.training.forward import ForwardTrainConfig, SequenceCache, train_forward
 from slice_env import NUM_SLICE_POOL
@@ -154,8 +155,10 @@ def collect_round(
     noise: float,
     seed: int,
     round_index: int,
+    on_episode: Callable[[int], None] | None = None,
 ) -> tuple[list[Any], dict[str, Any]]:
-    """Episodes of the planner with exploration noise, within ``budget`` env steps.
+    """Episodes of the planner with exploration noise, within ``budget`` env steps (``on_episode``
+    hears the round's env steps so far after each episode).
 
     Returns:
         ``(episodes, stats)``: ``(rows, record)`` pairs for ``append_episodes``, and the round's
@@ -183,6 +186,8 @@ def collect_round(
             rows, record = record_episode(env, choose, demo=len(episodes), seed=episode_seed)
             episodes.append((rows, record))
             steps += record["rows"]
+            if on_episode is not None:
+                on_episode(steps)
     finally:
         env.close()
     records = [r for _, r in episodes]
@@ -209,6 +214,7 @@ def run_loop(
     forward: ForwardTrainConfig,
     seed: int,
     embedding: EmbeddingTrainConfig | None = None,
+    progress: Progress | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Rounds ``1..loop.rounds`` after round 0, in ``work`` (its own copy of round 0's dataset).
 
@@ -223,6 +229,8 @@ def run_loop(
         forward: phi's training config (``refit_epochs`` replaces its epochs).
         seed: the job's training seed.
         embedding: psi's training config, for ``psi_refit_every`` (``psi_refit_epochs`` replaces its epochs).
+        progress: hears the env steps of the budget as the rounds collect, and the refits' epochs
+            (``agents.progress``).
 
     Returns:
         ``(ckpt, record)``: the ``CKPT_DIR`` of the last round, and the loop's record (settings and
@@ -246,8 +254,13 @@ def run_loop(
         noise = loop.noise(r, len(shares))
         t0 = time.perf_counter()
         agent = LatentCEMAgent.from_checkpoint(ckpt, rounds_planner)
+
+        def collected(steps: int, before: int = used) -> None:
+            if progress is not None:
+                progress("collect", before + steps, budget, env_steps=before + steps)
+
         try:
-            episodes, stats = collect_round(agent, collect, share, noise, seed, r)
+            episodes, stats = collect_round(agent, collect, share, noise, seed, r, on_episode=collected)
         finally:
             agent.close()
         t_collect = time.perf_counter() - t0
@@ -266,11 +279,16 @@ def run_loop(
         psi_refit = bool(loop.psi_refit_every) and r % loop.psi_refit_every == 0
         if psi_refit:
             psi = dataclasses.replace(embedding or EmbeddingTrainConfig(), epochs=loop.psi_refit_epochs)
-            train_embedding(grown, next_ckpt, psi, progress=False, init_from=ckpt / "embedding" / "best.pt")
+            train_embedding(grown, next_ckpt, psi, progress=progress or False, init_from=ckpt / "embedding" / "best.pt")
         else:
             _copy_stage(ckpt, next_ckpt, "embedding")
         result = train_forward(
-            grown, next_ckpt, refit, progress=False, init_from=ckpt / "forward" / "best.pt", cache=embedded
+            grown,
+            next_ckpt,
+            refit,
+            progress=progress or False,
+            init_from=ckpt / "forward" / "best.pt",
+            cache=embedded,
         )
         del grown
         ckpt = next_ckpt

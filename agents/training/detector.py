@@ -31,6 +31,7 @@ from agents.detection import (
     piece_borders,
     segmentation_targets,
 )
+from agents.progress import Progress
 from agents.training.augment import jitter_colors, shift_images
 from agents.training.evaluation import box_source, detector_scores, evaluation_images, predict
 from agents.training.loop import (
@@ -242,7 +243,7 @@ def train_detector(
     config: DetectorTrainConfig | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: bool | Progress = True,
     max_epochs_this_call: int | None = None,
 ) -> StageResult:
     """Trains the detector's segmentation net on the train split; picks the epoch on validation.
@@ -253,7 +254,7 @@ def train_detector(
         config: training config.
         resume: continue from ``detector/last.pt`` (same config except ``epochs``, same dataset).
         overwrite: discard an existing run in ``detector/``.
-        progress: tqdm progress bar.
+        progress: tqdm progress bar; or an ``agents.progress.Progress`` callable, told each epoch.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
 
     Returns:

@@ -38,6 +38,7 @@ from agents.embedding import (
     make_embedding_pipeline,
     nominal_length_m,
 )
+from agents.progress import Progress
 from agents.training.augment import jitter_boxes, jitter_colors
 from agents.training.evaluation import BOX_SOURCES, box_source, classification_scores, evaluation_images, predict
 from agents.training.loop import (
@@ -515,7 +516,7 @@ def train_embedding(
     config: EmbeddingTrainConfig | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: bool | Progress = True,
     max_epochs_this_call: int | None = None,
     detector: SegmentationNet | None = None,
     init_from: str | Path | None = None,
@@ -528,7 +529,7 @@ def train_embedding(
         config: training config (``config.boxes`` picks the box source).
         resume: continue from ``embedding/last.pt`` (same config except ``epochs``, same dataset).
         overwrite: discard an existing run in ``embedding/``.
-        progress: tqdm progress bar.
+        progress: tqdm progress bar; or an ``agents.progress.Progress`` callable, told each epoch.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         detector: the detector net for ``config.boxes == "detector"`` (default: loaded from
             ``CKPT_DIR/detector/best.pt``).

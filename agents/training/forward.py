@@ -59,6 +59,7 @@ from agents.checkpoints import (
 from agents.detection import SegmentationNet
 from agents.embedding import EmbeddingModel, make_embedding_pipeline
 from agents.forward_model import ForwardConfig, ForwardModel, thickness_to_action
+from agents.progress import Progress
 from agents.training.embedding import HELD_PIECE_SAMPLE, SLICE_SAMPLE, EmbeddingTrainConfig, embedding_loss
 from agents.training.evaluation import BOX_SOURCES, box_source, evaluation_images, predict
 from agents.training.loop import (
@@ -765,7 +766,7 @@ def train_forward(
     config: ForwardTrainConfig | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: bool | Progress = True,
     max_epochs_this_call: int | None = None,
     init_from: str | Path | None = None,
     cache: SequenceCache | None = None,
@@ -778,7 +779,7 @@ def train_forward(
         config: training config.
         resume: continue from ``forward/last.pt``.
         overwrite: discard an existing run in ``forward/``.
-        progress: tqdm progress bar.
+        progress: tqdm progress bar; or an ``agents.progress.Progress`` callable, told each epoch.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         init_from: a phi checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
         cache: embedded demonstrations of an earlier call on a dataset this one grew from (the

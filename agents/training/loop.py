@@ -46,6 +46,7 @@ from agents.checkpoints import (
     read_checkpoint,
     save_checkpoint,
 )
+from agents.progress import Progress, callback_of
 
 LR_FLOOR = 0.05
 """The cosine schedule ends at this fraction of the initial learning rate."""
@@ -318,7 +319,7 @@ def run_stage(
     out_dir: str | Path,
     resume: bool = False,
     overwrite: bool = False,
-    progress: bool = True,
+    progress: bool | Progress = True,
     max_epochs_this_call: int | None = None,
     init_from: str | Path | None = None,
 ) -> StageResult:
@@ -330,7 +331,8 @@ def run_stage(
         out_dir: the ``CKPT_DIR``.
         resume: continue from ``last.pt``.
         overwrite: discard an existing run in the stage's folder.
-        progress: a tqdm bar over the epochs.
+        progress: a tqdm bar over the epochs; or an ``agents.progress.Progress`` callable, told
+            ``("train", epochs done, epochs, "<stage> epochs")`` after each epoch.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         init_from: a checkpoint of this stage whose weights the model starts from instead of its
             seeded initialisation (a warm start: a new optimizer and schedule over ``epochs``; the
@@ -373,11 +375,14 @@ def run_stage(
             config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)
         )
         n_seen = 0
+        hook = callback_of(progress)
+        if hook is not None:
+            hook("train", start_epoch, config.epochs, f"{stage.name} epochs")
         bar = tqdm(
             range(start_epoch, end_epoch),
             desc=stage.name,
             unit="epoch",
-            disable=not progress,
+            disable=progress is not True,
             initial=start_epoch,
             total=config.epochs,
         )
@@ -424,6 +429,8 @@ def run_stage(
             }
             log.append(row)
             bar.set_postfix(loss=f"{stats.loss:.3f}", val=f"{score[0]:.3f}")
+            if hook is not None:
+                hook("train", epoch + 1, config.epochs, f"{stage.name} epochs")
         bar.close()
     wall = time.perf_counter() - t_start
     return StageResult(

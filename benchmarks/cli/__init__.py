@@ -36,6 +36,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "benchmarks.cli.run",
         "the benchmark: agents x envs x budgets x seeds -> leaderboard JSON, plots, HTML page",
     ),
+    "score": (
+        "benchmarks.cli.score",
+        "score a policy trained elsewhere on the standard evaluation episodes -> job records, leaderboard",
+    ),
     "tune": ("benchmarks.cli.tune", "tune an SB3 baseline's hyperparameters with Optuna (trials on seeds of its own)"),
     "leaderboard": ("benchmarks.cli.leaderboard", "show, merge, validate a leaderboard, or write its HTML page"),
     "plot": ("benchmarks.cli.plot", "a leaderboard's PNGs: sample efficiency, final scores, performance profiles"),

@@ -13,7 +13,12 @@ The configuration: a preset (``--preset``) or ``RunConfig``'s defaults, then ``-
 flags (``--seeds 3``) and ``--set ROOT.FIELD=VALUE``, where ROOT is ``run`` (a ``RunConfig``
 field) or an agent (its hyperparameters, merged into the preset's). Every agent's settings are
 checked before any job starts. Rerunning the same command resumes: finished jobs are skipped,
-failed ones retried. Exit status 0 when every job succeeded, 1 when some failed (their errors are
+failed ones retried. While jobs run, their progress shows (``--progress``): a live display on a
+terminal, a block of lines every ``--progress-every`` seconds otherwise.
+
+Your own agent: ``--agents mypkg.module:factory`` (``NAME=mypkg.module:factory`` to name it; the
+current folder is on the import path, as with ``python -m``), or the name an installed package gives
+it in the ``slice_bench.agents`` entry-point group (``agents.registry``; docs/your_agent.md). Exit status 0 when every job succeeded, 1 when some failed (their errors are
 in their result files and the leaderboard's ``failures``), 2 for an invalid command line or an
 ``OUT`` that cannot be resumed.
 """
@@ -34,9 +39,10 @@ EXAMPLE = "ppo.n_steps=64"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench run``: ``--preset``, ``--list-agents``, ``--dry-run``, one flag per
     ``RunConfig`` field, ``--config`` and ``--set``."""
-    from agents.registry import agent_names
+    from agents.registry import agent_names, installed_agents
     from benchmarks.cli.flags import add_dataclass_arguments
     from benchmarks.harness.presets import PRESETS
+    from benchmarks.harness.progress import PROGRESS_MODES
     from benchmarks.harness.spec import EXECUTORS, RunConfig
     from benchmarks.overrides import add_override_arguments
 
@@ -49,7 +55,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "paper's pipeline and figures (collect, train-embedding, eval-embedding, train-forward, eval-forward; "
         "--out, --first-seed and --eval-episodes apply)",
     )
-    parser.add_argument("--list-agents", action="store_true", help="print the registered agents and exit")
+    parser.add_argument(
+        "--list-agents", action="store_true", help="print the registered agents (and installed ones) and exit"
+    )
+    parser.add_argument(
+        "--progress",
+        choices=PROGRESS_MODES,
+        default="auto",
+        help="how the running jobs' progress shows: bar (a live display), lines (a block of lines every "
+        "--progress-every seconds, for a log file), off; auto: bar on a terminal, else lines (default: auto)",
+    )
+    parser.add_argument(
+        "--progress-every",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="seconds between two blocks of progress lines (default: 60)",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the jobs (and which are done) and exit")
     parser.add_argument(
         "--publish-only",
@@ -69,13 +91,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         },
         skip=("preset", "overrides"),  # --preset above sets it; --set sets the agents' settings
     )
-    add_override_arguments(parser, roots=("run", *agent_names()), example=EXAMPLE)
+    add_override_arguments(parser, roots=("run", *agent_names(), *installed_agents()), example=EXAMPLE)
 
 
 def _list_agents() -> int:
     """Prints the registry: name (``†`` when it reads more than the observation), kind, whether it
-    trains, description, and what a privileged agent reads."""
-    from agents.registry import agent_names, get_spec
+    trains, description, and what a privileged agent reads; then the installed agents (entry points)."""
+    from agents.registry import ENTRY_POINT_GROUP, agent_names, get_spec, installed_agents
 
     for name in agent_names():
         spec = get_spec(name)
@@ -84,8 +106,21 @@ def _list_agents() -> int:
         label = f"{name}†" if spec.privileged else name
         print(f"{label:<20} {kind:<22} {budget:<26} {spec.description}")
         print(f"{'':<20} reads beyond the observation: {spec.privileged or 'nothing (pixels and target only)'}")
+    for name, entry_point in installed_agents().items():
+        dist = entry_point.dist
+        by = f"{dist.name} {dist.version}" if dist is not None else "an installed package"
+        print(f"{name:<20} {'installed':<22} {'(' + ENTRY_POINT_GROUP + ')':<26} {entry_point.value}, from {by}")
     print("not default: run only by name (--agents NAME); † reads more than the observation (a privileged reference)")
     return 0
+
+
+def import_path_with_cwd() -> None:
+    """Puts the current folder at the end of the import path (as ``python -m`` does, at its start), so that
+    ``--agents my_agent:make_agent`` finds ``./my_agent.py``; the pool's workers inherit the path."""
+    import os
+
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.append(os.getcwd())
 
 
 def _terminated(signum: int, _frame: object) -> None:
@@ -99,7 +134,7 @@ def resolve_run_config(args: argparse.Namespace) -> RunConfig:
         benchmarks.harness.spec.BenchmarkConfigError: an unknown preset.
         benchmarks.overrides.ConfigError: an unknown root or field, or a refused value.
     """
-    from agents.registry import agent_names
+    from agents.registry import agent_names, installed_agents
     from benchmarks.cli.flags import given_overrides
     from benchmarks.harness.presets import preset_config
     from benchmarks.harness.spec import RunConfig
@@ -107,7 +142,8 @@ def resolve_run_config(args: argparse.Namespace) -> RunConfig:
 
     base = preset_config(args.preset)
     named = {f"run.{k}": v for k, v in given_overrides(args, RunConfig).items() if k not in ("preset", "overrides")}
-    configs = {"run": base, **{name: dict(base.overrides.get(name, {})) for name in agent_names()}}
+    names = (*agent_names(), *installed_agents())
+    configs = {"run": base, **{name: dict(base.overrides.get(name, {})) for name in names}}
     note = "; and run, whose fields are RunConfig's (run.seeds=3)"
     resolved = resolve_configs(
         configs, args, named, example=EXAMPLE, root_kind="agent", root_note=note, unlisted_roots=("run",)
@@ -127,7 +163,14 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _terminated)
     from agents.registry import UnknownAgentError
     from benchmarks.harness.executors import ExecutorUnavailable
-    from benchmarks.harness.runner import ResultConflictError, plan_jobs, run_benchmark, validate_config
+    from benchmarks.harness.progress import ProgressSettings
+    from benchmarks.harness.runner import (
+        ResultConflictError,
+        outside_problems,
+        plan_jobs,
+        run_benchmark,
+        validate_config,
+    )
     from benchmarks.harness.spec import BenchmarkConfigError
     from benchmarks.harness.store import CorruptRecordError, ResultStore
     from benchmarks.overrides import ConfigError
@@ -135,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
     from benchmarks.report.leaderboard import LeaderboardError
     from benchmarks.report.publish import publish_run
 
+    import_path_with_cwd()
     if args.list_agents:
         return _list_agents()
     if args.preset == "paper":
@@ -165,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
             todo = {j.job_id for j in pending}
             for job in jobs:
                 print(f"{'todo' if job.job_id in todo else 'done'}  {job.job_id}")
+            for name, error in outside_problems(config).items():
+                print(f"agent {name!r} cannot run ({type(error).__name__}: {error}): its jobs would fail")
             print(f"{len(jobs)} jobs, {len(pending)} to run, {len(skipped)} done ({config.out})")
             return 0
         if args.publish_only:
@@ -177,7 +223,10 @@ def run(args: argparse.Namespace) -> int:
             print()
             print(table.format_table(leaderboard.load(report.leaderboard_path)))
             return 0
-        outcome = run_benchmark(config, log=say)
+        if not args.progress_every > 0:
+            raise BenchmarkConfigError(f"--progress-every must be > 0 seconds, got {args.progress_every}")
+        settings = ProgressSettings(mode=args.progress, period_s=args.progress_every)
+        outcome = run_benchmark(config, log=say, progress=settings)
         report = publish_run(config, log=say) if config.report else None
     except (
         BenchmarkConfigError,

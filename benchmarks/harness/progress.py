@@ -68,7 +68,7 @@ class JobProgress:
     ) -> None:
         if self.send is None:
             return
-        if env_steps is None and unit == ENV_STEPS and phase != "evaluate":
+        if env_steps is None and unit == ENV_STEPS and phase in ("collect", "train"):
             env_steps = int(done)
         if env_steps is not None:
             self.env_steps = int(env_steps)

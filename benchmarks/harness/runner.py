@@ -211,6 +211,18 @@ def serve_on_the_way(pending: Sequence[JobSpec]) -> list[JobSpec]:
     return sorted(out, key=lambda j: -j.cost_hint_s)
 
 
+def result_line(record: dict[str, Any], n: int, total: int) -> str:
+    """The log's line for a finished job: ``[n/total] job_id: return ..., on-class ...`` or ``FAILED ...``."""
+    if record["status"] != "ok":
+        return f"[{n}/{total}] {record['job_id']}: FAILED {record['error']['type']}: {record['error']['message']}"
+    m = record["metrics"]
+    rate = "-" if m["on_class_rate"] is None else f"{m['on_class_rate']:.2f}"
+    return (
+        f"[{n}/{total}] {record['job_id']}: return {m['mean_return']:.3f}, on-class {rate}, "
+        f"{m['env_steps']} train steps, {record['wall_time_s']:.1f} s"
+    )
+
+
 def run_benchmark(
     config: RunConfig,
     log: Callable[[str], None] | None = None,
@@ -278,17 +290,9 @@ def run_benchmark(
         job_walls.append(float(record.get("wall_time_s") or 0.0))
         if view is not None:
             view.finished(record["job_id"], float(record.get("wall_time_s") or 0.0))
-        n = len(ran) + len(skipped)
-        if record["status"] == "ok":
-            m = record["metrics"]
-            rate = "-" if m["on_class_rate"] is None else f"{m['on_class_rate']:.2f}"
-            say(
-                f"[{n}/{len(jobs)}] {record['job_id']}: return {m['mean_return']:.3f}, on-class {rate}, "
-                f"{m['env_steps']} train steps, {record['wall_time_s']:.1f} s"
-            )
-        else:
+        if record["status"] != "ok":
             failed.append(record["job_id"])
-            say(f"[{n}/{len(jobs)}] {record['job_id']}: FAILED {record['error']['type']}: {record['error']['message']}")
+        say(result_line(record, len(ran) + len(skipped), len(jobs)))
 
     for job in unbuildable:
         error = failure(job, problems[job.agent], "building the agent")

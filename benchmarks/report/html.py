@@ -132,7 +132,8 @@ def _entry_details(entry: Mapping[str, Any]) -> str:
         f"{'agree' if prov['package_versions_agree'] else 'DIFFER between seeds'}.</p>"
         f"<table><thead><tr>{head}</tr></thead><tbody>{seeds_rows}</tbody></table>"
         f"<p>env arguments</p>{_json_block(entry['env']['kwargs'])}"
-        f"<p>hyperparameters</p>{_json_block(entry['hyperparameters'])}"
+        + (f"<p>agent origin</p>{_json_block(entry['agent_origin'])}" if entry.get("agent_origin") else "")
+        + f"<p>hyperparameters</p>{_json_block(entry['hyperparameters'])}"
         f"<p>package versions</p>{_json_block(prov['package_versions'])}"
         f"<p>hardware</p>{_json_block(prov['hardware'])}"
         "</details>"

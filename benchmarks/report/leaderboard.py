@@ -21,6 +21,10 @@ seed (:func:`benchmarks.report.stats.paired_difference`), overall and per vegeta
 row keeps its episodes' seeds, vegetables and returns (``episodes``) so that a merge recomputes
 them. Each entry also says what its agent reads beyond the observation (``privileged``,
 ``AgentSpec.privileged``; empty for nothing).
+An outside agent's entry (``slice-bench run --agents module:factory``, or a policy scored with
+``slice-bench score``) has ``agent_origin``: its factory, the distribution and version that provide
+it, and whether the harness trained it (a scored policy's budget is the one its user stated); its
+kind, description and privileges come from its job records.
 
 The format is versioned (``schema_version``) and described by
 ``benchmarks/report/schemas/leaderboard.schema.json``; :func:`write` refuses to write a file that
@@ -43,7 +47,7 @@ from benchmarks.report import stats
 from slice_env.records import to_jsonable, write_json_atomic
 
 FORMAT = "slice-bench-leaderboard"
-SCHEMA_VERSION = "1.3.0"
+SCHEMA_VERSION = "1.4.0"
 SCHEMA_PATH = Path(__file__).resolve().parent / "schemas" / "leaderboard.schema.json"
 # Metrics aggregated with an IQM and its bootstrap CI (scores), and those summarised without (bookkeeping).
 SCORE_METRICS = ("mean_return", "normalized_score", "on_class_rate", "mean_abs_error_mm", "stop_rate")
@@ -168,9 +172,28 @@ def seed_row_from_job(record: Mapping[str, Any]) -> dict[str, Any]:
                 "identity": _entry_config(identity),
                 "hyperparameters": record.get("hyperparameters", {}),
                 "env": record.get("env", {}),
+                "agent_origin": spec.agent_origin,
             },
         }
     )
+
+
+ORIGIN_FIELDS = (
+    "factory",
+    "entry_point",
+    "distribution",
+    "version",
+    "module_sha256",
+    "trained_by_harness",
+    "budget_stated_by_user",
+)
+"""What an entry's ``agent_origin`` holds (the job's ``agent_origin`` less how to load it again)."""
+
+
+def _origin_of_entry(origin: Mapping[str, Any]) -> dict[str, Any]:
+    out = {k: origin.get(k) for k in ORIGIN_FIELDS if k in origin}
+    out.setdefault("trained_by_harness", True)
+    return out
 
 
 def _stable_hyperparameters(h: Mapping[str, Any]) -> Any:
@@ -307,10 +330,13 @@ def assemble(
         if len(set(seeds)) != len(seeds):
             raise LeaderboardError(f"({agent}, {env_id}, budget {budget}) has seed(s) twice: {seeds}")
         first = group[0]["_entry"]
-        try:
-            spec = get_spec(agent)
-        except UnknownAgentError:  # a merged leaderboard may hold agents this checkout does not register
-            spec = None
+        origin = first.get("agent_origin")
+        spec = None
+        if origin is None:
+            try:
+                spec = get_spec(agent)
+            except UnknownAgentError:  # a merged leaderboard may hold agents this checkout does not register
+                spec = None
         machines = {
             _hash([r["provenance"]["machine"].get(k) for k in ("cpu_model", "cpu_count", "hostname")]): {
                 k: r["provenance"]["machine"].get(k) for k in ("hostname", "cpu_model", "cpu_count", "platform")
@@ -321,9 +347,10 @@ def assemble(
         entries.append(
             {
                 "agent": agent,
-                "agent_kind": spec.kind if spec else "unregistered",
-                "agent_description": spec.description if spec else "",
-                "privileged": spec.privileged if spec else "",
+                "agent_kind": spec.kind if spec else (origin or {}).get("kind") or "unregistered",
+                "agent_description": spec.description if spec else (origin or {}).get("description") or "",
+                "privileged": spec.privileged if spec else (origin or {}).get("privileged") or "",
+                **({"agent_origin": _origin_of_entry(origin)} if origin is not None else {}),
                 "env_id": env_id,
                 "budget": budget,
                 "eval_episodes": int(first["identity"]["eval_episodes"]),

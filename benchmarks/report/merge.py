@@ -26,9 +26,22 @@ def _rows_of(board: Mapping[str, Any]) -> list[dict[str, Any]]:
         }
         for s in e["seeds"]:
             row = {k: v for k, v in s.items() if k != "normalized_score"}
-            row["_entry"] = {"identity": identity, "hyperparameters": e["hyperparameters"], "env": e["env"]}
+            row["_entry"] = {
+                "identity": identity,
+                "hyperparameters": e["hyperparameters"],
+                "env": e["env"],
+                "agent_origin": _origin_of(e),
+            }
             rows.append(row)
     return rows
+
+
+def _origin_of(entry: Mapping[str, Any]) -> dict[str, Any] | None:
+    """An entry's ``agent_origin`` with its kind and description (what ``assemble`` reads back)."""
+    origin = entry.get("agent_origin")
+    if origin is None:
+        return None
+    return {**origin, "kind": entry["agent_kind"], "description": entry["agent_description"]}
 
 
 OUTCOME_METRICS = (

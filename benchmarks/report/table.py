@@ -42,9 +42,19 @@ def privileged(entry: Mapping[str, Any]) -> str:
         return ""
 
 
+SCORED = " (scored)"
+"""After the name of an agent that the harness did not train (``slice-bench score``: its budget as stated)."""
+
+
+def scored(entry: Mapping[str, Any]) -> bool:
+    """Whether the harness did not train the entry's agent (a policy scored with ``slice-bench score``)."""
+    return (entry.get("agent_origin") or {}).get("trained_by_harness") is False
+
+
 def agent_label(entry: Mapping[str, Any]) -> str:
-    """The agent's name, with :data:`PRIVILEGE_MARK` when it reads more than the observation."""
-    return entry["agent"] + (PRIVILEGE_MARK if privileged(entry) else "")
+    """The agent's name, with :data:`PRIVILEGE_MARK` when it reads more than the observation and
+    :data:`SCORED` when the harness did not train it."""
+    return entry["agent"] + (PRIVILEGE_MARK if privileged(entry) else "") + (SCORED if scored(entry) else "")
 
 
 def privilege_note(board: Mapping[str, Any], env_id: str) -> str | None:
@@ -261,6 +271,8 @@ def format_markdown(
 def format_table(board: Mapping[str, Any]) -> str:
     """Markdown tables, one per env, ranked (:func:`format_markdown`); then duplicates and failures."""
     lines = [f"leaderboard ({board['scale']}): {board['note']}", "", format_markdown(board, "##", escape=False)]
+    if any(SCORED in row["agent"] for env in {e["env_id"] for e in board["entries"]} for row in table_rows(board, env)):
+        lines.append(f"{SCORED.strip()}: scored with slice-bench score, trained outside the harness; budget as stated")
     if board["duplicates"]:
         lines.append(f"{len(board['duplicates'])} duplicate seed result(s) kept once:")
         for d in board["duplicates"]:
