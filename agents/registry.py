@@ -489,7 +489,7 @@ def make_agent(name: str, env_id: str, overrides: Mapping[str, Any] | None = Non
     missing = [method for method in AGENT_METHODS if not callable(getattr(agent, method, None))]
     if missing:
         raise TypeError(
-            f"agent {spec.name!r}: its factory {spec.factory} returned a {type(agent).__name__}, not a "
+            f"agent {spec.name!r}: its factory {spec.factory} returned an object of type {type(agent).__name__}, not a "
             f"BenchmarkAgent: it has no {', '.join(missing)} (agents.registry.BenchmarkAgent lists what an agent needs)"
         )
     return agent

@@ -192,6 +192,7 @@ class LocalExecutor:
             raise
         finally:
             if channel is not None:
+                _drain(channel, progress)  # what came in with the last records
                 channel.close()
         pool.shutdown(wait=True)
 
@@ -318,6 +319,7 @@ class RayExecutor:
                 ray.cancel(ref, force=True)
             raise
         finally:
+            _drain_ray(channel, progress)  # what came in with the last records
             if channel is not None and not started_here:
                 channel.shutdown()
             if started_here:

@@ -17,6 +17,7 @@ every ``period_s`` (60 s by default, ``slice-bench run --progress-every``), so a
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -33,7 +34,19 @@ PROGRESS_MODES = ("auto", "bar", "lines", "off")
 TRAIN_SHARE = 0.95
 """For the run's estimate only: the share of a training job's time spent before its evaluation."""
 
+FALLBACK_SIZE = {"ncols": 120, "nrows": 40}
+"""The live display's size on a terminal that reports none (tqdm would hide every bar)."""
+
 Send = Callable[[dict[str, Any]], None]
+
+
+def _size(stream: Any) -> tuple[int, int]:
+    """The terminal's columns and lines behind ``stream`` (0 when it reports none)."""
+    try:
+        size = os.get_terminal_size(stream.fileno())
+    except (AttributeError, OSError, ValueError):
+        return 0, 0
+    return size.columns, size.lines
 
 
 class JobProgress:
@@ -181,6 +194,8 @@ class RunProgress:
             from tqdm.auto import tqdm
 
             self._tqdm = tqdm
+            # A terminal that reports no width (a pseudo-terminal nobody sized) would get empty bars.
+            self._width = {"dynamic_ncols": True} if all(_size(self.stream)) else FALLBACK_SIZE
             self._bar = tqdm(
                 total=self.total,
                 initial=self.done,
@@ -188,8 +203,8 @@ class RunProgress:
                 unit="job",
                 position=0,
                 file=self.stream,
-                dynamic_ncols=True,
                 bar_format="{desc} {n_fmt}/{total_fmt} |{bar}| {elapsed} elapsed{postfix}",
+                **self._width,
             )
 
     # ---------------------------------------------------------------------------------- events
@@ -209,12 +224,12 @@ class RunProgress:
             running.position = position
             running.slot = self._tqdm(
                 total=0,
-                desc=self._short(job.job_id),
+                desc=f"  {self._short(job.job_id)}: starting",
                 position=position,
                 leave=False,
                 file=self.stream,
-                dynamic_ncols=True,
-                bar_format="{desc} {postfix}",
+                bar_format="{desc}",
+                **self._width,
             )
         self.running[job.job_id] = running
         self.tick()
@@ -229,7 +244,9 @@ class RunProgress:
             running.phase_start = (float(event["time"]), float(event["done"]))
         running.event = dict(event)
         if running.slot is not None:
-            running.slot.set_postfix_str(self.describe(running), refresh=False)
+            running.slot.set_description_str(
+                f"  {self._short(running.job.job_id)}: {self.describe(running)}", refresh=False
+            )
         self.tick()
 
     def finished(self, job_id: str, wall_time_s: float = 0.0) -> None:
@@ -257,10 +274,11 @@ class RunProgress:
         if self.mode == "bar":
             if now - self._last_refresh >= 1.0:
                 self._last_refresh = now
-                self._bar.set_postfix_str(f", ETA {format_duration(self.eta_s())}", refresh=False)
+                self._bar.set_postfix_str(f"ETA {format_duration(self.eta_s())}", refresh=False)
                 self._bar.refresh()
                 for running in self.running.values():
-                    running.slot.set_postfix_str(self.describe(running), refresh=False)
+                    text = f"  {self._short(running.job.job_id)}: {self.describe(running)}"
+                    running.slot.set_description_str(text, refresh=False)
                     running.slot.refresh()
         elif self.mode == "lines" and now - self._last_block >= self.settings.period_s:
             self._last_block = now
