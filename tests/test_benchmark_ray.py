@@ -20,8 +20,9 @@ from pathlib import Path
 import pytest
 
 from benchmarks.cli import main
+from benchmarks.harness.executors import RayExecutor
 from benchmarks.harness.runner import run_benchmark
-from benchmarks.harness.spec import RunConfig
+from benchmarks.harness.spec import RunConfig, expand_jobs
 from benchmarks.report import leaderboard
 from benchmarks.report.publish import publish_run
 
@@ -96,6 +97,30 @@ def test_ray_executor_gives_the_local_executors_results(ray_cluster: str, tmp_pa
     # A rerun on Ray resumes like a local one: nothing left to do.
     again = run_benchmark(RunConfig(**CONFIG, executor="ray", address=ray_cluster, out=str(tmp_path / "ray")))
     assert again.ran == [] and len(again.skipped) == 4
+    # The tasks' progress comes back through a Ray queue, and the records are the same with it.
+    sink = _Sink()
+    records: list[dict] = []
+    RayExecutor(ray_cluster, workers=2, threads=1).run(expand_jobs(RunConfig(**CONFIG)), records.append, progress=sink)
+    assert {(e["job_id"], e["phase"]) for e in sink.events} >= {(f[:-5], "evaluate") for f in names}
+    for record in records:
+        local_record = json.loads((tmp_path / "local" / "jobs" / f"{record['job_id']}.json").read_text())
+        assert record["episodes"] == local_record["episodes"] and {*record, "run_id"} == set(local_record)
+
+
+class _Sink:
+    """Stands in for RunProgress: the events an executor hands it."""
+
+    def __init__(self) -> None:
+        self.events: list[dict] = []
+
+    def started(self, job: object) -> None:
+        pass
+
+    def update(self, event: dict) -> None:
+        self.events.append(event)
+
+    def tick(self) -> None:
+        pass
 
 
 def test_without_ray_the_executor_says_how_to_install_it(

@@ -235,8 +235,12 @@ class RunProgress:
         self.tick()
 
     def update(self, event: Mapping[str, Any]) -> None:
-        """A job's event (:class:`JobProgress`); events of jobs that are not running are ignored."""
-        running = self.running.get(str(event.get("job_id")))
+        """A job's event (:class:`JobProgress`). A job not yet started is started by its first event (Ray
+        decides when its tasks start); events of finished jobs are ignored."""
+        job_id = str(event.get("job_id"))
+        if job_id in self.waiting:
+            self.started(self.waiting[job_id])
+        running = self.running.get(job_id)
         if running is None:
             return
         previous = running.event
