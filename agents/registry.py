@@ -368,7 +368,7 @@ def _outside_spec(text: str) -> AgentSpec:
 
 @functools.cache
 def _load_outside(name: str | None, target: str, entry_point: str | None) -> AgentSpec:
-    label = repr(name or target) + (f" ({target})" if name else "")
+    label = f"{name or _default_name(target)!r} ({target})"
     obj = _import_target(label, target)
     if isinstance(obj, AgentSpec):
         spec = obj if name is None else replace(obj, name=name)

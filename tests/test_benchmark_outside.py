@@ -135,13 +135,15 @@ def test_outside_agents_by_module_attribute_and_entry_point(
     assert main(["run", "--list-agents"]) == 0
     listed = capsys.readouterr().out
     assert "sbtest_constant" in listed and "sbtest_agents:make_agent, from sbtest-dist 1.2.3" in listed
-    # A run of both kinds: the records and the entries name the factory and the version.
-    config = RunConfig(
-        agents=("sbtest_constant", "sbtest_scripted"), budgets=(24,), executor="inline", out="out", **TINY
-    )
+    # A run of each kind, at two budgets: the records and the entries name the factory and the version.
+    agents = ("sbtest_constant", "sbtest_scripted", "mine=sbtest_agents:make_agent")
+    config = RunConfig(agents=agents, budgets=(24, 48), executor="inline", out="out", **TINY)
     outcome = run_benchmark(config)
     assert not outcome.failed and sorted(outcome.ran) == [
+        "mine__SliceVegetable-v0__b24__s0",
+        "mine__SliceVegetable-v0__b48__s0",
         "sbtest_constant__SliceVegetable-v0__b24__s0",
+        "sbtest_constant__SliceVegetable-v0__b48__s0",
         "sbtest_scripted__SliceVegetable-v0__b0__s0",  # nothing to train: budget 0
     ]
     record = json.loads((agents_module / "out/jobs/sbtest_constant__SliceVegetable-v0__b24__s0.json").read_text())

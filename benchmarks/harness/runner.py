@@ -35,6 +35,7 @@ from benchmarks.harness.spec import (
     BenchmarkConfigError,
     JobSpec,
     RunConfig,
+    agent_ref,
     agent_spec,
     expand_jobs,
     failed_record,
@@ -199,7 +200,7 @@ def serve_on_the_way(pending: Sequence[JobSpec]) -> list[JobSpec]:
     for group in groups.values():
         group.sort(key=lambda j: j.budget)
         largest = group[-1]
-        agent = make_agent(largest.agent, largest.env_id, largest.overrides) if len(group) > 1 else None
+        agent = make_agent(agent_ref(largest), largest.env_id, largest.overrides) if len(group) > 1 else None
         try:
             same = getattr(agent, "same_training", None)
             served = [j for j in group[:-1] if same is not None and same(j.budget, largest.budget)]
@@ -256,6 +257,8 @@ def run_benchmark(
     started = utc_now()
     store = ResultStore(config.out)
     jobs, pending, skipped = plan_jobs(config, store)
+    unbuildable = [j for j in pending if j.agent in problems]
+    pending = [j for j in pending if j.agent not in problems]
     if config.on_the_way:
         pending = serve_on_the_way(pending)
     workers, threads = resolve_workers(config, len(pending))
@@ -264,8 +267,6 @@ def run_benchmark(
     run_id = f"{started.replace(':', '').replace('-', '').replace('+0000', 'Z')}-{platform.node()}-{os.getpid()}"
     if skipped:
         say(f"resuming: {len(skipped)} of {len(jobs)} jobs already done in {store.jobs_dir}")
-    unbuildable = [j for j in pending if j.agent in problems]
-    pending = [j for j in pending if j.agent not in problems]
     ran: list[str] = []
     failed: list[str] = []
     job_walls: list[float] = []

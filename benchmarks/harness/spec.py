@@ -309,6 +309,12 @@ def run_agents(config: RunConfig) -> tuple[str, ...]:
     return config.agents or default_agent_names()
 
 
+def agent_ref(job: JobSpec) -> str:
+    """What builds the job's agent again (``agents.registry.make_agent``): its name, or an outside
+    agent's ``agent_origin["ref"]`` (``NAME=module:attribute``, or its entry point's name)."""
+    return str(job.agent_origin["ref"]) if job.agent_origin and job.agent_origin.get("ref") else job.agent
+
+
 def agent_spec(agent: str) -> tuple[AgentSpec, AgentLoadError | None]:
     """The spec of one of a run's agents (``agents.registry.get_spec``), and ``None``; for an outside
     agent that cannot be loaded, a placeholder spec (``agents.registry.placeholder_spec``) and the error,

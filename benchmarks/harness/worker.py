@@ -5,7 +5,10 @@
 cross processes), evaluates it deterministically on the job's episode seeds
 (:func:`benchmarks.harness.evaluation.evaluate`), and returns the per-seed metrics, per-episode
 records, the agent's hyperparameters and the provenance (commit, package versions, machine, load
-average, times). A job that raises returns a ``failed`` record instead: the run goes on.
+average, times). A job that raises returns a ``failed`` record instead, its message naming the agent
+and where it failed (building it, ``train()``, the evaluation): the run goes on. While it runs, the
+job reports its progress to the ``progress`` channel it was given (``benchmarks.harness.progress``);
+an agent whose ``train`` takes ``progress`` reports through it too. The record never depends on it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from benchmarks.harness.spec import (
     JOB_FORMAT_VERSION,
     BudgetExceededError,
     JobSpec,
+    agent_ref,
     eval_episode_seeds,
     train_seed,
 )
@@ -172,7 +176,7 @@ def run_job(
         make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
         trains, shared = True, None
         if build is None:
-            name = spec.agent_origin["ref"] if spec.agent_origin else spec.agent
+            name = agent_ref(spec)
             registered = get_spec(name)
             agent = make_agent(name, spec.env_id, spec.overrides)
             trains, shared = registered.trains, registered.shared_training
