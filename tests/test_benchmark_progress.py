@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from benchmarks.harness.executors import InlineExecutor, LocalExecutor
 from benchmarks.harness.progress import JobProgress, ProgressSettings, RunProgress, format_duration
 from benchmarks.harness.runner import run_benchmark
@@ -74,6 +76,8 @@ def test_the_run_shows_phases_rates_and_estimates() -> None:
     view.update({**base, "phase": "train", "done": 50, "total": 100, "env_steps": 50, "time": 10.0})
     running = view.running[first.job_id]
     assert view.describe(running) == "train 50/100 env steps (50 %), 10/s, ETA 5s"
+    # Before any job finished: the running job's pace (5 s for 47.5 % of its 10 s hint) over what is left.
+    assert view.eta_s() == pytest.approx(5.0 / (0.475 * 10.0) * (30.0 + 10.0 * 0.525))
     clock.now += 59.0
     view.tick()
     assert stream.getvalue() == ""  # a block once a period only

@@ -31,6 +31,8 @@ EVENT_INTERVAL_S = 1.0
 """A job sends at most one event per this many seconds (and every change of phase or unit)."""
 PROGRESS_MODES = ("auto", "bar", "lines", "off")
 """``auto``: ``bar`` on a terminal, else ``lines``; ``off``: nothing."""
+MIN_FRACTION = 0.1
+"""Before any job has finished, the run's estimate waits for a running job this far along."""
 TRAIN_SHARE = 0.95
 """For the run's estimate only: the share of a training job's time spent before its evaluation."""
 
@@ -148,6 +150,8 @@ class _Running:
     event: dict[str, Any] | None = None
     phase_start: tuple[float, float] | None = None
     """(worker time, done) at the phase's first event: the phase's rate is measured from there."""
+    work_start: float | None = None
+    """Worker time of its first event past ``setup`` (the running pace leaves the start-up out)."""
     slot: Any = None
     """The job's tqdm bar (bar mode)."""
     position: int = 0
@@ -246,6 +250,8 @@ class RunProgress:
         previous = running.event
         if previous is None or (previous["phase"], previous["unit"]) != (event["phase"], event["unit"]):
             running.phase_start = (float(event["time"]), float(event["done"]))
+        if running.work_start is None and event["phase"] != "setup":
+            running.work_start = float(event["time"])
         running.event = dict(event)
         if running.slot is not None:
             running.slot.set_description_str(
@@ -331,16 +337,19 @@ class RunProgress:
 
     def eta_s(self) -> float | None:
         """Seconds until the run's last job ends, roughly: the work left in cost hints, times how long
-        the finished jobs took against their hints (before any finished: the running ones' pace), over
-        the workers. ``None`` before there is anything to go by."""
-        now = self.clock()
+        the finished jobs took against their hints (before any finished: the pace of the running ones
+        a tenth done or more, start-up left out), over the workers. ``None`` before there is anything
+        to go by."""
         if self._cost_done > 0:
             pace = self._wall_done / self._cost_done
         else:
             paces = [
-                (now - r.started) / (self._fraction(r) * r.job.cost_hint_s)
+                (float(r.event["time"]) - r.work_start) / (self._fraction(r) * r.job.cost_hint_s)
                 for r in self.running.values()
-                if self._fraction(r) > 0.02 and r.job.cost_hint_s > 0
+                if r.event is not None
+                and r.work_start is not None
+                and self._fraction(r) >= MIN_FRACTION
+                and r.job.cost_hint_s > 0
             ]
             if not paces:
                 return 0.0 if not self.running and not self.waiting else None
