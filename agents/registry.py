@@ -126,7 +126,7 @@ AGENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 """What an agent's name may be: it names its job files (``<agent>__<env>__b<budget>__s<seed>.json``)."""
 ORIGIN_IDENTITY = ("factory", "entry_point", "distribution", "version", "module_sha256", "trained_by_harness")
 """The entries of :attr:`AgentSpec.origin` that decide a job's result (its fingerprint covers them); the
-others (``ref``, ``kind``, ``description``) say how to load it and what it is."""
+others (``ref``, ``kind``, ``description``, ``privileged``) say how to load it and what it is."""
 
 AgentKind = Literal["reference", "model-free", "model-based"]
 ScoreReference = Literal["floor", "ceiling"]
@@ -175,7 +175,8 @@ class AgentSpec:
     """``None`` for the agents registered here; for an outside agent (set by :func:`get_spec`): ``ref``
     (what loads it again, in a worker), ``factory`` (the ``module:attribute`` named), ``entry_point``,
     ``distribution`` and ``version`` (the installed package that provides it, or ``None``),
-    ``module_sha256`` (of the factory's module file), ``kind``, ``description``, ``trained_by_harness``."""
+    ``module_sha256`` (of the factory's module file), ``kind``, ``description``, ``privileged``,
+    ``trained_by_harness``."""
 
     def __post_init__(self) -> None:
         if ":" not in self.factory:
@@ -405,6 +406,7 @@ def _load_outside(name: str | None, target: str, entry_point: str | None) -> Age
         "module_sha256": module_sha256,
         "kind": spec.kind,
         "description": spec.description,
+        "privileged": spec.privileged,
         "trained_by_harness": True,
     }
     return replace(spec, origin=origin)

@@ -70,7 +70,7 @@ def test_the_worked_example_runs_scores_and_merges(
         "--arm-visual",
         "primitive",
     ]
-    run = ["run", "--agents", "my_agent:make_agent", *tiny, "--workers", "1", "--bootstrap-reps", "100"]
+    run = ["run", "--agents", "my_agent:make_agent", "naive", *tiny, "--workers", "1", "--bootstrap-reps", "100"]
     assert main([*run, "--progress", "off", "--out", "runs/my_agent"]) == 0
     capsys.readouterr()
     record = json.loads((tmp_path / "runs/my_agent/jobs/my_agent__SliceVegetable-v0__b48__s0.json").read_text())
@@ -116,3 +116,11 @@ def test_the_worked_example_runs_scores_and_merges(
     assert main(["leaderboard", "show", "runs/merged/leaderboard.json"]) == 0
     shown = capsys.readouterr().out
     assert "| my_ppo (scored) | 64 |" in shown and "(scored): scored with slice-bench score" in shown
+    # The scored entry is paired with naive, episode by episode, as every entry is (the committed
+    # board pairs once its seeds carry their episodes; the run's own naive does here).
+    pair = ["leaderboard", "merge", "runs/my_agent/leaderboard.json", "runs/my_ppo/leaderboard.json"]
+    assert main([*pair, "--out", "runs/mine/leaderboard.json"]) == 0
+    mine = {e["agent"]: e for e in leaderboard.load(tmp_path / "runs/mine/leaderboard.json")["entries"]}
+    paired = mine["my_ppo"]["paired_difference"]
+    assert paired["against"] == {"agent": "naive", "budget": 0} and paired["n_pairs"] == 2 and paired["n_seeds"] == 1
+    assert paired["per_vegetable"] and mine["my_agent"]["paired_difference"]["n_pairs"] == 2

@@ -217,6 +217,7 @@ def score_policy(
         "module_sha256": module_sha256,
         "kind": kind,
         "description": description or f"scored policy {made_by}: trained outside the harness, budget as stated",
+        "privileged": "",
         "trained_by_harness": False,
         "budget_stated_by_user": int(budget),
     }

@@ -26,6 +26,7 @@ def _rows_of(board: Mapping[str, Any]) -> list[dict[str, Any]]:
         }
         for s in e["seeds"]:
             row = {k: v for k, v in s.items() if k != "normalized_score"}
+            row.setdefault("episodes", None)  # a board older than 1.3.0 kept none: nothing to pair them on
             row["_entry"] = {
                 "identity": identity,
                 "hyperparameters": e["hyperparameters"],
@@ -41,7 +42,12 @@ def _origin_of(entry: Mapping[str, Any]) -> dict[str, Any] | None:
     origin = entry.get("agent_origin")
     if origin is None:
         return None
-    return {**origin, "kind": entry["agent_kind"], "description": entry["agent_description"]}
+    return {
+        **origin,
+        "kind": entry["agent_kind"],
+        "description": entry["agent_description"],
+        "privileged": entry.get("privileged", ""),
+    }
 
 
 OUTCOME_METRICS = (
