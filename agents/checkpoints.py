@@ -4,6 +4,7 @@ The training stages (``agents.training``) write one folder each::
 
     CKPT_DIR/detector/{last.pt, best.pt, log.csv}     SegmentationNet (agents.detection)
     CKPT_DIR/embedding/{last.pt, best.pt, log.csv}    EmbeddingModel, psi and its heads (agents.embedding)
+    CKPT_DIR/length/{last.pt, best.pt, log.csv}       LengthNet, the cuttable length (agents.length)
     CKPT_DIR/forward/{last.pt, best.pt, log.csv}      ForwardModel phi (agents.forward_model), with psi
                                                       when psi was fine-tuned with phi
 
@@ -41,20 +42,24 @@ from agents.data import manifest_fingerprint
 from agents.detection import DetectorConfig, SegmentationNet
 from agents.embedding import EmbeddingConfig, EmbeddingModel
 from agents.forward_model import ForwardConfig, ForwardModel
+from agents.length import LengthConfig, LengthNet
 from slice_env.atomic import atomic_write
 from slice_env.records import package_versions
 
 CHECKPOINT_FORMAT = "slice-bench/checkpoint"
-CHECKPOINT_VERSIONS: dict[str, int] = {"detector": 1, "embedding": 2, "forward": 2}
+CHECKPOINT_VERSIONS: dict[str, int] = {"detector": 1, "embedding": 2, "length": 1, "forward": 3}
 """The format version of each stage's checkpoints. It goes up with every change to what a stage's
 file holds: its model's layers (the state dict), its config's fields, or its entries; a file of
 another version is refused with the retrain command, unless ``EXACT_UPGRADES`` reads it as the same model. Embedding version 2: no
 ``remaining_length_head``. Forward version 2: phi without the ``end_out`` layer,
-``teacher_forcing_fraction``, a fine-tuned psi stored as ``embedding_model``."""
+``teacher_forcing_fraction``, a fine-tuned psi stored as ``embedding_model``. Forward version 3:
+phi's end model reads the cuttable length off the length stage (``end_model="estimate"``, no
+``cuttable_out`` head) and holds the cuts' execution error (``cut_offset_m``, ``cut_std_m``)."""
 LAST_NAME, BEST_NAME, LOG_NAME = "last.pt", "best.pt", "log.csv"
 RETRAIN_HINTS: dict[str, str] = {
     "detector": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage detector`",
     "embedding": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage embedding`",
+    "length": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage length`",
     "forward": "retrain it with `slice-bench train-forward --data DIR --checkpoint CKPT_DIR`",
 }
 """The command that writes each stage's checkpoints, for error messages."""
@@ -411,6 +416,18 @@ def load_detector(path: str | Path, allow_version_mismatch: bool = False) -> Seg
     return detector_from(read_stage(path, "detector", allow_version_mismatch))
 
 
+def length_net_from(checkpoint: Checkpoint) -> LengthNet:
+    """The cuttable-length net (eval mode, its calibration included) of a length checkpoint."""
+    net = LengthNet(checkpoint.model_config(LengthConfig))
+    load_state(net, checkpoint.payload["model_state"], checkpoint.path)
+    return net.eval()
+
+
+def load_length_net(path: str | Path, allow_version_mismatch: bool = False) -> LengthNet:
+    """The trained cuttable-length net (eval mode) from a ``CKPT_DIR``, its ``length/`` folder or a file."""
+    return length_net_from(read_stage(path, "length", allow_version_mismatch))
+
+
 def load_embedding_model(path: str | Path, allow_version_mismatch: bool = False) -> EmbeddingModel:
     """The trained psi and heads (eval mode) from a ``CKPT_DIR``, its ``embedding/`` folder or a file."""
     return embedding_model_from(read_stage(path, "embedding", allow_version_mismatch))
@@ -444,12 +461,14 @@ class PerceptionModels:
         embedding_model: psi and its heads.
         image_size: side of the images psi was trained on (``None`` when not recorded).
         camera: their camera.
+        length: the cuttable-length net, ``None`` when the directory has no ``length/`` stage.
     """
 
     detector: SegmentationNet
     embedding_model: EmbeddingModel
     image_size: int | None
     camera: str | None
+    length: LengthNet | None = None
 
 
 @dataclass(frozen=True)
@@ -469,27 +488,42 @@ class PlannerModels:
 
 
 def load_perception_models(checkpoint_dir: str | Path, allow_version_mismatch: bool = False) -> PerceptionModels:
-    """The detector and psi of a ``CKPT_DIR`` (each ``best.pt`` read once), with psi's image size and camera.
+    """The detector, psi and (when the directory has one) the length net of a ``CKPT_DIR``, each
+    ``best.pt`` read once, with psi's image size and camera.
 
     Raises:
-        CheckpointError: a stage is missing or unusable.
+        CheckpointError: a stage is missing or unusable, or the length net read another detector's
+            probabilities than the one beside it now.
     """
     embedding = read_stage(checkpoint_dir, "embedding", allow_version_mismatch)
     detector = load_detector(checkpoint_dir, allow_version_mismatch)
     record = embedding.dataset
-    return PerceptionModels(detector, embedding_model_from(embedding), record.get("image_size"), record.get("camera"))
+    length = None
+    if (Path(checkpoint_dir) / "length" / BEST_NAME).is_file():
+        stage = read_stage(checkpoint_dir, "length", allow_version_mismatch)
+        check_upstream(stage.path, stage.upstream, {"detector": model_fingerprint(detector.state_dict())}, "length")
+        length = length_net_from(stage)
+    return PerceptionModels(
+        detector, embedding_model_from(embedding), record.get("image_size"), record.get("camera"), length
+    )
 
 
 def load_planner_models(checkpoint_dir: str | Path, allow_version_mismatch: bool = False) -> PlannerModels:
     """The detector, psi and phi of a ``CKPT_DIR`` holding all three stages, each ``best.pt`` read once.
 
     Raises:
-        CheckpointError: a stage is missing or unusable, or phi was trained on another psi or
+        CheckpointError: a stage is missing or unusable (the length net included: the planner
+            reads what is left of the piece with it), or phi was trained on another psi or
             detector than the ones in the directory now (they were retrained since).
     """
     perception = load_perception_models(checkpoint_dir, allow_version_mismatch)
     forward = read_stage(checkpoint_dir, "forward", allow_version_mismatch)
     phi, finetuned = forward_models_from(forward)
+    if perception.length is None:
+        raise CheckpointError(
+            f"{Path(checkpoint_dir) / 'length'}: no cuttable-length net, which the planner reads the end of the "
+            f"piece with; {retrain_hint('length')}"
+        )
     current = {"embedding": model_fingerprint(perception.embedding_model.state_dict())}
     if "detector" in forward.upstream:
         current["detector"] = model_fingerprint(perception.detector.state_dict())

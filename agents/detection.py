@@ -357,11 +357,18 @@ class BoxDetector(nn.Module):
         chunk_size: images per forward pass (bounds peak memory on large batches).
     """
 
-    def __init__(self, net: SegmentationNet, config: DetectorConfig | None = None, chunk_size: int = 32) -> None:
+    def __init__(
+        self,
+        net: SegmentationNet,
+        config: DetectorConfig | None = None,
+        chunk_size: int = 32,
+        probabilities: Sequence[str] = (),
+    ) -> None:
         super().__init__()
         self.net = net
         self.config = config or net.config
         self.chunk_size = chunk_size
+        self.probability_classes = [DETECTOR_CLASSES.index(name) for name in probabilities]
 
     @torch.no_grad()
     def probabilities(self, pixels: torch.Tensor) -> torch.Tensor:
@@ -387,10 +394,12 @@ class BoxDetector(nn.Module):
         Returns:
             ``(held_piece, new_slice, knife, tongs)`` int32 ``[B, 4]``, ``slices`` int32
             ``[B, max_slices, 4]``, ``occluded`` bool ``[B, 2, 2]`` (see ``boxes_from_classes``) and
-            the class map uint8 ``[B, H, W]`` (per-pixel argmax).
+            the class map uint8 ``[B, H, W]`` (per-pixel argmax); with ``probabilities``, also those
+            classes' probabilities ``[B, len(probabilities), H, W]`` (float32).
         """
+        probs = self.probabilities(pixels)
         # max(...).indices is argmax (the first maximum) at a sixth of argmax's cost along dim 1 on CPU.
-        classes = self.probabilities(pixels).max(dim=1).indices.to(torch.uint8)
+        classes = probs.max(dim=1).indices.to(torch.uint8)
         per_image = [boxes_from_classes(c, self.config) for c in classes.numpy()]
         b = pixels.shape[0]
 
@@ -403,6 +412,8 @@ class BoxDetector(nn.Module):
         slices = stack("slices", (self.config.max_slices, 4), np.int32)
         occluded = stack("occluded", (2, 2), np.bool_)
         assert all(t.shape[0] == b for t in (*single, slices, occluded))
+        if self.probability_classes:
+            return (*single, slices, occluded, classes, probs[:, self.probability_classes].contiguous())
         return (*single, slices, occluded, classes)
 
 
@@ -429,13 +440,16 @@ class SliceDetector(DirectTensorDictModule):
         ``("boxes", "tongs")``: int32 ``[B, 4]`` ``(x0, y0, x1, y1)``, exclusive ``x1, y1``, ``-1``
         when not found; ``("boxes", "slices")``: int32 ``[B, max_slices, 4]`` older slices, -1
         padded; ``"occluded"``: bool ``[B, 2, 2]`` (held piece / newest slice x knife / tongs);
-        ``"segmentation"``: uint8 ``[B, H, W]`` predicted ``DETECTOR_CLASSES`` map.
+        ``"segmentation"``: uint8 ``[B, H, W]`` predicted ``DETECTOR_CLASSES`` map; with
+        ``probabilities``, ``"detector_probs"``: float32 ``[B, len(probabilities), H, W]`` those
+        classes' per-pixel probabilities (what ``agents.length`` reads).
 
     Args:
         net: a trained ``SegmentationNet``.
         config: box-extraction rules (default: the net's).
         in_key: where to read the image (e.g. ``"pixels_after"`` on dataset rows).
         out_prefix: the key the boxes are nested under.
+        probabilities: ``DETECTOR_CLASSES`` names whose probability maps to write too.
     """
 
     def __init__(
@@ -444,9 +458,12 @@ class SliceDetector(DirectTensorDictModule):
         config: DetectorConfig | None = None,
         in_key: str = "pixels",
         out_prefix: str = "boxes",
+        probabilities: Sequence[str] = (),
     ) -> None:
         out_keys = [(out_prefix, k[1]) if isinstance(k, tuple) else k for k in DETECTOR_OUT_KEYS]
-        super().__init__(BoxDetector(net, config), in_keys=[in_key], out_keys=out_keys)
+        if probabilities:
+            out_keys.append("detector_probs")
+        super().__init__(BoxDetector(net, config, probabilities=probabilities), in_keys=[in_key], out_keys=out_keys)
 
 
 class _CopyTensors(nn.Module):

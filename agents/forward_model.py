@@ -11,13 +11,19 @@ Architecture: the action enters as two features, the normalised command ``a`` in
 (``gymnasium.wrappers.RescaleAction``'s map onto 0.4-8 cm) and ``log`` of the commanded
 thickness (the classes are logarithmic); a ReLU MLP on ``[z°, features]`` feeds the linear
 outputs: the change of the held piece's embedding (``ẑ° = z° + Δ``: one cut changes the held
-piece a little) and the slice embedding. The end logits (``ForwardConfig.end_model``) come by
-default from the env's own rules on a reading of the held piece, what it can still give
-``ĉ(z°)``: STOP when the command exceeds ``ĉ``, the last slice when it exceeds ``ĉ`` less the
-smallest command. The collection's STOP commands exceed what is left by a margin
-(by at least 5 mm in ``agents.data``'s collection), so end logits learned by the MLP alone
-(``end_model="mlp"``, its own output layer ``end_out``) never see the boundary the planner
-works at.
+piece a little) and the slice embedding.
+
+The end probabilities (``ForwardConfig.end_model``) come by default from the env's own rules
+on an estimate of what the held piece can still give, ``ĉ`` with its standard deviation (the
+perception's ``agents.length`` reading of the image, ``end_model="estimate"``): a cut comes out
+as the command plus the execution error (its mean ``cut_offset_m`` and spread ``cut_std_m`` per
+vegetable, measured on the training collection's slices); it is a STOP when it exceeds ``ĉ``,
+and the last slice when it leaves less than the smallest command. With ``ĉ`` and the cut both
+Gaussian, ``P(STOP) = Φ((a + offset - ĉ) / s)`` and ``P(last | no STOP)`` follow in closed form
+(``end_logits_of``), ``s² = σ_ĉ² + cut_std²``; each imagined cut takes its expected thickness off
+``ĉ`` and adds its variance. ``end_model="mlp"`` instead learns both end logits from the trunk
+(its own output layer ``end_out``); the collection's STOP commands never show it the boundary
+the planner works at as sharply.
 
 ``LatentReward`` turns a prediction into the env's reward: the slice's thickness read off ẑˢ by
 the embedding model's thickness estimate (the ordinal head's mean) and the vegetable's nominal
@@ -33,12 +39,17 @@ from typing import Any, ClassVar
 
 import torch
 from tensordict.nn import TensorDictModule
-from torch import nn
+from torch import nn, special
 
 from agents.embedding import OrdinalSliceHead
+from slice_env.labels import VegetableType
+from slice_env.scene import NUM_SLICE_POOL
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, DEFAULT_CLOSENESS_LOG_STD
 
 _LOG_CM = math.log(0.01)
+DEFAULT_CUT_STD_M = 0.0007
+"""The spread of a cut's error (m) before ``ForwardModel.set_cut_error`` has seen cuts (the env's
+measured spread, tracking noise and mount bias together, is 0.6-0.75 mm)."""
 
 
 def action_to_thickness_m(action: torch.Tensor) -> torch.Tensor:
@@ -65,28 +76,19 @@ class ForwardConfig:
     """Hidden layers of the MLP."""
     residual_held: bool = True
     """Predict the held piece's next embedding as ``z° + Δ`` (a cut changes it a little) rather than afresh."""
-    end_model: str = "cuttable"
-    """How phi predicts the episode's end. ``"mlp"``: both end logits from the trunk.
-    ``"cuttable"``: a head reads what the held piece can still give, ``ĉ(z°)`` (fitted to the
-    collection's remaining lengths on the observed z°), and the env's own rule makes the logits: a STOP
-    when the commanded thickness exceeds ``ĉ``, the last slice when it exceeds ``ĉ`` less the
-    smallest command, each logistic in the excess with the width ``end_width_mm`` (+ ``end_width_rel``
-    of ``ĉ``, added in quadrature): how precisely ĉ is read."""
-    end_width_mm: float = 3.0
-    """``end_model="cuttable"``: the end logits' absolute width (mm)."""
-    end_width_rel: float = 0.1
-    """``end_model="cuttable"``: the end logits' width relative to ``ĉ`` (a long piece's length is
-    read less precisely)."""
+    end_model: str = "estimate"
+    """How phi predicts the episode's end. ``"estimate"``: from the env's own rules on the
+    perception's estimate of the cuttable length and its std (``end_logits_of``; nothing learned but
+    the execution error's mean and spread, ``cut_offset_m`` / ``cut_std_m``). ``"mlp"``: both end
+    logits from the trunk (an ablation)."""
 
-    END_MODELS: ClassVar[tuple[str, ...]] = ("mlp", "cuttable")
+    END_MODELS: ClassVar[tuple[str, ...]] = ("mlp", "estimate")
 
     def __post_init__(self) -> None:
         if min(self.embedding_dim, self.hidden, self.layers) < 1:
             raise ValueError("embedding_dim, hidden and layers must be positive")
         if self.end_model not in self.END_MODELS:
             raise ValueError(f"end_model must be one of {self.END_MODELS}, got {self.end_model!r}")
-        if not (self.end_width_mm > 0 and self.end_width_rel >= 0):
-            raise ValueError("end_width_mm must be positive and end_width_rel non-negative")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``ForwardConfig(**d)`` inverts it."""
@@ -104,9 +106,10 @@ class ForwardModel(nn.Module):
         trunk: the ReLU MLP on ``[z°, action features]``.
         held_out, slice_out: its linear outputs, the held piece's change and the slice embedding.
         end_out: the end logits' linear output with ``end_model="mlp"``, else ``None``.
-        cuttable_out: the MLP head of ``log ĉ`` with ``end_model="cuttable"`` (absent otherwise).
         stop_embedding: the learned embedding of "no slice" (the training target of ẑˢ when an
             action made none).
+        cut_offset_m, cut_std_m: ``[2]`` per ``VegetableType``, the mean and the spread of a cut's
+            actual thickness less its command (buffers, saved; ``set_cut_error`` fits them).
     """
 
     def __init__(self, config: ForwardConfig | None = None) -> None:
@@ -123,10 +126,9 @@ class ForwardModel(nn.Module):
         self.slice_out = nn.Linear(width, d)
         self.end_out = nn.Linear(width, len(END_EVENTS)) if config.end_model == "mlp" else None
         self.stop_embedding = nn.Parameter(torch.zeros(d))
-        if config.end_model == "cuttable":
-            # log ĉ (cm) from z°; the logits' widths are settings (ForwardConfig.end_width_*).
-            self.cuttable_out = nn.Sequential(nn.Linear(d, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 1))
-            self.register_buffer("end_margin_m", torch.tensor([0.0, ACTION_LOW_M]), persistent=False)
+        n = len(VegetableType)
+        self.register_buffer("cut_offset_m", torch.zeros(n))
+        self.register_buffer("cut_std_m", torch.full((n,), DEFAULT_CUT_STD_M))
 
     @staticmethod
     def action_features(action: torch.Tensor) -> torch.Tensor:
@@ -138,7 +140,9 @@ class ForwardModel(nn.Module):
         """The trunk's output ``[B, hidden]`` (what the outputs read)."""
         return self.trunk(torch.cat([held, self.action_features(action.to(held.dtype))], dim=-1))
 
-    def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        self, held: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Predicts one step.
 
         Args:
@@ -146,30 +150,90 @@ class ForwardModel(nn.Module):
             action: ``[B, 1]`` the normalised command a_t in [-1, 1].
 
         Returns:
-            ``(next_held [B, D], slice [B, D], end_logits [B, 2])``, the logits of ``END_EVENTS``.
+            ``(next_held [B, D], slice [B, D], end_logits)``: the logits ``[B, 2]`` of ``END_EVENTS``
+            with ``end_model="mlp"``; ``None`` with ``"estimate"``, whose logits need the estimate
+            of what is left (``end_logits_of``).
         """
         h = self.hidden(held, action)
         delta = self.held_out(h)
         next_held = held + delta if self.config.residual_held else delta
-        if self.end_out is None:  # end_model="cuttable"
-            return next_held, self.slice_out(h), self.end_logits_of(self.cuttable_m(held), action)
-        return next_held, self.slice_out(h), self.end_out(h)
+        return next_held, self.slice_out(h), None if self.end_out is None else self.end_out(h)
 
-    def log_cuttable(self, held: torch.Tensor) -> torch.Tensor:
-        """``[B, 1]`` ``log(ĉ / 1 cm)``, what the held piece can still give, read off z° (``end_model="cuttable"``)."""
-        return self.cuttable_out(held)
+    # -------------------------------------------------------------- the end of the piece
+    @torch.no_grad()
+    def set_cut_error(self, commanded_m: torch.Tensor, actual_m: torch.Tensor, vegetable: torch.Tensor) -> None:
+        """Fits ``cut_offset_m`` and ``cut_std_m`` to cuts that made a slice (commanded and actual
+        thickness, vegetable kind); a kind without cuts keeps offset 0 and ``DEFAULT_CUT_STD_M``."""
+        error = (actual_m - commanded_m).double()
+        for kind in range(len(VegetableType)):
+            e = error[vegetable.long() == kind]
+            e = e[torch.isfinite(e)]
+            self.cut_offset_m[kind] = float(e.mean()) if e.numel() else 0.0
+            self.cut_std_m[kind] = float(e.std()) if e.numel() > 1 else DEFAULT_CUT_STD_M
 
-    def cuttable_m(self, held: torch.Tensor) -> torch.Tensor:
-        """``[B, 1]`` what the held piece can still give (m), ``ĉ``."""
-        return self.log_cuttable(held).exp() * 0.01
+    def expected_cut_m(self, action: torch.Tensor, vegetable: torch.Tensor) -> torch.Tensor:
+        """``[B, 1]`` the thickness a cut of normalised command ``action`` ``[B, 1]`` is expected to take off."""
+        offset = self.cut_offset_m.to(action.dtype)[vegetable.long().reshape(-1)].view(-1, 1)
+        return action_to_thickness_m(action) + offset
 
-    def end_logits_of(self, cuttable_m: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``[B, 2]`` end logits of ``end_model="cuttable"``: ``(t(a) - ĉ + margin) / width``, with
-        margin 0 for STOP and the smallest command for the last slice (the env's rules), and
-        ``width = sqrt(end_width_mm^2 + (end_width_rel ĉ)^2)``."""
-        excess = action_to_thickness_m(action.to(cuttable_m.dtype)) - cuttable_m + self.end_margin_m
-        width = torch.sqrt((self.config.end_width_mm * 1e-3) ** 2 + (self.config.end_width_rel * cuttable_m) ** 2)
-        return excess / width
+    def cut_variance_m2(self, vegetable: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """``[B, 1]`` the variance a cut adds to what is known of the rest."""
+        return (self.cut_std_m.to(dtype)[vegetable.long().reshape(-1)] ** 2).view(-1, 1)
+
+    def end_logits_of(
+        self, cuttable_m: torch.Tensor, cuttable_var_m2: torch.Tensor, action: torch.Tensor, vegetable: torch.Tensor
+    ) -> torch.Tensor:
+        """``[B, 2]`` the logits of STOP and of the last slice given no STOP (``end_model="estimate"``).
+
+        With the cuttable length ``c ~ N(ĉ, var)`` and the cut ``t = a + offset + e``, ``e ~ N(0,
+        cut_std²)``: ``P(STOP) = P(t > c) = Φ(z0)`` and the last slice ``P(c - t < L) = Φ(zL)``
+        (``L`` the smallest command), with ``z = (a + offset + margin - ĉ) / s`` and ``s² = var +
+        cut_std²``; ``P(last | no STOP) = (Φ(zL) - Φ(z0)) / (1 - Φ(z0))``, so that the chance the
+        episode goes on, ``(1 - P(STOP)) (1 - P(last | no STOP))``, is ``1 - Φ(zL)``.
+
+        Args:
+            cuttable_m, cuttable_var_m2: ``[B, 1]`` the estimate and its variance before the cut.
+            action: ``[B, 1]`` normalised commands.
+            vegetable: ``[B]`` or ``[B, 1]`` ``VegetableType`` indices.
+        """
+        dtype = cuttable_m.dtype
+        cut = self.expected_cut_m(action.to(dtype), vegetable)
+        scale = torch.sqrt(cuttable_var_m2 + self.cut_variance_m2(vegetable, dtype)).clamp_min(1e-6)
+        z0 = (cut - cuttable_m) / scale
+        z_last = z0 + ACTION_LOW_M / scale
+        log_go0, log_go = special.log_ndtr(-z0), special.log_ndtr(-z_last)
+        stop_logit = special.log_ndtr(z0) - log_go0
+        # log(Φ(zL) - Φ(z0)) = log(Φ(-z0) - Φ(-zL)): in the far tail both are tiny, not both near 1.
+        gap = torch.clamp(log_go - log_go0, max=-1e-7)
+        last_logit = log_go0 + torch.log1p(-torch.exp(gap)) - log_go
+        return torch.cat([stop_logit, last_logit], dim=-1)
+
+
+def best_split_value(
+    cuttable_m: torch.Tensor,
+    steps_left: torch.Tensor,
+    target_thickness_m: torch.Tensor,
+    closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD,
+    max_slices: int = NUM_SLICE_POOL,
+) -> torch.Tensor:
+    """The most reward a length can still give in equal slices, elementwise (``[B]``).
+
+    ``n`` slices (at most ``steps_left``, each at least the smallest command) of ``c / n``, or of
+    the target ``T`` where ``c / n`` is more (the rest is left: the time limit ends the episode
+    first, or cut off as slivers worth about nothing), earn ``n * slice_reward(min(c / n, T), T)``;
+    the best ``n``, 0 where none fits. Where the best equal split's slices are no thicker than the
+    target this is ``agents.references.best_split``, the oracle's value-to-go (tested equal);
+    where they would be (31 mm for a 25 mm target and a few cuts), a target slice and a rest is
+    worth more than the one thick slice that function scores.
+    """
+    c = cuttable_m.reshape(-1, 1)
+    n = torch.arange(1, max_slices + 1, dtype=c.dtype).view(1, -1)
+    target = target_thickness_m.reshape(-1, 1).to(c.dtype)
+    thickness = c / n
+    usable = (n <= steps_left.reshape(-1, 1).to(c.dtype)) & (thickness >= ACTION_LOW_M)
+    log_ratio = torch.log(torch.minimum(thickness, target).clamp_min(ACTION_LOW_M) / target)
+    value = n * torch.exp(log_ratio) * torch.exp(-(log_ratio**2) / (2.0 * closeness_log_std**2))
+    return torch.where(usable, value, torch.zeros_like(value)).amax(dim=1)
 
 
 class LatentReward(nn.Module):
@@ -259,6 +323,14 @@ class LatentReward(nn.Module):
         reward = (1.0 - p_stop) * slice_term + p_stop * self.stop_penalty
         return reward, (1.0 - p_stop) * (1.0 - p_last), (p_stop > 0.5) | (p_last > 0.5)
 
+    def terminal_value(
+        self, cuttable_m: torch.Tensor, steps_left: torch.Tensor, target_thickness_m: torch.Tensor
+    ) -> torch.Tensor:
+        """``[B]`` what the rest of the piece is still worth beyond a plan's horizon: ``best_split_value``
+        of the cuttable length ``[B]`` over ``steps_left`` ``[B]`` cuts for the target ``[B]`` (the
+        env's reward; ``objective="class_logprob"`` scores it the same way, in slices)."""
+        return best_split_value(cuttable_m, steps_left, target_thickness_m, self.closeness_log_std)
+
     def slice_thickness_m(self, slice_embedding: torch.Tensor, nominal_length_m: torch.Tensor) -> torch.Tensor:
         """The thickness (m) the embedding model reads off slice embeddings ``[B, D]`` (needs a thickness reader)."""
         return torch.exp(self.reader(slice_embedding)[:, 0]) * nominal_length_m
@@ -284,6 +356,18 @@ class LatentReward(nn.Module):
         return (s * r).unsqueeze(-1), done.unsqueeze(-1), (s * go_on).unsqueeze(-1)
 
 
+class _Embeddings(nn.Module):
+    """phi's two embeddings alone (``end_model="estimate"``: its end logits need the estimate of what is left)."""
+
+    def __init__(self, phi: ForwardModel) -> None:
+        super().__init__()
+        self.phi = phi
+
+    def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        next_held, slice_embedding, _ = self.phi(held, action)
+        return next_held, slice_embedding
+
+
 class ForwardModule(TensorDictModule):
     """phi as a ``TensorDictModule``.
 
@@ -292,10 +376,13 @@ class ForwardModule(TensorDictModule):
 
     out_keys:
         ``"held_embedding"``: ẑ°_{t+1} (it replaces z°_t, so the module can be applied repeatedly);
-        ``"slice_embedding"``: ẑˢ_{t+1}; ``"end_logits"``: float32 ``[B, 2]`` (``END_EVENTS``).
+        ``"slice_embedding"``: ẑˢ_{t+1}; with ``end_model="mlp"`` also ``"end_logits"``: float32
+        ``[B, 2]`` (``END_EVENTS``; the estimate's end logits come from ``ForwardModel.end_logits_of``).
     """
 
     def __init__(self, model: ForwardModel) -> None:
-        super().__init__(
-            model, in_keys=["held_embedding", "action"], out_keys=["held_embedding", "slice_embedding", "end_logits"]
-        )
+        out_keys = ["held_embedding", "slice_embedding"]
+        if model.end_out is not None:
+            super().__init__(model, in_keys=["held_embedding", "action"], out_keys=[*out_keys, "end_logits"])
+        else:
+            super().__init__(_Embeddings(model), in_keys=["held_embedding", "action"], out_keys=out_keys)

@@ -3,7 +3,8 @@
 Everything that reads an image through the detector and psi goes through
 ``agents.embedding.make_embedding_pipeline`` (box source -> ``CropBoxes`` -> ``EmbedCrops`` ->
 heads). ``Perception`` runs it on the env's observations with the detector's boxes, as the
-planner sees them; ``load_perception`` builds it from a checkpoint directory. Scoring the same
+planner sees them, and reads the held piece's cuttable length off the same pass's detector
+probabilities (``agents.length``); ``load_perception`` builds it from a checkpoint directory. Scoring the same
 pipeline on a dataset split (training's validation, ``slice-bench eval-embedding``) lives in
 ``agents.training.evaluation``.
 """
@@ -20,6 +21,8 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from agents.checkpoints import load_perception_models
 from agents.detection import SegmentationNet, SliceDetector
 from agents.embedding import EmbeddingModel, make_embedding_pipeline, nominal_length_m
+from agents.length import LengthNet
+from slice_env.labels import VegetableType
 
 
 class Perception(TensorDictModuleBase):
@@ -37,13 +40,19 @@ class Perception(TensorDictModuleBase):
         ``"slice_probs"`` ``[..., 5]``, ``"remaining_probs"`` ``[..., 4]``, ``"vegetable_probs"``
         ``[..., 2]``: softmax of the heads; ``"vegetable"``: int64, the most likely vegetable;
         ``"slice_thickness_m"``: float32, the newest slice's estimated thickness in metres (the
-        ordinal head's mean times the predicted vegetable's nominal length), NaN without a slice.
+        ordinal head's mean times the predicted vegetable's nominal length), NaN without a slice;
+        ``"cuttable_m_by_vegetable"``, ``"cuttable_std_m_by_vegetable"``: float32 ``[..., 2]`` the
+        length net's estimate of what the held piece can still give and its std (m), for each
+        ``VegetableType`` (the caller picks the kind it believes), NaN where the held piece was not
+        found or without a length net; ``"cuttable_m"``, ``"cuttable_std_m"``: float32, those of
+        the predicted vegetable.
 
     Args:
         model: trained psi and heads.
         detector: trained segmentation net (image-only boxes).
         image_size: side of the training images (observations of another size are refused).
         camera: camera of the training images.
+        length: the trained cuttable-length net (``agents.length.LengthNet``), or None.
     """
 
     OUT_KEYS: tuple[str, ...] = (
@@ -56,19 +65,30 @@ class Perception(TensorDictModuleBase):
         "vegetable_probs",
         "vegetable",
         "slice_thickness_m",
+        "cuttable_m_by_vegetable",
+        "cuttable_std_m_by_vegetable",
+        "cuttable_m",
+        "cuttable_std_m",
     )
 
     def __init__(
-        self, model: EmbeddingModel, detector: SegmentationNet, image_size: int | None, camera: str | None = "side"
+        self,
+        model: EmbeddingModel,
+        detector: SegmentationNet,
+        image_size: int | None,
+        camera: str | None = "side",
+        length: LengthNet | None = None,
     ) -> None:
         super().__init__()
         if model.vegetable_head is None or model.thickness_estimator() is None:
             raise ValueError("Perception needs a model with a vegetable head and a thickness estimate (the defaults)")
         self.model = model.eval()
         self.detector = detector.eval()
+        self.length = None if length is None else length.eval()
         self.image_size = image_size
         self.camera = camera
-        self.pipeline: TensorDictSequential = make_embedding_pipeline(model, SliceDetector(detector)).eval()
+        boxes = SliceDetector(detector, probabilities=() if length is None else length.config.inputs)
+        self.pipeline: TensorDictSequential = make_embedding_pipeline(model, boxes).eval()
         self.in_keys = ["pixels"]
         self.out_keys = list(self.OUT_KEYS)
 
@@ -118,6 +138,19 @@ class Perception(TensorDictModuleBase):
             "vegetable": vegetable,
             "slice_thickness_m": torch.where(has_slice, thickness, float("nan")).float(),
         }
+        held_found = out["box_valid", "held_piece"]
+        n = flat.shape[0]
+        if self.length is None:
+            mean = std = torch.full((n, len(VegetableType)), float("nan"))
+        else:
+            mean, raw_std = self.length(out["detector_probs"])
+            mean = torch.where(held_found[:, None], mean, float("nan"))
+            std = torch.where(held_found[:, None], raw_std * self.length.std_scale, float("nan"))
+        pick = vegetable.view(-1, 1)
+        values["cuttable_m_by_vegetable"] = mean.float()
+        values["cuttable_std_m_by_vegetable"] = std.float()
+        values["cuttable_m"] = mean.gather(1, pick)[:, 0].float()
+        values["cuttable_std_m"] = std.gather(1, pick)[:, 0].float()
         for key, value in values.items():
             tensordict.set(key, value.reshape((*lead, *value.shape[1:])))
         return tensordict
@@ -130,4 +163,4 @@ def load_perception(checkpoint_dir: str | Path, allow_version_mismatch: bool = F
         agents.checkpoints.CheckpointError: a stage is missing or unreadable.
     """
     models = load_perception_models(checkpoint_dir, allow_version_mismatch)
-    return Perception(models.embedding_model, models.detector, models.image_size, models.camera)
+    return Perception(models.embedding_model, models.detector, models.image_size, models.camera, models.length)

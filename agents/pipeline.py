@@ -1,4 +1,4 @@
-"""The paper's whole learning pipeline in one call: collect, detector, psi, phi.
+"""The paper's whole learning pipeline in one call: collect, detector, psi, the length net, phi.
 
 ``slice-bench collect``, ``train-embedding`` and ``train-forward`` run these steps one command at a
 time; ``train_pipeline`` runs them in order into one folder (the benchmark's ``latent_cem`` agent
@@ -7,6 +7,7 @@ trains itself with it, within its budget of env steps)::
     WORK/data/            the dataset (agents.data)
     WORK/ckpt/detector/   the detector          (agents.training.detector)
     WORK/ckpt/embedding/  psi and its heads     (agents.training.embedding)
+    WORK/ckpt/length/     the cuttable length   (agents.training.length)
     WORK/ckpt/forward/    phi                   (agents.training.forward)
 
 Each step resumes what an interrupted call left (the dataset through ``DIR.partial``, each stage
@@ -23,11 +24,12 @@ from agents.data import CollectConfig, collect_dataset, load_dataset, manifest_r
 from agents.progress import Progress
 from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, StageResult, train_detector, train_embedding
 from agents.training.forward import ForwardTrainConfig, train_forward
+from agents.training.length import LengthTrainConfig, train_length
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """The configs of the four steps."""
+    """The configs of the five steps."""
 
     collect: CollectConfig = field(default_factory=CollectConfig)
     """The dataset."""
@@ -35,6 +37,8 @@ class PipelineConfig:
     """The detector's training."""
     embedding: EmbeddingTrainConfig = field(default_factory=EmbeddingTrainConfig)
     """psi's training."""
+    length: LengthTrainConfig = field(default_factory=LengthTrainConfig)
+    """The cuttable-length net's training (it reads the detector's probabilities)."""
     forward: ForwardTrainConfig = field(default_factory=ForwardTrainConfig)
     """phi's training."""
 
@@ -43,6 +47,7 @@ class PipelineConfig:
             "collect": self.collect.to_dict(),
             "detector": self.detector.to_dict(),
             "embedding": self.embedding.to_dict(),
+            "length": self.length.to_dict(),
             "forward": self.forward.to_dict(),
         }
 
@@ -61,11 +66,11 @@ class PipelineResult:
 def train_pipeline(
     work_dir: str | Path, config: PipelineConfig | None = None, progress: bool | Progress = False
 ) -> PipelineResult:
-    """Collects the dataset and trains the detector, psi and phi on it (resuming what exists).
+    """Collects the dataset and trains the detector, psi, the length net and phi on it (resuming what exists).
 
     Args:
         work_dir: the folder of the dataset and the checkpoints.
-        config: the four configs.
+        config: the five configs.
         progress: progress bars; or an ``agents.progress.Progress`` callable, told how far the collection
             (demonstrations) and each stage (epochs) are.
 
@@ -94,6 +99,7 @@ def train_pipeline(
     stages = {
         "detector": train_detector(dataset, ckpt, config.detector, resume=True, progress=progress),
         "embedding": train_embedding(dataset, ckpt, config.embedding, resume=True, progress=progress),
+        "length": train_length(dataset, ckpt, config.length, resume=True, progress=progress),
         "forward": train_forward(dataset, ckpt, config.forward, resume=True, progress=progress),
     }
     rows = manifest_rows(dataset.manifest)

@@ -40,6 +40,7 @@ TINY = {"image_size": 48, "arm_visual": "primitive", "eval_episodes": 2, "bootst
 _LATENT_TINY = {
     "detector": {"epochs": 2},
     "embedding": {"epochs": 2},
+    "length": {"epochs": 2, "model": {"channels": [4, 8, 8], "keypoints": 4, "hidden": 16}},
     "forward": {"epochs": 2, "full_sequence_epochs": 1, "boxes": "simulator"},
 }
 SB3_TINY = {

@@ -34,7 +34,7 @@ from agents.data import (
 )
 from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
 from slice_env.records import PACKAGES
-from slice_env.task import cuttable_length_m
+from slice_env.task import cuttable_length_m, cuttable_lengths_m
 from slice_env.vegetables import VegetableType
 
 # 3 cucumbers + 2 tomatoes; fractions chosen so that every split gets a demonstration.
@@ -296,6 +296,8 @@ def test_protocol_per_demonstration(ds):
         n_slices = int(created.sum())
         if rec["end"] == "planned":
             assert n_slices == len(sel) == rec["planned_slices"] and not stop.any()
+        elif rec["end"] == "past_end_cut":  # the STOP command, just beyond the end, still cut
+            assert n_slices == len(sel) == rec["planned_slices"] + 1 and not stop.any()
         else:
             # A demonstration may end with one deliberate STOP after its planned cuts.
             assert len(sel) <= rec["planned_slices"] + (rec["end"] == "stop")
@@ -345,7 +347,15 @@ def test_rows_labels_and_boxes_consistent(ds):
 def test_stop_row_is_kept(tmp_path):
     # stop_probability=1: after its planned cuts the demonstration commands one cut longer than
     # the cuttable length; the set-up refuses it (STOP) and the row is kept, without a slice.
-    cfg = CollectConfig(n_cucumber_demos=0, n_tomato_demos=1, tomato_slices=(2, 2), stop_probability=1.0, image_size=32)
+    cfg = CollectConfig(
+        n_cucumber_demos=0,
+        n_tomato_demos=1,
+        tomato_slices=(2, 2),
+        stop_probability=1.0,
+        stop_excess_m=(0.005, 0.01),  # clear of the execution error: a sure STOP
+        finish_probability=0.0,
+        image_size=32,
+    )
     env = data_mod.make_env(cfg)
     try:
         rows, record = data_mod.collect_demonstration(env, cfg, 0)
@@ -368,6 +378,7 @@ def test_cuts_fit_the_held_piece(tmp_path):
         cucumber_slices=(7, 7),
         tomato_slices=(4, 4),
         stop_probability=0.0,
+        finish_probability=0.0,
         image_size=32,
     )
     env = data_mod.make_env(cfg)
@@ -377,6 +388,36 @@ def test_cuts_fit_the_held_piece(tmp_path):
             assert record["stops"] == 0 and bool(rows["slice_created"].all())
     finally:
         env.close()
+
+
+def test_the_collection_commands_at_the_end_of_the_piece(tmp_path):
+    """STOP commands (the step after the planned cuts) reach at most ``stop_excess_m`` beyond the
+    cuttable length, and some of them still cut (the execution error); finishing cuts (the last
+    planned one) take what is left less at most ``finish_margin_m`` and mostly leave less than the
+    smallest command: the end is seen from both sides."""
+    cfg = CollectConfig(n_cucumber_demos=0, n_tomato_demos=24, tomato_slices=(2, 2), image_size=32, seed=5)
+    env = data_mod.make_env(cfg)
+    beyond, finishing, outcomes = [], [], set()
+    try:
+        for demo in range(cfg.n_demos):
+            rows, record = data_mod.collect_demonstration(env, cfg, demo)
+            cuttable = cuttable_lengths_m(rows["remaining_length_before_m"].numpy(), rows["vegetable"].numpy())
+            for i, step in enumerate(rows["step"].tolist()):
+                gap = float(rows["commanded_thickness_m"][i]) - float(cuttable[i])
+                if step == record["planned_slices"]:
+                    beyond.append(gap)
+                    outcomes.add("stop" if bool(rows["stop"][i]) else "cut")
+                elif step == record["planned_slices"] - 1 and gap >= -cfg.finish_margin_m[1] - 1e-6:
+                    left = float(rows["remaining_length_after_m"][i])
+                    finishing.append((gap, bool(rows["stop"][i]), cuttable_length_m(left, VegetableType.TOMATO)))
+    finally:
+        env.close()
+    assert beyond and all(0.0 <= gap <= cfg.stop_excess_m[1] + 1e-6 for gap in beyond)
+    assert outcomes == {"stop", "cut"}  # both sides of the boundary
+    assert len(finishing) >= 4 and all(gap <= 1e-6 for gap, _, _ in finishing)
+    # Most leave less than the smallest command: the env's last slice (the cut comes out ~1 mm thin).
+    last = [left < 0.004 for _, stop, left in finishing if not stop]
+    assert sum(last) >= 0.75 * len(last)
 
 
 # ------------------------------------------------------------------------------ errors

@@ -408,9 +408,11 @@ def test_train_and_eval_commands(dataset, tmp_path) -> None:
 
     ckpt, out = tmp_path / "ckpt", tmp_path / "eval"
     argv = ["--data", str(dataset.path), "--out", str(ckpt), "--epochs", "1", "--detector-epochs", "1", "--no-progress"]
+    argv += ["--set", "length.epochs=2", "--set", "length.model.channels=[4, 8, 8]"]
     assert main(["train-embedding", *argv]) == 0
     summary = json.loads((ckpt / "train_summary.json").read_text())
-    assert set(summary["stages"]) == {"detector", "embedding"} and summary["peak_memory_mib"] > 0
+    assert set(summary["stages"]) == {"detector", "embedding", "length"} and summary["peak_memory_mib"] > 0
+    assert summary["configs"]["length"]["epochs"] == 2
     assert summary["configs"]["detector"] == DetectorTrainConfig(epochs=1).to_dict()
     assert main(["train-embedding", *argv]) == 2  # exists: needs --resume or --overwrite
     assert main(["eval-embedding", "--data", str(dataset.path), "--checkpoint", str(ckpt), "--out", str(out)]) == 0
@@ -422,6 +424,7 @@ def test_train_and_eval_commands(dataset, tmp_path) -> None:
     assert {"recall", "mean_iou"} <= set(result["detector"]["cucumber"]["new_slice"])
     assert (out / "confusion.png").stat().st_size > 0 and (out / "embedding_pca.png").stat().st_size > 0
     assert result["same_dataset_as_training"] is True and result["split"] == "test"
+    assert {"median_abs_mm", "p90_abs_mm", "coverage90", "n"} <= set(result["cuttable_length"]["tomato"])
     assert result["slice_class"]["simulator"]["all"]["n"] == int(dataset.split("test")["slice_created"].sum())
     every = tmp_path / "eval_all"
     argv_all = [

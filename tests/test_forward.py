@@ -37,7 +37,7 @@ SMALL = EmbeddingConfig(
 
 def test_forward_module_keys_and_shapes() -> None:
     torch.manual_seed(0)
-    phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
+    phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32, end_model="mlp"))
     module = ForwardModule(phi)
     assert module.in_keys == ["held_embedding", "action"]
     assert module.out_keys == ["held_embedding", "slice_embedding", "end_logits"]
@@ -48,31 +48,126 @@ def test_forward_module_keys_and_shapes() -> None:
     assert out["end_logits"].shape == (7, 2)  # STOP and last slice
     assert not torch.equal(out["held_embedding"], before)  # it predicts the next z°
     assert phi.stop_embedding.shape == (16,) and phi.stop_embedding.requires_grad
+    # The estimate's end needs what is left: its module writes the two embeddings only.
+    estimate = ForwardModule(ForwardModel(ForwardConfig(embedding_dim=16, hidden=32)))
+    assert estimate.out_keys == ["held_embedding", "slice_embedding"]
+    assert set(estimate(td.clone()).keys()) == {"held_embedding", "slice_embedding", "action"}
 
 
 def test_only_the_mlp_end_model_has_an_end_output_layer() -> None:
-    """``end_out`` (the trunk's end logits) exists for ``end_model="mlp"`` only: the cuttable end
-    model makes its logits from ĉ, so its phi has no layer that nothing reads."""
+    """``end_out`` (the trunk's end logits) exists for ``end_model="mlp"`` only: the estimate's end
+    model makes its logits from what is left, so its phi has no layer that nothing reads, and
+    holds the cuts' execution error instead."""
     held, action = torch.randn(5, 16), torch.rand(5, 1) * 2 - 1
-    cuttable = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32, end_model="cuttable"))
-    assert cuttable.end_out is None and not any(k.startswith("end_out.") for k in cuttable.state_dict())
+    estimate = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
+    assert estimate.config.end_model == "estimate" and estimate.end_out is None
+    assert not any(k.startswith("end_out.") for k in estimate.state_dict())
+    assert {"cut_offset_m", "cut_std_m"} <= set(estimate.state_dict())
     with torch.no_grad():
-        logits = cuttable(held, action)[2]
-        assert torch.equal(logits, cuttable.end_logits_of(cuttable.cuttable_m(held), action))
+        assert estimate(held, action)[2] is None
     mlp = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32, end_model="mlp"))
-    assert not hasattr(mlp, "cuttable_out")
     with torch.no_grad():
         assert torch.equal(mlp(held, action)[2], mlp.end_out(mlp.hidden(held, action)))
     # The mlp phi's layers are made in the order they always were (a seed draws the same weights).
     assert [name for name, _ in mlp.named_children()] == ["trunk", "held_out", "slice_out", "end_out"]
-    assert [name for name, _ in cuttable.named_children()] == ["trunk", "held_out", "slice_out", "cuttable_out"]
+    assert [name for name, _ in estimate.named_children()] == ["trunk", "held_out", "slice_out"]
+    with pytest.raises(ValueError, match="end_model must be one of"):
+        ForwardConfig(end_model="cuttable")  # the end model that read ĉ off z° is gone
 
 
-@pytest.mark.parametrize("old", ["before formats", "format version 1"])
+def _phi(offset_mm: float = 0.0, std_mm: float = 0.7) -> ForwardModel:
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=8))
+    with torch.no_grad():
+        phi.cut_offset_m.fill_(offset_mm * 1e-3)
+        phi.cut_std_m.fill_(std_mm * 1e-3)
+    return phi
+
+
+def _end_probabilities(phi: ForwardModel, cuttable_mm: float, std_mm: float, command_mm: float) -> tuple[float, float]:
+    """``(P(STOP), P(the episode goes on))`` of one command."""
+    action = thickness_to_action(torch.tensor([[command_mm * 1e-3]]))
+    with torch.no_grad():
+        logits = phi.end_logits_of(
+            torch.tensor([[cuttable_mm * 1e-3]]), torch.tensor([[(std_mm * 1e-3) ** 2]]), action, torch.tensor([0])
+        )
+    p_stop, p_last = torch.sigmoid(logits[0]).tolist()
+    return p_stop, (1 - p_stop) * (1 - p_last)
+
+
+def test_the_end_probabilities_follow_the_estimate_and_its_spread() -> None:
+    """STOP is the cut (command + execution error) exceeding the estimated cuttable length ĉ: even
+    odds where they meet, sharper the better ĉ is known; the episode goes on while at least the
+    smallest command is left after the cut."""
+    from scipy.stats import norm
+
+    phi = _phi(offset_mm=-1.0, std_mm=0.6)
+    # Where the expected cut meets ĉ: even odds, whatever the spread.
+    for std in (0.5, 2.0, 8.0):
+        assert _end_probabilities(phi, 50.0, std, 51.0)[0] == pytest.approx(0.5, abs=1e-5)
+    # A command 3 mm inside ĉ: the chance of a STOP grows with the spread; 3 mm beyond: it falls.
+    inside = [_end_probabilities(phi, 50.0, s, 48.0)[0] for s in (0.5, 1.0, 2.0, 4.0, 8.0)]
+    beyond = [_end_probabilities(phi, 50.0, s, 54.0)[0] for s in (0.5, 1.0, 2.0, 4.0, 8.0)]
+    assert inside == sorted(inside) and beyond == sorted(beyond, reverse=True)
+    assert inside[0] < 1e-4 and beyond[0] > 1 - 1e-4
+    # The closed forms: P(STOP) = Φ(z0), P(goes on) = 1 - Φ(z0 + L / s), s² = σ² + cut_std².
+    s = np.hypot(2.0, 0.6)
+    p_stop, go_on = _end_probabilities(phi, 50.0, 2.0, 48.0)
+    assert p_stop == pytest.approx(norm.cdf((48.0 - 1.0 - 50.0) / s), rel=1e-5)
+    assert go_on == pytest.approx(1 - norm.cdf((48.0 - 1.0 - 50.0 + ACTION_LOW_M * 1e3) / s), rel=1e-5)
+    # A long command far beyond ĉ and a tiny one far inside stay finite (no NaN in the tails).
+    for command in (4.0, 80.0):
+        for cuttable in (0.5, 150.0):
+            p, g = _end_probabilities(phi, cuttable, 0.3, command)
+            assert np.isfinite(p) and np.isfinite(g) and 0.0 <= p <= 1.0 and 0.0 <= g <= 1.0
+
+
+def test_the_cut_error_is_measured_on_the_collection_s_slices() -> None:
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=8))
+    commanded = torch.tensor([0.010, 0.020, 0.030, 0.005, 0.006])
+    actual = commanded + torch.tensor([-0.001, -0.0012, -0.0008, -0.0005, float("nan")])
+    phi.set_cut_error(commanded, actual, torch.tensor([0, 0, 0, 1, 1]))
+    assert float(phi.cut_offset_m[0]) == pytest.approx(-0.001, abs=1e-7)
+    assert float(phi.cut_std_m[0]) == pytest.approx(0.0002, abs=1e-7)
+    assert float(phi.cut_offset_m[1]) == pytest.approx(-0.0005, abs=1e-7)  # the NaN (no slice) left out
+    action = thickness_to_action(torch.tensor([[0.02]]))
+    assert float(phi.expected_cut_m(action, torch.tensor([0]))) == pytest.approx(0.019, abs=1e-6)
+
+
+def test_the_terminal_value_is_the_best_split_of_what_is_left() -> None:
+    """Hand-computed: 40 mm for a 20 mm target is worth 2 target slices with 2 cuts left or more, a
+    target slice (the rest left) with 1 left, 0 with none; 30 mm: one 20 mm slice (1.0) beats two of
+    15 mm (2 x 0.75 x exp(-ln(0.75)² / (2 σ²)) = 0.93), and for a 10 mm target three slices (3.0).
+    Where the best equal split's slices are no thicker than the target, the oracle's ``best_split``."""
+    from agents.forward_model import best_split_value
+    from agents.references import best_split
+    from slice_env.task import DEFAULT_CLOSENESS_LOG_STD as SIGMA
+
+    c = torch.tensor([0.04, 0.04, 0.04, 0.003, 0.03])
+    left = torch.tensor([5.0, 1.0, 0.0, 5.0, 3.0])
+    target = torch.full((5,), 0.02)
+    value = best_split_value(c, left, target, SIGMA)
+    assert 2 * 0.75 * math.exp(-(math.log(0.75) ** 2) / (2 * SIGMA**2)) == pytest.approx(0.93, abs=0.005)
+    assert value.tolist() == pytest.approx([2.0, 1.0, 0.0, 0.0, 1.0], rel=1e-5)
+    assert float(best_split_value(torch.tensor([0.03]), torch.tensor([3.0]), torch.tensor([0.01]), SIGMA)) == (
+        pytest.approx(3.0, rel=1e-5)
+    )
+
+    def value(cuttable: float, steps: int, t: float) -> float:
+        return float(best_split_value(torch.tensor([cuttable]), torch.tensor([float(steps)]), torch.tensor([t]), SIGMA))
+
+    # Where the best equal split's slices are no thicker than the target, the oracle's best_split.
+    for cuttable, steps, t in ((0.137, 24, 0.01), (0.009, 2, 0.005), (0.047, 5, 0.01), (0.3, 24, 0.04)):
+        assert value(cuttable, steps, t) == pytest.approx(best_split(cuttable, steps, t, SIGMA)[1], rel=1e-5)
+    # Where it is not, a target slice and a rest beat one slice of the whole: 31 mm for 25 mm.
+    assert value(0.031, 4, 0.025) == pytest.approx(1.0)
+    assert best_split(0.031, 4, 0.025, SIGMA)[1] == pytest.approx(0.766, abs=0.001)
+
+
+@pytest.mark.parametrize("old", ["before formats", "format version 2"])
 def test_a_phi_checkpoint_with_end_out_is_refused_by_its_format(old: str, tmp_path) -> None:
-    """A phi saved with the ``end_out`` layer of the cuttable end model (every phi checkpoint
-    before it went) is refused by the checkpoint's format check, with the retrain command, not by
-    the state dict's mismatch."""
+    """A phi saved with an end layer the estimate's end model does not have (every phi of format
+    version 2 had its ``cuttable_out``) is refused by the checkpoint's format check, with the
+    retrain command, not by the state dict's mismatch."""
     from agents.checkpoints import CheckpointError, checkpoint_payload, load_forward_model, save_checkpoint
 
     phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
@@ -84,8 +179,8 @@ def test_a_phi_checkpoint_with_end_out_is_refused_by_its_format(old: str, tmp_pa
         payload = {k: v for k, v in payload.items() if k not in ("format", "format_version")}
         expected = "not a slice-bench checkpoint"
     else:
-        payload["format_version"] = 1
-        expected = "a forward checkpoint of format version 1, this code reads version"
+        payload["format_version"] = 2
+        expected = "a forward checkpoint of format version 2, this code reads version"
     path = save_checkpoint(tmp_path / "best.pt", payload)
     with pytest.raises(CheckpointError, match=expected) as err:
         load_forward_model(path)
@@ -171,6 +266,9 @@ def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
         remaining_class=torch.full((n, length), -1),
         log_relative_thickness=torch.full((n, length), float("nan")),
         cuttable_m=ACTION_LOW_M + (ACTION_HIGH_M - ACTION_LOW_M) * held[..., 0],  # cut > r: a STOP
+        # A length estimate that knows what is left to 0.1 mm (the estimate's end model reads it).
+        cuttable_est_m=ACTION_LOW_M + (ACTION_HIGH_M - ACTION_LOW_M) * held[..., 0],
+        cuttable_est_std_m=torch.full((n, length + 1), 1e-4),
         held_crops=torch.zeros(n, length + 1, 1, 1, 1, dtype=torch.uint8),
         held_geometry=torch.zeros(n, length + 1, 4),
         slice_crops=torch.zeros(n, length, 1, 1, 1, dtype=torch.uint8),
@@ -179,10 +277,14 @@ def _synthetic(n: int, length: int, dim: int, seed: int) -> ForwardSequences:
 
 
 @pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
-def test_stop_is_learned_on_a_tiny_synthetic_set(end_model: str) -> None:
+def test_stop_is_predicted_on_a_tiny_synthetic_set(end_model: str) -> None:
+    """The mlp end model learns STOP from the demonstrations; the estimate's end model gets it from
+    what is left (here known to 0.1 mm, no execution error): both far above the base rate."""
     torch.manual_seed(0)
     train, test = _synthetic(200, 4, 4, seed=1), _synthetic(200, 4, 4, seed=2)
     phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=64, end_model=end_model))
+    with torch.no_grad():
+        phi.cut_std_m.fill_(1e-4)
     opt = torch.optim.Adam(phi.parameters(), lr=3e-3)
     cfg = ForwardTrainConfig()
     for _ in range(400):
@@ -192,19 +294,18 @@ def test_stop_is_learned_on_a_tiny_synthetic_set(end_model: str) -> None:
         opt.step()
     with torch.no_grad():
         n, length = test.mask.shape
-        _, slice_pred, logits = phi(test.held[:, :length].reshape(-1, 4), test.action.reshape(-1, 1))
+        action = test.action.reshape(-1, 1)
+        _, slice_pred, logits = phi(test.held[:, :length].reshape(-1, 4), action)
+        if logits is None:
+            cuttable = test.cuttable_est_m[:, :length].reshape(-1, 1)
+            variance = test.cuttable_est_std_m[:, :length].reshape(-1, 1) ** 2
+            logits = phi.end_logits_of(cuttable, variance, action, torch.zeros(n * length, dtype=torch.long))
     logit = logits[:, 0]
     m = test.mask.reshape(-1)
     stop = test.stop.reshape(-1)
     accuracy = float(((logit > 0) == stop)[m].float().mean())
     base = max(float(stop[m].float().mean()), 1 - float(stop[m].float().mean()))
     assert accuracy > 0.93 and accuracy > base + 0.1, (accuracy, base)
-    if end_model == "cuttable":  # what is left (4-156 mm), read off z°: far better than its spread
-        with torch.no_grad():
-            c = phi.log_cuttable(test.held[:, :length].reshape(-1, 4)).squeeze(-1)
-        target = torch.log(test.cuttable_m[:, :length].reshape(-1) / 0.01)[m]
-        rmse, spread = float((c[m] - target).pow(2).mean().sqrt()), float(target.std())
-        assert rmse < 0.3 * spread, (rmse, spread)
     # A STOP's predicted slice sits at the learned STOP embedding, far from every real slice.
     dist_stop = (slice_pred[m & stop] - phi.stop_embedding).norm(dim=-1).mean()
     dist_slice = (slice_pred[m & ~stop] - phi.stop_embedding).norm(dim=-1).mean()
@@ -214,7 +315,7 @@ def test_stop_is_learned_on_a_tiny_synthetic_set(end_model: str) -> None:
 def test_multistep_rollouts_use_short_sequences_masked() -> None:
     torch.manual_seed(0)
     seq = _synthetic(30, 6, 4, seed=3)
-    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=16))
+    phi = ForwardModel(ForwardConfig(embedding_dim=4, hidden=16, end_model="mlp"))
     one, five = rollout_loss(phi, seq, 1), rollout_loss(phi, seq, 5)
     steps = int(seq.mask.sum())
     assert one.n_end == steps  # each step predicted once from the observed z°
@@ -319,7 +420,14 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     phi, finetuned, upstream = load_forward_model(ckpt)
     assert finetuned is None and phi.config.embedding_dim == SMALL.embedding_dim
     assert set(upstream) == {"embedding"}  # simulator boxes: phi builds on psi only
-    assert phi.config.end_model == "cuttable" and hasattr(phi, "cuttable_out")
+    assert phi.config.end_model == "estimate" and phi.end_out is None
+    # The cuts' execution error is the train split's, measured (not learned).
+    rows = ds.split("train")
+    made = rows["slice_created"].bool()
+    error = (rows["actual_thickness_m"] - rows["commanded_thickness_m"])[made].double()
+    veg = rows["vegetable"][made]
+    for kind in (0, 1):
+        assert float(phi.cut_offset_m[kind]) == pytest.approx(float(error[veg == kind].mean()), abs=1e-7)
     # A checkpoint of an older format is refused, with its version, this code's and the retrain command.
     version = CHECKPOINT_VERSIONS["forward"]
     payload = read_checkpoint(ckpt / "forward" / "best.pt", "forward")
@@ -369,7 +477,10 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     psi = EmbeddingModel(SMALL).eval()
     full = forward_sequences(rows, psi, None, "simulator")
     demo = torch.as_tensor(rows["demo"]).long()
-    short = demo == torch.unique(demo)[0]  # the first demonstrations, of other lengths than the rest
+    # A first part of the demonstrations shorter than the longest: parts of different lengths, padded.
+    lengths = seq.mask.sum(dim=1)
+    shorter = torch.unique(demo)[lengths < lengths.max()]
+    assert 0 < shorter.numel() < lengths.numel()
     cache = SequenceCache()
     calls, embedded = [], []
     import agents.training.forward as forward_module
@@ -378,18 +489,16 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
         embedded.append(int(part.batch_size[0]))
         return forward_sequences(part, *args)
 
-    first = rows[torch.nonzero(demo <= torch.unique(demo)[1]).flatten()]
+    first = rows[torch.nonzero(torch.isin(demo, shorter)).flatten()]
     original, forward_module.forward_sequences = forward_module.forward_sequences, counted
     try:
         for part in (first, rows, rows):
             calls.append(cache.sequences(part, "train", psi, None, "simulator"))
     finally:
         forward_module.forward_sequences = original
-    assert len(calls[0]) == 2 and not bool(short.all())
+    assert len(calls[0]) == shorter.numel()
     n_first = int(first.batch_size[0])
     assert embedded == [n_first, int(rows.batch_size[0]) - n_first]  # each row once; the third call none
-    lengths = seq.mask.sum(dim=1)
-    assert int(lengths[:2].max()) != int(lengths[2:].max())  # parts of different lengths: the padding ran
 
     def same(a, b) -> bool:
         return all(

@@ -12,11 +12,13 @@ from tensordict import TensorDict
 
 from agents.checkpoints import load_detector, load_embedding_model
 from agents.data import CollectConfig, collect_dataset, load_dataset
-from agents.detection import DetectorConfig
+from agents.detection import BoxDetector, DetectorConfig
 from agents.embedding import EmbeddingConfig, make_embedding_pipeline
+from agents.length import LengthConfig
 from agents.perception import Perception, load_perception
 from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, train_detector, train_embedding
 from agents.training.evaluation import box_source, evaluation_images, predict
+from agents.training.length import LengthTrainConfig, train_length
 from slice_env import SliceVegetableEnv
 
 TINY = CollectConfig(n_cucumber_demos=6, n_tomato_demos=4, image_size=64, seed=4, split_fractions=(0.5, 0.25, 0.25))
@@ -24,6 +26,7 @@ SMALL_NET = DetectorConfig(channels=(8, 12, 16, 24, 32), convs_per_level=(1, 1, 
 SMALL = EmbeddingConfig(
     crop_size=32, trunk_channels=(16, 16, 32), final_conv_channels=32, fc_hidden=64, embedding_dim=32
 )
+SMALL_LENGTH = LengthConfig(channels=(4, 8, 8), keypoints=4, hidden=16)
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +36,7 @@ def checkpoint(tmp_path_factory):
     dataset = load_dataset(collect_dataset(root / "ds", TINY, progress=False))
     train_detector(dataset, root / "ckpt", DetectorTrainConfig(epochs=3, batch_size=8, model=SMALL_NET), progress=False)
     train_embedding(dataset, root / "ckpt", EmbeddingTrainConfig(epochs=3, model=SMALL), progress=False)
+    train_length(dataset, root / "ckpt", LengthTrainConfig(epochs=3, model=SMALL_LENGTH), progress=False)
     return dataset, root / "ckpt"
 
 
@@ -60,9 +64,22 @@ def test_perception_on_a_live_observation(checkpoint) -> None:
     if out["has_new_slice"]:
         assert 0 < float(out["slice_thickness_m"]) < 1.0
     # A batch gives, row for row, what single observations give (up to float summation order).
-    batch = perception(TensorDict({"pixels": torch.stack([pixels, pixels])}, batch_size=[2]))
+    black = torch.zeros_like(pixels)
+    batch = perception(TensorDict({"pixels": torch.stack([pixels, pixels, black])}, batch_size=[3]))
     assert torch.allclose(batch["held_embedding"][1], out["held_embedding"], atol=1e-5)
     assert torch.equal(batch["has_new_slice"][0], out["has_new_slice"])
+    # The cuttable length: the length net on the same pass's detector probabilities, for each
+    # vegetable and for the predicted one; missing (NaN) exactly where no held piece was found.
+    assert batch["cuttable_m_by_vegetable"].shape == (3, 2) and out["cuttable_m"].shape == ()
+    found = batch["held_found"]
+    for key in ("cuttable_m", "cuttable_std_m"):
+        assert torch.equal(torch.isnan(batch[key]), ~found), key
+        assert torch.equal(torch.isnan(batch[f"{key}_by_vegetable"]), ~found[:, None].expand(3, 2)), key
+    assert bool((batch["cuttable_std_m"][found] > 0).all())
+    if bool(out["held_found"]):
+        probs = BoxDetector(perception.detector, probabilities=perception.length.config.inputs)(pixels[None])[-1]
+        mean, std = perception.length.estimate(probs, out["vegetable"].view(1))
+        assert torch.allclose(out["cuttable_m"], mean[0]) and torch.allclose(out["cuttable_std_m"], std[0])
 
 
 def test_perception_flags_a_missing_slice_and_refuses_other_images(checkpoint) -> None:
@@ -124,6 +141,15 @@ def test_eval_embedding_reports_what_the_pipeline_outputs(checkpoint, tmp_path) 
             assert report["detector"]["all"]["new_slice"]["recall"] == pytest.approx(float((iou >= 0.5).mean()))
     assert report["images"] == int(images.batch_size[0])
     assert set(report["detector"]["small_new_slices"]) == {"cucumber", "tomato", "all"}
+    # The cuttable length's figures: the length net on the detector's probabilities of every image.
+    from agents.checkpoints import load_length_net
+    from agents.training.length import length_images, length_scores
+
+    length = length_scores(load_length_net(ckpt), length_images(images, net, load_length_net(ckpt).config))
+    for name in ("cucumber", "tomato", "all"):
+        assert report["cuttable_length"][name] == pytest.approx(length[name]), name
+    assert report["cuttable_length"]["all"]["n"] == report["images"]
+    assert "cuttable_median_abs_mm/cucumber" in report["targets"]["checks"]
 
 
 def test_each_checkpoint_file_is_read_once(checkpoint, tmp_path, monkeypatch) -> None:
@@ -149,13 +175,16 @@ def test_each_checkpoint_file_is_read_once(checkpoint, tmp_path, monkeypatch) ->
     monkeypatch.setattr(torch, "load", counting_load)
     config = ForwardTrainConfig(epochs=1, boxes="simulator", model=ForwardConfig(hidden=16))
     train_forward(dataset, root, config, progress=False)
-    assert reads == ["embedding/best.pt"]  # psi, its training config and its dataset record from one read
+    # psi, its training config and its dataset record from one read; the length net (for the
+    # validation's end predictions) and the detector it reads from one each.
+    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt", "length/best.pt"]
     reads.clear()
     perception = load_perception(root)
-    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt"] and perception.image_size == 64
+    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt", "length/best.pt"]
+    assert perception.image_size == 64
     reads.clear()
     models = load_planner_models(root)
-    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt", "forward/best.pt"]
+    assert sorted(reads) == ["detector/best.pt", "embedding/best.pt", "forward/best.pt", "length/best.pt"]
     assert models.perception.image_size == 64 and models.perception.camera == "side"
     assert models.forward.metrics["one_step_mse"] is not None
     # phi is refused beside a psi retrained since.

@@ -78,7 +78,7 @@ def test_planner_finds_the_toy_optimum_inside_the_spec_without_touching_its_inpu
     phi, model = _toy_world()
     planner = _planner(phi, model)
     for target_class in (0, 1, 2):
-        state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, target_class)
+        state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, target_class, 1.0, 0.001)
         before = state.clone()
         action = planner.planning(state)
         assert action.shape == (1,) and -1.0 <= float(action) <= 1.0
@@ -90,7 +90,7 @@ def test_planner_finds_the_toy_optimum_inside_the_spec_without_touching_its_inpu
 
 def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
     phi, model = _toy_world()
-    state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, 1)
+    state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, 1, 1.0, 0.001)
     a = _planner(phi, model, seed=3)
     b = _planner(phi, model, seed=3)
     c = _planner(phi, model, seed=4)
@@ -107,13 +107,15 @@ def test_planner_is_deterministic_for_a_seed_and_warm_starts() -> None:
     assert previous.shape == (3, 1)
 
 
+@pytest.mark.parametrize("terminal_value", [True, False])
 @pytest.mark.parametrize("end_model", ForwardConfig.END_MODELS)
-def test_fused_rollout_equals_torchrl_rollout(end_model: str) -> None:
+def test_fused_rollout_equals_torchrl_rollout(end_model: str, terminal_value: bool) -> None:
     torch.manual_seed(1)
     phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model=end_model))
     model = EmbeddingModel(SMALL)
-    planner = _planner(phi, model)
-    state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2)
+    planner = _planner(phi, model, terminal_value=terminal_value)
+    # 30 mm of tomato left, known to 1 mm, 5 cuts before the time limit: ends and the rest both matter.
+    state = latent_state(torch.randn(DIM), VegetableType.TOMATO, 2, 0.03, 0.001, steps_left=5)
     actions = torch.rand(32, 3, 1) * 2 - 1
     fused = planner.imagined_returns(state, actions)
     planner.config = dataclasses.replace(planner.config, rollout="torchrl")
@@ -124,37 +126,52 @@ def test_fused_rollout_equals_torchrl_rollout(end_model: str) -> None:
     assert rollout["action"].abs().max() <= 1.0 and rollout["next", "reward"].shape == (3, 1)
 
 
-def test_imagined_cuts_come_off_what_is_left() -> None:
-    """phi's ``end_model="cuttable"``: ĉ is read once, off the observed z°, and every imagined
-    cut takes its commanded thickness off it, whatever phi predicts for the piece."""
+def test_the_terminal_value_makes_a_short_plan_use_the_rest() -> None:
+    """With 45 mm of cucumber left for a 10 mm target and a horizon of 1, four target slices leave 5
+    mm, a useless sliver: the plan's worth beyond its horizon is the best split of what it leaves,
+    weighted by the chance the episode still runs, which the planner adds to every candidate."""
+    from agents.forward_model import best_split_value
+
+    phi, model = _toy_world()
+    planner = _planner(phi, model, horizon=1)
+    state = latent_state(torch.zeros(DIM), VegetableType.CUCUMBER, 0, 0.045, 0.0005, steps_left=10)
+    actions = thickness_to_action(torch.tensor([0.0085, 0.01, 0.0112])).view(3, 1, 1)
+    with_rest = planner.imagined_returns(state, actions)
+    planner.config = dataclasses.replace(planner.config, terminal_value=False)
+    alone = planner.imagined_returns(state, actions)
+    cut = phi.expected_cut_m(actions.view(3, 1), torch.full((3,), int(VegetableType.CUCUMBER)))[:, 0]
+    rest = best_split_value(0.045 - cut, torch.full((3,), 9.0), torch.full((3,), 0.01))
+    # No STOP in the toy world (survival 1); the rest, one step away, counts discount ** 1.
+    assert torch.allclose(with_rest - alone, rest * planner.config.discount, atol=1e-5)
+    assert float(alone.argmax()) == 1 and float(with_rest.argmax()) != 1  # the target alone, or a split
+
+
+def test_imagined_cuts_come_off_the_estimate() -> None:
+    """Every imagined cut takes its expected thickness (command + the measured execution error) off
+    the perception's estimate of what is left, and adds its variance; the end logits are the
+    estimate's rule on what is left before each cut."""
     torch.manual_seed(2)
-    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16, end_model="cuttable")).eval()
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16)).eval()
+    with torch.no_grad():
+        phi.cut_offset_m.copy_(torch.tensor([-0.001, -0.0008]))
+        phi.cut_std_m.copy_(torch.tensor([0.0006, 0.0007]))
     planner = _planner(phi, EmbeddingModel(SMALL))
-    held = torch.randn(DIM)
     actions = torch.rand(8, 3, 1) * 2 - 1
-
-    def rollout(cuttable_m: float):
-        state = latent_state(held, VegetableType.CUCUMBER, 2)
-        state["cuttable_m"] = torch.tensor([cuttable_m])
-        return planner.env.rollout(
-            3, policy=_PrecomputedActionsSequentialSetter(actions), auto_reset=False,
-            tensordict=state.expand(8).to_tensordict(), break_when_any_done=False,
-        )  # fmt: skip
-
-    # Not read yet (the observed state): the first step reads ĉ off z°.
-    with torch.no_grad():
-        read = phi.cuttable_m(held[None])[0, 0]
-        cuts = action_to_thickness_m(actions[..., 0])
-    first = rollout(float("inf"))
-    assert torch.allclose(first["next", "cuttable_m"][:, 0, 0], read - cuts[:, 0], atol=1e-6)
-    # Carried (0.5 m, so that no imagined episode ends): each cut comes off it, and the end
-    # logits are the env's rule on what is left before the cut.
-    carried = rollout(0.5)
+    state = latent_state(torch.randn(DIM), VegetableType.CUCUMBER, 2, 0.5, 0.002)
+    rollout = planner.env.rollout(
+        3, policy=_PrecomputedActionsSequentialSetter(actions), auto_reset=False,
+        tensordict=state.expand(8).to_tensordict(), break_when_any_done=False,
+    )  # fmt: skip
+    cuts = action_to_thickness_m(actions[..., 0]) - 0.001
     before = 0.5 - torch.cat([torch.zeros(8, 1), cuts.cumsum(1)[:, :-1]], dim=1)
+    variance = 0.002**2 + torch.arange(3.0).view(1, 3) * 0.0006**2
     with torch.no_grad():
-        expected_logits = phi.end_logits_of(before.reshape(-1, 1), actions.reshape(-1, 1)).view(8, 3, 2)
-    assert torch.allclose(carried["next", "cuttable_m"][..., 0], before - cuts, atol=1e-6)
-    assert torch.allclose(carried["next", "end_logits"], expected_logits, atol=1e-5)
+        expected_logits = phi.end_logits_of(
+            before.reshape(-1, 1), variance.expand(8, 3).reshape(-1, 1), actions.reshape(-1, 1), torch.zeros(24)
+        ).view(8, 3, 2)
+    assert torch.allclose(rollout["next", "cuttable_m"][..., 0], before - cuts, atol=1e-6)
+    assert torch.allclose(rollout["next", "cuttable_var_m2"][..., 0], variance + 0.0006**2, rtol=1e-5)
+    assert torch.allclose(rollout["next", "end_logits"], expected_logits, atol=1e-5)
 
 
 @pytest.mark.parametrize("signal", ["embedding", "thickness"])
@@ -216,7 +233,7 @@ def test_bad_planner_settings_raise(settings: dict, message: str) -> None:
 
 
 @pytest.mark.parametrize(
-    "removed", ["discount", "stop_logit_bias", "adaptation_window", "cuttable_rollout", "no_such_setting"]
+    "removed", ["end_width_mm", "stop_logit_bias", "adaptation_window", "cuttable_rollout", "no_such_setting"]
 )
 def test_a_setting_the_planner_does_not_have_is_named(removed: str, tmp_path) -> None:
     """A saved planner config (or a benchmark override) that names a setting PlannerConfig does
@@ -257,10 +274,44 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     train_detector(ds, tmp_path, DetectorTrainConfig(epochs=2, batch_size=8, model=net), progress=False)
     train_embedding(ds, tmp_path, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
     train_forward(ds, tmp_path, ForwardTrainConfig(epochs=2, model=ForwardConfig(hidden=16)), progress=False)
+    # The planner reads the end of the piece with the length net: without one, the retrain command.
+    from agents.checkpoints import CheckpointError
+    from agents.length import LengthConfig
+    from agents.training.length import LengthTrainConfig, train_length
+
+    with pytest.raises(CheckpointError, match="no cuttable-length net.*--stage length"):
+        LatentCEMAgent.from_checkpoint(tmp_path)
+    small_length = LengthConfig(channels=(4, 8, 8), keypoints=4, hidden=16)
+    train_length(ds, tmp_path, LengthTrainConfig(epochs=2, model=small_length), progress=False)
     agent = LatentCEMAgent.from_checkpoint(
         tmp_path, PlannerConfig(candidates=32, elites=4, iterations=2, adaptation=True)
     )
     env = SliceVegetableEnv(image_size=64)
+    # Frames where the detector finds no held piece: the estimate is missing (NaN, what Perception
+    # writes then), and the agent acts on a wide prior, then on the last estimate less the cut
+    # since, and counts them.
+    obs, _ = env.reset(seed=3)
+    perceive = agent.perceive
+
+    def held_piece_missed(observation):
+        seen = perceive(observation)
+        seen["held_found"] = torch.tensor(False)
+        for key in ("cuttable_m_by_vegetable", "cuttable_std_m_by_vegetable"):
+            seen[key] = torch.full_like(seen[key], float("nan"))
+        return seen
+
+    agent.reset(0)
+    agent.perceive = held_piece_missed
+    try:
+        for _ in range(2):
+            action = agent.act(obs)
+            assert np.isfinite(action).all() and 0.004 <= float(action[0]) <= 0.08
+            assert agent._cuttable is not None and all(np.isfinite(agent._cuttable))
+    finally:
+        agent.perceive = perceive
+    assert agent.missing_length_estimates == 2
+    agent.missing_length_estimates = 0
+    agent.decision_times_ms.clear()
 
     def episode(policy: LatentCEMAgent) -> tuple[np.ndarray, dict]:
         obs, _ = env.reset(seed=11, options={"vegetable": "tomato"})

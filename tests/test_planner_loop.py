@@ -15,10 +15,11 @@ from agents.planner.benchmark import make_benchmark_agent
 from agents.planner.loop import LONGEST_EPISODE, LoopConfig, round_budgets
 
 # The benchmark tests' tiny latent agent (48 px, two epochs a network, phi on the simulator's boxes)
-# with two rounds of a small CEM; psi is refit after the second.
+# with two rounds of a small CEM; psi is refit after the second, the length net after each.
 TINY_LATENT = {
     "detector": {"epochs": 2},
     "embedding": {"epochs": 2},
+    "length": {"epochs": 2, "model": {"channels": [4, 8, 8], "keypoints": 4, "hidden": 16}},
     "forward": {"epochs": 2, "full_sequence_epochs": 1, "boxes": "simulator"},
     "candidates": 16,
     "elites": 4,
@@ -31,6 +32,8 @@ TINY_LATENT = {
         "refit_epochs": 2,
         "psi_refit_every": 2,
         "psi_refit_epochs": 1,
+        "length_refit_every": 1,
+        "length_refit_epochs": 1,
     },
 }
 BUDGET = 160
@@ -102,6 +105,13 @@ def test_the_loop_keeps_the_budget_grows_the_dataset_and_refits_phi(two_runs) ->
     }
     assert psi["round_01"] == (Path(details["workdir"]) / "ckpt" / "embedding" / "best.pt").read_bytes()
     assert psi["round_02"] != psi["round_01"]
+    # The length net was refit after every round, from the last one's weights, on the grown dataset.
+    assert [r["length_refit"] for r in rounds] == [True, True]
+    lengths = [
+        (Path(details["workdir"]) / where / "ckpt" / "length" / "best.pt").read_bytes()
+        for where in (".", "loop/round_01", "loop/round_02")
+    ]
+    assert len(set(lengths)) == 3
 
 
 def test_the_loop_is_seeded(two_runs) -> None:

@@ -47,9 +47,22 @@ class CollectConfig:
     tomato_thickness_m: tuple[float, float] = (0.004, 0.03)
     """Range of the commanded thickness of each tomato slice (paper: 0.4-3 cm), drawn as for cucumbers."""
     stop_probability: float = 0.5
-    """Probability that a demonstration ends with one command the set-up cannot execute (drawn
-    uniformly above the cuttable length, within the range above): the STOP examples the forward
-    model needs (paper IV.B)."""
+    """Probability that a demonstration ends with one command the set-up cannot execute: the
+    cuttable length plus a uniform draw from ``stop_excess_m`` (within the thickness range
+    above): the STOP examples the forward model needs (paper IV.B)."""
+    stop_excess_m: tuple[float, float] = (0.0, 0.01)
+    """How far a STOP command reaches beyond the cuttable length (m, uniform): near the end, where
+    a planner's STOPs happen. The cut that comes down differs from its command by the execution
+    error (about -1 mm), so the commands just beyond the end sometimes still cut: the boundary is
+    seen from both sides."""
+    finish_probability: float = 0.5
+    """Probability that a demonstration's last planned cut takes what is left: the cuttable length
+    less a uniform draw from ``finish_margin_m`` (where it lies within the thickness range), the
+    last-slice examples and the images of an almost used-up piece."""
+    finish_margin_m: tuple[float, float] = (0.0, 0.002)
+    """How much a finishing cut's command leaves of the cuttable length (m, uniform). The cut comes
+    out about 1 mm thinner than commanded, so most such cuts leave less than the smallest command
+    (the last slice), and the ones with no margin sometimes exceed the end (a STOP)."""
     image_size: int = 128
     """Side of the square side-camera images (pixels), 16-512."""
     seed: int = 0
@@ -71,6 +84,8 @@ class CollectConfig:
             "tomato_slices",
             "cucumber_thickness_m",
             "tomato_thickness_m",
+            "stop_excess_m",
+            "finish_margin_m",
             "split_fractions",
         ):
             value = getattr(self, name)
@@ -103,6 +118,16 @@ class CollectConfig:
                     f"{name} must be a pair (low, high) of metres with {_ACTION_LOW_M} <= low <= high <= "
                     f"{_ACTION_HIGH_M} (the env's action range), got {value!r}"
                 )
+        for name in ("stop_probability", "finish_probability"):
+            value = getattr(self, name)
+            if not _is_real(value) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
+        for name in ("stop_excess_m", "finish_margin_m"):
+            value = getattr(self, name)
+            if not isinstance(value, tuple) or len(value) != 2 or not all(_is_real(v) for v in value):
+                raise ValueError(f"{name} must be a pair (low, high) of metres, got {value!r}")
+            if not 0.0 <= value[0] <= value[1] <= _ACTION_HIGH_M:
+                raise ValueError(f"{name} must satisfy 0 <= low <= high <= {_ACTION_HIGH_M}, got {value!r}")
         if not _is_int(self.image_size) or not 16 <= self.image_size <= 512:
             raise ValueError(f"image_size must be an int in [16, 512], got {self.image_size!r}")
         if not _is_int(self.seed) or self.seed < 0:

@@ -13,7 +13,9 @@ Collection protocol, per demonstration ``i`` (cucumbers first, then tomatoes):
    actual thickness, the slice and remaining-piece classes and what happened (slice made, STOP).
 3. A thickness that cannot be executed (the blade would reach the tongs) gives the env's STOP
    outcome: that row is kept (``stop=True, slice_created=False``; the forward model needs STOP
-   examples) and the demonstration ends. So does an episode that terminates because no slice of the
+   examples) and the demonstration ends. The STOP commands reach just beyond the end
+   (``CollectConfig.stop_excess_m``), and half the demonstrations' last planned cut takes what is
+   left (``finish_probability``): the collection shows the end of the piece from both sides. So does an episode that terminates because no slice of the
    minimum thickness fits any more, or one that is truncated (physics error, time limit).
 
 :func:`collect_dataset` runs every demonstration of a config and stores each as a shard as soon
@@ -40,7 +42,6 @@ from agents.progress import Progress, callback_of
 from slice_env.labels import VEGETABLES
 
 _FIT_MARGIN_M = 0.002  # a planned cut stays this far inside the cuttable length (execution error)
-_STOP_MARGIN_M = 0.005  # a STOP command exceeds the cuttable length by at least this much
 
 
 def make_env(config: CollectConfig):
@@ -67,7 +68,9 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     Returns:
         ``(rows, record)``: a TensorDict with one row per cut (keys as in ``load_dataset``), and
         ``{"demo", "vegetable", "seed", "planned_slices", "rows", "slices", "stops", "end", "length_m", "radius_m"}``
-        where ``end`` is "planned" (all planned cuts done), "stop", "no_room" or "truncated".
+        where ``end`` is "planned" (all planned cuts done), "stop", "past_end_cut" (the command
+        meant as a STOP, just beyond the end, still cut a slice: the execution error), "no_room"
+        or "truncated".
     """
     vegetable = config.vegetable_of(demo)
     env_seed, rng = demo_seeds(config, demo)
@@ -75,19 +78,26 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     lo_t, hi_t = config.cucumber_thickness_m if vegetable == "cucumber" else config.tomato_thickness_m
     planned = int(rng.integers(lo_n, hi_n + 1))
     wants_stop = bool(rng.random() < config.stop_probability)
+    finishes = bool(rng.random() < config.finish_probability)
 
     ended = ["planned"]
 
     def choose(obs: Any, info: Any, step: int) -> float | None:
         cuttable = float(info["cuttable_length_m"])
         if step < planned:
+            if finishes and step == planned - 1:
+                rest = cuttable - float(rng.uniform(*config.finish_margin_m))
+                if lo_t <= rest <= hi_t:
+                    return rest  # the last planned cut takes what is left
             high = min(hi_t, cuttable - _FIT_MARGIN_M)
             if high < lo_t:
                 ended[0] = "no_room"  # nothing of the range fits any more
                 return None
             return float(rng.uniform(lo_t, high))
-        if step == planned and wants_stop and cuttable + _STOP_MARGIN_M < hi_t:
-            return float(rng.uniform(cuttable + _STOP_MARGIN_M, hi_t))
+        low = cuttable + config.stop_excess_m[0]
+        if step == planned and wants_stop and low < hi_t:
+            ended[0] = "past_end_cut"  # unless the env calls it a STOP: the blade came down inside the end
+            return float(rng.uniform(low, min(cuttable + config.stop_excess_m[1], hi_t)))
         return None
 
     rows, record, _ = _record_cuts(env, choose, demo=demo, seed=env_seed, vegetable=vegetable, planned=planned)

@@ -2,7 +2,12 @@
 
 Every env step (model-predictive control)::
 
-    observation --Perception--> z° (held piece), vegetable --> plan with CEM over phi --> first action
+    observation --Perception--> z° (held piece), vegetable, cuttable length ĉ ± σ
+        --> plan with CEM over phi (and the rest's worth beyond the horizon) --> first action
+
+Where the detector finds no held piece, its embedding comes from phi's prediction for the last
+action and ĉ from the last estimate less the cut's expected thickness, with the cut's variance
+added (``missing_length_estimates`` counts those steps).
 
 Online adaptation (paper IV.B, ``PlannerConfig.adaptation``): after each real step the observed
 embeddings of the held piece and the new slice are compared with phi's prediction for the action
@@ -34,7 +39,9 @@ from agents.perception import Perception
 from agents.planner.cem import LatentCEMPlanner
 from agents.planner.config import ADAPTATION_PRIOR_STD, ADAPTATION_THICKNESS_STD, PlannerConfig
 from agents.planner.world_model import CorrectedForward, LatentSlicingEnv, latent_state
+from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 from slice_env.records import write_json_atomic
+from slice_env.scene import NUM_SLICE_POOL
 from slice_env.task import DEFAULT_CLOSENESS_LOG_STD
 
 
@@ -81,7 +88,11 @@ class LatentCEMAgent:
         self._history: list[dict[str, torch.Tensor]] = []
         self._last: dict[str, torch.Tensor] | None = None
         self._vegetable_log_probs: torch.Tensor | None = None
+        self._cuttable: tuple[float, float] | None = None
+        self._steps = 0
         self.decision_times_ms: list[float] = []
+        self.missing_length_estimates = 0
+        """Decisions where the image gave no estimate of the cuttable length (no held piece found)."""
 
     # -------------------------------------------------------------- construction
     @classmethod
@@ -107,7 +118,7 @@ class LatentCEMAgent:
         """The agent of models loaded by ``agents.checkpoints.load_planner_models`` (several agents
         may share them: planning reads the models and changes none of their weights)."""
         seen = models.perception
-        perception = Perception(seen.embedding_model, seen.detector, seen.image_size, seen.camera)
+        perception = Perception(seen.embedding_model, seen.detector, seen.image_size, seen.camera, seen.length)
         agent = cls(perception, models.forward_model, config, action_units, checkpoint_dir)
         metrics = models.forward.metrics
         if metrics.get("one_step_mse"):
@@ -160,6 +171,8 @@ class LatentCEMAgent:
         self._history.clear()
         self._last = None
         self._vegetable_log_probs = None
+        self._cuttable = None
+        self._steps = 0
 
     @property
     def action_offset(self) -> float:
@@ -200,14 +213,38 @@ class LatentCEMAgent:
         )
         vegetable = int(self._vegetable_log_probs.argmax())
         target_class = int(np.argmax(np.asarray(obs["target"])))
-        state = latent_state(held, vegetable, target_class)
+        cuttable, cuttable_std = self._cuttable_estimate(seen, vegetable)
+        steps_left = max(NUM_SLICE_POOL - self._steps, 1)
+        state = latent_state(held, vegetable, target_class, cuttable, cuttable_std, steps_left)
         with torch.no_grad():
             action = self.planner.planning(state).clamp(-1.0, 1.0)
+            cut = float(
+                self.forward.phi.expected_cut_m(
+                    (action + self.forward.action_offset).view(1, 1), torch.tensor([vegetable])
+                )[0, 0]
+            )
+        cut_var = float(self.forward.phi.cut_variance_m2(torch.tensor([vegetable]))[0, 0])
+        self._cuttable = (cuttable - cut, float(np.hypot(cuttable_std, np.sqrt(cut_var))))
+        self._steps += 1
         self._last = {"held": held.clone(), "action": action.clone()}
         self.decision_times_ms.append((time.perf_counter() - t0) * 1e3)
         if self.action_units == "normalized":
             return action.numpy().astype(np.float32)
         return action_to_thickness_m(action).numpy().astype(np.float32)
+
+    def _cuttable_estimate(self, seen: TensorDict, vegetable: int) -> tuple[float, float]:
+        """This image's estimate of the cuttable length and its std (m), for the believed vegetable;
+        where it gave none (no held piece found), the last one less the cut since, wider by its
+        spread (the vegetable's nominal length, as wide, before any)."""
+        mean = float(seen["cuttable_m_by_vegetable"][vegetable])
+        std = float(seen["cuttable_std_m_by_vegetable"][vegetable])
+        if np.isfinite(mean) and np.isfinite(std):
+            return mean, std
+        self.missing_length_estimates += 1
+        if self._cuttable is not None:
+            return self._cuttable
+        nominal = NOMINAL_LENGTH_M[VegetableType(vegetable)]
+        return nominal, nominal
 
     def _adapt(self) -> None:
         """Adam steps on the action offset: the MAP estimate from this episode's observed steps.

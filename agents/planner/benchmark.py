@@ -31,12 +31,13 @@ from agents.progress import Progress
 from agents.registry import TrainReport
 from agents.training import EmbeddingTrainConfig
 from agents.training.forward import ForwardTrainConfig
+from agents.training.length import LengthTrainConfig
 from slice_env import ENV_VERSION
 from slice_env.records import write_json_atomic
 
 PIPELINE_RECORD = "pipeline.json"
 """Written (atomically) into a shared pipeline folder once its training has finished."""
-PIPELINE_STAGES: tuple[str, ...] = ("collect", "detector", "embedding", "forward")
+PIPELINE_STAGES: tuple[str, ...] = ("collect", "detector", "embedding", "length", "forward")
 """The pipeline's configs that ``pipeline`` settings may name (``agents.pipeline.PipelineConfig``)."""
 
 
@@ -56,7 +57,8 @@ class LatentCEMBenchmarkAgent:
     Args:
         config: the planner's settings.
         pipeline: settings of the pipeline's configs, ``{"collect": {...}, "detector": {...},
-            "embedding": {...}, "forward": {...}}`` (``agents.pipeline.PipelineConfig`` fields).
+            "embedding": {...}, "length": {...}, "forward": {...}}`` (``agents.pipeline.PipelineConfig``
+            fields).
         checkpoint: a ``CKPT_DIR`` with ``detector/``, ``embedding/`` and ``forward/``, or None.
         workdir: where ``train`` writes its dataset and checkpoints (default: a temporary folder,
             removed by ``close``).
@@ -133,6 +135,7 @@ class LatentCEMBenchmarkAgent:
             collect=collect,
             detector=dataclasses.replace(default.detector, seed=seed),
             embedding=dataclasses.replace(default.embedding, seed=seed),
+            length=dataclasses.replace(default.length, seed=seed),
             forward=dataclasses.replace(default.forward, seed=seed),
         )
         return apply_overrides(config, self.pipeline)
@@ -169,6 +172,7 @@ class LatentCEMBenchmarkAgent:
                     models.forward.train_config(ForwardTrainConfig),
                     read_stage(self.checkpoint, "embedding").train_config(EmbeddingTrainConfig),
                     seed,
+                    read_stage(self.checkpoint, "length").train_config(LengthTrainConfig),
                 )
                 env_steps, details["loop"] = int(loop_record["env_steps"]), loop_record
                 details["loop_cache"] = {"reused": loop_reused}
@@ -217,6 +221,7 @@ class LatentCEMBenchmarkAgent:
                 config.forward,
                 config.embedding,
                 seed,
+                config.length,
             )
             env_steps = int(loop_record["env_steps"])
         self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
@@ -247,6 +252,7 @@ class LatentCEMBenchmarkAgent:
         forward: ForwardTrainConfig,
         embedding: EmbeddingTrainConfig,
         seed: int,
+        length: LengthTrainConfig,
     ) -> tuple[Path, dict[str, Any], bool]:
         """Runs the model-based loop after round 0 (``round0`` identifies it): ``(ckpt, record, reused)``.
 
@@ -265,7 +271,7 @@ class LatentCEMBenchmarkAgent:
                 if self._tmp is None:
                     self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
                 folder = Path(self._tmp.name) / "loop"
-            out, record = run_loop(folder, *args, embedding=embedding, progress=progress)
+            out, record = run_loop(folder, *args, embedding=embedding, length=length, progress=progress)
             return out, record, False
         identity = {
             **round0,
@@ -279,7 +285,7 @@ class LatentCEMBenchmarkAgent:
         record, reused = _once_under_lock(
             folder,
             LOOP_RECORD,
-            lambda: run_loop(folder, *args, embedding=embedding, progress=progress),
+            lambda: run_loop(folder, *args, embedding=embedding, length=length, progress=progress),
             progress=progress,
         )
         return Path(record["ckpt"]), record, reused
@@ -298,11 +304,16 @@ class LatentCEMBenchmarkAgent:
         return self.agent.act(obs)
 
     def inference_details(self) -> dict[str, Any]:
-        """Decision latency (image to action) of the evaluation, median and p90 in ms."""
+        """Decision latency (image to action) of the evaluation, median and p90 in ms, and the
+        decisions made without an estimate of the cuttable length from their image."""
         times = np.asarray(self.agent.decision_times_ms if self.agent else [])
         if not times.size:
             return {}
-        return {"decision_ms_median": float(np.median(times)), "decision_ms_p90": float(np.percentile(times, 90))}
+        return {
+            "decision_ms_median": float(np.median(times)),
+            "decision_ms_p90": float(np.percentile(times, 90)),
+            "missing_length_estimates": int(self.agent.missing_length_estimates) if self.agent else 0,
+        }
 
     def close(self) -> None:
         if self.agent is not None:
@@ -393,7 +404,7 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: boo
     Args:
         env_id: the env it trains and is evaluated on.
         overrides: ``checkpoint`` (a ``CKPT_DIR``: plan with it, train nothing), ``workdir``,
-            nested ``collect`` / ``detector`` / ``embedding`` / ``forward`` settings of the pipeline,
+            nested ``collect`` / ``detector`` / ``embedding`` / ``length`` / ``forward`` settings of the pipeline,
             and any ``PlannerConfig`` field.
         adaptation: the online adaptation on (``latent_cem_adaptive``).
 
@@ -410,7 +421,7 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: boo
     if unknown:
         raise ValueError(
             f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, workdir, collect.*, detector.*, "
-            f"embedding.*, forward.*, loop.*, {', '.join(sorted(known))}"
+            f"embedding.*, length.*, forward.*, loop.*, {', '.join(sorted(known))}"
         )
     config = PlannerConfig(**{"adaptation": adaptation, **settings})
     apply_overrides(PipelineConfig(), pipeline)  # an unknown or invalid pipeline setting fails now, not in train()

@@ -43,7 +43,9 @@ class LatentCEMPlanner(CEMPlanner):
 
     def imagined_returns(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
         """Return ``[N]`` of each action sequence ``[N, H, 1]`` from ``state``, rewards after a
-        predicted STOP ignored (as TorchRL's planners mask them).
+        predicted STOP ignored (as TorchRL's planners mask them), step ``t``'s weighted by
+        ``config.discount ** t``, plus with ``config.terminal_value`` what the rest is worth beyond
+        the horizon (``FusedWorldModel``).
 
         ``rollout="torchrl"`` runs ``LatentSlicingEnv.rollout`` (``state`` expanded to ``[N]``);
         ``"fused"`` runs the same model on plain tensors (``FusedWorldModel``, ``state`` unbatched),
@@ -61,8 +63,18 @@ class LatentCEMPlanner(CEMPlanner):
             masked = _mask_post_done_reward(
                 rollout, reward_key=self.reward_key, done_key=_planning_done_keys(self.env), time_dim=1
             )
-            return masked.sum(dim=1).squeeze(-1)
-        return self.fused(state, actions)
+            h, discount = actions.shape[1], self.config.discount
+            steps = discount ** torch.arange(h, dtype=masked.dtype).view(1, h, *([1] * (masked.dim() - 2)))
+            returns = (masked * steps).sum(dim=1).squeeze(-1)
+            if self.config.terminal_value:
+                last = rollout[:, -1]["next"]
+                left = (state["steps_left"][:, 0] - h).clamp_min(0.0)
+                worth = self.env.reward_model.terminal_value(
+                    last["cuttable_m"][:, 0], left, state["target_thickness_m"][:, 0]
+                )
+                returns = returns + last["survival"][:, 0] * worth * discount**h
+            return returns
+        return self.fused(state, actions, terminal_value=self.config.terminal_value, discount=self.config.discount)
 
     def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
         if tensordict.batch_dims:

@@ -45,6 +45,17 @@ class PlannerConfig:
     thickness head)."""
     stop_penalty: float = -1.0
     """Reward of a predicted STOP (the env's ``RewardConfig.stop_penalty``)."""
+    discount: float = 0.95
+    """Each imagined step's reward (and the rest's worth beyond the horizon) counts ``discount ** t``.
+    Below 1 a slice now is worth more than the same slice later: without it a plan is indifferent
+    to cutting a worthless sliver first (the rest is worth as much one step later, and the next
+    decision plans the same way again), and the agent procrastinates into the time limit."""
+    terminal_value: bool = True
+    """Add to each imagined rollout what the rest of the piece is worth beyond the horizon: the best
+    equal split of the estimated cuttable length left after it, over the cuts left
+    (``agents.forward_model.best_split_value``), weighted by the chance the episode still runs.
+    Without it a plan shorter than the piece cannot tell a rest that splits well from one that
+    leaves a useless sliver."""
     adaptation: bool = False
     """Correct phi online from the observed embeddings (a per-episode action offset)."""
     adaptation_steps: int = 25
@@ -82,6 +93,8 @@ class PlannerConfig:
             raise ValueError(f"objective must be one of {LatentReward.OBJECTIVES}, got {self.objective!r}")
         if self.adaptation_signal not in ("embedding", "thickness"):
             raise ValueError(f"adaptation_signal must be 'embedding' or 'thickness', got {self.adaptation_signal!r}")
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount!r}")
         if not (self.adaptation_lr > 0 and self.adaptation_prior >= 0):
             raise ValueError("adaptation_lr must be positive and adaptation_prior non-negative")
 

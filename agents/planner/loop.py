@@ -16,9 +16,11 @@ phi), which the benchmark's jobs of one configuration share. :func:`run_loop` th
    episodes are appended to the loop's copy of the dataset (``agents.data.append_episodes``:
    atomic, the manifest's splits and hashes kept consistent);
 3. **refit**: every ``psi_refit_every``-th round (0: never) psi is trained ``psi_refit_epochs``
-   epochs on the grown dataset from its last weights; then phi ``refit_epochs`` epochs, from the
-   previous round's weights, into ``round_NN/ckpt/`` beside copies of the detector (round 0's)
-   and of the psi it plans with. While psi stays, a refit embeds only the round's new
+   epochs on the grown dataset from its last weights, and every ``length_refit_every``-th round
+   the length net ``length_refit_epochs`` epochs (the rounds' own cuts show it the end of the
+   piece where the planner works); then phi ``refit_epochs`` epochs, from the previous round's
+   weights, into ``round_NN/ckpt/`` beside copies of the detector (round 0's) and of the psi
+   and length net it plans with. While psi stays, a refit embeds only the round's new
    demonstrations (``agents.training.forward.SequenceCache``; the sequences are bitwise those of
    embedding the whole dataset again).
 
@@ -49,6 +51,7 @@ from agents.planner.config import PlannerConfig
 from agents.progress import Progress
 from agents.training import EmbeddingTrainConfig, train_embedding
 from agents.training.forward import ForwardTrainConfig, SequenceCache, train_forward
+from agents.training.length import LengthTrainConfig, train_length
 from slice_env import NUM_SLICE_POOL
 from slice_env.records import write_json_atomic
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
@@ -88,9 +91,13 @@ class LoopConfig:
     """Refit psi (from its last weights) after every k-th round, before phi; 0: never (round 0's psi throughout)."""
     psi_refit_epochs: int = 3
     """psi's epochs on the grown dataset when it is refit."""
+    length_refit_every: int = 0
+    """Refit the length net (from its last weights) after every k-th round; 0: never (round 0's throughout)."""
+    length_refit_epochs: int = 20
+    """The length net's epochs on the grown dataset when it is refit."""
 
     def __post_init__(self) -> None:
-        require_ints(self, 0, ("rounds", "psi_refit_every"), "loop.")
+        require_ints(self, 0, ("rounds", "psi_refit_every", "length_refit_every"), "loop.")
         growth = self.round_growth
         if isinstance(growth, bool) or not isinstance(growth, (int, float)) or not 1.0 <= growth < math.inf:
             raise ValueError(f"loop.round_growth must be a finite number >= 1, got {self.round_growth!r}")
@@ -98,7 +105,14 @@ class LoopConfig:
             raise ValueError(f"loop.round0_share must be in (0, 1], got {self.round0_share!r}")
         if self.noise_start < 0 or self.noise_end < 0:
             raise ValueError("loop.noise_start and loop.noise_end must be >= 0")
-        names = ("round_env_steps", "candidates", "iterations", "refit_epochs", "psi_refit_epochs")
+        names = (
+            "round_env_steps",
+            "candidates",
+            "iterations",
+            "refit_epochs",
+            "psi_refit_epochs",
+            "length_refit_epochs",
+        )
         require_ints(self, 1, names, "loop.")
 
     def noise(self, round_index: int, rounds: int | None = None) -> float:
@@ -214,6 +228,7 @@ def run_loop(
     forward: ForwardTrainConfig,
     seed: int,
     embedding: EmbeddingTrainConfig | None = None,
+    length: LengthTrainConfig | None = None,
     progress: Progress | None = None,
 ) -> tuple[Path, dict[str, Any]]:
     """Rounds ``1..loop.rounds`` after round 0, in ``work`` (its own copy of round 0's dataset).
@@ -229,6 +244,8 @@ def run_loop(
         forward: phi's training config (``refit_epochs`` replaces its epochs).
         seed: the job's training seed.
         embedding: psi's training config, for ``psi_refit_every`` (``psi_refit_epochs`` replaces its epochs).
+        length: the length net's training config, for ``length_refit_every`` (``length_refit_epochs``
+            replaces its epochs).
         progress: hears the env steps of the budget as the rounds collect, and the refits' epochs
             (``agents.progress``).
 
@@ -282,6 +299,12 @@ def run_loop(
             train_embedding(grown, next_ckpt, psi, progress=progress or False, init_from=ckpt / "embedding" / "best.pt")
         else:
             _copy_stage(ckpt, next_ckpt, "embedding")
+        length_refit = bool(loop.length_refit_every) and r % loop.length_refit_every == 0
+        if length_refit:
+            lengths = dataclasses.replace(length or LengthTrainConfig(), epochs=loop.length_refit_epochs)
+            train_length(grown, next_ckpt, lengths, progress=progress or False, init_from=ckpt / "length" / "best.pt")
+        else:
+            _copy_stage(ckpt, next_ckpt, "length")
         result = train_forward(
             grown,
             next_ckpt,
@@ -299,6 +322,7 @@ def run_loop(
                 **stats,
                 "rows_in_dataset": manifest_rows(load_dataset(data, verify=False).manifest),
                 "psi_refit": psi_refit,
+                "length_refit": length_refit,
                 "phi_val_loss": result.best_metrics.get("loss"),
                 "phi_best_epoch": result.best_epoch,
                 "wall_time_s": {

@@ -10,9 +10,13 @@
   planner's inner loop.
 * ``latent_state``: the env's state of an observation.
 
-With phi's ``end_model="cuttable"`` an imagined rollout knows what is left the env's way: ĉ is read
-once, off the observed z°, and each imagined cut takes its commanded thickness off it (a slice
-leaves the piece shorter by itself).
+An imagined rollout knows what is left the env's way: it starts from the perception's estimate of
+the cuttable length ``ĉ`` and its variance (``agents.length``), each imagined cut takes its
+expected thickness off ``ĉ`` and adds its variance (``ForwardModel.expected_cut_m``), and with
+phi's ``end_model="estimate"`` the STOP and last-slice logits follow from them
+(``ForwardModel.end_logits_of``). Beyond the horizon the rest is worth its best equal split
+(``LatentReward.terminal_value``), added by the planner with the chance the imagined episode
+still runs.
 """
 
 from __future__ import annotations
@@ -26,8 +30,9 @@ from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-from agents.forward_model import ForwardModel, LatentReward, action_to_thickness_m
+from agents.forward_model import ForwardModel, LatentReward
 from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
+from slice_env.scene import NUM_SLICE_POOL
 from slice_env.task import nominal_thickness_m
 
 
@@ -44,27 +49,32 @@ class CorrectedForward(nn.Module):
 
 
 class _ImaginedStep(nn.Module):
-    """One imagined step of phi: ``(z°, a, ĉ) -> (ẑ°, ẑˢ, end logits, ĉ')``.
+    """One imagined step of phi: ``(z°, a, ĉ, var, vegetable) -> (ẑ°, ẑˢ, end logits, ĉ', var')``.
 
-    With phi's ``end_model="cuttable"`` the end logits come from the carried ``ĉ`` (+inf: not read
-    yet, so it is read off this step's z°) and the cut's thickness is taken off it; otherwise
-    phi's own logits, and ``ĉ`` passes through.
+    The end logits are phi's own (``end_model="mlp"``) or the estimate's (``"estimate"``); either
+    way the cut's expected thickness comes off ``ĉ`` and its variance is added.
     """
 
     def __init__(self, forward: CorrectedForward) -> None:
         super().__init__()
         self.forward_model = forward
-        self.additive = forward.phi.config.end_model == "cuttable"
 
-    def forward(self, held, action, cuttable):
+    def forward(self, held, action, cuttable, variance, vegetable):
         phi = self.forward_model.phi
-        if not self.additive:
-            return (*self.forward_model(held, action), cuttable)
         corrected = action + self.forward_model.action_offset
-        next_held, slice_embedding, _ = phi(held, corrected)
-        cuttable = torch.where(torch.isinf(cuttable), phi.cuttable_m(held), cuttable)
-        end_logits = phi.end_logits_of(cuttable, corrected)
-        return next_held, slice_embedding, end_logits, cuttable - action_to_thickness_m(corrected.to(cuttable.dtype))
+        next_held, slice_embedding, end_logits = phi(held, corrected)
+        corrected = corrected.to(cuttable.dtype)
+        if end_logits is None:
+            # (an unbatched state, [1] each, as the planning env's own rollout gives: [2] logits)
+            end_logits = phi.end_logits_of(cuttable, variance, corrected, vegetable).reshape(*cuttable.shape[:-1], 2)
+        cut = phi.expected_cut_m(corrected, vegetable).reshape(cuttable.shape)
+        return (
+            next_held,
+            slice_embedding,
+            end_logits,
+            cuttable - cut,
+            variance + phi.cut_variance_m2(vegetable).reshape(variance.shape),
+        )
 
 
 class _Reward(nn.Module):
@@ -84,25 +94,37 @@ class LatentSlicingEnv(ModelBasedEnvBase):
 
     Observation (= state) keys: ``"held_embedding"`` ``[D]``, ``"target_thickness_m"`` ``[1]``,
     ``"nominal_length_m"`` ``[1]``, ``"target_class"`` ``[1]`` (float), ``"survival"`` ``[1]`` (the
-    chance the imagined episode still runs, 1 at the start). Action: ``Bounded(-1, 1, (1,))``. A
-    step writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"end_logits"`` ``[2]``,
-    ``"survival"``, ``"reward"`` ``[1]`` (survival times the step's expected reward) and
-    ``"done"``/``"terminated"`` ``[1]`` (a predicted STOP or last slice). ``"cuttable_m"`` ``[1]``
-    is what the imagined piece can still give (+inf until read; phi's ``end_model="cuttable"``).
+    chance the imagined episode still runs, 1 at the start), ``"cuttable_m"`` and
+    ``"cuttable_var_m2"`` ``[1]`` (what the imagined piece can still give, and the variance of
+    that estimate), ``"vegetable"`` ``[1]`` (its ``VegetableType``, float) and ``"steps_left"``
+    ``[1]`` (cuts before the time limit, at the start). Action: ``Bounded(-1, 1, (1,))``. A step
+    writes the next ``"held_embedding"``, ``"slice_embedding"``, ``"end_logits"`` ``[2]``,
+    ``"cuttable_m"``, ``"cuttable_var_m2"``, ``"survival"``, ``"reward"`` ``[1]`` (survival times
+    the step's expected reward) and ``"done"``/``"terminated"`` ``[1]`` (a predicted STOP or last
+    slice).
 
     Args:
         forward: phi with its correction.
         reward: the latent reward.
     """
 
-    STATE_KEYS = ("held_embedding", "target_thickness_m", "nominal_length_m", "target_class")
+    STATE_KEYS = (
+        "held_embedding",
+        "target_thickness_m",
+        "nominal_length_m",
+        "target_class",
+        "cuttable_m",
+        "cuttable_var_m2",
+        "vegetable",
+        "steps_left",
+    )
 
     def __init__(self, forward: CorrectedForward, reward: LatentReward) -> None:
         world_model = TensorDictSequential(
             TensorDictModule(
                 _ImaginedStep(forward),
-                in_keys=["held_embedding", "action", "cuttable_m"],
-                out_keys=["held_embedding", "slice_embedding", "end_logits", "cuttable_m"],
+                in_keys=["held_embedding", "action", "cuttable_m", "cuttable_var_m2", "vegetable"],
+                out_keys=["held_embedding", "slice_embedding", "end_logits", "cuttable_m", "cuttable_var_m2"],
             ),
             TensorDictModule(
                 _Reward(reward),
@@ -127,6 +149,9 @@ class LatentSlicingEnv(ModelBasedEnvBase):
             target_class=Unbounded((1,)),
             survival=Unbounded((1,)),
             cuttable_m=Unbounded((1,)),
+            cuttable_var_m2=Unbounded((1,)),
+            vegetable=Unbounded((1,)),
+            steps_left=Unbounded((1,)),
             slice_embedding=Unbounded((d,)),
             end_logits=Unbounded((2,)),
         )
@@ -142,8 +167,17 @@ class LatentSlicingEnv(ModelBasedEnvBase):
         return self.observation_spec.zero(shape).update(self.full_done_spec.zero(shape))
 
 
-def latent_state(held_embedding: torch.Tensor, vegetable: int, target_class: int, dim: int | None = None) -> TensorDict:
-    """The ``LatentSlicingEnv`` state of an observation: z°, the requested thickness and class, ``l``."""
+def latent_state(
+    held_embedding: torch.Tensor,
+    vegetable: int,
+    target_class: int,
+    cuttable_m: float,
+    cuttable_std_m: float,
+    steps_left: int = NUM_SLICE_POOL,
+    dim: int | None = None,
+) -> TensorDict:
+    """The ``LatentSlicingEnv`` state of an observation: z°, the request, ``l``, the estimate of
+    what the piece can still give (mean and std, m) and the cuts left before the time limit."""
     kind = VegetableType(int(vegetable))
     d = held_embedding.shape[-1] if dim is None else dim
     return TensorDict(
@@ -153,7 +187,10 @@ def latent_state(held_embedding: torch.Tensor, vegetable: int, target_class: int
             "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]]),
             "target_class": torch.tensor([float(target_class)]),
             "survival": torch.ones(1),
-            "cuttable_m": torch.full((1,), float("inf")),  # not read yet: read off z° at the first imagined step
+            "cuttable_m": torch.tensor([float(cuttable_m)]),
+            "cuttable_var_m2": torch.tensor([float(cuttable_std_m) ** 2]),
+            "vegetable": torch.tensor([float(int(kind))]),
+            "steps_left": torch.tensor([float(steps_left)]),
             "slice_embedding": torch.zeros(d),
             "end_logits": torch.zeros(2),
             "done": torch.zeros(1, dtype=torch.bool),
@@ -199,8 +236,14 @@ class FusedWorldModel(nn.Module):
         self.dim, self.read_dim = d, reader.out_features
 
     @torch.no_grad()
-    def forward(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
-        """Returns ``[N]`` of action sequences ``[N, H, 1]`` from one state (rewards after a predicted STOP ignored)."""
+    def forward(
+        self, state: TensorDictBase, actions: torch.Tensor, terminal_value: bool = False, discount: float = 1.0
+    ) -> torch.Tensor:
+        """Returns ``[N]`` of action sequences ``[N, H, 1]`` from one state (rewards after a predicted
+        STOP ignored, step ``t``'s weighted by ``discount ** t``); with ``terminal_value``, plus the
+        rest's worth beyond the horizon (``LatentReward.terminal_value`` of what is left after the H
+        cuts, over the steps left), weighted by the chance the imagined episode still runs then and
+        by ``discount ** H``."""
         phi = self.forward_model.phi
         residual = phi.config.residual_held
         n, h = actions.shape[:2]
@@ -210,32 +253,41 @@ class FusedWorldModel(nn.Module):
         pre = torch.addmm(self.first_b, features, self.first_action_t).view(n, h, -1)
         d, k = self.dim, self.read_dim
         reads, ends = [], []
-        additive = phi.config.end_model == "cuttable"
-        if additive:  # read once off the observed z°, then each imagined cut takes its thickness off
-            cuttable = state["cuttable_m"].reshape(1, 1)
-            if torch.isinf(cuttable).any():
-                cuttable = phi.cuttable_m(state["held_embedding"].reshape(1, -1))
-            cuttable = cuttable.expand(n, 1)
-            cut = action_to_thickness_m(corrected.to(cuttable.dtype)).view(n, h)
         for t in range(h):
-            if additive:
-                ends.append(cuttable)
-                cuttable = cuttable - cut[:, t : t + 1]
             x = torch.addmm(pre[:, t], held, self.first_held_t).relu_()
             for w_t, b in self.layers_t:
                 x = torch.addmm(b, x, w_t).relu_()
             out = torch.addmm(self.out_b, x, self.out_t)
             held = held + out[:, :d] if residual else out[:, :d]
             reads.append(out[:, d : d + k])
-            if not additive:
+            if phi.end_out is not None:
                 ends.append(out[:, d + k :])
-        if additive:  # step-major like the reads: [H * N, 1]
-            step_major = corrected.view(n, h).T.reshape(n * h, 1)
-            ends = [phi.end_logits_of(torch.cat(ends), step_major)]
+        # What is left before each step (step-major, [H * N, 1], like the reads): the cuts' expected
+        # thicknesses come off the estimate and their variances add up. They do not depend on z.
+        vegetable = state["vegetable"].reshape(1).long().expand(n * h)
+        cut = phi.expected_cut_m(corrected, vegetable).view(n, h)
+        cut_var = phi.cut_variance_m2(vegetable[:1], cut.dtype).reshape(())
+        taken = torch.cumsum(cut, dim=1)
+        cuttable0 = state["cuttable_m"].reshape(()).to(cut.dtype)
+        before = (cuttable0 - (taken - cut)).T.reshape(n * h, 1)
+        steps = torch.arange(h, dtype=cut.dtype).view(h, 1).expand(h, n).reshape(n * h, 1)
+        variance = state["cuttable_var_m2"].reshape(()).to(cut.dtype) + steps * cut_var
+        step_major = corrected.view(n, h).T.reshape(n * h, 1)
+        if phi.end_out is None:
+            ends = [phi.end_logits_of(before, variance, step_major, vegetable)]
         request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
         reward, go_on, done = self.reward.step(torch.cat(reads), torch.cat(ends), *request)
         reward, go_on, done = reward.view(h, n).T, go_on.view(h, n).T, done.view(h, n).T.long()
         # Survival before each step (1, then the running product), as the env's "survival" state.
         survival = torch.cat([state["survival"].expand(n, 1), go_on[:, :-1]], dim=1).cumprod(dim=1)
         after_done = done.cumsum(1) > done
-        return torch.where(after_done, torch.zeros_like(reward), survival * reward).sum(1)
+        weighted = survival * reward
+        if discount != 1.0:
+            weighted = weighted * discount ** torch.arange(h, dtype=weighted.dtype)
+        returns = torch.where(after_done, torch.zeros_like(reward), weighted).sum(1)
+        if terminal_value:
+            alive = survival[:, -1] * go_on[:, -1] * discount**h
+            left = (state["steps_left"].reshape(()) - h).clamp_min(0.0).expand(n)
+            target = state["target_thickness_m"].reshape(()).expand(n)
+            returns = returns + alive * self.reward.terminal_value(cuttable0 - taken[:, -1], left, target)
+        return returns

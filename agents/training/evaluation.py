@@ -26,6 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 from agents.detection import SegmentationNet, SimulatorBoxes, SliceDetector, detection_metrics
 from agents.embedding import classification_metrics, nominal_length_m
 from slice_env.labels import BOX_KINDS, VEGETABLES
+from slice_env.task import cuttable_lengths_m
 
 BOX_SOURCES: tuple[str, ...] = ("detector", "simulator")
 """Where boxes come from: the trained detector (image only) or the simulator (privileged)."""
@@ -50,8 +51,9 @@ def evaluation_images(rows: TensorDictBase) -> TensorDict:
         ``"new_slice_label"`` (-1 in before-images), ``"has_new_slice"`` (the image shows a slice
         the last cut made), ``"slice_class"`` (-1 without), ``"remaining_class"``,
         ``"log_relative_thickness"`` (``log(actual / nominal length)``, NaN without a slice),
-        ``"new_slice_pixels"`` (its visible pixels), ``"vegetable"``, ``"demo"``, ``"row"`` and
-        ``"is_after"``.
+        ``"new_slice_pixels"`` (its visible pixels), ``"cuttable_m"`` (what the held piece could
+        still give: ``slice_env.task.cuttable_lengths_m`` of its recorded length), ``"vegetable"``,
+        ``"demo"``, ``"row"`` and ``"is_after"``.
     """
     n = int(rows.batch_size[0])
     first = torch.nonzero(torch.as_tensor(rows["step"]) == 0).flatten()
@@ -68,6 +70,8 @@ def evaluation_images(rows: TensorDictBase) -> TensorDict:
     log_t = torch.where(created, torch.log(thickness / nominal_length_m(veg)), float("nan"))
     new_label_all = torch.cat([new_label, torch.full((k,), -1)])
     pixels_of_new = (labels == new_label_all.view(-1, 1, 1)).flatten(1).sum(1)
+    remaining = both(rows["remaining_length_after_m"], rows["remaining_length_before_m"])
+    cuttable = cuttable_lengths_m(remaining.numpy(), torch.cat([veg, veg[first]]).numpy())
     return TensorDict(
         {
             "pixels": both(rows["pixels_after"], rows["pixels_before"]),
@@ -84,6 +88,7 @@ def evaluation_images(rows: TensorDictBase) -> TensorDict:
             "remaining_class": both(rows["remaining_class_after"], rows["remaining_class_before"]).long(),
             "log_relative_thickness": torch.cat([log_t, torch.full((k,), float("nan"))]),
             "new_slice_pixels": torch.where(new_label_all >= 0, pixels_of_new, 0),
+            "cuttable_m": torch.from_numpy(cuttable).float(),
             "vegetable": torch.cat([veg, veg[first]]),
             "demo": both(rows["demo"], rows["demo"]).long(),
             "row": torch.cat([torch.arange(n), first]),

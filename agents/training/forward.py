@@ -11,10 +11,13 @@ slice target; a newest slice the detector missed has no slice target (masked).
 Loss: ``λ1 MSE(ẑ°, z°) + λ2 MSE(ẑˢ, zˢ) + λ3 BCE(STOP)`` over every predicted step, plus
 ``λ4 (read(ẑˢ) - read(zˢ))^2`` where a slice was observed (``read_loss_weight``): ``read`` is the
 embedding model's log-thickness estimate, the one number of ẑˢ the planner's objective uses,
-which the MSE over all of zˢ's entries leaves loose. With phi's default ``end_model="cuttable"``
-the STOP and last-slice logits come from ``ĉ``, what phi reads the held piece can still give, and
-``cuttable_loss_weight`` weighs the squared error of ``log ĉ`` against the collection's
-remaining length (less grip and clearance) on the observed z° where rollouts start.
+which the MSE over all of zˢ's entries leaves loose. With phi's default ``end_model="estimate"``
+the STOP and last-slice logits come from the length net's estimate of what is left
+(``agents.length``) and the execution error of the cuts, which the stage measures on the train
+split's slices (``ForwardModel.set_cut_error``) instead of learning: nothing of the end is
+trained, and the BCE term applies to ``end_model="mlp"`` only. With a length stage in
+``CKPT_DIR`` the sequences carry its estimates, and validation scores the end predictions on
+them.
 
 Multi-step training with a curriculum (``curriculum_horizon``): from every start step of every
 sequence the model rolls ``h`` steps, its own predicted ẑ° fed back as the next input, except that
@@ -37,7 +40,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,9 +51,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from agents.checkpoints import (
+    BEST_NAME,
     ForwardBundle,
+    check_upstream,
     dataset_fingerprint,
     embedding_model_from,
+    length_net_from,
     load_detector,
     model_fingerprint,
     read_stage,
@@ -59,9 +64,11 @@ from agents.checkpoints import (
 from agents.detection import SegmentationNet
 from agents.embedding import EmbeddingModel, make_embedding_pipeline
 from agents.forward_model import ForwardConfig, ForwardModel, thickness_to_action
+from agents.length import LengthNet
 from agents.progress import Progress
 from agents.training.embedding import HELD_PIECE_SAMPLE, SLICE_SAMPLE, EmbeddingTrainConfig, embedding_loss
 from agents.training.evaluation import BOX_SOURCES, box_source, evaluation_images, predict
+from agents.training.length import length_images, predict_lengths
 from agents.training.loop import (
     EpochStats,
     Randomness,
@@ -98,10 +105,7 @@ class ForwardTrainConfig:
     slice_loss_weight: float = 1.0
     """λ2, the weight of MSE(ẑˢ, zˢ) (the STOP embedding where no slice was made)."""
     stop_loss_weight: float = 1.0
-    """Weight of the STOP probability's binary cross-entropy."""
-    cuttable_loss_weight: float = 1.0
-    """Weight of the squared error of ``log ĉ``, what phi reads the held piece can still give
-    (only with ``model.end_model="cuttable"``; targets below 1 mm count as 1 mm)."""
+    """Weight of the STOP and last-slice binary cross-entropy (``model.end_model="mlp"`` only)."""
     read_loss_weight: float = 10.0
     """λ4, the weight of the squared error of the log thickness the embedding model reads off ẑˢ
     against its read of the observed zˢ (needs the ordinal slice head or a thickness head)."""
@@ -129,6 +133,10 @@ class ForwardTrainConfig:
 
     RENAMED_FIELDS: ClassVar[Mapping[str, str]] = {"teacher_forcing_epochs": "teacher_forcing_fraction"}
     """Old field name -> its name now, for the error that a config using the old one gets."""
+    REMOVED_FIELDS: ClassVar[Mapping[str, str]] = {
+        "cuttable_loss_weight": "phi no longer reads the cuttable length off z°: the length stage does (agents.length)"
+    }
+    """Field name -> why it went, for the error that a config using it gets."""
 
     def __post_init__(self) -> None:
         if isinstance(self.model, Mapping):
@@ -140,7 +148,6 @@ class ForwardTrainConfig:
             "held_loss_weight",
             "slice_loss_weight",
             "stop_loss_weight",
-            "cuttable_loss_weight",
             "read_loss_weight",
             "aux_loss_weight",
         ):
@@ -169,11 +176,11 @@ class ForwardTrainConfig:
         for old, new in cls.RENAMED_FIELDS.items():
             if old in d:
                 raise ValueError(f"{cls.__name__} has no field {old!r} any more: it is called {new!r} now")
+        for old, why in cls.REMOVED_FIELDS.items():
+            if old in d:
+                raise ValueError(f"{cls.__name__} has no field {old!r} any more: {why}")
         return cls(**dict(d))
 
-
-_MIN_CUTTABLE_M = 0.001
-"""Smaller cuttable lengths (the end of a piece, or past it) count as this in ``log ĉ``'s loss."""
 
 FULL_SEQUENCE = 10**6
 """``curriculum_horizon``'s value for "the whole sequence"."""
@@ -215,6 +222,8 @@ class ForwardSequences:
         log_relative_thickness: ``[N, L]`` the slice's ``log(actual / l)`` (NaN without one).
         cuttable_m: ``[N, L + 1]`` what the held piece could still give before step t (its length
             less the grip and the blade's clearance; NaN past the end).
+        cuttable_est_m / cuttable_est_std_m: ``[N, L + 1]`` the length net's estimate of it from
+            that image and its std (NaN without a length net, or where the held piece was not found).
         held_crops / slice_crops / held_geometry / slice_geometry: the crops the embeddings were
             computed from (``[N, L + 1, ...]`` and ``[N, L, ...]``), for fine-tuning psi.
     """
@@ -233,6 +242,8 @@ class ForwardSequences:
     remaining_class: torch.Tensor
     log_relative_thickness: torch.Tensor
     cuttable_m: torch.Tensor
+    cuttable_est_m: torch.Tensor
+    cuttable_est_std_m: torch.Tensor
     held_crops: torch.Tensor
     held_geometry: torch.Tensor
     slice_crops: torch.Tensor
@@ -246,7 +257,12 @@ class ForwardSequences:
 
 
 def forward_sequences(
-    rows: Any, model: EmbeddingModel, detector: SegmentationNet | None, boxes: str = "detector"
+    rows: Any,
+    model: EmbeddingModel,
+    detector: SegmentationNet | None,
+    boxes: str = "detector",
+    length: LengthNet | None = None,
+    length_detector: SegmentationNet | None = None,
 ) -> ForwardSequences:
     """Embeds the images of some dataset rows and lays them out per demonstration.
 
@@ -255,12 +271,23 @@ def forward_sequences(
         model: the trained psi and heads.
         detector: the trained detector (for ``boxes="detector"``).
         boxes: the box source.
+        length: the cuttable-length net, whose estimates the sequences then carry.
+        length_detector: the detector whose probabilities it reads (None: the simulator's labels,
+            for a net trained on them, ``LengthTrainConfig.probabilities="simulator"``).
 
     Returns:
         The sequences (demonstrations ordered by id).
     """
     images = evaluation_images(rows)
     out = predict(make_embedding_pipeline(model, box_source(boxes, detector)), images)
+    est = torch.full((int(images.batch_size[0]),), float("nan"))
+    est_std = est.clone()
+    if length is not None:
+        found = out["box_valid", "held_piece"]
+        lengths = length_images(images, length_detector, length.config)
+        mean, raw = predict_lengths(length, lengths)
+        est = torch.where(found, mean, float("nan"))
+        est_std = torch.where(found, raw * length.std_scale[lengths.vegetable], float("nan"))
     n_rows = int(rows.batch_size[0])
     demo = torch.as_tensor(rows["demo"]).long()
     step = torch.as_tensor(rows["step"]).long()
@@ -284,6 +311,8 @@ def forward_sequences(
         remaining_class=torch.full((n, length), -1, dtype=torch.int64),
         log_relative_thickness=torch.full((n, length), float("nan")),
         cuttable_m=torch.full((n, length + 1), float("nan")),
+        cuttable_est_m=torch.full((n, length + 1), float("nan")),
+        cuttable_est_std_m=torch.full((n, length + 1), float("nan")),
         held_crops=torch.zeros(n, length + 1, *crop_shape, dtype=torch.uint8),
         held_geometry=torch.zeros(n, length + 1, 4),
         slice_crops=torch.zeros(n, length, *crop_shape, dtype=torch.uint8),
@@ -310,7 +339,9 @@ def forward_sequences(
             seq.held_geometry[i, 0] = out["box_geometry", "held_piece"][j]
             seq.held_found[i, 0] = held_found[j]
             seq.cuttable_m[i, 0] = float(cuttable_before[r])
+            seq.cuttable_est_m[i, 0], seq.cuttable_est_std_m[i, 0] = est[j], est_std[j]
         seq.cuttable_m[i, t + 1] = float(cuttable_after[r])
+        seq.cuttable_est_m[i, t + 1], seq.cuttable_est_std_m[i, t + 1] = est[r], est_std[r]
         seq.held_found[i, t + 1] = held_found[r]
         seq.held[i, t + 1] = out["embedding", "held_piece"][r]
         seq.held_crops[i, t + 1] = out["crops", "held_piece"][r]
@@ -336,6 +367,8 @@ _PAD_VALUES = {
     "remaining_class": -1,
     "log_relative_thickness": float("nan"),
     "cuttable_m": float("nan"),
+    "cuttable_est_m": float("nan"),
+    "cuttable_est_std_m": float("nan"),
 }
 """What :func:`forward_sequences` leaves past a demonstration's end, per field (zeros / False elsewhere)."""
 
@@ -382,13 +415,22 @@ class SequenceCache:
         self._splits: dict[str, tuple[torch.Tensor, ForwardSequences]] = {}
 
     def sequences(
-        self, rows: Any, split: str, model: EmbeddingModel, detector: SegmentationNet | None, boxes: str
+        self,
+        rows: Any,
+        split: str,
+        model: EmbeddingModel,
+        detector: SegmentationNet | None,
+        boxes: str,
+        length: LengthNet | None = None,
+        length_detector: SegmentationNet | None = None,
     ) -> ForwardSequences:
         """:func:`forward_sequences` of ``rows`` (the dataset's ``split``), embedding only the demonstrations it has not seen."""
         key = (
             model_fingerprint(model.state_dict()),
             model_fingerprint(detector.state_dict()) if detector is not None and boxes == "detector" else "",
             boxes,
+            "" if length is None else model_fingerprint(length.state_dict()),
+            "" if length_detector is None else model_fingerprint(length_detector.state_dict()),
         )
         if key != self._key:
             self._key, self._splits = key, {}
@@ -403,10 +445,10 @@ class SequenceCache:
             ids.append(known_ids[keep])
         if bool(fresh.any()):
             new_rows = rows[torch.nonzero(fresh).flatten()]
-            parts.append(forward_sequences(new_rows, model, detector, boxes))
+            parts.append(forward_sequences(new_rows, model, detector, boxes, length, length_detector))
             ids.append(torch.unique(demo[fresh]))
         if not parts:
-            return forward_sequences(rows, model, detector, boxes)
+            return forward_sequences(rows, model, detector, boxes, length, length_detector)
         all_ids = torch.cat(ids)
         order = torch.argsort(all_ids)
         seq = concat_sequences(parts).subset(order) if len(parts) > 1 else parts[0].subset(order)
@@ -423,12 +465,10 @@ class RolloutLoss:
     slice: torch.Tensor
     end: torch.Tensor
     read: torch.Tensor
-    cuttable: torch.Tensor
     n_held: int
     n_slice: int
     n_end: int
     n_read: int
-    n_cuttable: int
 
     def total(self, config: ForwardTrainConfig) -> torch.Tensor:
         return (
@@ -436,7 +476,6 @@ class RolloutLoss:
             + config.slice_loss_weight * self.slice / max(self.n_slice, 1)
             + config.stop_loss_weight * self.end / max(self.n_end, 1)
             + config.read_loss_weight * self.read / max(self.n_read, 1)
-            + config.cuttable_loss_weight * self.cuttable / max(self.n_cuttable, 1)
         )
 
 
@@ -453,7 +492,9 @@ def rollouts(
 
     Calls ``step(start, k, t, valid, next_held, slice_pred, end_logits)`` for every predicted step:
     ``k`` its horizon (0-based), ``t`` the sequence step it predicts, ``valid`` bool ``[N]`` the
-    sequences where that step exists and the rollout started.
+    sequences where that step exists and the rollout started. With ``end_model="estimate"`` the
+    end logits come from the start image's length estimate (``seq.cuttable_est_m``), each
+    predicted cut's expected thickness taken off it, as the planner imagines (NaN without one).
 
     Args:
         phi: the forward model.
@@ -471,12 +512,19 @@ def rollouts(
         if not bool(started.any()):
             continue
         current = held[:, start]
+        cuttable = seq.cuttable_est_m[:, start : start + 1]
+        variance = seq.cuttable_est_std_m[:, start : start + 1] ** 2
         for k in range(min(horizon, length - start)):
             t = start + k
             valid = started & seq.mask[:, t]
             if not bool(valid.any()):
                 break
-            next_held, slice_pred, end_logits = phi(current, seq.action[:, t])
+            action = seq.action[:, t]
+            next_held, slice_pred, end_logits = phi(current, action)
+            if end_logits is None:
+                end_logits = phi.end_logits_of(cuttable, variance, action, seq.vegetable)
+            cuttable = cuttable - phi.expected_cut_m(action, seq.vegetable)
+            variance = variance + phi.cut_variance_m2(seq.vegetable)
             step(start, k, t, valid, next_held, slice_pred, end_logits)
             current = next_held
             if tf_prob > 0:
@@ -498,9 +546,9 @@ def rollout_loss(
 
     Terms: MSE of ẑ° where the next held piece was found; MSE of ẑˢ against the observed slice,
     or the STOP embedding where no slice was made; binary cross-entropy of the STOP logit and,
-    on steps that are not a STOP, of the last-slice logit; with ``read``, the squared error of
-    ``read(ẑˢ)`` against ``read(zˢ)`` where a slice was observed; with ``end_model="cuttable"``,
-    the squared error of ``log ĉ`` on the observed start.
+    on steps that are not a STOP, of the last-slice logit (``end_model="mlp"``: the estimate's end
+    learns nothing); with ``read``, the squared error of ``read(ẑˢ)`` against ``read(zˢ)`` where
+    a slice was observed.
 
     Args:
         phi, seq, horizon, tf_prob, rng: as ``rollouts``.
@@ -512,19 +560,11 @@ def rollout_loss(
     slices = seq.slice if slices is None else slices
     n, dim = seq.mask.shape[0], held_all.shape[-1]
     zero = held_all.new_zeros(())
-    total = {"held": zero, "slice": zero, "end": zero, "read": zero, "cuttable": zero}
-    counts = {"held": 0, "slice": 0, "end": 0, "read": 0, "cuttable": 0}
-    reads_cuttable = phi.config.end_model == "cuttable"
+    total = {"held": zero, "slice": zero, "end": zero, "read": zero}
+    counts = {"held": 0, "slice": 0, "end": 0, "read": 0}
+    learns_end = phi.end_out is not None
     stop_target = phi.stop_embedding.expand(n, dim)
     observed_read = None if read is None else read(slices.flatten(0, 1)).view(slices.shape[:2])
-
-    def cuttable_term(z: torch.Tensor, cuttable: torch.Tensor, use: torch.Tensor) -> None:
-        known = ~torch.isnan(cuttable)
-        use = use & known  # (NaN targets replaced first: masked out, they would still poison the gradient)
-        target = torch.log(torch.where(known, cuttable, 0.01).clamp_min(_MIN_CUTTABLE_M) / 0.01).to(z.dtype)
-        err = phi.log_cuttable(z).squeeze(-1) - target
-        total["cuttable"] = total["cuttable"] + (err**2)[use].sum()
-        counts["cuttable"] += int(use.sum())
 
     def step(start, k, t, valid, next_held, slice_pred, end_logits) -> None:
         use_held = valid & seq.held_found[:, t + 1]
@@ -538,9 +578,8 @@ def rollout_loss(
             seen = valid & seq.has_slice[:, t]
             total["read"] = total["read"] + ((read(slice_pred) - observed_read[:, t]) ** 2)[seen].sum()
             counts["read"] += int(seen.sum())
-        # What is left, read off the observed z° a rollout starts from.
-        if reads_cuttable and k == 0:
-            cuttable_term(held_all[:, t], seq.cuttable_m[:, t], valid)
+        if not learns_end:
+            return
         stop = seq.stop[:, t]
         bce_stop = F.binary_cross_entropy_with_logits(end_logits[:, 0], stop.float(), reduction="none")
         bce_last = F.binary_cross_entropy_with_logits(end_logits[:, 1], seq.last[:, t].float(), reduction="none")
@@ -558,7 +597,16 @@ def end_accuracy(phi: ForwardModel, seq: ForwardSequences, held: torch.Tensor | 
     if not bool(m.any()):
         return {"stop_accuracy": None, "last_accuracy": None}
     n, length = m.shape
-    _, _, logits = phi(held[:, :length].reshape(n * length, -1), seq.action.reshape(n * length, 1))
+    action = seq.action.reshape(n * length, 1)
+    _, _, logits = phi(held[:, :length].reshape(n * length, -1), action)
+    if logits is None:  # the estimate's end, from each step's own image
+        vegetable = seq.vegetable[:, None].expand(n, length).reshape(-1)
+        cuttable = seq.cuttable_est_m[:, :length].reshape(-1, 1)
+        variance = seq.cuttable_est_std_m[:, :length].reshape(-1, 1) ** 2
+        logits = phi.end_logits_of(cuttable, variance, action, vegetable)
+        m = m & torch.isfinite(logits.view(n, length, 2)).all(-1)
+        if not bool(m.any()):
+            return {"stop_accuracy": None, "last_accuracy": None}
     logits = logits.view(n, length, 2)
     stop_ok = ((logits[..., 0] > 0) == seq.stop)[m]
     not_stop = m & ~seq.stop
@@ -617,7 +665,6 @@ class ForwardStage(TrainingStage):
         "val_held_mse",
         "val_slice_mse",
         "val_read_mse",
-        "val_cuttable_log_rmse",
         "val_stop_accuracy",
         "val_last_accuracy",
         "val_aux_loss",
@@ -631,6 +678,8 @@ class ForwardStage(TrainingStage):
         detector: SegmentationNet | None,
         embedding_config: EmbeddingTrainConfig,
         cache: SequenceCache | None = None,
+        length: LengthNet | None = None,
+        length_detector: SegmentationNet | None = None,
     ) -> None:
         if config.model.embedding_dim != model.config.embedding_dim:
             config = dataclasses.replace(
@@ -643,10 +692,17 @@ class ForwardStage(TrainingStage):
 
         def embedded(rows: Any, split: str) -> ForwardSequences:
             if cache is None:
-                return forward_sequences(rows, model, detector, config.boxes)
-            return cache.sequences(rows, split, model, detector, config.boxes)
+                return forward_sequences(rows, model, detector, config.boxes, length, length_detector)
+            return cache.sequences(rows, split, model, detector, config.boxes, length, length_detector)
 
-        self.train_seq = embedded(dataset.split("train"), "train")
+        train_rows = dataset.split("train")
+        # The cuts' execution error, measured on the train split's slices (ForwardModel.set_cut_error).
+        made = torch.as_tensor(train_rows["slice_created"]).bool()
+        self.cuts = tuple(
+            torch.as_tensor(train_rows[key])[made]
+            for key in ("commanded_thickness_m", "actual_thickness_m", "vegetable")
+        )
+        self.train_seq = embedded(train_rows, "train")
         validation = dataset.split("validation")
         # A tiny collection (a benchmark budget of a few demonstrations) may have no validation
         # demonstration: the stage then selects on the training loss.
@@ -664,6 +720,9 @@ class ForwardStage(TrainingStage):
         if self.detector is not None:
             ups["detector"] = model_fingerprint(self.detector.state_dict())
         return ups
+
+    def prepare(self, model: ForwardBundle) -> None:
+        model.forward_model.set_cut_error(*self.cuts)
 
     def reader(self, model: ForwardBundle) -> nn.Module | None:
         """The log-thickness estimate of the embedding model phi predicts for (the fine-tuned one if any)."""
@@ -742,8 +801,6 @@ class ForwardStage(TrainingStage):
             "slice_mse": float(r.slice) / max(r.n_slice, 1),
             # Squared error of the log thickness read off the predicted slices (max_horizon rollouts).
             "read_mse": float(r.read) / max(r.n_read, 1) if r.n_read else None,
-            # log ĉ's error on the observed z° (and the one-step predictions, if fitted there).
-            "cuttable_log_rmse": math.sqrt(float(one.cuttable) / one.n_cuttable) if one.n_cuttable else None,
             **end_accuracy(model.forward_model, self.val_seq, held),
             "aux_loss": aux if model.embedding_model is not None else None,
         }
@@ -805,7 +862,16 @@ def train_forward(
     model = embedding_model_from(embedding)
     embedding_config = embedding.train_config(EmbeddingTrainConfig)
     detector = load_detector(checkpoint_dir) if config.boxes == "detector" else None
-    stage = ForwardStage(dataset, config, model, detector, embedding_config, cache)
+    length, length_detector = None, None
+    if (Path(checkpoint_dir) / "length" / BEST_NAME).is_file():
+        # Validation scores the end predictions on the length net's estimates (what the planner sees).
+        stage = read_stage(checkpoint_dir, "length")
+        length = length_net_from(stage)
+        if stage.config.get("probabilities", "detector") == "detector":
+            length_detector = detector if detector is not None else load_detector(checkpoint_dir)
+            current = {"detector": model_fingerprint(length_detector.state_dict())}
+            check_upstream(stage.path, stage.upstream, current, "length")
+    stage = ForwardStage(dataset, config, model, detector, embedding_config, cache, length, length_detector)
     return run_stage(
         stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from
     )

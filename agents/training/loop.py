@@ -136,6 +136,11 @@ class TrainingStage(ABC):
     def build_model(self) -> torch.nn.Module:
         """The freshly initialised model (called after ``torch.manual_seed(config.seed)``)."""
 
+    def prepare(self, model: torch.nn.Module) -> None:
+        """Sets what the stage computes from its data rather than learns (called once the weights are
+        in place: fresh, warm-started or resumed). Nothing by default."""
+        del model
+
     def build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
         """Adam on all parameters (stages may train only some). ``foreach``: the multi-tensor
         update, which is faster and which CPU builds of torch do not pick by default."""
@@ -370,6 +375,7 @@ def run_stage(
             optimizer.load_state_dict(payload["optimizer_state"])
             _set_rng_state(payload["rng_state"], rng)
             start_epoch, best = int(payload["epoch"]), dict(payload["best"])
+        stage.prepare(model)
         log = _CsvLog(stage_dir / LOG_NAME, ["epoch", "lr", "train_loss", *stage.log_fields, "wall_s"], start_epoch)
         end_epoch = (
             config.epochs if max_epochs_this_call is None else min(config.epochs, start_epoch + max_epochs_this_call)

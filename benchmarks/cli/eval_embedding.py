@@ -21,6 +21,10 @@ writes to ``--out``:
     box found; counted as errors);
   - ``thickness``: median relative error of the thickness estimate, per box source;
   - ``vegetable_accuracy``: the vegetable head on the held-piece crops, per box source;
+  - ``cuttable_length`` (when ``CKPT_DIR`` has a length stage): per vegetable and ``all``, the
+    length net's estimate of what the held piece can still give against the simulator's record:
+    ``median_abs_mm``, ``p90_abs_mm``, ``mean_abs_mm``, ``coverage90`` (the share of true values
+    inside the estimate's 90 % interval, its calibration), ``median_std_mm`` and ``n`` images;
   - ``targets``: the project's targets and whether each was met;
   - ``throughput``: images/s through the whole pipeline (boxes, two crops, psi, heads) per box
     source; ``peak_memory_mib``, provenance;
@@ -122,6 +126,13 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
             print(
                 f"  {veg:<9} {source:<9} slice acc {f(m['accuracy'])} {ci(m['accuracy_ci95'])} (n={m['n']}, missed {m['n_missed']}, "
                 f"adjacent errors {f(m['adjacent_error_share'])}) | held-piece acc {f(r['accuracy'])} (n={r['n']})"
+            )
+    for veg in VEGETABLES:
+        m = results.get("cuttable_length", {}).get(veg)
+        if m:
+            print(
+                f"  {veg:<9} cuttable length |error| median {f(m['median_abs_mm'])} mm, p90 {f(m['p90_abs_mm'])} mm, "
+                f"90 % interval holds {f(m['coverage90'])} (median std {f(m['median_std_mm'])} mm, n={m['n']})"
             )
     t = results["throughput"]
     print(

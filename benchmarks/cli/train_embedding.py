@@ -1,18 +1,20 @@
-"""``slice-bench train-embedding``: train the detector and the thickness embedding network.
+"""``slice-bench train-embedding``: train the detector, the thickness embedding network and the length net.
 
-One command trains both stages in order (``--stage all``, the default): first the image-only
-detector (``agents.detection``, which eval-embedding and ``--boxes detector`` need), then psi and
-its heads (``agents.embedding``). ``--stage detector`` or ``--stage embedding`` runs one of them.
-Everything goes to ``CKPT_DIR`` (``--out``)::
+One command trains the three perception stages in order (``--stage all``, the default): first the
+image-only detector (``agents.detection``, which eval-embedding and ``--boxes detector`` need),
+then psi and its heads (``agents.embedding``), then the cuttable-length net on the detector's
+probabilities (``agents.length``). ``--stage detector``, ``embedding`` or ``length`` runs one of
+them. Everything goes to ``CKPT_DIR`` (``--out``)::
 
     CKPT_DIR/detector/{best.pt, last.pt, log.csv}
     CKPT_DIR/embedding/{best.pt, last.pt, log.csv}
+    CKPT_DIR/length/{best.pt, last.pt, log.csv}
     CKPT_DIR/train_summary.json     configs, per-stage wall time and throughput, best validation
                                     metrics, peak memory, provenance (written atomically)
 
 ``--resume`` continues each stage from its ``last.pt`` (a finished stage is skipped); an existing
-run is otherwise refused unless ``--overwrite`` is given. Every field of ``DetectorTrainConfig``
-and ``EmbeddingTrainConfig`` (``agents.training``) is settable: ``--set detector.epochs=50``,
+run is otherwise refused unless ``--overwrite`` is given. Every field of ``DetectorTrainConfig``,
+``EmbeddingTrainConfig`` and ``LengthTrainConfig`` (``agents.training``) is settable: ``--set detector.epochs=50``,
 ``--set embedding.model.crop_size=96``, or ``--config FILE`` (JSON); the named flags below are
 shortcuts for the common ones (``SHORTCUTS``), and beat the file.
 """
@@ -35,7 +37,7 @@ SHORTCUTS: dict[str, tuple[str, ...]] = {
     "batch_size": ("embedding.batch_size",),
     "detector_batch_size": ("detector.batch_size",),
     "lr": ("embedding.lr",),
-    "seed": ("detector.seed", "embedding.seed"),
+    "seed": ("detector.seed", "embedding.seed", "length.seed"),
     "boxes": ("embedding.boxes",),
     "embedding_dim": ("embedding.model.embedding_dim",),
 }
@@ -52,9 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="checkpoint directory CKPT_DIR")
     parser.add_argument(
         "--stage",
-        choices=("all", "detector", "embedding"),
+        choices=("all", "detector", "embedding", "length"),
         default="all",
-        help="what to train: the detector, then the embedding (all, default), or one of them",
+        help="what to train: the detector, the embedding, then the length net (all, default), or one of them",
     )
     parser.add_argument("--epochs", type=int_in(1), default=None, help=f"embedding epochs (default: {emb.epochs})")
     parser.add_argument(
@@ -73,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"images per detector step (default: {det.batch_size})",
     )
     parser.add_argument("--lr", type=float, default=None, help=f"embedding learning rate (default: {emb.lr})")
-    parser.add_argument("--seed", type=int_in(0), default=None, help=f"seed of both stages (default: {emb.seed})")
+    parser.add_argument("--seed", type=int_in(0), default=None, help=f"seed of every stage (default: {emb.seed})")
     parser.add_argument(
         "--boxes",
         choices=("simulator", "detector"),
@@ -90,17 +92,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="discard existing runs in CKPT_DIR and start again")
     parser.add_argument("--threads", type=int_in(1), default=2, help="torch CPU threads (default: %(default)s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    add_override_arguments(parser, roots=("detector", "embedding"), example=EXAMPLE)
+    add_override_arguments(parser, roots=("detector", "embedding", "length"), example=EXAMPLE)
 
 
 def train_configs(args: argparse.Namespace) -> dict[str, Any]:
-    """``{"detector": DetectorTrainConfig, "embedding": EmbeddingTrainConfig}``: the defaults, then
-    ``--config``, then ``--set`` and the named flags.
+    """``{"detector": DetectorTrainConfig, "embedding": EmbeddingTrainConfig, "length":
+    LengthTrainConfig}``: the defaults, then ``--config``, then ``--set`` and the named flags.
 
     Raises:
         agents.configs.ConfigError: an unknown field or a refused value.
     """
     from agents.training import DetectorTrainConfig, EmbeddingTrainConfig
+    from agents.training.length import LengthTrainConfig
     from benchmarks.overrides import resolve_configs
 
     named = {
@@ -109,7 +112,7 @@ def train_configs(args: argparse.Namespace) -> dict[str, Any]:
         for field in fields
         if getattr(args, dest) is not None
     }
-    defaults = {"detector": DetectorTrainConfig(), "embedding": EmbeddingTrainConfig()}
+    defaults = {"detector": DetectorTrainConfig(), "embedding": EmbeddingTrainConfig(), "length": LengthTrainConfig()}
     return resolve_configs(defaults, args, named, example=EXAMPLE)
 
 
@@ -123,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         train_detector,
         train_embedding,
     )
+    from agents.training.length import train_length
     from benchmarks.overrides import ConfigError
     from benchmarks.provenance import peak_memory_mib, provenance
     from slice_env.records import write_json_atomic
@@ -133,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as err:
         print(f"slice-bench train-embedding: invalid option: {err}", file=sys.stderr)
         return 2
-    det_cfg, emb_cfg = configs["detector"], configs["embedding"]
+    det_cfg, emb_cfg, len_cfg = configs["detector"], configs["embedding"], configs["length"]
     try:
         dataset = load_dataset(args.data)
     except DatasetError as err:
@@ -153,6 +157,11 @@ def run(args: argparse.Namespace) -> int:
                 dataset, args.out, emb_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
             )
             stages["embedding"] = result.to_dict()
+        if args.stage in ("all", "length"):
+            result = train_length(
+                dataset, args.out, len_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
+            )
+            stages["length"] = result.to_dict()
     except (CheckpointError, TrainingError) as err:
         print(f"slice-bench train-embedding: {err}", file=sys.stderr)
         return 2
@@ -174,7 +183,8 @@ def run(args: argparse.Namespace) -> int:
             earlier = {}
     if not isinstance(earlier, dict):
         earlier = {}
-    configs = {name: cfg.to_dict() for name, cfg in (("detector", det_cfg), ("embedding", emb_cfg)) if name in stages}
+    trained = (("detector", det_cfg), ("embedding", emb_cfg), ("length", len_cfg))
+    configs = {name: cfg.to_dict() for name, cfg in trained if name in stages}
     configs = {**{k: v for k, v in dict(earlier.get("configs", {})).items() if k not in configs}, **configs}
     stages = {**{k: v for k, v in dict(earlier.get("stages", {})).items() if k not in stages}, **stages}
     summary = {
@@ -192,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     }
     path = write_json_atomic(summary_path, summary)
     for name, s in stages.items():
-        if name not in ("detector", "embedding") or not isinstance(s, dict):
+        if name not in ("detector", "embedding", "length") or not isinstance(s, dict):
             continue
         rate = f"{s['samples_per_s']:.1f}/s" if s["samples_per_s"] else "-"
         print(

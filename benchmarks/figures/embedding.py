@@ -19,6 +19,8 @@ TARGETS = {
     "detector_mean_iou_min": 0.8,
     "slice_accuracy_min": 0.85,
     "adjacent_error_share_min": 0.8,
+    "cuttable_median_abs_mm_max": 1.5,
+    "cuttable_p90_abs_mm_max": 4.0,
 }
 
 
@@ -87,6 +89,14 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
             plot["test_label"] = images["slice_class"].numpy()[newest]
             plot["test_vegetable"] = images["vegetable"].numpy()[newest]
     results["throughput"] = throughput
+    if (Path(checkpoint) / "length" / "best.pt").is_file():
+        from agents.checkpoints import load_perception_models
+        from agents.training.length import length_images, length_scores
+
+        models = load_perception_models(checkpoint)  # checks that the length net read this detector
+        t0 = time.perf_counter()
+        results["cuttable_length"] = length_scores(models.length, length_images(images, detector, models.length.config))
+        throughput["length_images_per_s"] = n_images / (time.perf_counter() - t0)
 
     train_rows = dataset.split("train")
     if train_rows.batch_size[0]:
@@ -114,7 +124,17 @@ def _targets(results: dict[str, Any]) -> dict[str, Any]:
             checks[f"adjacent_error_share/{source}/{veg}"] = _check(
                 m["adjacent_error_share"], TARGETS["adjacent_error_share_min"], none_passes=True
             )
+        if "cuttable_length" in results:
+            m = results["cuttable_length"][veg]
+            checks[f"cuttable_median_abs_mm/{veg}"] = _check_max(
+                m["median_abs_mm"], TARGETS["cuttable_median_abs_mm_max"]
+            )
+            checks[f"cuttable_p90_abs_mm/{veg}"] = _check_max(m["p90_abs_mm"], TARGETS["cuttable_p90_abs_mm_max"])
     return {"thresholds": TARGETS, "checks": checks, "all_met": all(c["met"] for c in checks.values())}
+
+
+def _check_max(value: float | None, maximum: float) -> dict[str, Any]:
+    return {"value": value, "max": maximum, "met": bool(value is not None and value <= maximum)}
 
 
 def _check(value: float | None, minimum: float, none_passes: bool = False) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from benchmarks.harness.spec import BenchmarkConfigError, RunConfig
 _QUICK_LATENT: dict[str, Any] = {
     "detector": {"epochs": 2},
     "embedding": {"epochs": 3},
+    "length": {"epochs": 20},
     "forward": {"epochs": 6, "horizon_every": 2, "full_sequence_epochs": 2, "boxes": "simulator"},
     "candidates": 64,
     "elites": 8,
