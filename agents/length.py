@@ -7,8 +7,8 @@ command is the last slice. The planner has to know where that end lies, as preci
 pixels allow: at the benchmark's 128 px render one millimetre is 0.6 px of a cucumber and 0.9 px
 of a tomato.
 
-``LengthNet`` reads it off the detector's per-pixel probabilities of the held piece, the knife
-and the tongs (``agents.detection``), at the image's full resolution: the probabilities at an
+``LengthNet`` reads it off the detector's per-pixel probabilities of the held piece, the slices,
+the knife and the tongs (``agents.detection``), at the image's full resolution: the probabilities at an
 object's border carry where the border lies within a pixel, and the distance that matters is the
 one between the cut face and the tongs. Architecture: two coordinate channels beside the
 probabilities (the camera is fixed per vegetable kind, so where a pixel lies is a cue), three
@@ -39,9 +39,11 @@ from torch import nn
 from agents.detection import DETECTOR_CLASSES
 from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 
-LENGTH_INPUTS: tuple[str, ...] = ("held_piece", "knife", "tongs")
-"""The detector classes whose probabilities the net reads by default (the piece, what can hide
-its end, and what holds its other end)."""
+LENGTH_INPUTS: tuple[str, ...] = ("held_piece", "new_slice", "older_slice", "knife", "tongs")
+"""The detector classes whose probabilities the net reads by default: the piece, what can hide its
+end (the slices that stack against the cut face late in an episode, the knife), and what holds its
+other end. Without the slices the net read a cucumber's cuttable length 4-5 mm short after its
+eighth cut (on naive's episodes), with them about 2 mm."""
 _NOMINAL = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(VegetableType))])
 
 

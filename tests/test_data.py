@@ -34,7 +34,7 @@ from agents.data import (
 )
 from slice_env.env import OBSERVATION_COMPATIBLE_VERSIONS
 from slice_env.records import PACKAGES
-from slice_env.task import cuttable_length_m, cuttable_lengths_m
+from slice_env.task import cuttable_length_m, cuttable_lengths_m, nominal_thickness_m
 from slice_env.vegetables import VegetableType
 
 # 3 cucumbers + 2 tomatoes; fractions chosen so that every split gets a demonstration.
@@ -106,7 +106,8 @@ def test_default_splits_stratified_by_vegetable():
     ids = sorted(i for v in splits.values() for i in v)
     assert ids == list(range(c.n_demos))
     sizes = {k: len(v) for k, v in splits.items()}
-    assert sizes == {"train": 60 + 90, "validation": 15 + 23, "test": 25 + 37}  # cucumber + tomato
+    # The paper's cucumbers and tomatoes, then the task cucumbers (20) and tomatoes (30), each kind split alone.
+    assert sizes == {"train": 60 + 90 + 12 + 18, "validation": 15 + 23 + 3 + 5, "test": 25 + 37 + 5 + 7}
     for v in splits.values():
         n = c.n_cucumber_demos
         assert any(i < n for i in v) and any(i >= n for i in v)  # both vegetables everywhere
@@ -286,6 +287,9 @@ def test_protocol_per_demonstration(ds):
         sel = (d["demo"] == demo).nonzero().flatten()
         rec = records[demo]
         veg = rec["vegetable"]
+        if rec["task"]:  # tested in test_task_demonstrations_cut_the_requested_class_to_the_end
+            assert TINY.is_task_demo(demo) and rec["planned_slices"] is None
+            continue
         lo_n, hi_n = TINY.cucumber_slices if veg == "cucumber" else TINY.tomato_slices
         lo_t, hi_t = TINY.cucumber_thickness_m if veg == "cucumber" else TINY.tomato_thickness_m
         assert lo_n <= rec["planned_slices"] <= hi_n
@@ -395,7 +399,9 @@ def test_the_collection_commands_at_the_end_of_the_piece(tmp_path):
     cuttable length, and some of them still cut (the execution error); finishing cuts (the last
     planned one) take what is left less at most ``finish_margin_m`` and mostly leave less than the
     smallest command: the end is seen from both sides."""
-    cfg = CollectConfig(n_cucumber_demos=0, n_tomato_demos=24, tomato_slices=(2, 2), image_size=32, seed=5)
+    cfg = CollectConfig(
+        n_cucumber_demos=0, n_tomato_demos=24, tomato_slices=(2, 2), task_share=0.0, image_size=32, seed=5
+    )
     env = data_mod.make_env(cfg)
     beyond, finishing, outcomes = [], [], set()
     try:
@@ -418,6 +424,48 @@ def test_the_collection_commands_at_the_end_of_the_piece(tmp_path):
     # Most leave less than the smallest command: the env's last slice (the cut comes out ~1 mm thin).
     last = [left < 0.004 for _, stop, left in finishing if not stop]
     assert sum(last) >= 0.75 * len(last)
+
+
+def test_task_demonstrations_cut_the_requested_class_to_the_end(tmp_path):
+    """After the paper's demonstrations come the task ones (``task_share`` of each vegetable's):
+    the episode's requested class, cut down to the end of the piece, at most ``task_max_cuts``."""
+    cfg = CollectConfig(n_cucumber_demos=5, n_tomato_demos=5, task_share=0.4, task_max_cuts=12, image_size=32, seed=3)
+    assert (cfg.n_cucumber_task_demos, cfg.n_tomato_task_demos, cfg.n_demos) == (2, 2, 14)
+    assert [cfg.vegetable_of(d) for d in range(14)] == ["cucumber"] * 5 + ["tomato"] * 5 + ["cucumber"] * 2 + [
+        "tomato"
+    ] * 2
+    assert [cfg.is_task_demo(d) for d in (0, 9, 10, 13)] == [False, False, True, True]
+    assert cfg.max_rows() == 5 * 8 + 5 * 5 + 4 * 12
+    splits = make_splits(cfg)
+    assert sorted(sum(splits.values(), [])) == list(range(14))
+    assert any(d in splits["train"] for d in (10, 11)) and any(d in splits["train"] for d in (12, 13))
+    env = data_mod.make_env(cfg)
+    try:
+        for demo in range(10, 14):
+            rows, record = data_mod.collect_demonstration(env, cfg, demo)
+            assert record["task"] is True and record["planned_slices"] is None
+            assert record["end"] in ("no_room", "stop", "max_cuts") and len(rows) <= cfg.task_max_cuts
+            kind = VegetableType.CUCUMBER if record["vegetable"] == "cucumber" else VegetableType.TOMATO
+            cuttable = cuttable_lengths_m(rows["remaining_length_before_m"].numpy(), rows["vegetable"].numpy())
+            for i in range(len(rows)):
+                command = float(rows["commanded_thickness_m"][i])
+                target = nominal_thickness_m(kind, int(record_target(env)))
+                # Near the target while the piece is long, the rest (less at most 2 mm) at its end.
+                if cuttable[i] >= 1.5 * target * 2.0:
+                    assert 0.3 * target < command < 3.0 * target
+            if record["end"] == "no_room":  # cut down until no smallest command fits
+                left = cuttable_lengths_m(rows["remaining_length_after_m"].numpy(), rows["vegetable"].numpy())[-1]
+                assert left < 0.004
+    finally:
+        env.close()
+    # A config without task demonstrations numbers and splits its demonstrations as before.
+    plain = CollectConfig(n_cucumber_demos=5, n_tomato_demos=5, task_share=0.0)
+    assert plain.n_demos == 10 and not any(plain.is_task_demo(d) for d in range(10))
+
+
+def record_target(env) -> int:
+    """The running episode's requested class."""
+    return int(env.unwrapped._target_class)
 
 
 # ------------------------------------------------------------------------------ errors

@@ -311,6 +311,33 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
         agent.perceive = perceive
     assert agent.missing_length_estimates == 2
     agent.missing_length_estimates = 0
+
+    # The filter: each image's estimate and the last decision's prediction (its estimate less the
+    # expected cut, wider by the cut's spread) weighed by their inverse variances.
+    def reading(mean_m: float, std_m: float):
+        def read(observation):
+            seen = perceive(observation)
+            seen["cuttable_m_by_vegetable"] = torch.full((2,), mean_m)
+            seen["cuttable_std_m_by_vegetable"] = torch.full((2,), std_m)
+            return seen
+
+        return read
+
+    agent.reset(0)
+    agent.perceive = reading(0.1, 0.002)
+    try:
+        agent.act(obs)
+        predicted_mean, predicted_std = agent._cuttable
+        agent.perceive = reading(0.05, 0.001)
+        assert agent._cuttable_estimate(agent.perceive(obs), int(agent._vegetable_log_probs.argmax())) == (
+            pytest.approx(predicted_mean + predicted_std**2 / (predicted_std**2 + 1e-6) * (0.05 - predicted_mean)),
+            pytest.approx(np.sqrt(predicted_std**2 * 1e-6 / (predicted_std**2 + 1e-6))),
+        )
+        agent.config = dataclasses.replace(agent.config, length_filter=False)
+        assert agent._cuttable_estimate(agent.perceive(obs), 0) == pytest.approx((0.05, 0.001))
+        agent.config = dataclasses.replace(agent.config, length_filter=True)
+    finally:
+        agent.perceive = perceive
     agent.decision_times_ms.clear()
 
     def episode(policy: LatentCEMAgent) -> tuple[np.ndarray, dict]:

@@ -35,6 +35,20 @@ class CollectConfig:
     """Number of tomato demonstrations (paper: 25, a real-robot budget; here a demonstration costs
     a fraction of a second): a tomato's thin classes differ by a pixel or two in the image. Training
     balances the vegetables within each epoch (``agents.training.balanced_epoch_order``)."""
+    task_share: float = 0.2
+    """*Task* demonstrations per paper demonstration of each vegetable (rounded; after the paper's
+    ones): each cuts its episode's requested class until the piece ends (``task_noise``,
+    ``task_max_cuts``), as an agent does. They show what the paper's short demonstrations never
+    do: a piece cut down to its end by many slices, the tongs pulled back as far as they go (a
+    long cucumber's tongs then leave the side camera's frame) and a board full of slices, where a
+    length net trained without them read the cuttable length about 10 mm short."""
+    task_noise: float = 0.2
+    """A task demonstration commands the requested class's nominal thickness times ``exp(noise *
+    e)``, ``e ~ N(0, 1)`` (within what fits, less 2 mm); when less than 1.5 times that is left, the
+    rest less ``finish_margin_m``."""
+    task_max_cuts: int = 16
+    """At most this many cuts per task demonstration (the env's limit is 24): what the budget
+    sizing counts on."""
     cucumber_slices: tuple[int, int] = (3, 7)
     """Inclusive range of the number of cuts planned per cucumber demonstration, drawn uniformly
     (mean 5, as in the paper); a STOP or an exhausted vegetable can end a demonstration sooner."""
@@ -95,8 +109,14 @@ class CollectConfig:
             value = getattr(self, name)
             if not _is_int(value) or value < 0:
                 raise ValueError(f"{name} must be a non-negative int, got {value!r}")
-        if self.n_cucumber_demos + self.n_tomato_demos == 0:
-            raise ValueError("at least one demonstration is needed: n_cucumber_demos + n_tomato_demos is 0")
+        if self.n_demos == 0:
+            raise ValueError("at least one demonstration is needed: every n_*_demos is 0")
+        if not _is_int(self.task_max_cuts) or not 1 <= self.task_max_cuts <= 24:
+            raise ValueError(f"task_max_cuts must be an int in [1, 24], got {self.task_max_cuts!r}")
+        if not _is_real(self.task_noise) or self.task_noise < 0:
+            raise ValueError(f"task_noise must be a non-negative number, got {self.task_noise!r}")
+        if not _is_real(self.task_share) or self.task_share < 0:
+            raise ValueError(f"task_share must be a non-negative number, got {self.task_share!r}")
         for name in ("cucumber_slices", "tomato_slices"):
             value = getattr(self, name)
             if (
@@ -150,14 +170,53 @@ class CollectConfig:
             )
 
     @property
-    def n_demos(self) -> int:
-        return self.n_cucumber_demos + self.n_tomato_demos
+    def n_cucumber_task_demos(self) -> int:
+        """Cucumber task demonstrations: ``round(task_share * n_cucumber_demos)``."""
+        return int(round(self.task_share * self.n_cucumber_demos))
 
-    def vegetable_of(self, demo: int) -> str:
-        """Vegetable of demonstration ``demo`` (cucumbers come first)."""
+    @property
+    def n_tomato_task_demos(self) -> int:
+        """Tomato task demonstrations: ``round(task_share * n_tomato_demos)``."""
+        return int(round(self.task_share * self.n_tomato_demos))
+
+    @property
+    def n_demos(self) -> int:
+        return self.n_cucumber_demos + self.n_tomato_demos + self.n_cucumber_task_demos + self.n_tomato_task_demos
+
+    def _groups(self) -> list[tuple[str, bool, list[int]]]:
+        """``(vegetable, is_task, ids)`` of the four kinds of demonstration, in id order: the paper's
+        cucumbers, its tomatoes, then the task cucumbers and tomatoes (a config without task
+        demonstrations numbers its demonstrations as before they existed)."""
+        out, start = [], 0
+        for vegetable, task, n in (
+            ("cucumber", False, self.n_cucumber_demos),
+            ("tomato", False, self.n_tomato_demos),
+            ("cucumber", True, self.n_cucumber_task_demos),
+            ("tomato", True, self.n_tomato_task_demos),
+        ):
+            out.append((vegetable, task, list(range(start, start + n))))
+            start += n
+        return out
+
+    def _kind_of(self, demo: int) -> tuple[str, bool]:
         if not 0 <= demo < self.n_demos:
             raise IndexError(f"demo {demo} out of range [0, {self.n_demos})")
-        return "cucumber" if demo < self.n_cucumber_demos else "tomato"
+        return next((veg, task) for veg, task, ids in self._groups() if ids and ids[0] <= demo <= ids[-1])
+
+    def vegetable_of(self, demo: int) -> str:
+        """Vegetable of demonstration ``demo`` (the paper's cucumbers, its tomatoes, then the task ones)."""
+        return self._kind_of(demo)[0]
+
+    def is_task_demo(self, demo: int) -> bool:
+        """Whether demonstration ``demo`` is a task demonstration (``task_share``)."""
+        return self._kind_of(demo)[1]
+
+    def max_rows(self) -> int:
+        """The most rows (env steps) the collection can take: each demonstration its most cuts and its STOP."""
+        paper = self.n_cucumber_demos * (self.cucumber_slices[1] + 1) + self.n_tomato_demos * (
+            self.tomato_slices[1] + 1
+        )
+        return paper + (self.n_cucumber_task_demos + self.n_tomato_task_demos) * self.task_max_cuts
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists); ``from_dict`` inverts it."""
@@ -213,17 +272,15 @@ def demo_seeds(config: CollectConfig, demo: int) -> tuple[int, np.random.Generat
 
 
 def make_splits(config: CollectConfig) -> dict[str, list[int]]:
-    """Demonstration ids of each split, stratified per vegetable, drawn from the config seed.
+    """Demonstration ids of each split, stratified per kind of demonstration, drawn from the config seed.
 
-    For each vegetable its demonstrations are permuted and cut into train / validation / test by
+    For each kind (the paper's cucumbers and tomatoes, the task cucumbers and tomatoes) its
+    demonstrations are permuted and cut into train / validation / test by
     ``config.split_fractions`` (largest-remainder rounding). Splits are by demonstration, so all
     slices of one vegetable stay in one split.
     """
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, _SPLIT_TAG]))
-    groups = (
-        list(range(config.n_cucumber_demos)),
-        list(range(config.n_cucumber_demos, config.n_demos)),
-    )
+    groups = tuple(ids for _, _, ids in config._groups() if ids)
     return _stratified_splits(groups, config.split_fractions, rng)
 
 

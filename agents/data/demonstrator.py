@@ -1,6 +1,7 @@
 """The collection (Sharma, Zhang, Kroemer 2019, III.C): the scripted demonstrator, the env it runs in, and the run that collects a dataset.
 
-Collection protocol, per demonstration ``i`` (cucumbers first, then tomatoes):
+Collection protocol, per demonstration ``i`` (the paper's cucumbers, its tomatoes, then the task
+demonstrations' cucumbers and tomatoes, ``CollectConfig.task_share``):
 
 1. ``SeedSequence(config.seed, spawn_key=(i,))`` gives the demonstration its environment seed
    (``reset(seed=...)``: vegetable size, colours, knife mount error, tracking noise) and, through a
@@ -67,13 +68,16 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
 
     Returns:
         ``(rows, record)``: a TensorDict with one row per cut (keys as in ``load_dataset``), and
-        ``{"demo", "vegetable", "seed", "planned_slices", "rows", "slices", "stops", "end", "length_m", "radius_m"}``
-        where ``end`` is "planned" (all planned cuts done), "stop", "past_end_cut" (the command
-        meant as a STOP, just beyond the end, still cut a slice: the execution error), "no_room"
-        or "truncated".
+        ``{"demo", "vegetable", "seed", "planned_slices", "rows", "slices", "stops", "end", "length_m",
+        "radius_m", "task"}`` where ``end`` is "planned" (all planned cuts done), "stop",
+        "past_end_cut" (the command meant as a STOP, just beyond the end, still cut a slice: the
+        execution error), "no_room", "truncated", or for a task demonstration (``task`` True,
+        ``planned_slices`` None) "max_cuts".
     """
     vegetable = config.vegetable_of(demo)
     env_seed, rng = demo_seeds(config, demo)
+    if config.is_task_demo(demo):
+        return _task_demonstration(env, config, demo, vegetable, env_seed, rng)
     lo_n, hi_n = config.cucumber_slices if vegetable == "cucumber" else config.tomato_slices
     lo_t, hi_t = config.cucumber_thickness_m if vegetable == "cucumber" else config.tomato_thickness_m
     planned = int(rng.integers(lo_n, hi_n + 1))
@@ -103,7 +107,35 @@ def collect_demonstration(env, config: CollectConfig, demo: int) -> tuple[Tensor
     rows, record, _ = _record_cuts(env, choose, demo=demo, seed=env_seed, vegetable=vegetable, planned=planned)
     if record["end"] is None:
         record["end"] = ended[0]
-    return rows, record
+    return rows, {**record, "task": False}
+
+
+def _task_demonstration(
+    env, config: CollectConfig, demo: int, vegetable: str, env_seed: int, rng: np.random.Generator
+) -> tuple[TensorDict, dict[str, Any]]:
+    """A task demonstration: the episode's requested class, cut down to the end of the piece.
+
+    Each cut commands the class's nominal thickness times ``exp(task_noise * e)`` within what
+    fits (the thickness range, the cuttable length less 2 mm); once less than 1.5 times that is
+    left, the rest less a draw from ``finish_margin_m``; at most ``task_max_cuts`` cuts. The record
+    has ``planned_slices`` None and ``task`` True.
+    """
+    lo_t, hi_t = config.cucumber_thickness_m if vegetable == "cucumber" else config.tomato_thickness_m
+
+    def choose(obs: Any, info: Any, step: int) -> float | None:
+        if step >= config.task_max_cuts:
+            return None
+        cuttable = float(info["cuttable_length_m"])
+        wanted = float(info["target_thickness_m"]) * float(np.exp(config.task_noise * rng.standard_normal()))
+        if cuttable < 1.5 * wanted:
+            rest = cuttable - float(rng.uniform(*config.finish_margin_m))
+            return float(np.clip(rest, lo_t, hi_t))
+        return float(np.clip(wanted, lo_t, max(lo_t, min(hi_t, cuttable - _FIT_MARGIN_M))))
+
+    rows, record, _ = _record_cuts(env, choose, demo=demo, seed=env_seed, vegetable=vegetable)
+    if record["end"] is None:
+        record["end"] = "max_cuts"
+    return rows, {**record, "task": True}
 
 
 def record_episode(

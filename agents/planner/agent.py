@@ -233,18 +233,28 @@ class LatentCEMAgent:
         return action_to_thickness_m(action).numpy().astype(np.float32)
 
     def _cuttable_estimate(self, seen: TensorDict, vegetable: int) -> tuple[float, float]:
-        """This image's estimate of the cuttable length and its std (m), for the believed vegetable;
-        where it gave none (no held piece found), the last one less the cut since, wider by its
-        spread (the vegetable's nominal length, as wide, before any)."""
+        """The estimate of the cuttable length and its std (m) the planner starts from.
+
+        The image's (for the believed vegetable), combined with what the last decision predicted
+        (its estimate less the cut's expected thickness, wider by the cut's spread) as a Kalman
+        filter does, weighting each by its inverse variance (``PlannerConfig.length_filter``; off:
+        the image's alone). Where the image gave none (no held piece found), the prediction alone;
+        before any, the vegetable's nominal length, as wide.
+        """
         mean = float(seen["cuttable_m_by_vegetable"][vegetable])
         std = float(seen["cuttable_std_m_by_vegetable"][vegetable])
-        if np.isfinite(mean) and np.isfinite(std):
+        predicted = self._cuttable
+        if not (np.isfinite(mean) and np.isfinite(std)):
+            self.missing_length_estimates += 1
+            if predicted is not None:
+                return predicted
+            nominal = NOMINAL_LENGTH_M[VegetableType(vegetable)]
+            return nominal, nominal
+        if predicted is None or not self.config.length_filter:
             return mean, std
-        self.missing_length_estimates += 1
-        if self._cuttable is not None:
-            return self._cuttable
-        nominal = NOMINAL_LENGTH_M[VegetableType(vegetable)]
-        return nominal, nominal
+        prior_var, var = predicted[1] ** 2, std**2
+        gain = prior_var / (prior_var + var)
+        return predicted[0] + gain * (mean - predicted[0]), float(np.sqrt((1.0 - gain) * prior_var))
 
     def _adapt(self) -> None:
         """Adam steps on the action offset: the MAP estimate from this episode's observed steps.

@@ -22,7 +22,7 @@ import torch
 
 from agents.checkpoints import PlannerModels, load_planner_models, read_stage
 from agents.configs import apply_overrides
-from agents.data import manifest_rows, read_manifest
+from agents.data import CollectConfig, manifest_rows, read_manifest
 from agents.pipeline import PipelineConfig, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
@@ -119,18 +119,28 @@ class LatentCEMBenchmarkAgent:
     def pipeline_config(self, budget_env_steps: int, seed: int, image_size: int, camera: str) -> PipelineConfig:
         """The pipeline's configs for a budget: the collection sized to it, everything seeded from ``seed``."""
         default = PipelineConfig()
-        n_c, n_t = default.collect.n_cucumber_demos, default.collect.n_tomato_demos
-        worst_c, worst_t = default.collect.cucumber_slices[1] + 1, default.collect.tomato_slices[1] + 1
-        if self.env_id == "SliceCucumber-v0":
-            n_c, n_t = min(n_c, budget_env_steps // worst_c), 0
-        elif self.env_id == "SliceTomato-v0":
-            n_c, n_t = 0, min(n_t, budget_env_steps // worst_t)
-        else:  # the default's 2 : 3 proportion
-            units = min(budget_env_steps // (2 * worst_c + 3 * worst_t), n_c // 2)
-            n_c, n_t = 2 * units, 3 * units
-        collect = dataclasses.replace(
-            default.collect, n_cucumber_demos=n_c, n_tomato_demos=n_t, seed=seed, image_size=image_size, camera=camera
-        )
+        base = dataclasses.replace(default.collect, seed=seed, image_size=image_size, camera=camera)
+        n_c, n_t = base.n_cucumber_demos, base.n_tomato_demos
+
+        def sized(units: int) -> CollectConfig:
+            if self.env_id == "SliceCucumber-v0":
+                return dataclasses.replace(base, n_cucumber_demos=units, n_tomato_demos=0)
+            if self.env_id == "SliceTomato-v0":
+                return dataclasses.replace(base, n_cucumber_demos=0, n_tomato_demos=units)
+            return dataclasses.replace(base, n_cucumber_demos=2 * units, n_tomato_demos=3 * units)  # 2 : 3
+
+        # As many units as fit when every demonstration takes its most cuts (CollectConfig.max_rows).
+        units = {"SliceCucumber-v0": n_c, "SliceTomato-v0": n_t}.get(self.env_id, n_c // 2)
+        while units > 0 and sized(units).max_rows() > budget_env_steps:
+            units -= 1
+        if units == 0:
+            one = sized(1)
+            raise ValueError(
+                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration: the smallest "
+                f"collection of this env ({one.n_demos} demonstrations) may take {one.max_rows()} env steps; give "
+                "it a larger budget"
+            )
+        collect = sized(units)
         config = PipelineConfig(
             collect=collect,
             detector=dataclasses.replace(default.detector, seed=seed),
@@ -190,13 +200,6 @@ class LatentCEMBenchmarkAgent:
             probe.close()
         round0_budget = budget_env_steps if self.loop.rounds == 0 else int(self.loop.round0_share * budget_env_steps)
         config = self.pipeline_config(round0_budget, seed, image_size, camera)
-        if config.collect.n_demos == 0:
-            c, t = config.collect.cucumber_slices[1] + 1, config.collect.tomato_slices[1] + 1
-            raise ValueError(
-                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration (a cucumber takes "
-                f"up to {c} env steps, a tomato {t}, and the mixed env collects them 2 : 3, {2 * c + 3 * t} at "
-                f"a time; round 0 gets {round0_budget} of them): give it a larger budget"
-            )
         if self.workdir is not None:
             work, shared = self.workdir, None
         elif self.cache_dir is not None:

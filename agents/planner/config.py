@@ -50,6 +50,12 @@ class PlannerConfig:
     Below 1 a slice now is worth more than the same slice later: without it a plan is indifferent
     to cutting a worthless sliver first (the rest is worth as much one step later, and the next
     decision plans the same way again), and the agent procrastinates into the time limit."""
+    length_filter: bool = True
+    """Combine each image's estimate of the cuttable length with the one the last decision predicts
+    (its estimate less the expected cut, wider by the cut's spread), each by its inverse variance
+    (a Kalman filter on what is left). Late in an episode thin slices stack against the cut face and
+    hide it, and the image alone reads the end short; the prediction carries what the earlier,
+    clearer images saw."""
     terminal_value: bool = True
     """Add to each imagined rollout what the rest of the piece is worth beyond the horizon: the best
     equal split of the estimated cuttable length left after it, over the cuts left
