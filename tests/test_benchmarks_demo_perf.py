@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +21,7 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
+from benchmarks.cli.perf import PERF_TARGETS
 from benchmarks.perf.common import LOADED_CONFIGS, SLICE_BINS
 from benchmarks.perf.env_suite import LOADED_TARGETS
 from benchmarks.provenance import git_commit
@@ -126,7 +130,7 @@ def test_perf_env_quick_has_every_configuration(perf_result: tuple[Path, dict[st
     machine = result["machine"]
     assert machine["cpu_count"] >= 1 and machine["python"] and machine["platform"]
     assert result["package_versions"]["mujoco"]
-    assert result["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", result["git_commit"])
+    assert result["git_commit"] == git_commit()  # this package's checkout (tested below)
 
     single = {(r["fidelity"], r["image_size"], r["arm_visual"]): r for r in result["single_process"]}
     assert set(single) == {(f, s, a) for f in ("fast", "full") for s in (64, 128) for a in ("mesh", "primitive")}
@@ -219,12 +223,30 @@ def test_perf_env_quick_measures_the_loaded_case(perf_result: tuple[Path, dict[s
     assert snap["slices_on_board"] >= 1 and _positive_finite(snap["lookahead_step_ms"]["mean"])
 
 
-@pytest.mark.parametrize("argv", [["perf"], ["perf", "planner-that-does-not-exist"]])
-def test_perf_without_a_known_target_lists_the_targets(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+def _perf_usage_error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
-    assert "env" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith("usage: slice-bench perf [-h] TARGET ...\n")
+    return captured.err
+
+
+def test_perf_without_a_target_says_one_is_required_and_lists_each_with_its_help(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    err = _perf_usage_error(["perf"], capsys)
+    listing = "; ".join(f"{name}: {target.help}" for name, target in PERF_TARGETS.items())
+    assert f"slice-bench perf: error: a TARGET is required; choose one of: {listing}\n" in err
+    assert set(PERF_TARGETS) == {"env", "perception", "planner"}
+
+
+def test_perf_with_an_unknown_target_names_it_and_the_known_ones(capsys: pytest.CaptureFixture[str]) -> None:
+    err = _perf_usage_error(["perf", "planner-that-does-not-exist"], capsys)
+    assert "slice-bench perf: error: argument TARGET: invalid choice: 'planner-that-does-not-exist'" in err
+    # argparse quotes the choices or not depending on the Python version: compare the names.
+    assert re.findall(r"\w+", err.split("(choose from", 1)[1]) == list(PERF_TARGETS)
 
 
 # ---------------------------------------------------------------------- common helpers
@@ -236,7 +258,57 @@ def test_write_json_atomic_is_strict_json(tmp_path: Path) -> None:
     assert [p.name for p in path.parent.iterdir()] == ["r.json"]
 
 
-def test_git_commit_is_a_hash_or_none(tmp_path: Path) -> None:
-    for start in (None, tmp_path):  # this checkout, and a folder that is (normally) in no repository
-        commit = git_commit(start)
-        assert commit is None or re.fullmatch(r"[0-9a-f]{40}", commit)
+ROOT = Path(__file__).resolve().parents[1]
+needs_git = pytest.mark.skipif(shutil.which("git") is None, reason="needs the git executable to compare with")
+
+
+def _git(cwd: Path, *args: str) -> str:
+    """Runs git in ``cwd`` with no user or system configuration (no signing, no hooks' GIT_DIR)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
+    env.update(GIT_CONFIG_GLOBAL=os.devnull, GIT_CONFIG_NOSYSTEM="1")
+    identity = ["-c", "user.name=slice-bench tests", "-c", "user.email=tests@example.invalid"]
+    result = subprocess.run(["git", *identity, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    return result.stdout.strip()
+
+
+@needs_git
+def test_git_commit_is_the_head_of_this_checkout() -> None:
+    """What every result records: HEAD's commit id as ``git rev-parse HEAD`` prints it, from the
+    package's folder or any folder inside the checkout (None from an unpacked source tree)."""
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    expected = head.stdout.strip() if head.returncode == 0 else None
+    assert git_commit() == expected
+    assert git_commit(ROOT / "tests") == expected
+    if expected is not None:
+        assert re.fullmatch(r"[0-9a-f]{40}", expected)
+
+
+@needs_git
+def test_git_commit_reads_loose_packed_worktree_and_detached_heads(tmp_path: Path) -> None:
+    repo = tmp_path / "repo"
+    (repo / "sub").mkdir(parents=True)
+    _git(repo, "init", "-q")
+    assert git_commit(repo) is None  # a branch without commits yet
+    _git(repo, "commit", "-q", "--allow-empty", "-m", "first")
+    first = _git(repo, "rev-parse", "HEAD")
+    assert git_commit(repo / "sub") == first  # a loose ref, from a folder inside the repository
+    _git(repo, "commit", "-q", "--allow-empty", "-m", "second")
+    second = _git(repo, "rev-parse", "HEAD")
+    _git(repo, "pack-refs", "--all")
+    assert not list((repo / ".git" / "refs" / "heads").iterdir())
+    assert git_commit(repo) == second  # the ref only in packed-refs
+    # A worktree: ".git" is a file, and its branch's ref lives in the common git directory.
+    _git(repo, "worktree", "add", "-q", "-b", "other", str(tmp_path / "wt"), first)
+    assert (tmp_path / "wt" / ".git").is_file()
+    assert git_commit(tmp_path / "wt") == first != second
+    _git(repo, "checkout", "-q", "--detach")
+    assert git_commit(repo) == second  # a detached HEAD holds the id itself
+
+
+def test_git_commit_is_none_outside_a_repository(tmp_path: Path) -> None:
+    outside = tmp_path / "unpacked_source"
+    outside.mkdir()
+    if any((folder / ".git").exists() for folder in (outside, *outside.parents)):
+        pytest.skip("the temporary folder lies inside a git repository")
+    assert git_commit(outside) is None
