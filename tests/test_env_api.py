@@ -365,19 +365,45 @@ def test_step_after_episode_end_raises_until_reset() -> None:
         env.close()
 
 
-def test_close_is_idempotent() -> None:
+def test_close_is_idempotent(monkeypatch) -> None:
+    """close() frees the OpenGL renderer the first frame made, exactly once: a second close (or a
+    close before anything was rendered) frees nothing, through ``gym.make``'s wrappers too."""
+    created: list[mujoco.Renderer] = []
+    freed: list[mujoco.Renderer] = []
+    init, close = mujoco.Renderer.__init__, mujoco.Renderer.close
+
+    def counting_init(self, *args, **kwargs) -> None:
+        init(self, *args, **kwargs)
+        created.append(self)
+
+    def counting_close(self) -> None:
+        if any(self is r for r in created):  # renderers of other tests may be collected meanwhile
+            freed.append(self)
+        close(self)
+
+    monkeypatch.setattr(mujoco.Renderer, "__init__", counting_init)
+    monkeypatch.setattr(mujoco.Renderer, "close", counting_close)
+
     env = _raw_env(render_mode="rgb_array")
-    env.close()  # before any rendering
+    env.close()  # before any rendering: the renderer is made lazily, so nothing to free
     env.close()
+    assert created == [] and freed == []
+
     env = _raw_env(render_mode="rgb_array")
-    env.reset(seed=0)
-    assert env.render().shape == (64, 64, 3)
+    obs, _ = env.reset(seed=0)
+    assert np.array_equal(env.render(), obs["pixels"])
+    assert len(created) == 1 and freed == []
     env.close()
+    assert len(freed) == 1 and freed[0] is created[0]
     env.close()
+    assert len(freed) == 1, "a second close freed the renderer again"
+
     wrapped = gym.make("SliceVegetable-v0")
     wrapped.reset(seed=0)
+    assert len(created) == 2
     wrapped.close()
     wrapped.close()
+    assert len(freed) == 2 and freed[1] is created[1]
 
 
 def test_human_render_without_display_raises(monkeypatch) -> None:
