@@ -106,8 +106,8 @@ def test_default_splits_stratified_by_vegetable():
     ids = sorted(i for v in splits.values() for i in v)
     assert ids == list(range(c.n_demos))
     sizes = {k: len(v) for k, v in splits.items()}
-    # The paper's cucumbers and tomatoes, then the task cucumbers (20) and tomatoes (30), each kind split alone.
-    assert sizes == {"train": 60 + 90 + 12 + 18, "validation": 15 + 23 + 3 + 5, "test": 25 + 37 + 5 + 7}
+    # The paper's cucumbers and tomatoes, then the task cucumbers (60) and tomatoes (90), each kind split alone.
+    assert sizes == {"train": 60 + 90 + 36 + 54, "validation": 15 + 23 + 9 + 14, "test": 25 + 37 + 15 + 22}
     for v in splits.values():
         n = c.n_cucumber_demos
         assert any(i < n for i in v) and any(i >= n for i in v)  # both vegetables everywhere

@@ -35,13 +35,15 @@ class CollectConfig:
     """Number of tomato demonstrations (paper: 25, a real-robot budget; here a demonstration costs
     a fraction of a second): a tomato's thin classes differ by a pixel or two in the image. Training
     balances the vegetables within each epoch (``agents.training.balanced_epoch_order``)."""
-    task_share: float = 0.2
+    task_share: float = 0.6
     """*Task* demonstrations per paper demonstration of each vegetable (rounded; after the paper's
     ones): each cuts its episode's requested class until the piece ends (``task_noise``,
     ``task_max_cuts``), as an agent does. They show what the paper's short demonstrations never
     do: a piece cut down to its end by many slices, the tongs pulled back as far as they go (a
     long cucumber's tongs then leave the side camera's frame) and a board full of slices, where a
-    length net trained without them read the cuttable length about 10 mm short."""
+    length net trained without them read the cuttable length about 10 mm short. On naive's
+    episodes, after a cucumber's eighth cut: a share of 0.2 left the length net (reading the
+    slices too) 3-5 mm short, 0.6 about 2 mm."""
     task_noise: float = 0.2
     """A task demonstration commands the requested class's nominal thickness times ``exp(noise *
     e)``, ``e ~ N(0, 1)`` (within what fits, less 2 mm); when less than 1.5 times that is left, the
