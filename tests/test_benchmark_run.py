@@ -35,9 +35,11 @@ HAS_SNAPSHOT = hasattr(SliceVegetableEnv, "snapshot")
 # Tiny everything: 48 px images (the detector's sides are multiples of 16) with primitive arms
 # (cheaper to draw, same physics), 2 evaluation episodes, a 48-step budget; the SB3 agents see
 # 36 px (NatureCNN's minimum), the latent agents train each network for two epochs (phi on the
-# simulator's boxes: a detector trained that little on 15 images finds no held piece).
+# simulator's boxes: a detector trained that little on 15 images finds no held piece) on a
+# collection without task demonstrations (the smallest with them may take 79 env steps).
 TINY = {"image_size": 48, "arm_visual": "primitive", "eval_episodes": 2, "bootstrap_reps": 200}
 _LATENT_TINY = {
+    "collect": {"task_share": 0.0},
     "detector": {"epochs": 2},
     "embedding": {"epochs": 2},
     "length": {"epochs": 2, "model": {"channels": [4, 8, 8], "keypoints": 4, "hidden": 16}},

@@ -393,6 +393,19 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     assert result["decision_latency_ms"]["latent_cem"]["decisions"] > 0
 
 
+def test_collection_sizing_counts_the_agents_collection_settings() -> None:
+    """The budget sizes the collection as the agent's settings make it: without task demonstrations
+    (16 cuts each at most) a 48-step budget buys a collection that the default one does not fit."""
+    from agents.planner import make_benchmark_agent
+
+    with pytest.raises(ValueError, match="fits no demonstration.*79 env steps"):
+        make_benchmark_agent("SliceVegetable-v0", {}).pipeline_config(48, 0, 48, "side")
+    plain = make_benchmark_agent("SliceVegetable-v0", {"collect": {"task_share": 0.0}})
+    config = plain.pipeline_config(48, 0, 48, "side")
+    assert config.collect.task_share == 0.0 and 0 < config.collect.max_rows() <= 48
+    assert config.collect.n_cucumber_demos * 3 == config.collect.n_tomato_demos * 2  # the 2 : 3 units
+
+
 def test_benchmark_agent_settings_are_the_same_for_every_seed() -> None:
     """The leaderboard pools the seeds of one (agent, env, budget) only when their recorded
     hyperparameters agree: the pipeline's stage seeds (the job's train seed) stay out of them."""

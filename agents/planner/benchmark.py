@@ -117,9 +117,12 @@ class LatentCEMBenchmarkAgent:
         }
 
     def pipeline_config(self, budget_env_steps: int, seed: int, image_size: int, camera: str) -> PipelineConfig:
-        """The pipeline's configs for a budget: the collection sized to it, everything seeded from ``seed``."""
+        """The pipeline's configs for a budget: the collection sized to it, everything seeded from ``seed``.
+        The sizing counts the collection as the agent's settings make it (``collect.task_share``, the
+        slice ranges, ...); demonstration counts set there win over the sizing."""
         default = PipelineConfig()
         base = dataclasses.replace(default.collect, seed=seed, image_size=image_size, camera=camera)
+        base = apply_overrides(dataclasses.replace(default, collect=base), self.pipeline).collect
         n_c, n_t = base.n_cucumber_demos, base.n_tomato_demos
 
         def sized(units: int) -> CollectConfig:

@@ -41,6 +41,11 @@ from agents.registry import accepts_keyword
 from benchmarks.harness.spec import JobSpec, RunConfig, failed_record
 from benchmarks.harness.worker import THREAD_VARIABLES, execute_job
 
+# How many times ray.init tries an address before it gives up (Ray reads this variable; its default of
+# 20 tries makes an address that is no Ray cluster hang the run for about 12 minutes).
+RAY_CONNECT_TRIES_VARIABLE = "RAY_gcs_server_port_wait_time_s"
+RAY_CONNECT_TRIES = 1
+
 OnResult = Callable[[dict[str, Any]], None]
 TICK_S = 1.0
 """How often the executors look at the progress channel while jobs run."""
@@ -274,6 +279,10 @@ class RayExecutor:
             }
             if self.address:
                 init_kwargs["address"] = self.address
+                # Ray retries an address that does not answer as a cluster for about 12 minutes
+                # (20 tries of ~36 s); one try is enough for a cluster that is up. The variable is
+                # Ray's own, so a user who waits on a restarting head can set it higher.
+                os.environ.setdefault(RAY_CONNECT_TRIES_VARIABLE, str(RAY_CONNECT_TRIES))
             else:
                 init_kwargs["num_cpus"] = self.workers
             start = time.perf_counter()
@@ -284,7 +293,8 @@ class RayExecutor:
                 raise ExecutorUnavailable(
                     f"could not start on {where}: {type(err).__name__}: {err}"
                     + (
-                        "; check --address and that the cluster is up (`ray status` on its head node)"
+                        "; check --address and that the cluster is up (`ray status` on its head node); "
+                        f"{RAY_CONNECT_TRIES_VARIABLE}={os.environ.get(RAY_CONNECT_TRIES_VARIABLE)} tries"
                         if self.address
                         else ""
                     )
