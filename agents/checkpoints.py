@@ -12,8 +12,9 @@ A checkpoint file is a ``torch.save`` dict (``checkpoint_payload``): ``format``,
 ``format_version`` (the stage's ``CHECKPOINT_VERSIONS`` entry), ``kind`` (the stage), ``config``
 (the stage's training config as a dict; its ``"model"`` entry is the model's config),
 ``versions`` (``slice_env.records.package_versions``), ``dataset`` (``dataset_record``),
-``upstream`` (``model_fingerprint`` of the models the stage was trained on), ``epoch`` and
-``model_state``. ``last.pt`` adds what resuming needs (``optimizer_state``, ``rng_state``,
+``upstream`` (``model_fingerprint`` of the models the stage was trained on), ``epoch``,
+``model_state`` and ``device`` (``agents.devices.device_record`` of the device it trained on:
+informational, no loader reads it; files written before it existed lack it). ``last.pt`` adds what resuming needs (``optimizer_state``, ``rng_state``,
 ``best``); ``best.pt`` adds the validation ``metrics`` and the stage's extras (the forward stage:
 ``embedding_model_config`` when it fine-tuned psi). Inference loads ``best.pt``.
 
@@ -22,7 +23,9 @@ Writes are atomic (``save_checkpoint``). Reads check everything (``read_checkpoi
 loaders read each file once and build the models from it: ``read_stage`` (one stage's ``best.pt``
 as a ``Checkpoint``), ``load_detector``, ``load_embedding_model``, ``load_forward_model``, and for
 the pieces that need several stages ``load_perception_models`` and ``load_planner_models``, which
-also refuse a stage that was trained on another model than the one beside it now.
+also refuse a stage that was trained on another model than the one beside it now. A file loads
+onto the CPU first (``map_location``: one written on a GPU loads on a machine without one), and
+each loader moves its models to its ``device`` argument (the CPU by default).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from torch import nn
 
 from agents.data import manifest_fingerprint
 from agents.detection import DetectorConfig, SegmentationNet
+from agents.devices import device_record
 from agents.embedding import EmbeddingConfig, EmbeddingModel
 from agents.forward_model import ForwardConfig, ForwardModel
 from agents.length import LengthConfig, LengthNet
@@ -137,6 +141,7 @@ def checkpoint_payload(
     upstream: Mapping[str, str],
     epoch: int,
     model_state: Mapping[str, torch.Tensor],
+    device: torch.device | str = "cpu",
 ) -> dict[str, Any]:
     """The entries every checkpoint file of a stage holds (see the module docstring).
 
@@ -146,7 +151,8 @@ def checkpoint_payload(
         dataset: ``dataset_record`` of the training data.
         upstream: ``model_fingerprint`` of each model the stage was trained on.
         epoch: epochs done (1-based).
-        model_state: the model's state dict.
+        model_state: the model's state dict (on the CPU, so that the file loads anywhere).
+        device: the device it trained on (recorded).
     """
     return {
         "format": CHECKPOINT_FORMAT,
@@ -158,6 +164,7 @@ def checkpoint_payload(
         "upstream": dict(upstream),
         "epoch": epoch,
         "model_state": dict(model_state),
+        "device": device_record(device),
     }
 
 
@@ -376,22 +383,24 @@ class ForwardBundle(nn.Module):
         self.embedding_model = embedding_model
 
 
-def detector_from(checkpoint: Checkpoint) -> SegmentationNet:
-    """The detector net (eval mode) of a detector checkpoint."""
+def detector_from(checkpoint: Checkpoint, device: torch.device | str = "cpu") -> SegmentationNet:
+    """The detector net (eval mode, on ``device``) of a detector checkpoint."""
     net = SegmentationNet(checkpoint.model_config(DetectorConfig))
     load_state(net, checkpoint.payload["model_state"], checkpoint.path)
-    return net.eval()
+    return net.to(device).eval()
 
 
-def embedding_model_from(checkpoint: Checkpoint) -> EmbeddingModel:
-    """psi and its heads (eval mode) of an embedding checkpoint."""
+def embedding_model_from(checkpoint: Checkpoint, device: torch.device | str = "cpu") -> EmbeddingModel:
+    """psi and its heads (eval mode, on ``device``) of an embedding checkpoint."""
     model = EmbeddingModel(checkpoint.model_config(EmbeddingConfig))
     load_state(model, checkpoint.payload["model_state"], checkpoint.path)
-    return model.eval()
+    return model.to(device).eval()
 
 
-def forward_models_from(checkpoint: Checkpoint) -> tuple[ForwardModel, EmbeddingModel | None]:
-    """phi (eval mode) of a forward checkpoint, and the psi fine-tuned with it (``None`` if it was not)."""
+def forward_models_from(
+    checkpoint: Checkpoint, device: torch.device | str = "cpu"
+) -> tuple[ForwardModel, EmbeddingModel | None]:
+    """phi (eval mode, on ``device``) of a forward checkpoint, and the psi fine-tuned with it (``None`` if it was not)."""
     embedding = None
     if checkpoint.config.get("finetune_embedding"):
         stored = checkpoint.payload.get("embedding_model_config")
@@ -408,46 +417,54 @@ def forward_models_from(checkpoint: Checkpoint) -> tuple[ForwardModel, Embedding
             ) from err
     bundle = ForwardBundle(ForwardModel(checkpoint.model_config(ForwardConfig)), embedding)
     load_state(bundle, checkpoint.payload["model_state"], checkpoint.path)
+    bundle.to(device)
     return bundle.forward_model.eval(), None if embedding is None else embedding.eval()
 
 
-def load_detector(path: str | Path, allow_version_mismatch: bool = False) -> SegmentationNet:
-    """The trained detector net (eval mode) from a ``CKPT_DIR``, its ``detector/`` folder or a file."""
-    return detector_from(read_stage(path, "detector", allow_version_mismatch))
+def load_detector(
+    path: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
+) -> SegmentationNet:
+    """The trained detector net (eval mode, on ``device``) from a ``CKPT_DIR``, its ``detector/`` folder or a file."""
+    return detector_from(read_stage(path, "detector", allow_version_mismatch), device)
 
 
-def length_net_from(checkpoint: Checkpoint) -> LengthNet:
-    """The cuttable-length net (eval mode, its calibration included) of a length checkpoint."""
+def length_net_from(checkpoint: Checkpoint, device: torch.device | str = "cpu") -> LengthNet:
+    """The cuttable-length net (eval mode, on ``device``, its calibration included) of a length checkpoint."""
     net = LengthNet(checkpoint.model_config(LengthConfig))
     load_state(net, checkpoint.payload["model_state"], checkpoint.path)
-    return net.eval()
+    return net.to(device).eval()
 
 
-def load_length_net(path: str | Path, allow_version_mismatch: bool = False) -> LengthNet:
-    """The trained cuttable-length net (eval mode) from a ``CKPT_DIR``, its ``length/`` folder or a file."""
-    return length_net_from(read_stage(path, "length", allow_version_mismatch))
+def load_length_net(
+    path: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
+) -> LengthNet:
+    """The trained cuttable-length net (eval mode, on ``device``) from a ``CKPT_DIR``, its ``length/`` folder or a file."""
+    return length_net_from(read_stage(path, "length", allow_version_mismatch), device)
 
 
-def load_embedding_model(path: str | Path, allow_version_mismatch: bool = False) -> EmbeddingModel:
-    """The trained psi and heads (eval mode) from a ``CKPT_DIR``, its ``embedding/`` folder or a file."""
-    return embedding_model_from(read_stage(path, "embedding", allow_version_mismatch))
+def load_embedding_model(
+    path: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
+) -> EmbeddingModel:
+    """The trained psi and heads (eval mode, on ``device``) from a ``CKPT_DIR``, its ``embedding/`` folder or a file."""
+    return embedding_model_from(read_stage(path, "embedding", allow_version_mismatch), device)
 
 
 def load_forward_model(
-    path: str | Path, allow_version_mismatch: bool = False
+    path: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
 ) -> tuple[ForwardModel, EmbeddingModel | None, dict[str, str]]:
     """phi (eval mode), psi when it was fine-tuned with phi (else None), and phi's upstream fingerprints.
 
     Args:
         path: a ``CKPT_DIR``, its ``forward/`` folder or a checkpoint file.
         allow_version_mismatch: accept another slice-bench version's checkpoint.
+        device: where the models go.
 
     Returns:
         ``(phi, finetuned_psi_or_None, upstream)``; ``upstream`` maps ``"embedding"`` (and
         ``"detector"``) to the fingerprints (``model_fingerprint``) of the models phi learned on.
     """
     checkpoint = read_stage(path, "forward", allow_version_mismatch)
-    phi, finetuned = forward_models_from(checkpoint)
+    phi, finetuned = forward_models_from(checkpoint, device)
     return phi, finetuned, checkpoint.upstream
 
 
@@ -487,38 +504,43 @@ class PlannerModels:
     forward: Checkpoint
 
 
-def load_perception_models(checkpoint_dir: str | Path, allow_version_mismatch: bool = False) -> PerceptionModels:
+def load_perception_models(
+    checkpoint_dir: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
+) -> PerceptionModels:
     """The detector, psi and (when the directory has one) the length net of a ``CKPT_DIR``, each
-    ``best.pt`` read once, with psi's image size and camera.
+    ``best.pt`` read once, with psi's image size and camera; the nets on ``device``.
 
     Raises:
         CheckpointError: a stage is missing or unusable, or the length net read another detector's
             probabilities than the one beside it now.
     """
     embedding = read_stage(checkpoint_dir, "embedding", allow_version_mismatch)
-    detector = load_detector(checkpoint_dir, allow_version_mismatch)
+    detector = load_detector(checkpoint_dir, allow_version_mismatch, device)
     record = embedding.dataset
     length = None
     if (Path(checkpoint_dir) / "length" / BEST_NAME).is_file():
         stage = read_stage(checkpoint_dir, "length", allow_version_mismatch)
         check_upstream(stage.path, stage.upstream, {"detector": model_fingerprint(detector.state_dict())}, "length")
-        length = length_net_from(stage)
+        length = length_net_from(stage, device)
     return PerceptionModels(
-        detector, embedding_model_from(embedding), record.get("image_size"), record.get("camera"), length
+        detector, embedding_model_from(embedding, device), record.get("image_size"), record.get("camera"), length
     )
 
 
-def load_planner_models(checkpoint_dir: str | Path, allow_version_mismatch: bool = False) -> PlannerModels:
-    """The detector, psi and phi of a ``CKPT_DIR`` holding all three stages, each ``best.pt`` read once.
+def load_planner_models(
+    checkpoint_dir: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
+) -> PlannerModels:
+    """The detector, psi and phi of a ``CKPT_DIR`` holding all three stages, each ``best.pt`` read
+    once, the nets on ``device``.
 
     Raises:
         CheckpointError: a stage is missing or unusable (the length net included: the planner
             reads what is left of the piece with it), or phi was trained on another psi or
             detector than the ones in the directory now (they were retrained since).
     """
-    perception = load_perception_models(checkpoint_dir, allow_version_mismatch)
+    perception = load_perception_models(checkpoint_dir, allow_version_mismatch, device)
     forward = read_stage(checkpoint_dir, "forward", allow_version_mismatch)
-    phi, finetuned = forward_models_from(forward)
+    phi, finetuned = forward_models_from(forward, device)
     if perception.length is None:
         raise CheckpointError(
             f"{Path(checkpoint_dir) / 'length'}: no cuttable-length net, which the planner reads the end of the "

@@ -124,7 +124,7 @@ def segmentation_targets(
         uint8 ``[N, H, W]`` in ``0..5`` (``DETECTOR_CLASSES``) or ``IGNORE_INDEX``.
     """
     labels = labels.long()
-    out = torch.zeros(labels.shape, dtype=torch.uint8)
+    out = torch.zeros(labels.shape, dtype=torch.uint8, device=labels.device)
     out[labels == LABEL_HELD_PIECE] = HELD_PIECE
     out[labels == LABEL_KNIFE] = KNIFE
     out[labels == LABEL_TONGS] = TONGS
@@ -152,7 +152,7 @@ def piece_borders(labels: torch.Tensor, radius_px: int) -> torch.Tensor:
     """
     labels = labels.long()
     piece = (labels == LABEL_HELD_PIECE) | (labels >= FIRST_SLICE_LABEL)
-    border = torch.zeros(labels.shape, dtype=torch.bool)
+    border = torch.zeros(labels.shape, dtype=torch.bool, device=labels.device)
     right = piece[:, :, :-1] & piece[:, :, 1:] & (labels[:, :, :-1] != labels[:, :, 1:])
     down = piece[:, :-1, :] & piece[:, 1:, :] & (labels[:, :-1, :] != labels[:, 1:, :])
     border[:, :, :-1] |= right
@@ -204,17 +204,19 @@ class SegmentationNet(nn.Module):
         self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # missing from the stubs
 
     def preprocess(self, pixels: torch.Tensor) -> torch.Tensor:
-        """uint8 ``[B, H, W, 3]`` -> float ``[B, C, H, W]`` in [-0.5, 0.5] (+ coordinate channels)."""
+        """uint8 ``[B, H, W, 3]`` (on any device) -> float ``[B, C, H, W]`` in [-0.5, 0.5] (+ coordinate
+        channels) on the net's device."""
         if pixels.dtype != torch.uint8 or pixels.dim() != 4 or pixels.shape[-1] != 3:
             raise ValueError(f"pixels must be uint8 [B, H, W, 3], got {pixels.dtype} {tuple(pixels.shape)}")
         b, h, w, _ = pixels.shape
         k = self.config.downsampling
         if h % k or w % k:
             raise ValueError(f"image sides must be multiples of {k} for this detector, got {h}x{w}")
-        x = pixels.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
+        device = self.head.weight.device
+        x = pixels.to(device).permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
         if self.config.coord_channels:
-            ys = torch.linspace(-0.5, 0.5, h).view(1, 1, h, 1).expand(b, 1, h, w)
-            xs = torch.linspace(-0.5, 0.5, w).view(1, 1, 1, w).expand(b, 1, h, w)
+            ys = torch.linspace(-0.5, 0.5, h, device=device).view(1, 1, h, 1).expand(b, 1, h, w)
+            xs = torch.linspace(-0.5, 0.5, w, device=device).view(1, 1, 1, w).expand(b, 1, h, w)
             x = torch.cat([x, xs, ys], dim=1)
         return x.contiguous(memory_format=torch.channels_last)
 
@@ -372,7 +374,7 @@ class BoxDetector(nn.Module):
 
     @torch.no_grad()
     def probabilities(self, pixels: torch.Tensor) -> torch.Tensor:
-        """Class probabilities ``[B, 6, H, W]``; runs the net in eval mode, in chunks."""
+        """Class probabilities ``[B, 6, H, W]`` on the net's device; runs the net in eval mode, in chunks."""
         was_training = self.net.training
         if was_training:  # switching modes walks every submodule: skip it when already in eval mode
             self.net.eval()
@@ -382,7 +384,7 @@ class BoxDetector(nn.Module):
             if was_training:
                 self.net.train(True)
         if not parts:
-            return torch.zeros((0, NUM_DETECTOR_CLASSES, *pixels.shape[1:3]))
+            return torch.zeros((0, NUM_DETECTOR_CLASSES, *pixels.shape[1:3]), device=self.net.head.weight.device)
         return torch.cat(parts)
 
     def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -394,12 +396,13 @@ class BoxDetector(nn.Module):
         Returns:
             ``(held_piece, new_slice, knife, tongs)`` int32 ``[B, 4]``, ``slices`` int32
             ``[B, max_slices, 4]``, ``occluded`` bool ``[B, 2, 2]`` (see ``boxes_from_classes``) and
-            the class map uint8 ``[B, H, W]`` (per-pixel argmax); with ``probabilities``, also those
-            classes' probabilities ``[B, len(probabilities), H, W]`` (float32).
+            the class map uint8 ``[B, H, W]`` (per-pixel argmax), all on the CPU (OpenCV reads the map);
+            with ``probabilities``, also those classes' probabilities ``[B, len(probabilities), H, W]``
+            (float32, on the net's device: the length net reads them).
         """
         probs = self.probabilities(pixels)
         # max(...).indices is argmax (the first maximum) at a sixth of argmax's cost along dim 1 on CPU.
-        classes = probs.max(dim=1).indices.to(torch.uint8)
+        classes = probs.max(dim=1).indices.to(device="cpu", dtype=torch.uint8)
         per_image = [boxes_from_classes(c, self.config) for c in classes.numpy()]
         b = pixels.shape[0]
 

@@ -69,7 +69,8 @@ _NOMINAL_LENGTH_M = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in ra
 def nominal_length_m(vegetable: torch.Tensor) -> torch.Tensor:
     """The nominal length ``l`` (m) of each vegetable id, the unit of psi's relative thickness
     (``log_relative_thickness = log(thickness / l)``; ``slice_env.labels.NOMINAL_LENGTH_M``)."""
-    return _NOMINAL_LENGTH_M[torch.as_tensor(vegetable).long()]
+    index = torch.as_tensor(vegetable).long()
+    return _NOMINAL_LENGTH_M.to(index.device)[index]
 
 
 @dataclass(frozen=True)
@@ -351,17 +352,19 @@ class ThicknessEmbeddingNet(nn.Module):
         )
 
     def forward(self, crops: torch.Tensor, geometry: torch.Tensor) -> torch.Tensor:
-        """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, C]`` and geometry ``[B, 4]``."""
+        """Embeddings ``[B, embedding_dim]`` of uint8 crops ``[B, S, S, C]`` and geometry ``[B, 4]`` (on any
+        device: they move to the net's, where the result is)."""
         if crops.dtype != torch.uint8 or crops.dim() != 4 or crops.shape[-1] != self.in_channels:
             channels = f"RGB + {self.config.object_channel} channel" if self.in_channels == 4 else "RGB"
             raise ValueError(
                 f"crops must be uint8 [B, S, S, {self.in_channels}] ({channels}), got {crops.dtype} "
                 f"{tuple(crops.shape)}; cut them with CropBoxes(kind, model.config)"
             )
-        x = crops.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
+        device = self.geometry[0].weight.device
+        x = crops.to(device).permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
         x = self.final_conv(self.trunk(x)).flatten(1)
         # Widths/heights are a few hundredths of the image: scale them to O(1) for the first layer.
-        g = self.geometry(geometry.float() * 4.0)
+        g = self.geometry(geometry.to(device).float() * 4.0)
         return self.fc(torch.cat([x, g], dim=1))
 
 

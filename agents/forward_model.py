@@ -227,7 +227,7 @@ def best_split_value(
     worth more than the one thick slice that function scores.
     """
     c = cuttable_m.reshape(-1, 1)
-    n = torch.arange(1, max_slices + 1, dtype=c.dtype).view(1, -1)
+    n = torch.arange(1, max_slices + 1, dtype=c.dtype, device=c.device).view(1, -1)
     target = target_thickness_m.reshape(-1, 1).to(c.dtype)
     thickness = c / n
     usable = (n <= steps_left.reshape(-1, 1).to(c.dtype)) & (thickness >= ACTION_LOW_M)

@@ -98,8 +98,8 @@ def spatial_soft_argmax(maps: torch.Tensor) -> torch.Tensor:
     """``[B, K, H, W]`` score maps to ``[B, 2K]`` expected coordinates ``(x_1..x_K, y_1..y_K)`` in [-1, 1]."""
     b, k, h, w = maps.shape
     p = maps.flatten(2).softmax(-1).view(b, k, h, w)
-    xs = torch.linspace(-1.0, 1.0, w, dtype=maps.dtype)
-    ys = torch.linspace(-1.0, 1.0, h, dtype=maps.dtype)
+    xs = torch.linspace(-1.0, 1.0, w, dtype=maps.dtype, device=maps.device)
+    ys = torch.linspace(-1.0, 1.0, h, dtype=maps.dtype, device=maps.device)
     return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], dim=1)
 
 
@@ -145,8 +145,8 @@ class LengthNet(nn.Module):
             probs: ``[B, len(inputs), H, W]`` the detector's probabilities of ``config.inputs``.
         """
         b, _, h, w = probs.shape
-        ys = torch.linspace(-1.0, 1.0, h, dtype=probs.dtype).view(1, 1, h, 1).expand(b, 1, h, w)
-        xs = torch.linspace(-1.0, 1.0, w, dtype=probs.dtype).view(1, 1, 1, w).expand(b, 1, h, w)
+        ys = torch.linspace(-1.0, 1.0, h, dtype=probs.dtype, device=probs.device).view(1, 1, h, 1).expand(b, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w, dtype=probs.dtype, device=probs.device).view(1, 1, 1, w).expand(b, 1, h, w)
         keypoints = spatial_soft_argmax(self.keypoint_maps(self.features(torch.cat([probs, xs, ys], dim=1))))
         if self.config.relative_to_tongs:
             tongs = probs[:, self.config.inputs.index("tongs")]
@@ -164,7 +164,7 @@ class LengthNet(nn.Module):
     def estimate(self, probs: torch.Tensor, vegetable: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The calibrated ``(mean_m [B], std_m [B])`` for each image's vegetable kind ``vegetable`` ``[B]``."""
         mean, raw_std = self(probs)
-        pick = vegetable.long().view(-1, 1)
+        pick = vegetable.to(mean.device).long().view(-1, 1)
         return mean.gather(1, pick)[:, 0], (raw_std * self.std_scale.to(raw_std.dtype)).gather(1, pick)[:, 0]
 
 

@@ -32,7 +32,7 @@ class Perception(TensorDictModuleBase):
         ``"pixels"``: uint8 ``[..., H, W, 3]`` side-camera image(s) as the env returns them
         (``H = W =`` the training images' size); any leading batch shape, or none.
 
-    out_keys (leading batch shape as the input):
+    out_keys (leading batch shape as the input, on the models' device: ``device``):
         ``"held_embedding"``: float32 ``[..., D]`` z° of the held piece;
         ``"slice_embedding"``: float32 ``[..., D]`` z^s of the newest slice (psi of an empty crop
         when there is none); ``"has_new_slice"``: bool, the detector found a newest slice;
@@ -53,6 +53,9 @@ class Perception(TensorDictModuleBase):
         image_size: side of the training images (observations of another size are refused).
         camera: camera of the training images.
         length: the trained cuttable-length net (``agents.length.LengthNet``), or None.
+
+    The nets compute on the device they are on (one device for all: ``agents.checkpoints``' loaders
+    put them there); the boxes are found and the crops cut on the CPU (OpenCV).
     """
 
     OUT_KEYS: tuple[str, ...] = (
@@ -92,6 +95,11 @@ class Perception(TensorDictModuleBase):
         self.in_keys = ["pixels"]
         self.out_keys = list(self.OUT_KEYS)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the nets compute and the outputs are."""
+        return next(self.model.parameters()).device
+
     def check_env(self, env: Any) -> None:
         """Raises ``ValueError`` when ``env`` renders other images than the ones the models learned from."""
         base = getattr(env, "unwrapped", env)
@@ -109,7 +117,7 @@ class Perception(TensorDictModuleBase):
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        pixels = torch.as_tensor(tensordict.get("pixels"))
+        pixels = torch.as_tensor(tensordict.get("pixels")).cpu()  # OpenCV cuts the crops on the CPU
         if pixels.dtype != torch.uint8 or pixels.dim() < 3 or pixels.shape[-1] != 3:
             raise ValueError(
                 f"pixels must be uint8 [..., H, W, 3] as the env renders them, got {pixels.dtype} {tuple(pixels.shape)}"
@@ -123,25 +131,26 @@ class Perception(TensorDictModuleBase):
         lead = pixels.shape[:-3]
         flat = pixels.reshape(-1, h, w, 3)
         out = self.pipeline(TensorDict({"pixels": flat}, batch_size=[flat.shape[0]]))
+        device = self.device
         veg_probs = out["vegetable_logits"].softmax(-1)
         vegetable = veg_probs.argmax(-1)
-        has_slice = out["box_valid", "new_slice"]
+        has_slice = out["box_valid", "new_slice"].to(device)
+        held_found = out["box_valid", "held_piece"].to(device)
         thickness = torch.exp(out["log_relative_thickness"]) * nominal_length_m(vegetable).to(veg_probs.dtype)
         values = {
             "held_embedding": out["embedding", "held_piece"],
             "slice_embedding": out["embedding", "new_slice"],
             "has_new_slice": has_slice,
-            "held_found": out["box_valid", "held_piece"],
+            "held_found": held_found,
             "slice_probs": out["slice_logits"].softmax(-1),
             "remaining_probs": out["remaining_logits"].softmax(-1),
             "vegetable_probs": veg_probs,
             "vegetable": vegetable,
             "slice_thickness_m": torch.where(has_slice, thickness, float("nan")).float(),
         }
-        held_found = out["box_valid", "held_piece"]
         n = flat.shape[0]
         if self.length is None:
-            mean = std = torch.full((n, len(VegetableType)), float("nan"))
+            mean = std = torch.full((n, len(VegetableType)), float("nan"), device=device)
         else:
             mean, raw_std = self.length(out["detector_probs"])
             mean = torch.where(held_found[:, None], mean, float("nan"))
@@ -156,11 +165,13 @@ class Perception(TensorDictModuleBase):
         return tensordict
 
 
-def load_perception(checkpoint_dir: str | Path, allow_version_mismatch: bool = False) -> Perception:
-    """The ``Perception`` module of a ``CKPT_DIR`` written by ``slice-bench train-embedding``.
+def load_perception(
+    checkpoint_dir: str | Path, allow_version_mismatch: bool = False, device: torch.device | str = "cpu"
+) -> Perception:
+    """The ``Perception`` module of a ``CKPT_DIR`` written by ``slice-bench train-embedding``, its nets on ``device``.
 
     Raises:
         agents.checkpoints.CheckpointError: a stage is missing or unreadable.
     """
-    models = load_perception_models(checkpoint_dir, allow_version_mismatch)
+    models = load_perception_models(checkpoint_dir, allow_version_mismatch, device)
     return Perception(models.embedding_model, models.detector, models.image_size, models.camera, models.length)

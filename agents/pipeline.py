@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from agents.data import CollectConfig, collect_dataset, load_dataset, manifest_rows, read_manifest
 from agents.progress import Progress
 from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, StageResult, train_detector, train_embedding
@@ -64,7 +66,10 @@ class PipelineResult:
 
 
 def train_pipeline(
-    work_dir: str | Path, config: PipelineConfig | None = None, progress: bool | Progress = False
+    work_dir: str | Path,
+    config: PipelineConfig | None = None,
+    progress: bool | Progress = False,
+    device: torch.device | str = "cpu",
 ) -> PipelineResult:
     """Collects the dataset and trains the detector, psi, the length net and phi on it (resuming what exists).
 
@@ -73,6 +78,7 @@ def train_pipeline(
         config: the five configs.
         progress: progress bars; or an ``agents.progress.Progress`` callable, told how far the collection
             (demonstrations) and each stage (epochs) are.
+        device: where the four stages train (``agents.devices``; the collection runs on the CPU).
 
     Returns:
         A ``PipelineResult``.
@@ -96,11 +102,12 @@ def train_pipeline(
             )
     else:
         dataset = load_dataset(collect_dataset(data_dir, config.collect, resume=True, progress=progress))
+    on: dict[str, Any] = {"resume": True, "progress": progress, "device": device}
     stages = {
-        "detector": train_detector(dataset, ckpt, config.detector, resume=True, progress=progress),
-        "embedding": train_embedding(dataset, ckpt, config.embedding, resume=True, progress=progress),
-        "length": train_length(dataset, ckpt, config.length, resume=True, progress=progress),
-        "forward": train_forward(dataset, ckpt, config.forward, resume=True, progress=progress),
+        "detector": train_detector(dataset, ckpt, config.detector, **on),
+        "embedding": train_embedding(dataset, ckpt, config.embedding, **on),
+        "length": train_length(dataset, ckpt, config.length, **on),
+        "forward": train_forward(dataset, ckpt, config.forward, **on),
     }
     rows = manifest_rows(dataset.manifest)
     return PipelineResult(data_dir=data_dir, checkpoint_dir=ckpt, env_steps=rows, stages=stages)

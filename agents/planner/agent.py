@@ -53,9 +53,13 @@ class LatentCEMAgent:
     env's action space) or normalised to [-1, 1] (``action_units="normalized"``, for an env
     wrapped in ``RescaleAction(env, -1, 1)``).
 
+    The agent computes on the device its models are on (``from_checkpoint``'s ``device``): perception,
+    planning and the adaptation there, the CEM's draws on its CPU generator; ``act`` returns a NumPy
+    action.
+
     Args:
         perception: the perception module (detector + psi).
-        phi: the forward model.
+        phi: the forward model (on the perception's device).
         config: the planner's settings.
         action_units: ``"metres"`` or ``"normalized"``.
         checkpoint_dir: where the models came from (recorded by ``save``).
@@ -97,15 +101,20 @@ class LatentCEMAgent:
     # -------------------------------------------------------------- construction
     @classmethod
     def from_checkpoint(
-        cls, checkpoint_dir: str | Path, config: PlannerConfig | None = None, action_units: str = "metres"
+        cls,
+        checkpoint_dir: str | Path,
+        config: PlannerConfig | None = None,
+        action_units: str = "metres",
+        device: torch.device | str = "cpu",
     ) -> LatentCEMAgent:
-        """The agent of a ``CKPT_DIR`` holding ``detector/``, ``embedding/`` and ``forward/``.
+        """The agent of a ``CKPT_DIR`` holding ``detector/``, ``embedding/`` and ``forward/``, its models
+        on ``device`` (``agents.devices``).
 
         Raises:
             agents.checkpoints.CheckpointError: a stage is missing or unusable, or phi was
                 trained on other perception models than the ones in the directory.
         """
-        return cls.from_models(load_planner_models(checkpoint_dir), config, action_units, checkpoint_dir)
+        return cls.from_models(load_planner_models(checkpoint_dir, device=device), config, action_units, checkpoint_dir)
 
     @classmethod
     def from_models(
@@ -143,8 +152,8 @@ class LatentCEMAgent:
         return write_json_atomic(Path(path), payload)
 
     @classmethod
-    def load(cls, path: str | Path) -> LatentCEMAgent:
-        """The agent ``save`` described.
+    def load(cls, path: str | Path, device: torch.device | str = "cpu") -> LatentCEMAgent:
+        """The agent ``save`` described, its models on ``device``.
 
         Raises:
             agents.configs.ConfigError: its planner config names a setting ``PlannerConfig`` does
@@ -153,7 +162,7 @@ class LatentCEMAgent:
         """
         payload = json.loads(Path(path).read_text(encoding="utf-8"))
         config = PlannerConfig.from_dict(payload["planner"])
-        return cls.from_checkpoint(payload["checkpoint_dir"], config, payload["action_units"])
+        return cls.from_checkpoint(payload["checkpoint_dir"], config, payload["action_units"], device)
 
     def hyperparameters(self) -> dict[str, Any]:
         return {
@@ -216,21 +225,18 @@ class LatentCEMAgent:
         cuttable, cuttable_std = self._cuttable_estimate(seen, vegetable)
         steps_left = max(NUM_SLICE_POOL - self._steps, 1)
         state = latent_state(held, vegetable, target_class, cuttable, cuttable_std, steps_left)
+        kind = torch.tensor([vegetable], device=held.device)
         with torch.no_grad():
             action = self.planner.planning(state).clamp(-1.0, 1.0)
-            cut = float(
-                self.forward.phi.expected_cut_m(
-                    (action + self.forward.action_offset).view(1, 1), torch.tensor([vegetable])
-                )[0, 0]
-            )
-        cut_var = float(self.forward.phi.cut_variance_m2(torch.tensor([vegetable]))[0, 0])
+            cut = float(self.forward.phi.expected_cut_m((action + self.forward.action_offset).view(1, 1), kind)[0, 0])
+        cut_var = float(self.forward.phi.cut_variance_m2(kind)[0, 0])
         self._cuttable = (cuttable - cut, float(np.hypot(cuttable_std, np.sqrt(cut_var))))
         self._steps += 1
         self._last = {"held": held.clone(), "action": action.clone()}
         self.decision_times_ms.append((time.perf_counter() - t0) * 1e3)
         if self.action_units == "normalized":
-            return action.numpy().astype(np.float32)
-        return action_to_thickness_m(action).numpy().astype(np.float32)
+            return action.cpu().numpy().astype(np.float32)
+        return action_to_thickness_m(action).cpu().numpy().astype(np.float32)
 
     def _cuttable_estimate(self, seen: TensorDict, vegetable: int) -> tuple[float, float]:
         """The estimate of the cuttable length and its std (m) the planner starts from.

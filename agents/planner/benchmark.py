@@ -90,6 +90,7 @@ class LatentCEMBenchmarkAgent:
         self._tmp: Any = None
         self._trained: dict[str, Any] = {}
         self._progress: Progress | None = None
+        self._device = torch.device("cpu")
 
     def use_cache(self, folder: str | Path) -> None:
         """Trains into (or reuses) ``folder/latent_pipeline/<key>``, where ``key`` hashes the pipeline's
@@ -97,7 +98,9 @@ class LatentCEMBenchmarkAgent:
         ``latent_cem_adaptive`` plan with the same models, and budgets that buy the same
         collection share them too. Jobs of one key take turns on a file lock; what a job reuses
         is what it would have trained (the same seed, the same data), and its record says it was
-        reused. An explicit ``workdir`` or ``checkpoint`` wins."""
+        reused. A key of a GPU training also holds the device's type (a CPU key is as it was without
+        one: the device is not a setting, but results differ bitwise between devices). An explicit
+        ``workdir`` or ``checkpoint`` wins."""
         self.cache_dir = Path(folder)
 
     def hyperparameters(self) -> dict[str, Any]:
@@ -153,13 +156,23 @@ class LatentCEMBenchmarkAgent:
         )
         return apply_overrides(config, self.pipeline)
 
-    def train(self, make_env: Any, budget_env_steps: int, seed: int, progress: Progress | None = None) -> TrainReport:
+    def train(
+        self,
+        make_env: Any,
+        budget_env_steps: int,
+        seed: int,
+        progress: Progress | None = None,
+        device: torch.device | str = "cpu",
+    ) -> TrainReport:
         """Trains (or reuses) the pipeline within the budget, then the loop's rounds if any; ``progress``
-        (``agents.progress``) hears the collection, each stage's epochs, and a wait on a shared training."""
+        (``agents.progress``) hears the collection, each stage's epochs, and a wait on a shared training.
+        ``device``: where the stages train and the agent plans (``agents.devices``; the benchmark's
+        worker resolves ``RunConfig.device`` to it)."""
         t0 = time.perf_counter()
         self._progress = progress
+        self._device = device = torch.device(device)
         if self.checkpoint is not None:
-            models = self.models if self.models is not None else load_planner_models(self.checkpoint)
+            models = self.models if self.models is not None else load_planner_models(self.checkpoint, device=device)
             record = models.forward.dataset
             rows = _dataset_rows(record.get("path"))
             if rows is not None and rows > budget_env_steps:
@@ -189,7 +202,7 @@ class LatentCEMBenchmarkAgent:
                 )
                 env_steps, details["loop"] = int(loop_record["env_steps"]), loop_record
                 details["loop_cache"] = {"reused": loop_reused}
-                self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
+                self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config, device=device)
             else:
                 self.agent = LatentCEMAgent.from_models(models, self.config, checkpoint_dir=self.checkpoint)
             wall = time.perf_counter() - t0
@@ -206,20 +219,20 @@ class LatentCEMBenchmarkAgent:
         if self.workdir is not None:
             work, shared = self.workdir, None
         elif self.cache_dir is not None:
-            work = self.cache_dir / "latent_pipeline" / _pipeline_key(config, self.env_id)
+            work = self.cache_dir / "latent_pipeline" / _pipeline_key(config, self.env_id, device)
             shared = work
         else:
             self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
             work, shared = Path(self._tmp.name), None
         if shared is None:
-            trained, reused = _train_record(work, config, self.name, progress), False
+            trained, reused = _train_record(work, config, self.name, progress, device), False
         else:
-            trained, reused = _train_shared(work, config, self.name, progress)
+            trained, reused = _train_shared(work, config, self.name, progress, device)
         ckpt, env_steps, loop_record, loop_reused = work / "ckpt", int(trained["env_steps"]), None, False
         if self.loop.rounds > 0:
             # The loop grows its own copy of round 0's dataset: round 0 stays shared and unchanged.
             ckpt, loop_record, loop_reused = self._loop(
-                {"pipeline": _pipeline_key(config, self.env_id)},
+                {"pipeline": _pipeline_key(config, self.env_id, device)},
                 work / "data",
                 work / "ckpt",
                 env_steps,
@@ -230,7 +243,7 @@ class LatentCEMBenchmarkAgent:
                 config.length,
             )
             env_steps = int(loop_record["env_steps"])
-        self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config)
+        self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config, device=device)
         self._trained = {"pipeline": config.to_dict()}
         details = {
             "demonstrations": config.collect.n_demos,
@@ -269,7 +282,7 @@ class LatentCEMBenchmarkAgent:
         them under the folder's lock and the other reuses them; else a temporary folder.
         """
         args = (data, ckpt, round0_env_steps, budget, self.loop, self.config, forward, seed)
-        progress = self._progress
+        progress, device = self._progress, self._device
         if self.workdir is not None or self.cache_dir is None:
             if self.workdir is not None:
                 folder = self.workdir / "loop"
@@ -277,7 +290,7 @@ class LatentCEMBenchmarkAgent:
                 if self._tmp is None:
                     self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
                 folder = Path(self._tmp.name) / "loop"
-            out, record = run_loop(folder, *args, embedding=embedding, length=length, progress=progress)
+            out, record = run_loop(folder, *args, embedding=embedding, length=length, progress=progress, device=device)
             return out, record, False
         identity = {
             **round0,
@@ -287,11 +300,11 @@ class LatentCEMBenchmarkAgent:
             "seed": int(seed),
             "env_id": self.env_id,
         }
-        folder = self.cache_dir / "latent_loop" / _cache_key(identity)
+        folder = self.cache_dir / "latent_loop" / _cache_key(identity, device)
         record, reused = _once_under_lock(
             folder,
             LOOP_RECORD,
-            lambda: run_loop(folder, *args, embedding=embedding, length=length, progress=progress),
+            lambda: run_loop(folder, *args, embedding=embedding, length=length, progress=progress, device=device),
             progress=progress,
         )
         return Path(record["ckpt"]), record, reused
@@ -329,27 +342,29 @@ class LatentCEMBenchmarkAgent:
             self._tmp = None
 
 
-def _cache_key(identity: dict[str, Any]) -> str:
-    """A folder name for what ``identity`` decides, with the env's version and torch's thread count
-    (CPU reductions differ bitwise between thread counts)."""
-    identity = {
-        **identity,
-        "env_version": ENV_VERSION,
-        "torch": {"version": torch.__version__, "threads": torch.get_num_threads()},
-    }
+def _cache_key(identity: dict[str, Any], device: torch.device) -> str:
+    """A folder name for what ``identity`` decides, with the env's version, torch's thread count (CPU
+    reductions differ bitwise between thread counts) and, off the CPU, the device's type (so is
+    everything else; a CPU key stays what it was before devices existed)."""
+    execution: dict[str, Any] = {"version": torch.__version__, "threads": torch.get_num_threads()}
+    if device.type != "cpu":
+        execution["device"] = device.type
+    identity = {**identity, "env_version": ENV_VERSION, "torch": execution}
     text = json.dumps(identity, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def _pipeline_key(config: PipelineConfig, env_id: str) -> str:
+def _pipeline_key(config: PipelineConfig, env_id: str, device: torch.device) -> str:
     """What decides a trained pipeline: its configuration and the env (:func:`_cache_key`)."""
-    return _cache_key({"pipeline": config.to_dict(), "env_id": env_id})
+    return _cache_key({"pipeline": config.to_dict(), "env_id": env_id}, device)
 
 
-def _train_record(work: Path, config: PipelineConfig, name: str, progress: Progress | None = None) -> dict[str, Any]:
+def _train_record(
+    work: Path, config: PipelineConfig, name: str, progress: Progress | None = None, device: torch.device | str = "cpu"
+) -> dict[str, Any]:
     """Runs (or resumes) the pipeline in ``work``: its env steps, wall time, stages, and who trained it."""
     t0 = time.perf_counter()
-    result = train_pipeline(work, config, progress=progress or False)
+    result = train_pipeline(work, config, progress=progress or False, device=device)
     return {
         "env_steps": result.env_steps,
         "wall_time_s": time.perf_counter() - t0,
@@ -385,7 +400,7 @@ def _once_under_lock(
 
 
 def _train_shared(
-    work: Path, config: PipelineConfig, name: str, progress: Progress | None = None
+    work: Path, config: PipelineConfig, name: str, progress: Progress | None = None, device: torch.device | str = "cpu"
 ) -> tuple[dict[str, Any], bool]:
     """Trains the pipeline in the shared folder ``work`` unless another job has (:func:`_once_under_lock`):
     its record (env steps, wall time, stages) and whether it was reused."""
@@ -393,7 +408,7 @@ def _train_shared(
     return _once_under_lock(
         work,
         PIPELINE_RECORD,
-        lambda: write_json_atomic(record_path, _train_record(work, config, name, progress)),
+        lambda: write_json_atomic(record_path, _train_record(work, config, name, progress, device)),
         progress=progress,
     )
 

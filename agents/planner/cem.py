@@ -18,8 +18,10 @@ class LatentCEMPlanner(CEMPlanner):
 
     A warm start from the previous plan shifted by one step, a minimum standard deviation, a first
     iteration centred on the warm start (or on the target's command) with ``init_std``, and draws
-    from its own seeded generator (so a seed fixes the plan). Imagined returns come from
-    ``FusedWorldModel`` or, with ``config.rollout="torchrl"``, from the env's own rollout.
+    from its own seeded generator (so a seed fixes the plan): a CPU generator, whose draws move to
+    the world model's device (the state's), so that a seed draws the same candidates on every device.
+    Imagined returns come from ``FusedWorldModel`` or, with ``config.rollout="torchrl"``, from the
+    env's own rollout.
 
     Args:
         env: the ``LatentSlicingEnv``.
@@ -88,11 +90,12 @@ class LatentCEMPlanner(CEMPlanner):
         mean = at_target.expand(h, 1).clone()
         if cfg.warm_start and self._previous_mean is not None:
             mean = torch.cat([self._previous_mean[1:], at_target])
-        std = torch.full((h, 1), cfg.init_std)
+        device = mean.device
+        std = torch.full((h, 1), cfg.init_std, device=device)
         start = tensordict.expand(n).to_tensordict() if cfg.rollout == "torchrl" else tensordict
-        best_return = torch.tensor(-float("inf"))
+        best_return = torch.tensor(-float("inf"), device=device)
         for _ in range(cfg.iterations):
-            noise = torch.randn((n, h, 1), generator=self.generator)
+            noise = torch.randn((n, h, 1), generator=self.generator).to(device)
             actions = (mean + std * noise).clamp(-1.0, 1.0)
             returns = self.imagined_returns(start, actions)
             top = returns.topk(cfg.elites).indices

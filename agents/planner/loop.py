@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from agents.configs import require_ints
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, manifest_rows, record_episode
@@ -230,6 +231,7 @@ def run_loop(
     embedding: EmbeddingTrainConfig | None = None,
     length: LengthTrainConfig | None = None,
     progress: Progress | None = None,
+    device: torch.device | str = "cpu",
 ) -> tuple[Path, dict[str, Any]]:
     """Rounds ``1..loop.rounds`` after round 0, in ``work`` (its own copy of round 0's dataset).
 
@@ -248,6 +250,7 @@ def run_loop(
             replaces its epochs).
         progress: hears the env steps of the budget as the rounds collect, and the refits' epochs
             (``agents.progress``).
+        device: where the rounds plan and the refits train (``agents.devices``).
 
     Returns:
         ``(ckpt, record)``: the ``CKPT_DIR`` of the last round, and the loop's record (settings and
@@ -270,7 +273,7 @@ def run_loop(
     for r, share in enumerate(shares, start=1):
         noise = loop.noise(r, len(shares))
         t0 = time.perf_counter()
-        agent = LatentCEMAgent.from_checkpoint(ckpt, rounds_planner)
+        agent = LatentCEMAgent.from_checkpoint(ckpt, rounds_planner, device=device)
 
         def collected(steps: int, before: int = used) -> None:
             if progress is not None:
@@ -296,13 +299,27 @@ def run_loop(
         psi_refit = bool(loop.psi_refit_every) and r % loop.psi_refit_every == 0
         if psi_refit:
             psi = dataclasses.replace(embedding or EmbeddingTrainConfig(), epochs=loop.psi_refit_epochs)
-            train_embedding(grown, next_ckpt, psi, progress=progress or False, init_from=ckpt / "embedding" / "best.pt")
+            train_embedding(
+                grown,
+                next_ckpt,
+                psi,
+                progress=progress or False,
+                init_from=ckpt / "embedding" / "best.pt",
+                device=device,
+            )
         else:
             _copy_stage(ckpt, next_ckpt, "embedding")
         length_refit = bool(loop.length_refit_every) and r % loop.length_refit_every == 0
         if length_refit:
             lengths = dataclasses.replace(length or LengthTrainConfig(), epochs=loop.length_refit_epochs)
-            train_length(grown, next_ckpt, lengths, progress=progress or False, init_from=ckpt / "length" / "best.pt")
+            train_length(
+                grown,
+                next_ckpt,
+                lengths,
+                progress=progress or False,
+                init_from=ckpt / "length" / "best.pt",
+                device=device,
+            )
         else:
             _copy_stage(ckpt, next_ckpt, "length")
         result = train_forward(
@@ -312,6 +329,7 @@ def run_loop(
             progress=progress or False,
             init_from=ckpt / "forward" / "best.pt",
             cache=embedded,
+            device=device,
         )
         del grown
         ckpt = next_ckpt

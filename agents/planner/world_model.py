@@ -42,7 +42,7 @@ class CorrectedForward(nn.Module):
     def __init__(self, phi: ForwardModel) -> None:
         super().__init__()
         self.phi = phi.requires_grad_(False)  # only the offset ever learns here
-        self.action_offset = nn.Parameter(torch.zeros(1), requires_grad=False)
+        self.action_offset = nn.Parameter(torch.zeros(1, device=phi.stop_embedding.device), requires_grad=False)
 
     def forward(self, held: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.phi(held, action + self.action_offset)
@@ -139,7 +139,7 @@ class LatentSlicingEnv(ModelBasedEnvBase):
                 out_keys=["reward", "done", "terminated", "survival"],
             ),
         )
-        super().__init__(world_model, batch_size=torch.Size([]))
+        super().__init__(world_model, device=forward.action_offset.device, batch_size=torch.Size([]))
         self.forward_model, self.reward_model = forward, reward
         d = forward.phi.config.embedding_dim
         self.observation_spec = Composite(
@@ -177,24 +177,26 @@ def latent_state(
     dim: int | None = None,
 ) -> TensorDict:
     """The ``LatentSlicingEnv`` state of an observation: z°, the request, ``l``, the estimate of
-    what the piece can still give (mean and std, m) and the cuts left before the time limit."""
+    what the piece can still give (mean and std, m) and the cuts left before the time limit, on
+    the device of ``held_embedding``."""
     kind = VegetableType(int(vegetable))
     d = held_embedding.shape[-1] if dim is None else dim
+    on = {"device": held_embedding.device}
     return TensorDict(
         {
             "held_embedding": held_embedding.reshape(d).float(),
-            "target_thickness_m": torch.tensor([nominal_thickness_m(kind, int(target_class))]),
-            "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]]),
-            "target_class": torch.tensor([float(target_class)]),
-            "survival": torch.ones(1),
-            "cuttable_m": torch.tensor([float(cuttable_m)]),
-            "cuttable_var_m2": torch.tensor([float(cuttable_std_m) ** 2]),
-            "vegetable": torch.tensor([float(int(kind))]),
-            "steps_left": torch.tensor([float(steps_left)]),
-            "slice_embedding": torch.zeros(d),
-            "end_logits": torch.zeros(2),
-            "done": torch.zeros(1, dtype=torch.bool),
-            "terminated": torch.zeros(1, dtype=torch.bool),
+            "target_thickness_m": torch.tensor([nominal_thickness_m(kind, int(target_class))], **on),
+            "nominal_length_m": torch.tensor([NOMINAL_LENGTH_M[kind]], **on),
+            "target_class": torch.tensor([float(target_class)], **on),
+            "survival": torch.ones(1, **on),
+            "cuttable_m": torch.tensor([float(cuttable_m)], **on),
+            "cuttable_var_m2": torch.tensor([float(cuttable_std_m) ** 2], **on),
+            "vegetable": torch.tensor([float(int(kind))], **on),
+            "steps_left": torch.tensor([float(steps_left)], **on),
+            "slice_embedding": torch.zeros(d, **on),
+            "end_logits": torch.zeros(2, **on),
+            "done": torch.zeros(1, dtype=torch.bool, **on),
+            "terminated": torch.zeros(1, dtype=torch.bool, **on),
         },
         batch_size=[],
     )
@@ -270,7 +272,7 @@ class FusedWorldModel(nn.Module):
         taken = torch.cumsum(cut, dim=1)
         cuttable0 = state["cuttable_m"].reshape(()).to(cut.dtype)
         before = (cuttable0 - (taken - cut)).T.reshape(n * h, 1)
-        steps = torch.arange(h, dtype=cut.dtype).view(h, 1).expand(h, n).reshape(n * h, 1)
+        steps = torch.arange(h, dtype=cut.dtype, device=cut.device).view(h, 1).expand(h, n).reshape(n * h, 1)
         variance = state["cuttable_var_m2"].reshape(()).to(cut.dtype) + steps * cut_var
         step_major = corrected.view(n, h).T.reshape(n * h, 1)
         if phi.end_out is None:
@@ -283,7 +285,7 @@ class FusedWorldModel(nn.Module):
         after_done = done.cumsum(1) > done
         weighted = survival * reward
         if discount != 1.0:
-            weighted = weighted * discount ** torch.arange(h, dtype=weighted.dtype)
+            weighted = weighted * discount ** torch.arange(h, dtype=weighted.dtype, device=weighted.device)
         returns = torch.where(after_done, torch.zeros_like(reward), weighted).sum(1)
         if terminal_value:
             alive = survival[:, -1] * go_on[:, -1] * discount**h

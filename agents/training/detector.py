@@ -200,15 +200,18 @@ class DetectorStage(TrainingStage):
         return SegmentationNet(self.config.model)
 
     def train_epoch(self, model, optimizer, epoch: int, rng: Randomness) -> EpochStats:
-        cfg = self.config
+        cfg, device = self.config, self.device
         order = balanced_epoch_order(self.vegetable, rng.shuffle, cfg.balance_vegetables)
+        weights = self.weights.to(device)
         losses = []
         for idx in order.split(cfg.batch_size):
+            # Augmented on the CPU (its generator, its float rounding), then moved.
             batch, (batch_targets, batch_borders) = shift_images(
                 self.images[idx], (self.targets[idx], self.borders[idx]), cfg.shift_px, rng.augment
             )
-            batch = jitter_colors(batch, cfg.color_jitter, rng.augment)
-            loss = detector_loss(model(batch), batch_targets, batch_borders, self.weights, cfg.border_weight)
+            batch = jitter_colors(batch, cfg.color_jitter, rng.augment).to(device)
+            batch_targets, batch_borders = batch_targets.to(device), batch_borders.to(device)
+            loss = detector_loss(model(batch), batch_targets, batch_borders, weights, cfg.border_weight)
             check_finite(loss, self.name, epoch)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -245,6 +248,7 @@ def train_detector(
     overwrite: bool = False,
     progress: bool | Progress = True,
     max_epochs_this_call: int | None = None,
+    device: torch.device | str = "cpu",
 ) -> StageResult:
     """Trains the detector's segmentation net on the train split; picks the epoch on validation.
 
@@ -256,9 +260,10 @@ def train_detector(
         overwrite: discard an existing run in ``detector/``.
         progress: tqdm progress bar; or an ``agents.progress.Progress`` callable, told each epoch.
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
+        device: where the net trains (``agents.training.loop.run_stage``).
 
     Returns:
         A ``StageResult``.
     """
     stage = DetectorStage(dataset, config or DetectorTrainConfig())
-    return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call)
+    return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call, device=device)

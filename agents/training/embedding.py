@@ -367,7 +367,7 @@ def soft_slice_targets(
     one_hot = F.one_hot(label, num_classes).to(torch.float32)
     if softness == 0:
         return one_hot
-    bounds = LOG_CLASS_BOUNDARIES[: num_classes - 1]
+    bounds = LOG_CLASS_BOUNDARIES[: num_classes - 1].to(log_thickness.device)
     finite = torch.isfinite(log_thickness)
     tau = torch.where(finite, log_thickness, 0.0).float()
     cdf = torch.special.ndtr((bounds[None, :] - tau[:, None]) / softness)  # P(class <= k)
@@ -447,21 +447,22 @@ class EmbeddingStage(TrainingStage):
         return EmbeddingModel(self.config.model)
 
     def train_epoch(self, model, optimizer, epoch: int, rng: Randomness) -> EpochStats:
-        cfg, train = self.config, self.train
+        cfg, train, device = self.config, self.train, self.device
         order = balanced_epoch_order(train.vegetable, rng.shuffle, cfg.balance_vegetables)
         losses, correct_s, count_s, correct_r, count_r = [], 0, 0, 0, 0
         for idx in _batches(train, cfg.batch_size, order):
+            # Cut and augmented on the CPU (OpenCV, the stage's generator), then moved.
             boxes = jitter_boxes(train.boxes[idx], cfg.box_jitter_px, self.image_size, rng.augment)
             crops, geom, _ = _crops(train, idx, cfg.model, boxes)
             crops = jitter_colors(crops, cfg.color_jitter, rng.augment)
-            out = model(crops, geom)
-            kind, label = train.kind[idx], train.label[idx]
+            out = model(crops.to(device), geom.to(device))
+            kind, label = train.kind[idx].to(device), train.label[idx].to(device)
             loss = embedding_loss(
                 out,
                 kind,
                 label,
-                train.vegetable[idx],
-                train.log_relative_thickness[idx],
+                train.vegetable[idx].to(device),
+                train.log_relative_thickness[idx].to(device),
                 cfg,
             )
             check_finite(loss, self.name, epoch)
@@ -520,6 +521,7 @@ def train_embedding(
     max_epochs_this_call: int | None = None,
     detector: SegmentationNet | None = None,
     init_from: str | Path | None = None,
+    device: torch.device | str = "cpu",
 ) -> StageResult:
     """Trains psi and its heads on the train split's crops; picks the epoch on validation.
 
@@ -534,6 +536,8 @@ def train_embedding(
         detector: the detector net for ``config.boxes == "detector"`` (default: loaded from
             ``CKPT_DIR/detector/best.pt``).
         init_from: a psi checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
+        device: where psi trains (``agents.training.loop.run_stage``), and where the detector it loads
+            finds its boxes (a ``detector`` given computes on its own device).
 
     Returns:
         A ``StageResult``.
@@ -549,6 +553,8 @@ def train_embedding(
                 f"--boxes detector needs a trained detector in {out_dir / 'detector'}; train it first "
                 "(`slice-bench train-embedding --stage detector ...`, or --stage all)"
             )
-        detector = load_detector(out_dir)
+        detector = load_detector(out_dir, device=device)
     stage = EmbeddingStage(dataset, config, detector if config.boxes == "detector" else None)
-    return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from)
+    return run_stage(
+        stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from, device=device
+    )

@@ -131,7 +131,8 @@ def predict(pipeline: TensorDictModuleBase, images: TensorDictBase, batch_size: 
         batch_size: images per forward pass.
 
     Returns:
-        A ``TensorDict`` ``[M]`` with every key the pipeline wrote (its inputs are not copied).
+        A ``TensorDict`` ``[M]`` with every key the pipeline wrote (its inputs are not copied), on the
+        CPU whatever device the pipeline's nets run on (the figures are NumPy's).
     """
     modules = [m for m in pipeline.modules() if isinstance(m, torch.nn.Module)]
     was_training = [m.training for m in modules]
@@ -142,7 +143,7 @@ def predict(pipeline: TensorDictModuleBase, images: TensorDictBase, batch_size: 
         for start in range(0, int(images.batch_size[0]), batch_size):
             batch = images[start : start + batch_size].select(*in_keys)
             out = pipeline(batch.clone(False))
-            parts.append(out.exclude(*in_keys))
+            parts.append(out.exclude(*in_keys).apply(lambda t: t.cpu()))
     finally:
         for m, mode in zip(modules, was_training, strict=True):
             m.training = mode

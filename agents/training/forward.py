@@ -255,6 +255,10 @@ class ForwardSequences:
     def subset(self, idx: torch.Tensor) -> ForwardSequences:
         return ForwardSequences(**{f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)})
 
+    def to(self, device: torch.device | str) -> ForwardSequences:
+        """The sequences on ``device`` (the same tensors where they are there already)."""
+        return ForwardSequences(**{f.name: getattr(self, f.name).to(device) for f in dataclasses.fields(self)})
+
 
 def forward_sequences(
     rows: Any,
@@ -276,7 +280,7 @@ def forward_sequences(
             for a net trained on them, ``LengthTrainConfig.probabilities="simulator"``).
 
     Returns:
-        The sequences (demonstrations ordered by id).
+        The sequences (demonstrations ordered by id), on the CPU (the nets compute on their device).
     """
     images = evaluation_images(rows)
     out = predict(make_embedding_pipeline(model, box_source(boxes, detector)), images)
@@ -287,7 +291,7 @@ def forward_sequences(
         lengths = length_images(images, length_detector, length.config)
         mean, raw = predict_lengths(length, lengths)
         est = torch.where(found, mean, float("nan"))
-        est_std = torch.where(found, raw * length.std_scale[lengths.vegetable], float("nan"))
+        est_std = torch.where(found, raw * length.std_scale.cpu()[lengths.vegetable], float("nan"))
     n_rows = int(rows.batch_size[0])
     demo = torch.as_tensor(rows["demo"]).long()
     step = torch.as_tensor(rows["step"]).long()
@@ -528,7 +532,9 @@ def rollouts(
             step(start, k, t, valid, next_held, slice_pred, end_logits)
             current = next_held
             if tf_prob > 0:
-                use_true = (torch.rand(n, generator=rng) < tf_prob) & seq.held_found[:, t + 1]
+                # Drawn on the CPU generator whatever the device: a seed gives the same choices everywhere.
+                draw = torch.rand(n, generator=rng).to(seq.held_found.device)
+                use_true = (draw < tf_prob) & seq.held_found[:, t + 1]
                 current = torch.where(use_true[:, None], held[:, t + 1], next_held)
 
 
@@ -644,12 +650,14 @@ def _aux_loss(
     estimator = model.thickness_estimator()
     if estimator is not None:
         out["log_relative_thickness"] = estimator(z)
-    n_s, n_r = int(s.sum()), int(r.sum())
-    kind = torch.cat([torch.full((n_s,), SLICE_SAMPLE), torch.full((n_r,), HELD_PIECE_SAMPLE)])
+    n_s, n_r, device = int(s.sum()), int(r.sum()), z.device
+    kind = torch.cat(
+        [torch.full((n_s,), SLICE_SAMPLE, device=device), torch.full((n_r,), HELD_PIECE_SAMPLE, device=device)]
+    )
     label = torch.cat([seq.slice_class[s], seq.remaining_class[r]])
     veg = seq.vegetable[:, None].expand_as(seq.mask)
     vegetable = torch.cat([veg[s], veg[r]])
-    log_t = torch.cat([seq.log_relative_thickness[s], torch.full((n_r,), float("nan"))])
+    log_t = torch.cat([seq.log_relative_thickness[s], torch.full((n_r,), float("nan"), device=device)])
     return embedding_loss(out, kind, label, vegetable, log_t, config)
 
 
@@ -749,7 +757,7 @@ class ForwardStage(TrainingStage):
         order = torch.randperm(len(self.train_seq), generator=rng.shuffle)
         losses = []
         for idx in order.split(cfg.batch_size):
-            seq = self.train_seq.subset(idx)
+            seq = self.train_seq.subset(idx).to(self.device)
             held = slices = aux = None
             if model.embedding_model is not None:
                 held, slices = _finetuned_embeddings(model.embedding_model, seq)
@@ -778,20 +786,21 @@ class ForwardStage(TrainingStage):
     def validate(self, model: ForwardBundle, train_loss: float) -> Validation:
         if self.val_seq is None or len(self.val_seq) == 0:
             return Validation(metrics={"loss": None}, score=[-train_loss], log={})
+        val_seq = self.val_seq.to(self.device)
         held = slices = None
         aux = 0.0
         if model.embedding_model is not None:
-            held, slices = _finetuned_embeddings(model.embedding_model, self.val_seq)
-            aux = float(_aux_loss(model.embedding_model, self.val_seq, held, slices, self.embedding_config))
+            held, slices = _finetuned_embeddings(model.embedding_model, val_seq)
+            aux = float(_aux_loss(model.embedding_model, val_seq, held, slices, self.embedding_config))
         r = rollout_loss(
             model.forward_model,
-            self.val_seq,
+            val_seq,
             self.config.max_horizon,
             held=held,
             slices=slices,
             read=self.reader(model),
         )
-        one = rollout_loss(model.forward_model, self.val_seq, 1, held=held, slices=slices)
+        one = rollout_loss(model.forward_model, val_seq, 1, held=held, slices=slices)
         loss = float(r.total(self.config))
         metrics = {
             "loss": loss,
@@ -801,7 +810,7 @@ class ForwardStage(TrainingStage):
             "slice_mse": float(r.slice) / max(r.n_slice, 1),
             # Squared error of the log thickness read off the predicted slices (max_horizon rollouts).
             "read_mse": float(r.read) / max(r.n_read, 1) if r.n_read else None,
-            **end_accuracy(model.forward_model, self.val_seq, held),
+            **end_accuracy(model.forward_model, val_seq, held),
             "aux_loss": aux if model.embedding_model is not None else None,
         }
         # A fine-tuned psi is scored with its own class losses too: predicting a collapsed space is easy.
@@ -827,6 +836,7 @@ def train_forward(
     max_epochs_this_call: int | None = None,
     init_from: str | Path | None = None,
     cache: SequenceCache | None = None,
+    device: torch.device | str = "cpu",
 ) -> StageResult:
     """Trains phi on the dataset's demonstrations into ``CKPT_DIR/forward/``.
 
@@ -841,6 +851,8 @@ def train_forward(
         init_from: a phi checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
         cache: embedded demonstrations of an earlier call on a dataset this one grew from (the
             model-based loop's refits): only the new demonstrations are embedded.
+        device: where phi trains (``agents.training.loop.run_stage``) and where the detector, psi and
+            the length net embed and read the demonstrations.
 
     Returns:
         A ``StageResult``.
@@ -859,19 +871,27 @@ def train_forward(
             "nor grown from it: train phi on that one (--data), so that it learns from the same env steps and an "
             "independent collection stays unseen"
         )
-    model = embedding_model_from(embedding)
+    model = embedding_model_from(embedding, device)
     embedding_config = embedding.train_config(EmbeddingTrainConfig)
-    detector = load_detector(checkpoint_dir) if config.boxes == "detector" else None
+    detector = load_detector(checkpoint_dir, device=device) if config.boxes == "detector" else None
     length, length_detector = None, None
     if (Path(checkpoint_dir) / "length" / BEST_NAME).is_file():
         # Validation scores the end predictions on the length net's estimates (what the planner sees).
         stage = read_stage(checkpoint_dir, "length")
-        length = length_net_from(stage)
+        length = length_net_from(stage, device)
         if stage.config.get("probabilities", "detector") == "detector":
-            length_detector = detector if detector is not None else load_detector(checkpoint_dir)
+            length_detector = detector if detector is not None else load_detector(checkpoint_dir, device=device)
             current = {"detector": model_fingerprint(length_detector.state_dict())}
             check_upstream(stage.path, stage.upstream, current, "length")
     stage = ForwardStage(dataset, config, model, detector, embedding_config, cache, length, length_detector)
     return run_stage(
-        stage, dataset, checkpoint_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from
+        stage,
+        dataset,
+        checkpoint_dir,
+        resume,
+        overwrite,
+        progress,
+        max_epochs_this_call,
+        init_from=init_from,
+        device=device,
     )

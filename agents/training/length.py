@@ -116,12 +116,13 @@ class LengthImages:
 @torch.no_grad()
 def length_images(images: TensorDictBase, detector: SegmentationNet | None, config: LengthConfig) -> LengthImages:
     """The probabilities of ``config.inputs`` on ``evaluation_images`` output, with its truths: the
-    detector's, or without one the one-hot of the simulator's label images (``segmentation_targets``)."""
+    detector's (computed on its device, kept on the CPU), or without one the one-hot of the
+    simulator's label images (``segmentation_targets``)."""
     index = config.class_indices
     pixels = torch.as_tensor(images["pixels"])
     if detector is not None:
         boxes = BoxDetector(detector)
-        parts = [boxes.probabilities(chunk)[:, index].half() for chunk in pixels.split(64)]
+        parts = [boxes.probabilities(chunk)[:, index].half().cpu() for chunk in pixels.split(64)]
     else:
         labels = torch.as_tensor(images[TRUE_LABELS])
         known = torch.ones(labels.shape[0], dtype=torch.bool)
@@ -137,17 +138,19 @@ def length_images(images: TensorDictBase, detector: SegmentationNet | None, conf
 
 @torch.no_grad()
 def predict_lengths(model: LengthNet, images: LengthImages, batch_size: int = 128) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(mean_m, raw_std_m)`` ``[M]`` of each image's own vegetable kind, in eval mode."""
+    """``(mean_m, raw_std_m)`` ``[M]`` of each image's own vegetable kind, in eval mode (computed on the
+    net's device, returned on the CPU)."""
     was_training = model.training
     model.eval()
+    device = model.std_scale.device
     means, stds = [], []
     try:
         for start in range(0, len(images), batch_size):
             sl = slice(start, start + batch_size)
-            mean, raw = model(images.probs[sl].float())
-            pick = images.vegetable[sl].view(-1, 1)
-            means.append(mean.gather(1, pick)[:, 0])
-            stds.append(raw.gather(1, pick)[:, 0])
+            mean, raw = model(images.probs[sl].to(device).float())
+            pick = images.vegetable[sl].to(device).view(-1, 1)
+            means.append(mean.gather(1, pick)[:, 0].cpu())
+            stds.append(raw.gather(1, pick)[:, 0].cpu())
     finally:
         model.train(was_training)
     if not means:
@@ -158,7 +161,7 @@ def predict_lengths(model: LengthNet, images: LengthImages, batch_size: int = 12
 def length_scores(model: LengthNet, images: LengthImages) -> dict[str, Any]:
     """Per vegetable and overall: ``length_error_summary`` of the calibrated estimates (mm, coverage)."""
     mean, raw = predict_lengths(model, images)
-    std = raw * model.std_scale[images.vegetable]
+    std = raw * model.std_scale.cpu()[images.vegetable]
     errors = mean - images.cuttable_m
     out: dict[str, Any] = {"all": length_error_summary(errors, std)}
     for kind in VegetableType:
@@ -185,16 +188,17 @@ class LengthStage(TrainingStage):
         return LengthNet(self.config.model)
 
     def train_epoch(self, model, optimizer, epoch: int, rng: Randomness) -> EpochStats:
-        cfg, train = self.config, self.train
+        cfg, train, device = self.config, self.train, self.device
         likelihood = epoch >= round(cfg.mse_fraction * cfg.epochs)
         order = balanced_epoch_order(train.vegetable, rng.shuffle, cfg.balance_vegetables)
         losses = []
         for idx in order.split(cfg.batch_size):
-            mean, raw = model(train.probs[idx].float())
-            pick = train.vegetable[idx].view(-1, 1)
+            mean, raw = model(train.probs[idx].to(device).float())
+            vegetable = train.vegetable[idx].to(device)
+            pick = vegetable.view(-1, 1)
             mean, raw = mean.gather(1, pick)[:, 0], raw.gather(1, pick)[:, 0]
-            scale = model.nominal_m[train.vegetable[idx]]
-            target = train.cuttable_m[idx]
+            scale = model.nominal_m[vegetable]
+            target = train.cuttable_m[idx].to(device)
             loss = gaussian_nll(mean, raw, target, scale) if likelihood else (((mean - target) / scale) ** 2).mean()
             check_finite(loss, self.name, epoch)
             optimizer.zero_grad(set_to_none=True)
@@ -241,6 +245,7 @@ def train_length(
     max_epochs_this_call: int | None = None,
     detector: SegmentationNet | None = None,
     init_from: str | Path | None = None,
+    device: torch.device | str = "cpu",
 ) -> StageResult:
     """Trains the cuttable-length net on the train split's images; picks the epoch and calibrates on validation.
 
@@ -254,6 +259,8 @@ def train_length(
         max_epochs_this_call: stop after this many epochs (the run stays resumable).
         detector: the detector whose probabilities it reads (default: ``CKPT_DIR/detector/best.pt``).
         init_from: a length checkpoint to start from (a warm start: ``agents.training.loop.run_stage``).
+        device: where the net trains (``agents.training.loop.run_stage``), and where the detector it
+            loads computes its probabilities (a ``detector`` given computes on its own device).
 
     Raises:
         TrainingError: no trained detector, or no training images.
@@ -268,6 +275,8 @@ def train_length(
                 f"the length stage reads the detector's probabilities, and {out_dir / 'detector'} holds no trained "
                 "detector: train it first (`slice-bench train-embedding --stage detector ...`, or --stage all)"
             )
-        detector = load_detector(out_dir)
+        detector = load_detector(out_dir, device=device)
     stage = LengthStage(dataset, config, detector)
-    return run_stage(stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from)
+    return run_stage(
+        stage, dataset, out_dir, resume, overwrite, progress, max_epochs_this_call, init_from=init_from, device=device
+    )

@@ -14,7 +14,14 @@ model on validation; ``run_stage`` does the rest, the same way for every stage:
 * **resumable**: ``resume=True`` continues from ``last.pt`` (same config except ``epochs``, same
   dataset) and gives the weights of an uninterrupted run; ``max_epochs_this_call`` stops early;
 * **logged**: ``log.csv``, one row per epoch, which a resumed run truncates to its epoch;
-* **guarded**: a NaN or infinite loss stops the run before it overwrites a checkpoint.
+* **guarded**: a NaN or infinite loss stops the run before it overwrites a checkpoint;
+* **placed**: the model trains on ``device`` (``agents.devices``; the CPU by default). The stage's
+  data stays on the CPU and each batch moves there; the shuffling and the augmentation draw from
+  their CPU generators whatever the device, so a CPU run is bitwise the run without a device. The
+  device is an argument of the run, not a field of the stage configs: where a run computes does not
+  change what it is (a config's ``to_dict`` is stored, diffed on resume and hashed into the
+  benchmark's cache keys), and a run may resume on another device. Each checkpoint records it
+  (``agents.devices.device_record``); its tensors are saved on the CPU.
 """
 
 from __future__ import annotations
@@ -126,11 +133,14 @@ class TrainingStage(ABC):
         config: a frozen config with ``epochs``, ``lr``, ``weight_decay``, ``seed``, ``to_dict`` and
             a ``from_dict`` class method.
         log_fields: the CSV columns after ``epoch, lr, train_loss`` (``wall_s`` comes last).
+        device: where the model trains (``run_stage`` sets it before ``build_model``): ``train_epoch``
+            and ``validate`` move their batches there.
     """
 
     name: str
     config: Any
     log_fields: Sequence[str] = ()
+    device: torch.device = torch.device("cpu")
 
     @abstractmethod
     def build_model(self) -> torch.nn.Module:
@@ -304,18 +314,35 @@ def _resume_payload(last: Path, stage: TrainingStage, fingerprint: str) -> dict[
     return payload
 
 
-def _rng_state(rng: Randomness) -> dict[str, Any]:
-    return {
+def on_cpu(value: Any) -> Any:
+    """``value`` (tensors in nested dicts and lists) with its tensors on the CPU: what a checkpoint
+    saves, so that it loads on a machine without the device it was trained on."""
+    if isinstance(value, torch.Tensor):
+        return value.to("cpu")
+    if isinstance(value, dict):
+        return {k: on_cpu(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(on_cpu(v) for v in value)
+    return value
+
+
+def _rng_state(rng: Randomness, device: torch.device) -> dict[str, Any]:
+    state = {
         "torch_global": torch.get_rng_state(),
         "torch_shuffle": rng.shuffle.get_state(),
         "numpy": rng.augment.bit_generator.state,
     }
+    if device.type == "cuda":  # dropout on a CUDA device draws from that device's generator
+        state["torch_cuda"] = torch.cuda.get_rng_state(device)
+    return state
 
 
-def _set_rng_state(state: Mapping[str, Any], rng: Randomness) -> None:
+def _set_rng_state(state: Mapping[str, Any], rng: Randomness, device: torch.device) -> None:
     torch.set_rng_state(state["torch_global"])
     rng.shuffle.set_state(state["torch_shuffle"])
     rng.augment.bit_generator.state = state["numpy"]
+    if device.type == "cuda" and "torch_cuda" in state:
+        torch.cuda.set_rng_state(state["torch_cuda"], device)
 
 
 def run_stage(
@@ -327,6 +354,7 @@ def run_stage(
     progress: bool | Progress = True,
     max_epochs_this_call: int | None = None,
     init_from: str | Path | None = None,
+    device: torch.device | str = "cpu",
 ) -> StageResult:
     """Trains one stage into ``out_dir / stage.name`` (see the module docstring).
 
@@ -343,6 +371,7 @@ def run_stage(
             seeded initialisation (a warm start: a new optimizer and schedule over ``epochs``; the
             weights must fit the config). It may have been trained on other upstream models (the
             model-based loop refits phi after refitting psi); the new run records the current ones.
+        device: where the model trains (``agents.devices.resolve_device`` makes one of a setting).
 
     Returns:
         A ``StageResult``.
@@ -359,12 +388,16 @@ def run_stage(
     fingerprint = dataset_fingerprint(dataset)
     data_record = dataset_record(dataset)
     upstream = stage.upstream()
+    device = stage.device = torch.device(device)
     t_start = time.perf_counter()
-    with torch.random.fork_rng(devices=[]):
+    # The initial weights come from the CPU generator whatever the device; a CUDA device's generator
+    # (dropout's there) is seeded by manual_seed too, and restored for the caller afterwards.
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(config.seed)
         model = stage.build_model()
         if init_from is not None:
             load_state(model, read_checkpoint(init_from, stage.name)["model_state"], Path(init_from))
+        model.to(device)
         optimizer = stage.build_optimizer(model)
         rng = Randomness(torch.Generator().manual_seed(config.seed), np.random.default_rng(config.seed))
         start_epoch = 0
@@ -373,7 +406,7 @@ def run_stage(
             payload = _resume_payload(last, stage, fingerprint)
             load_state(model, payload["model_state"], last)
             optimizer.load_state_dict(payload["optimizer_state"])
-            _set_rng_state(payload["rng_state"], rng)
+            _set_rng_state(payload["rng_state"], rng, device)
             start_epoch, best = int(payload["epoch"]), dict(payload["best"])
         stage.prepare(model)
         log = _CsvLog(stage_dir / LOG_NAME, ["epoch", "lr", "train_loss", *stage.log_fields, "wall_s"], start_epoch)
@@ -411,7 +444,8 @@ def run_stage(
                 data_record,
                 upstream,
                 epoch + 1,
-                {k: v.clone() for k, v in model.state_dict().items()},
+                {k: v.to("cpu", copy=True) for k, v in model.state_dict().items()},
+                device=device,
             )
             if improved:
                 save_checkpoint(stage_dir / BEST_NAME, {**base, "metrics": metrics, **stage.best_extra()})
@@ -419,8 +453,8 @@ def run_stage(
                 stage_dir / LAST_NAME,
                 {
                     **base,
-                    "optimizer_state": optimizer.state_dict(),
-                    "rng_state": _rng_state(rng),
+                    "optimizer_state": on_cpu(optimizer.state_dict()),
+                    "rng_state": _rng_state(rng, device),
                     "best": best,
                     "metrics": metrics,
                 },
