@@ -54,6 +54,7 @@ from typing import Any
 import cv2
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
 
 from agents.progress import Progress
@@ -136,6 +137,11 @@ def _algo_class(algo: str) -> type:
 def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
     import inspect
 
+    if "device" in params:
+        raise HyperparameterError(
+            f"{algo}: device is not a hyperparameter: where an agent trains is the run's device setting "
+            "(agents.devices), the same for every agent of a run"
+        )
     accepted = set(inspect.signature(_algo_class(algo).__init__).parameters) - {"self", "env", "seed", "device"}
     unknown = sorted(set(params) - accepted - AGENT_KEYS)
     if unknown:
@@ -423,6 +429,7 @@ class SB3Agent:
         on_the_way: Sequence[int] = (),
         at_budget: Callable[[int, TrainReport], bool | None] | None = None,
         progress: Progress | None = None,
+        device: torch.device | str = "cpu",
     ) -> TrainReport:
         """Builds the model on ``n_envs`` wrapped envs seeded from ``seed`` and learns for the budget.
 
@@ -434,9 +441,10 @@ class SB3Agent:
         this budget's marks). It runs under ``torch.random.fork_rng``, so that evaluating the
         policy there never moves training's generators; its returning False ends the training
         there (``slice-bench tune`` prunes a trial so). ``progress`` (``agents.progress``) hears the env
-        steps so far at every vector step.
+        steps so far at every vector step. ``device`` (a ``torch.device`` or its string, ``agents.devices``)
+        is where the policy trains and acts; it is not a hyperparameter (the YAML files and
+        overrides cannot set it): the benchmark's worker resolves ``RunConfig.device`` to it.
         """
-        import torch
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -447,7 +455,9 @@ class SB3Agent:
             [lambda: Monitor(agent_view(make_env(), self.image_size, self.action_space)) for _ in range(self.n_envs)]
         )
         # seed= seeds torch, numpy, the action space and the envs (env i gets seed + i at its first reset).
-        self.model = _algo_class(self.algo)(env=self._train_envs, seed=int(seed), device="cpu", verbose=0, **kwargs)
+        self.model = _algo_class(self.algo)(
+            env=self._train_envs, seed=int(seed), device=torch.device(device), verbose=0, **kwargs
+        )
         diagnostics = TrainingDiagnostics(int(budget_env_steps))
 
         def reached(budget: int) -> bool | None:

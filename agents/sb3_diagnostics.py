@@ -227,7 +227,9 @@ class TrainingDiagnostics(BaseCallback):
         model = self.model
         policy = model.policy
         kind = action_statistics_kind(model)
-        with torch.no_grad(), torch.random.fork_rng(devices=[]):
+        # A policy on a CUDA device samples there: fork that device's generator too.
+        devices = [policy.device] if policy.device.type == "cuda" else []
+        with torch.no_grad(), torch.random.fork_rng(devices=devices):
             obs_tensor, _ = policy.obs_to_tensor(obs)
             if kind == "deterministic":
                 mode = policy.actor(obs_tensor)
