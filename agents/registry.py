@@ -98,7 +98,9 @@ class BenchmarkAgent(Protocol):
         """Trains within ``budget_env_steps`` env steps on envs from ``make_env``, seeded from ``seed``.
 
         It may also take a ``progress`` keyword: the harness then passes an ``agents.progress.Progress``
-        callable, which the agent calls to say how far it is (shown live by ``slice-bench run``)."""
+        callable, which the agent calls to say how far it is (shown live by ``slice-bench run``); and a
+        ``device`` keyword: the harness then passes the ``torch.device`` the job resolved
+        (``RunConfig.device``, ``agents.devices``), where the agent should train and act."""
         ...
 
     def wrap_eval_env(self, env: gym.Env) -> gym.Env:

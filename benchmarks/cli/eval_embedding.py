@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.training.evaluation import BOX_SOURCES
+from benchmarks.cli.flags import add_device_argument, device_of
 from slice_env.labels import VEGETABLES
 
 
@@ -63,6 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "another seed, which the model never saw (the JSON records whether it is the training dataset)",
     )
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
+    add_device_argument(parser)
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
@@ -71,12 +73,16 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.checkpoints import CheckpointError, dataset_fingerprint
     from agents.data import DatasetError, load_dataset
+    from agents.devices import device_record
     from benchmarks.figures.embedding import evaluate
     from benchmarks.figures.embedding_plots import plot_confusions, plot_pca
     from benchmarks.provenance import peak_memory_mib, provenance
     from slice_env.records import write_json_atomic
 
     torch.set_num_threads(args.threads)
+    device = device_of(args, "eval-embedding")
+    if device is None:
+        return 2
     try:
         dataset = load_dataset(args.data)
     except DatasetError as err:
@@ -84,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     t0 = time.perf_counter()
     try:
-        results, plot = evaluate(dataset, args.checkpoint, args.split)
+        results, plot = evaluate(dataset, args.checkpoint, args.split, device)
     except (CheckpointError, ValueError) as err:
         print(f"slice-bench eval-embedding: {err}", file=sys.stderr)
         return 2
@@ -95,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint=str(args.checkpoint),
         wall_time_s=time.perf_counter() - t0,
         peak_memory_mib=peak_memory_mib(),
+        device=device_record(device),
         provenance=provenance(include_gl=False),
     )
     args.out.mkdir(parents=True, exist_ok=True)

@@ -40,6 +40,7 @@ EXAMPLE = "planner.candidates=64"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench eval-forward``."""
+    from benchmarks.cli.flags import add_device_argument
     from benchmarks.figures.planning import POLICIES
     from benchmarks.overrides import add_override_arguments
 
@@ -58,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--policies", nargs="+", choices=POLICIES, default=list(POLICIES), help="policies to run (default: all)"
     )
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: %(default)s)")
+    add_device_argument(parser)
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     add_override_arguments(parser, roots=("planner",), example=EXAMPLE)
 
@@ -67,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.checkpoints import CheckpointError, dataset_fingerprint
     from agents.data import DatasetError, load_dataset
+    from agents.devices import device_record
     from agents.planner import PlannerConfig
+    from benchmarks.cli.flags import device_of
     from benchmarks.figures.forward import evaluate_forward
     from benchmarks.figures.forward_plots import plot_horizon, plot_pca, plot_trajectories
     from benchmarks.figures.planning import planning_figures
@@ -76,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
     from slice_env.records import write_json_atomic
 
     torch.set_num_threads(args.threads)
+    device = device_of(args, "eval-forward")
+    if device is None:
+        return 2
     try:
         planner_config = resolve_configs({"planner": PlannerConfig()}, args, example=EXAMPLE)["planner"]
         if args.episodes < 1:
@@ -86,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         dataset = load_dataset(args.data)
-        results, seq, pred, record = evaluate_forward(dataset, args.checkpoint, args.split)
+        results, seq, pred, record = evaluate_forward(dataset, args.checkpoint, args.split, device)
     except (DatasetError, CheckpointError) as err:
         print(f"slice-bench eval-forward: {err}", file=sys.stderr)
         return 2
@@ -97,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         args.episodes,
         args.seed,
         int(record.get("image_size") or 128),
+        device,
     )
     fingerprint = dataset_fingerprint(dataset)
     results.update(
@@ -109,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         same_dataset_as_training=fingerprint == record.get("fingerprint"),
         checkpoint=str(args.checkpoint),
         wall_time_s=time.perf_counter() - t0,
+        device=device_record(device),
         provenance=provenance(include_gl=False),
     )
     args.out.mkdir(parents=True, exist_ok=True)

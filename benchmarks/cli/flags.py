@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import types
 import typing
 from typing import Any
@@ -30,6 +31,28 @@ def int_in(low: int, high: int | None = None) -> Any:
         return value
 
     return parse
+
+
+def add_device_argument(parser: argparse.ArgumentParser) -> None:
+    """``--device`` (``agents.devices``), default auto."""
+    parser.add_argument(
+        "--device",
+        default="auto",
+        metavar="DEVICE",
+        help="where torch computes: auto (CUDA when there is a GPU, else the CPU), cpu, cuda or cuda:N "
+        "(default: %(default)s)",
+    )
+
+
+def device_of(args: argparse.Namespace, command: str) -> Any:
+    """``--device`` resolved (``agents.devices.resolve_device``), or ``None`` after printing why it cannot be."""
+    from agents.devices import DeviceError, resolve_device
+
+    try:
+        return resolve_device(args.device)
+    except DeviceError as err:
+        print(f"slice-bench {command}: --device: {err}", file=sys.stderr)
+        return None
 
 
 def _flag(name: str) -> str:

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.cli.flags import int_in
+from benchmarks.cli.flags import add_device_argument, device_of, int_in
 
 # named flag (its dest) -> the config fields it sets
 SHORTCUTS: dict[str, tuple[str, ...]] = {
@@ -91,6 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="continue each stage from its last.pt")
     parser.add_argument("--overwrite", action="store_true", help="discard existing runs in CKPT_DIR and start again")
     parser.add_argument("--threads", type=int_in(1), default=2, help="torch CPU threads (default: %(default)s)")
+    add_device_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_override_arguments(parser, roots=("detector", "embedding", "length"), example=EXAMPLE)
 
@@ -121,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.checkpoints import CheckpointError, dataset_fingerprint
     from agents.data import DatasetError, load_dataset
+    from agents.devices import device_record
     from agents.training import (
         TrainingError,
         train_detector,
@@ -132,6 +134,9 @@ def run(args: argparse.Namespace) -> int:
     from slice_env.records import write_json_atomic
 
     torch.set_num_threads(args.threads)
+    device = device_of(args, "train-embedding")
+    if device is None:
+        return 2
     try:
         configs = train_configs(args)
     except (ValueError, ConfigError) as err:
@@ -146,22 +151,19 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     stages: dict[str, Any] = {}
+    how: dict[str, Any] = {
+        "resume": args.resume,
+        "overwrite": args.overwrite,
+        "progress": not args.no_progress,
+        "device": device,
+    }
     try:
         if args.stage in ("all", "detector"):
-            result = train_detector(
-                dataset, args.out, det_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
-            )
-            stages["detector"] = result.to_dict()
+            stages["detector"] = train_detector(dataset, args.out, det_cfg, **how).to_dict()
         if args.stage in ("all", "embedding"):
-            result = train_embedding(
-                dataset, args.out, emb_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
-            )
-            stages["embedding"] = result.to_dict()
+            stages["embedding"] = train_embedding(dataset, args.out, emb_cfg, **how).to_dict()
         if args.stage in ("all", "length"):
-            result = train_length(
-                dataset, args.out, len_cfg, resume=args.resume, overwrite=args.overwrite, progress=not args.no_progress
-            )
-            stages["length"] = result.to_dict()
+            stages["length"] = train_length(dataset, args.out, len_cfg, **how).to_dict()
     except (CheckpointError, TrainingError) as err:
         print(f"slice-bench train-embedding: {err}", file=sys.stderr)
         return 2
@@ -198,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
         "wall_time_s": wall,
         "peak_memory_mib": peak_memory_mib(),
         "torch_threads": torch.get_num_threads(),
+        "device": device_record(device),
         "provenance": provenance(include_gl=False),
     }
     path = write_json_atomic(summary_path, summary)

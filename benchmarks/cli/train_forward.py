@@ -20,6 +20,7 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench train-forward``."""
+    from benchmarks.cli.flags import add_device_argument
     from benchmarks.overrides import add_override_arguments
 
     parser.add_argument("--data", type=Path, required=True, help="dataset directory (the one psi was trained on)")
@@ -29,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from forward/last.pt")
     parser.add_argument("--overwrite", action="store_true", help="discard an existing forward/ run")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
+    add_device_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_override_arguments(parser, roots=("forward",), example="forward.model.hidden=256")
 
@@ -38,13 +40,18 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.checkpoints import CheckpointError, dataset_fingerprint, read_checkpoint
     from agents.data import DatasetError, load_dataset
+    from agents.devices import device_record
     from agents.training import TrainingError
     from agents.training.forward import ForwardTrainConfig, train_forward
+    from benchmarks.cli.flags import device_of
     from benchmarks.overrides import ConfigError, resolve_configs
     from benchmarks.provenance import peak_memory_mib, provenance
     from slice_env.records import write_json_atomic
 
     torch.set_num_threads(args.threads)
+    device = device_of(args, "train-forward")
+    if device is None:
+        return 2
     named = {f"forward.{k}": v for k, v in (("epochs", args.epochs), ("seed", args.seed)) if v is not None}
     try:
         config = resolve_configs({"forward": ForwardTrainConfig()}, args, named, example="forward.model.hidden=256")
@@ -66,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume,
             overwrite=args.overwrite,
             progress=not args.no_progress,
+            device=device,
         )
     except (CheckpointError, TrainingError) as err:
         print(f"slice-bench train-forward: {err}", file=sys.stderr)
@@ -87,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
         "wall_time_s": wall,
         "peak_memory_mib": peak_memory_mib(),
         "torch_threads": torch.get_num_threads(),
+        "device": device_record(device),
         "provenance": provenance(include_gl=False),
     }
     path = write_json_atomic(Path(args.checkpoint) / "forward_summary.json", summary)

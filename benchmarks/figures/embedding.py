@@ -24,7 +24,9 @@ TARGETS = {
 }
 
 
-def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[str, Any], dict[str, Any]]:
+def evaluate(
+    dataset: Any, checkpoint: Path, split: str = "test", device: Any = "cpu"
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """All figures of the evaluation, and the arrays the plots need.
 
     Every figure comes from the inference pipeline (``agents.training.evaluation``): each image of the
@@ -35,6 +37,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
         dataset: a loaded dataset.
         checkpoint: the ``CKPT_DIR``.
         split: which split ("train", "validation", "test"), or "all" rows.
+        device: where the nets compute (a ``torch.device`` or its string).
 
     Returns:
         ``(results, plot_data)``.
@@ -51,9 +54,9 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
         predict,
     )
 
-    detector = load_detector(checkpoint)
+    detector = load_detector(checkpoint, device=device)
     embedding = read_stage(checkpoint, "embedding")
-    model = embedding_model_from(embedding)
+    model = embedding_model_from(embedding, device)
     rows = dataset.split(split)
     if rows.batch_size[0] == 0:
         raise ValueError(f"split {split!r} of {dataset.path} has no rows")
@@ -93,7 +96,7 @@ def evaluate(dataset: Any, checkpoint: Path, split: str = "test") -> tuple[dict[
         from agents.checkpoints import load_perception_models
         from agents.training.length import length_images, length_scores
 
-        models = load_perception_models(checkpoint)  # checks that the length net read this detector
+        models = load_perception_models(checkpoint, device=device)  # checks that the length net read this detector
         t0 = time.perf_counter()
         results["cuttable_length"] = length_scores(models.length, length_images(images, detector, models.length.config))
         throughput["length_images_per_s"] = n_images / (time.perf_counter() - t0)

@@ -156,7 +156,7 @@ def observed_head_accuracy(model: Any, seq: Any) -> list[dict[str, Any]]:
 
 
 def evaluate_forward(
-    dataset: Any, checkpoint: Path, split: str
+    dataset: Any, checkpoint: Path, split: str, device: Any = "cpu"
 ) -> tuple[dict[str, Any], Any, dict[str, Any], dict[str, Any]]:
     """phi's figures on ``split`` of ``dataset``.
 
@@ -164,6 +164,8 @@ def evaluate_forward(
         dataset: a loaded dataset.
         checkpoint: a ``CKPT_DIR`` with ``detector/`` (when phi trained on its boxes), ``embedding/``, ``forward/``.
         split: "train", "validation", "test" or "all".
+        device: where the detector and psi embed the split's images (a ``torch.device`` or its
+            string); phi's rollouts and the heads, a small part, run on the CPU beside the sequences.
 
     Returns:
         ``(results, sequences, predictions, dataset record of phi's training)``: the JSON figures,
@@ -179,8 +181,9 @@ def evaluate_forward(
     phi, finetuned = forward_models_from(forward)
     model = finetuned if finetuned is not None else load_embedding_model(checkpoint)
     forward_config = forward.train_config(ForwardTrainConfig)
-    detector = load_detector(checkpoint) if forward_config.boxes == "detector" else None
-    seq = forward_sequences(dataset.split(split), model, detector, forward_config.boxes)
+    detector = load_detector(checkpoint, device=device) if forward_config.boxes == "detector" else None
+    seq = forward_sequences(dataset.split(split), model.to(device), detector, forward_config.boxes)
+    model.cpu()  # the sequences are on the CPU: so are the figures
     pred = collect_predictions(phi, seq)
     results: dict[str, Any] = {
         "split": split,

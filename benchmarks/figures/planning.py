@@ -61,13 +61,15 @@ def planning_figures(
     episodes: int,
     seed: int,
     image_size: int,
+    device: Any = "cpu",
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Every policy on the same seeded episodes of each vegetable (``benchmarks.harness.evaluation.evaluate``).
 
     The latent planners (the registry's agents that are ``LatentCEMBenchmarkAgent``s) plan with
     the models of ``checkpoint``, loaded once and shared, and ``planner_config`` (with each agent's
     own ``adaptation``); the others are built by the registry as they are. Every score is
-    normalised by the floor and ceiling references of the registry, when both ran.
+    normalised by the floor and ceiling references of the registry, when both ran. ``device``: where
+    the latent planners compute (a ``torch.device`` or its string).
     """
     import dataclasses
 
@@ -77,7 +79,7 @@ def planning_figures(
 
     references = score_references()
     floor, ceiling = references.get("floor"), references.get("ceiling")
-    models = load_planner_models(checkpoint)
+    models = load_planner_models(checkpoint, device=device)
     results: dict[str, Any] = {}
     latency: dict[str, Any] = {}
     episodes_by_policy: dict[str, dict[str, list]] = {}
@@ -91,7 +93,7 @@ def planning_figures(
             if planner:
                 agent.config = dataclasses.replace(planner_config, adaptation=agent.config.adaptation)
                 agent.checkpoint, agent.models = checkpoint, models
-                agent.train(None, 10**9, seed)
+                agent.train(None, 10**9, seed, device=device)
                 adaptive_by_name[name] = agent.config.adaptation
             env = SliceVegetableEnv(
                 vegetable=vegetable, image_size=image_size, privileged_state=get_spec(name).privileged_state

@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from agents.devices import DeviceError, resolve_device
 from agents.registry import check_settings, get_spec, is_outside
 from benchmarks.harness.executors import make_executor
 from benchmarks.harness.progress import ProgressSettings, RunProgress
@@ -106,6 +107,11 @@ def validate_config(config: RunConfig) -> None:
         raise BenchmarkConfigError("--workers and --threads-per-worker must be >= 0 (0: automatic)")
     if config.bootstrap_reps < 1:
         raise BenchmarkConfigError("--bootstrap-reps must be >= 1")
+    if config.executor != "ray":  # the jobs run on this machine: its devices decide (Ray's: each worker's)
+        try:
+            resolve_device(config.device)
+        except DeviceError as err:
+            raise BenchmarkConfigError(str(err)) from err
     for name in run_agents(config):
         if is_outside(name):
             continue  # checked by outside_problems: a broken outside agent fails its own jobs only
@@ -263,7 +269,7 @@ def run_benchmark(
         pending = serve_on_the_way(pending)
     workers, threads = resolve_workers(config, len(pending))
     cache = str((store.out / "cache").resolve())
-    pending = [dataclasses.replace(j, threads=threads, cache_dir=cache) for j in pending]
+    pending = [dataclasses.replace(j, threads=threads, cache_dir=cache, device=config.device) for j in pending]
     run_id = f"{started.replace(':', '').replace('-', '').replace('+0000', 'Z')}-{platform.node()}-{os.getpid()}"
     if skipped:
         say(f"resuming: {len(skipped)} of {len(jobs)} jobs already done in {store.jobs_dir}")

@@ -11,9 +11,10 @@ Seeding. For seed index ``k``, training uses :func:`train_seed` and evaluation t
 training and evaluation envs never share a seed, while every agent is evaluated on the same
 episodes for the same ``k`` (common random numbers). The episode seeds are a prefix-stable stream:
 the first 50 of 100 episodes are the 50 episodes of an ``E = 50`` run. A job's result is bitwise
-reproducible for the same code and the same torch thread count (``JobSpec.threads``, recorded in
-the result: torch's reductions depend on it). The thread count is not part of a job's
-fingerprint: results made with different counts are statistically the same experiment.
+reproducible for the same code, the same torch thread count (``JobSpec.threads``, recorded in
+the result: torch's reductions depend on it) and the same device (``JobSpec.device``, resolved by
+the worker and recorded in the result's provenance). Neither is part of a job's fingerprint:
+results made with different counts, or on a GPU, are statistically the same experiment.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.devices import DeviceError, check_device_setting
 from agents.registry import (
     ORIGIN_IDENTITY,
     AgentLoadError,
@@ -99,6 +101,10 @@ class RunConfig:
     """Parallel jobs: local pool size, or the CPUs of a local Ray instance; 0: the usable cores."""
     threads_per_worker: int = 0
     """Torch/BLAS threads per job; 0: the usable cores divided by the workers (at least 1)."""
+    device: str = "auto"
+    """Where the jobs' torch models train and act: auto (CUDA when the job's machine has it, else the
+    CPU), cpu, cuda or cuda:N (agents.devices); each job records the device it used. An execution
+    detail like the threads: not part of a job's fingerprint."""
     out: str = "runs/benchmark"
     """Output folder: jobs/ (one result file per job), runs/, leaderboard.json, plots/, leaderboard.html."""
     overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
@@ -138,6 +144,10 @@ class RunConfig:
             )
         object.__setattr__(self, "overrides", json.loads(json.dumps(to_jsonable(overrides))))
         parse_paired_against(self.paired_against)
+        try:
+            object.__setattr__(self, "device", check_device_setting(self.device))
+        except DeviceError as err:
+            raise BenchmarkConfigError(str(err)) from err
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -195,6 +205,10 @@ class JobSpec:
     made under other defaults (an edited ``agents/hyperparams/*.yml``) is not taken for this job's."""
     threads: int = 1
     """Torch/BLAS threads in the worker (an execution detail: not part of the fingerprint)."""
+    device: str = "cpu"
+    """The device setting (``agents.devices``) the worker resolves and hands the agent, when its
+    ``train`` takes a ``device`` (an execution detail: not part of the fingerprint; ``run`` sets
+    ``RunConfig.device``)."""
     cache_dir: str | None = None
     """A folder where agents keep what jobs of equal settings share, e.g. ``latent_cem``'s trained
     models, which its two variants and both budgets of a seed learn from the same data (an execution

@@ -5,8 +5,10 @@
 cross processes), evaluates it deterministically on the job's episode seeds
 (:func:`benchmarks.harness.evaluation.evaluate`), and returns the per-seed metrics, per-episode
 records, the agent's hyperparameters and the provenance (commit, package versions, machine, load
-average, times). A job that raises returns a ``failed`` record instead, its message naming the agent
-and where it failed (building it, ``train()``, the evaluation): the run goes on. While it runs, the
+average, times, the device: :func:`agents.devices.resolve_device` of ``JobSpec.device``, resolved
+here once and handed to an agent whose ``train`` takes a ``device``). A job that raises returns a
+``failed`` record instead, its message naming the agent and where it failed (building it,
+``train()``, the evaluation): the run goes on. While it runs, the
 job reports its progress to the ``progress`` channel it was given (``benchmarks.harness.progress``);
 an agent whose ``train`` takes ``progress`` reports through it too. The record never depends on it.
 """
@@ -109,13 +111,26 @@ def _evaluated(
     return record
 
 
-def _finished(record: dict[str, Any], t0: float, load_start: float | None) -> dict[str, Any]:
+def _finished(
+    record: dict[str, Any], t0: float, load_start: float | None, device: dict[str, Any] | None = None
+) -> dict[str, Any]:
     record["finished_utc"] = utc_now()
     record["wall_time_s"] = time.perf_counter() - t0
     if record["status"] == "ok":
         record["metrics"]["wall_time_s"] = record["wall_time_s"]
     record["provenance"] = {**job_provenance(), "load_average_1m_start": load_start}
+    if device is not None:
+        record["provenance"]["device"] = device
     return to_jsonable(record)
+
+
+def device_provenance(setting: str, device: Any, passed: bool) -> dict[str, Any]:
+    """A job's ``provenance["device"]``: the setting, the device it resolved to
+    (``agents.devices.device_record``) and whether the agent took it (its ``train`` has a ``device``
+    keyword; the others run where they choose, the CPU for the registered references)."""
+    from agents.devices import device_record
+
+    return {"setting": setting, **device_record(device), "passed_to_agent": passed}
 
 
 def agent_label(spec: JobSpec) -> str:
@@ -162,6 +177,7 @@ def run_job(
     record = _new_record(spec)
     agent = None
     passed: list[dict[str, Any]] = []
+    device_info: dict[str, Any] | None = None
     stage = "building the agent"
     reporter = JobProgress(spec, progress)
     try:
@@ -171,7 +187,12 @@ def run_job(
         import gymnasium as gym  # after set_threads: these load torch
 
         import slice_env  # noqa: F401  (registers the envs)
+        from agents.devices import resolve_device
         from agents.registry import accepts_keyword, get_spec, make_agent
+
+        stage = "resolving the device"
+        device = resolve_device(spec.device)
+        stage = "building the agent"
 
         make_env = functools.partial(gym.make, spec.env_id, **dict(spec.env_kwargs))
         trains, shared = True, None
@@ -193,11 +214,15 @@ def run_job(
                 evaluated = _evaluated(
                     _new_record(small), small, agent, report, make_env, on_the_way=True, progress=reporter
                 )
-                passed.append(_finished(evaluated, t0, load_start))
+                passed.append(_finished(evaluated, t0, load_start, device_info))
 
             kwargs = {"on_the_way": tuple(spec.on_the_way), "at_budget": at_budget}
         if accepts_keyword(agent.train, "progress"):
             kwargs["progress"] = reporter
+        takes_device = accepts_keyword(agent.train, "device")
+        if takes_device:
+            kwargs["device"] = device
+        device_info = device_provenance(spec.device, device, takes_device)
         stage = "train()"
         report = agent.train(make_env, budget, train_seed(spec.seed), **kwargs)
         if report.env_steps > budget:
@@ -215,7 +240,7 @@ def run_job(
                 agent.close()
             except Exception as err:  # closing must not turn a result into a failure
                 record.setdefault("warnings", []).append(f"agent.close() raised {type(err).__name__}: {err}")
-    record = _finished(record, t0, load_start)
+    record = _finished(record, t0, load_start, device_info)
     if passed:
         record["on_the_way"] = passed
     return record
