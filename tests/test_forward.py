@@ -472,7 +472,7 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     after = cuttable_lengths_m(rows["remaining_length_after_m"].numpy(), rows["vegetable"].numpy())[order]
     assert torch.equal(seq.cuttable_m[:, 1:][seq.mask], torch.from_numpy(after).float())
     # The loop's refits embed only new demonstrations: the sequences are those of embedding all again.
-    from agents.training.forward import SequenceCache
+    from agents.training.sequences import SequenceCache
 
     psi = EmbeddingModel(SMALL).eval()
     full = forward_sequences(rows, psi, None, "simulator")
@@ -483,19 +483,19 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     assert 0 < shorter.numel() < lengths.numel()
     cache = SequenceCache()
     calls, embedded = [], []
-    import agents.training.forward as forward_module
+    import agents.training.sequences as sequences_module  # where SequenceCache looks the function up
 
     def counted(part, *args):
         embedded.append(int(part.batch_size[0]))
         return forward_sequences(part, *args)
 
     first = rows[torch.nonzero(torch.isin(demo, shorter)).flatten()]
-    original, forward_module.forward_sequences = forward_module.forward_sequences, counted
+    original, sequences_module.forward_sequences = sequences_module.forward_sequences, counted
     try:
         for part in (first, rows, rows):
             calls.append(cache.sequences(part, "train", psi, None, "simulator"))
     finally:
-        forward_module.forward_sequences = original
+        sequences_module.forward_sequences = original
     assert len(calls[0]) == shorter.numel()
     n_first = int(first.batch_size[0])
     assert embedded == [n_first, int(rows.batch_size[0]) - n_first]  # each row once; the third call none

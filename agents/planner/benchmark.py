@@ -8,10 +8,6 @@ collection sized to it), optionally in a folder that the jobs of one pipeline co
 
 from __future__ import annotations
 
-import dataclasses
-import fcntl
-import hashlib
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -20,19 +16,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.checkpoints import PlannerModels, load_planner_models, read_stage
+from agents.checkpoints import PlannerModels, load_planner_models
 from agents.configs import apply_overrides
-from agents.data import CollectConfig, manifest_rows, read_manifest
-from agents.pipeline import PipelineConfig, train_pipeline
+from agents.data import manifest_rows, read_manifest
+from agents.pipeline import PipelineConfig, PipelineResult, train_pipeline
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.planner.loop import LOOP_RECORD, LoopConfig, planner_of_rounds, run_loop
 from agents.progress import Progress
 from agents.registry import TrainReport
-from agents.training import EmbeddingTrainConfig
-from agents.training.forward import ForwardTrainConfig
-from agents.training.length import LengthTrainConfig
-from slice_env import ENV_VERSION
+from agents.shared_training import cache_key, once_under_lock
 from slice_env.records import write_json_atomic
 
 PIPELINE_RECORD = "pipeline.json"
@@ -120,41 +113,8 @@ class LatentCEMBenchmarkAgent:
         }
 
     def pipeline_config(self, budget_env_steps: int, seed: int, image_size: int, camera: str) -> PipelineConfig:
-        """The pipeline's configs for a budget: the collection sized to it, everything seeded from ``seed``.
-        The sizing counts the collection as the agent's settings make it (``collect.task_share``, the
-        slice ranges, ...); demonstration counts set there win over the sizing."""
-        default = PipelineConfig()
-        base = dataclasses.replace(default.collect, seed=seed, image_size=image_size, camera=camera)
-        base = apply_overrides(dataclasses.replace(default, collect=base), self.pipeline).collect
-        n_c, n_t = base.n_cucumber_demos, base.n_tomato_demos
-
-        def sized(units: int) -> CollectConfig:
-            if self.env_id == "SliceCucumber-v0":
-                return dataclasses.replace(base, n_cucumber_demos=units, n_tomato_demos=0)
-            if self.env_id == "SliceTomato-v0":
-                return dataclasses.replace(base, n_cucumber_demos=0, n_tomato_demos=units)
-            return dataclasses.replace(base, n_cucumber_demos=2 * units, n_tomato_demos=3 * units)  # 2 : 3
-
-        # As many units as fit when every demonstration takes its most cuts (CollectConfig.max_rows).
-        units = {"SliceCucumber-v0": n_c, "SliceTomato-v0": n_t}.get(self.env_id, n_c // 2)
-        while units > 0 and sized(units).max_rows() > budget_env_steps:
-            units -= 1
-        if units == 0:
-            one = sized(1)
-            raise ValueError(
-                f"{self.name}: a budget of {budget_env_steps} env steps fits no demonstration: the smallest "
-                f"collection of this env ({one.n_demos} demonstrations) may take {one.max_rows()} env steps; give "
-                "it a larger budget"
-            )
-        collect = sized(units)
-        config = PipelineConfig(
-            collect=collect,
-            detector=dataclasses.replace(default.detector, seed=seed),
-            embedding=dataclasses.replace(default.embedding, seed=seed),
-            length=dataclasses.replace(default.length, seed=seed),
-            forward=dataclasses.replace(default.forward, seed=seed),
-        )
-        return apply_overrides(config, self.pipeline)
+        """The pipeline this agent trains for a budget (``PipelineConfig.for_budget`` with its settings)."""
+        return PipelineConfig.for_budget(budget_env_steps, self.env_id, seed, image_size, camera, self.pipeline)
 
     def train(
         self,
@@ -181,7 +141,7 @@ class LatentCEMBenchmarkAgent:
                     f"more than the budget of {budget_env_steps}: run it at a budget of at least {rows}"
                 )
             details: dict[str, Any] = {"dataset": record}
-            ckpt, env_steps = self.checkpoint, int(rows or 0)
+            env_steps = int(rows or 0)
             if self.loop.rounds > 0:
                 # The loop starts from these models as its round 0, and from the dataset they learned from.
                 if rows is None:
@@ -189,17 +149,9 @@ class LatentCEMBenchmarkAgent:
                         f"{self.name}: loop.rounds > 0 from a checkpoint needs the dataset its phi learned from, and "
                         f"{record.get('path')!r} is gone: restore it, or set loop.rounds=0"
                     )
-                ckpt, loop_record, loop_reused = self._loop(
-                    {"checkpoint": str(Path(self.checkpoint).resolve())},
-                    Path(record["path"]),
-                    self.checkpoint,
-                    env_steps,
-                    budget_env_steps,
-                    models.forward.train_config(ForwardTrainConfig),
-                    read_stage(self.checkpoint, "embedding").train_config(EmbeddingTrainConfig),
-                    seed,
-                    read_stage(self.checkpoint, "length").train_config(LengthTrainConfig),
-                )
+                round0 = PipelineResult.from_checkpoint(self.checkpoint)
+                identity = {"checkpoint": str(Path(self.checkpoint).resolve())}
+                ckpt, loop_record, loop_reused = self._loop(round0, identity, budget_env_steps, seed)
                 env_steps, details["loop"] = int(loop_record["env_steps"]), loop_record
                 details["loop_cache"] = {"reused": loop_reused}
                 self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config, device=device)
@@ -216,10 +168,11 @@ class LatentCEMBenchmarkAgent:
             probe.close()
         round0_budget = budget_env_steps if self.loop.rounds == 0 else int(self.loop.round0_share * budget_env_steps)
         config = self.pipeline_config(round0_budget, seed, image_size, camera)
+        key = _pipeline_key(config, self.env_id, device)
         if self.workdir is not None:
             work, shared = self.workdir, None
         elif self.cache_dir is not None:
-            work = self.cache_dir / "latent_pipeline" / _pipeline_key(config, self.env_id, device)
+            work = self.cache_dir / "latent_pipeline" / key
             shared = work
         else:
             self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_")
@@ -228,20 +181,11 @@ class LatentCEMBenchmarkAgent:
             trained, reused = _train_record(work, config, self.name, progress, device), False
         else:
             trained, reused = _train_shared(work, config, self.name, progress, device)
-        ckpt, env_steps, loop_record, loop_reused = work / "ckpt", int(trained["env_steps"]), None, False
+        round0 = PipelineResult(work / "data", work / "ckpt", int(trained["env_steps"]), {}, config)
+        ckpt, env_steps, loop_record, loop_reused = round0.checkpoint_dir, round0.env_steps, None, False
         if self.loop.rounds > 0:
             # The loop grows its own copy of round 0's dataset: round 0 stays shared and unchanged.
-            ckpt, loop_record, loop_reused = self._loop(
-                {"pipeline": _pipeline_key(config, self.env_id, device)},
-                work / "data",
-                work / "ckpt",
-                env_steps,
-                budget_env_steps,
-                config.forward,
-                config.embedding,
-                seed,
-                config.length,
-            )
+            ckpt, loop_record, loop_reused = self._loop(round0, {"pipeline": key}, budget_env_steps, seed)
             env_steps = int(loop_record["env_steps"])
         self.agent = LatentCEMAgent.from_checkpoint(ckpt, self.config, device=device)
         self._trained = {"pipeline": config.to_dict()}
@@ -262,18 +206,9 @@ class LatentCEMBenchmarkAgent:
         return TrainReport(env_steps=env_steps, wall_time_s=wall, details=details)
 
     def _loop(
-        self,
-        round0: dict[str, Any],
-        data: Path,
-        ckpt: Path,
-        round0_env_steps: int,
-        budget: int,
-        forward: ForwardTrainConfig,
-        embedding: EmbeddingTrainConfig,
-        seed: int,
-        length: LengthTrainConfig,
+        self, round0: PipelineResult, identity: dict[str, Any], budget: int, seed: int
     ) -> tuple[Path, dict[str, Any], bool]:
-        """Runs the model-based loop after round 0 (``round0`` identifies it): ``(ckpt, record, reused)``.
+        """Runs the model-based loop after round 0 (``identity`` names it): ``(ckpt, record, reused)``.
 
         Its folder is ``workdir/loop``; with the benchmark's cache, ``OUT/cache/latent_loop/<key>``
         (the key hashes round 0, the loop's settings, the rounds' planner, the budget, the seed, the
@@ -281,8 +216,11 @@ class LatentCEMBenchmarkAgent:
         ``latent_cem_adaptive`` collect the same rounds (``planner_of_rounds``), so one job runs
         them under the folder's lock and the other reuses them; else a temporary folder.
         """
-        args = (data, ckpt, round0_env_steps, budget, self.loop, self.config, forward, seed)
         progress, device = self._progress, self._device
+
+        def run(folder: Path) -> tuple[Path, dict[str, Any]]:
+            return run_loop(folder, round0, budget, self.loop, self.config, seed, progress=progress, device=device)
+
         if self.workdir is not None or self.cache_dir is None:
             if self.workdir is not None:
                 folder = self.workdir / "loop"
@@ -290,23 +228,18 @@ class LatentCEMBenchmarkAgent:
                 if self._tmp is None:
                     self._tmp = tempfile.TemporaryDirectory(prefix="latent_cem_loop_")
                 folder = Path(self._tmp.name) / "loop"
-            out, record = run_loop(folder, *args, embedding=embedding, length=length, progress=progress, device=device)
+            out, record = run(folder)
             return out, record, False
         identity = {
-            **round0,
+            **identity,
             "loop": self.loop.to_dict(),
             "planner": planner_of_rounds(self.config, self.loop).to_dict(),
             "budget": int(budget),
             "seed": int(seed),
             "env_id": self.env_id,
         }
-        folder = self.cache_dir / "latent_loop" / _cache_key(identity, device)
-        record, reused = _once_under_lock(
-            folder,
-            LOOP_RECORD,
-            lambda: run_loop(folder, *args, embedding=embedding, length=length, progress=progress, device=device),
-            progress=progress,
-        )
+        folder = self.cache_dir / "latent_loop" / cache_key(identity, device)
+        record, reused = once_under_lock(folder, LOOP_RECORD, lambda: run(folder), progress=progress)
         return Path(record["ckpt"]), record, reused
 
     def wrap_eval_env(self, env: Any) -> Any:
@@ -342,21 +275,9 @@ class LatentCEMBenchmarkAgent:
             self._tmp = None
 
 
-def _cache_key(identity: dict[str, Any], device: torch.device) -> str:
-    """A folder name for what ``identity`` decides, with the env's version, torch's thread count (CPU
-    reductions differ bitwise between thread counts) and, off the CPU, the device's type (so is
-    everything else; a CPU key stays what it was before devices existed)."""
-    execution: dict[str, Any] = {"version": torch.__version__, "threads": torch.get_num_threads()}
-    if device.type != "cpu":
-        execution["device"] = device.type
-    identity = {**identity, "env_version": ENV_VERSION, "torch": execution}
-    text = json.dumps(identity, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:20]
-
-
 def _pipeline_key(config: PipelineConfig, env_id: str, device: torch.device) -> str:
-    """What decides a trained pipeline: its configuration and the env (:func:`_cache_key`)."""
-    return _cache_key({"pipeline": config.to_dict(), "env_id": env_id}, device)
+    """What decides a trained pipeline: its configuration and the env (``agents.shared_training.cache_key``)."""
+    return cache_key({"pipeline": config.to_dict(), "env_id": env_id}, device)
 
 
 def _train_record(
@@ -374,38 +295,13 @@ def _train_record(
     }
 
 
-def _once_under_lock(
-    folder: Path, record_name: str, compute: Any, progress: Progress | None = None
-) -> tuple[dict[str, Any], bool]:
-    """``folder/record_name``'s record, made by ``compute()`` (which writes it, atomically, as it ends)
-    unless another job made it: ``(record, reused)``. One job at a time holds the folder's lock; a job
-    killed while computing leaves its partial work, which the next one resumes or redoes. ``progress``
-    hears that the job waits, when another holds the lock."""
-    folder.mkdir(parents=True, exist_ok=True)
-    record_path = folder / record_name
-    with open(folder / "lock", "w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            if progress is not None:
-                progress("train", 0, 0, "waiting for the shared training another job is doing")
-            fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            reused = record_path.is_file()
-            if not reused:
-                compute()
-            return json.loads(record_path.read_text(encoding="utf-8")), reused
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
 def _train_shared(
     work: Path, config: PipelineConfig, name: str, progress: Progress | None = None, device: torch.device | str = "cpu"
 ) -> tuple[dict[str, Any], bool]:
-    """Trains the pipeline in the shared folder ``work`` unless another job has (:func:`_once_under_lock`):
+    """Trains the pipeline in the shared folder ``work`` unless another job has (``once_under_lock``):
     its record (env steps, wall time, stages) and whether it was reused."""
     record_path = work / PIPELINE_RECORD
-    return _once_under_lock(
+    return once_under_lock(
         work,
         PIPELINE_RECORD,
         lambda: write_json_atomic(record_path, _train_record(work, config, name, progress, device)),

@@ -21,7 +21,7 @@ phi), which the benchmark's jobs of one configuration share. :func:`run_loop` th
    piece where the planner works); then phi ``refit_epochs`` epochs, from the previous round's
    weights, into ``round_NN/ckpt/`` beside copies of the detector (round 0's) and of the psi
    and length net it plans with. While psi stays, a refit embeds only the round's new
-   demonstrations (``agents.training.forward.SequenceCache``; the sequences are bitwise those of
+   demonstrations (``agents.training.sequences.SequenceCache``; the sequences are bitwise those of
    embedding the whole dataset again).
 
 Everything is seeded from the job's seed: the episodes' env seeds and the exploration noise come
@@ -47,12 +47,14 @@ import torch
 
 from agents.configs import require_ints
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, manifest_rows, record_episode
+from agents.pipeline import PipelineResult
 from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.progress import Progress
-from agents.training import EmbeddingTrainConfig, train_embedding
-from agents.training.forward import ForwardTrainConfig, SequenceCache, train_forward
-from agents.training.length import LengthTrainConfig, train_length
+from agents.training import train_embedding
+from agents.training.forward import train_forward
+from agents.training.length import train_length
+from agents.training.sequences import SequenceCache
 from slice_env import NUM_SLICE_POOL
 from slice_env.records import write_json_atomic
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
@@ -220,16 +222,11 @@ def collect_round(
 
 def run_loop(
     work: str | Path,
-    round0_data: str | Path,
-    round0_ckpt: str | Path,
-    round0_env_steps: int,
+    round0: PipelineResult,
     budget: int,
     loop: LoopConfig,
     planner: PlannerConfig,
-    forward: ForwardTrainConfig,
     seed: int,
-    embedding: EmbeddingTrainConfig | None = None,
-    length: LengthTrainConfig | None = None,
     progress: Progress | None = None,
     device: torch.device | str = "cpu",
 ) -> tuple[Path, dict[str, Any]]:
@@ -237,17 +234,14 @@ def run_loop(
 
     Args:
         work: the loop's folder (``data/``, ``round_NN/ckpt/``, ``loop.json``).
-        round0_data: round 0's dataset (copied, never changed: other jobs share it).
-        round0_ckpt: round 0's ``CKPT_DIR``.
-        round0_env_steps: the env steps round 0 used.
+        round0: the pipeline the loop starts from (``agents.pipeline.train_pipeline``'s result, or
+            ``PipelineResult.from_checkpoint``): its dataset (copied, never changed: other jobs share
+            it), its ``CKPT_DIR``, the env steps it used, and its stages' training configs (the refits
+            train with them, ``loop``'s epochs replacing theirs).
         budget: the job's budget: rounds 1..R share what round 0 left.
         loop: the loop's settings.
         planner: the evaluation's planner settings (the rounds plan with ``loop``'s CEM).
-        forward: phi's training config (``refit_epochs`` replaces its epochs).
         seed: the job's training seed.
-        embedding: psi's training config, for ``psi_refit_every`` (``psi_refit_epochs`` replaces its epochs).
-        length: the length net's training config, for ``length_refit_every`` (``length_refit_epochs``
-            replaces its epochs).
         progress: hears the env steps of the budget as the rounds collect, and the refits' epochs
             (``agents.progress``).
         device: where the rounds plan and the refits train (``agents.devices``).
@@ -261,12 +255,12 @@ def run_loop(
     data = work / "data"
     if data.exists():
         shutil.rmtree(data)  # a loop that was killed starts again from round 0's data
-    shutil.copytree(round0_data, data)
+    shutil.copytree(round0.data_dir, data)
     collect = load_dataset(data).config
-    ckpt = Path(round0_ckpt)
+    ckpt = Path(round0.checkpoint_dir)
     rounds_planner = planner_of_rounds(planner, loop)
-    refit = dataclasses.replace(forward, epochs=loop.refit_epochs)
-    used = int(round0_env_steps)
+    refit = dataclasses.replace(round0.config.forward, epochs=loop.refit_epochs)
+    used = int(round0.env_steps)
     embedded = SequenceCache()  # the refits embed only the new demonstrations while psi stays
     rows = []
     shares = round_budgets(budget - used, loop)
@@ -295,10 +289,10 @@ def run_loop(
             shutil.rmtree(next_ckpt)  # a refit that was killed starts again
         next_ckpt.mkdir(parents=True)
         grown = load_dataset(data)
-        _copy_stage(Path(round0_ckpt), next_ckpt, "detector")
+        _copy_stage(Path(round0.checkpoint_dir), next_ckpt, "detector")
         psi_refit = bool(loop.psi_refit_every) and r % loop.psi_refit_every == 0
         if psi_refit:
-            psi = dataclasses.replace(embedding or EmbeddingTrainConfig(), epochs=loop.psi_refit_epochs)
+            psi = dataclasses.replace(round0.config.embedding, epochs=loop.psi_refit_epochs)
             train_embedding(
                 grown,
                 next_ckpt,
@@ -311,7 +305,7 @@ def run_loop(
             _copy_stage(ckpt, next_ckpt, "embedding")
         length_refit = bool(loop.length_refit_every) and r % loop.length_refit_every == 0
         if length_refit:
-            lengths = dataclasses.replace(length or LengthTrainConfig(), epochs=loop.length_refit_epochs)
+            lengths = dataclasses.replace(round0.config.length, epochs=loop.length_refit_epochs)
             train_length(
                 grown,
                 next_ckpt,
@@ -354,7 +348,7 @@ def run_loop(
         "loop": loop.to_dict(),
         "ckpt": str(ckpt),
         "wall_time_s": sum(sum(r["wall_time_s"].values()) - r["wall_time_s"]["plan"] for r in rows),
-        "round0_env_steps": int(round0_env_steps),
+        "round0_env_steps": int(round0.env_steps),
         "env_steps": used,
         "rounds": rows,
         "rounds_planner": {"candidates": rounds_planner.candidates, "iterations": rounds_planner.iterations},

@@ -175,7 +175,8 @@ def evaluate_forward(
         agents.checkpoints.CheckpointError: a missing or unreadable checkpoint.
     """
     from agents.checkpoints import forward_models_from, load_detector, load_embedding_model, read_stage
-    from agents.training.forward import ForwardTrainConfig, forward_sequences
+    from agents.training.forward import ForwardTrainConfig
+    from agents.training.sequences import forward_sequences
 
     forward = read_stage(checkpoint, "forward")
     phi, finetuned = forward_models_from(forward)
