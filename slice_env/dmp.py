@@ -70,6 +70,7 @@ import os
 from dataclasses import asdict, dataclass, fields
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -277,7 +278,7 @@ class JointDMP:
         velocities = (qd * amplitude + rd * scale) * (1.0 / tau)
         return positions, velocities
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Returns a JSON-serialisable description (lists and plain numbers)."""
         return {
             "format": _FORMAT,
@@ -289,7 +290,7 @@ class JointDMP:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> JointDMP:
+    def from_dict(cls, d: dict[str, Any]) -> JointDMP:
         """Rebuilds a DMP from :meth:`to_dict` output.
 
         Raises:
@@ -327,13 +328,13 @@ class JointDMP:
             raise ValueError("'duration_s' must be a number")
         return cls(np.array(weights, dtype=np.float64), config, d["duration_s"])
 
-    def save(self, path: str | os.PathLike) -> None:
+    def save(self, path: str | os.PathLike[str]) -> None:
         """Writes the DMP as JSON, atomically (temporary file in the same folder, then replace)."""
         text = json.dumps(self.to_dict(), indent=1) + "\n"
         atomic_write(path, lambda f: f.write(text))
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> JointDMP:
+    def load(cls, path: str | os.PathLike[str]) -> JointDMP:
         """Reads a DMP written by :meth:`save`.
 
         Raises:
@@ -479,15 +480,15 @@ def _features(s: np.ndarray, alpha_x: float, centers: np.ndarray, widths: np.nda
     return psi * (x / psi.sum(axis=1, keepdims=True))
 
 
-def _plain(key: str, value: object) -> object:
+def _plain(key: str, value: float | str | np.number[Any] | np.bool_) -> object:
     """A config value as a plain JSON type."""
     if key == "n_basis":
-        return int(value)  # type: ignore[arg-type]
+        return int(value)
     if key == "amplitude_scaling":
         return bool(value)
     if key == "formulation":
         return str(value)
-    return float(value)  # type: ignore[arg-type]
+    return float(value)
 
 
 def _amplitude_scale(amplitude: np.ndarray, enabled: bool = True) -> np.ndarray:
@@ -502,7 +503,7 @@ def _check_demos(demos: list[np.ndarray]) -> list[np.ndarray]:
         raise TypeError(f"demos must be a list of arrays, got {type(demos).__name__}")
     if not demos:
         raise ValueError("demos is empty; need at least one demonstration")
-    arrays = []
+    arrays: list[np.ndarray] = []
     for i, demo in enumerate(demos):
         y = np.asarray(demo, dtype=np.float64)
         if y.ndim != 2:

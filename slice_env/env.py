@@ -11,8 +11,9 @@ import copy
 import dataclasses
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import mujoco
@@ -22,7 +23,15 @@ from gymnasium import spaces
 from slice_env import scene
 from slice_env.cutting import CutOutcome, CuttingController
 from slice_env.dmp import load_cutting_dmp
-from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_HELD_PIECE, LABEL_KNIFE, LABEL_TONGS
+from slice_env.labels import (
+    BOX_KINDS,
+    FIRST_SLICE_LABEL,
+    LABEL_HELD_PIECE,
+    LABEL_KNIFE,
+    LABEL_TONGS,
+    VEGETABLE_NAMES,
+    VegetableType,
+)
 from slice_env.physics import PhysicsSnapshot, SlicePhysics, physics_error
 from slice_env.rendering import SceneRenderer, label_boxes
 from slice_env.task import (
@@ -40,7 +49,9 @@ from slice_env.task import (
     reward_terms,
     slice_class_of,
 )
-from slice_env.vegetables import VEGETABLE_NAMES, VegetableType
+
+if TYPE_CHECKING:
+    from matplotlib.image import AxesImage  # matplotlib itself is imported only for render_mode="human"
 
 # Bumped whenever observations, dynamics or the reward change (the version history is in the
 # SliceVegetableEnv docstring).
@@ -102,7 +113,7 @@ class EnvSnapshot:
     env_id: int
     physics: PhysicsSnapshot
     controller: dict[str, Any]
-    rng_state: dict[str, Any]
+    rng_state: Mapping[str, Any]
     episode: dict[str, Any]
 
 
@@ -300,10 +311,10 @@ class SliceVegetableEnv(gym.Env):
         arm_group = scene.GROUP_ARM_MESH if arm_visual == "mesh" else scene.GROUP_ARM_PRIMITIVE
         self._renderer = SceneRenderer(model, self.image_size, self.image_size, (scene.GROUP_SCENE, arm_group))
         self._labels = self._label_table()
-        self._human_figure = None
+        self._human_figure: AxesImage | None = None
 
         self.action_space = spaces.Box(low=ACTION_LOW_M, high=ACTION_HIGH_M, shape=(1,), dtype=np.float32)
-        obs_spaces: dict[str, spaces.Space] = {
+        obs_spaces: dict[str, spaces.Space[Any]] = {
             "pixels": spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8),
             "target": spaces.Box(0.0, 1.0, (NUM_SLICE_CLASSES,), np.float32),
         }
@@ -415,7 +426,9 @@ class SliceVegetableEnv(gym.Env):
         return info
 
     # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
         start = draw_episode_start(self.np_random, self.vegetable, self.execution_error, options)
         self._kind, self._target_class, self._mount = start.kind, start.target_class, start.mount
@@ -430,7 +443,7 @@ class SliceVegetableEnv(gym.Env):
         info = self._info(None, 0.0, 0.0)
         return obs, info
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise RuntimeError("step() called before reset(): call env.reset() first")
         if self._episode_over:
@@ -455,7 +468,7 @@ class SliceVegetableEnv(gym.Env):
             self.render()
         return obs, reward_slice + reward_stop, terminated, truncated, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gymnasium.make")
             return None

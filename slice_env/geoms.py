@@ -8,6 +8,7 @@ the slice pool are all shaped with these functions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -23,7 +24,9 @@ def cylinder_bounds(radius: float, half_length: float) -> tuple[np.ndarray, floa
     return np.array([0.0, 0.0, 0.0, radius, radius, half_length]), float(np.hypot(radius, half_length))
 
 
-def set_cylinder(m: mujoco.MjModel, g: int, radius: float, half_length: float, x_center: float, rgba) -> None:
+def set_cylinder(
+    m: mujoco.MjModel, g: int, radius: float, half_length: float, x_center: float, rgba: Sequence[float]
+) -> None:
     """Makes geom ``g`` a cylinder along its body's x axis, centred at ``x_center``, with its bounds."""
     m.geom_size[g] = [radius, half_length, 0.0]
     m.geom_pos[g] = [x_center, 0.0, 0.0]

@@ -29,6 +29,7 @@ import numpy as np
 from slice_env import scene
 from slice_env.geoms import HIDDEN_GROUP, BVHRefresher, hide_geom, set_cylinder, show_geom
 from slice_env.ik import CUTTING_ARM_SEED, HOLDING_ARM_SEED, TOOL_DOWN_QUAT, ArmIds, ArmKinematics, IKError
+from slice_env.labels import VEGETABLE_NAMES
 from slice_env.resting import (
     FREEZE_CHECKS,
     FREEZE_SPEED_M_S,
@@ -49,7 +50,7 @@ from slice_env.snapshot import (
     take_snapshot,
 )
 from slice_env.task import GRIP_LENGTH_M
-from slice_env.vegetables import VEGETABLE_NAMES, VegetableShape
+from slice_env.vegetables import VegetableShape
 
 __all__ = [
     "CUTTING_ARM_SEED",

@@ -15,8 +15,12 @@ import ctypes.util
 import math
 import os
 import sys
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import mujoco  # at run time imported only once MUJOCO_GL is set (select_gl_backend)
 
 INSTALL_HINT = (
     "install the Mesa GL libraries (Debian/Ubuntu, as root: "
@@ -116,20 +120,22 @@ class SceneRenderer:
     CULL_MARGIN_REL = 0.05
     CULL_MARGIN_M = 0.005
 
-    def __init__(self, model, width: int, height: int, geomgroups: tuple[int, ...], cull: bool = True) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, width: int, height: int, geomgroups: tuple[int, ...], cull: bool = True
+    ) -> None:
         import mujoco
 
         self._model = model
         self._cull = cull
         self._width, self._height = width, height
         self._geomgroups = geomgroups
-        self._renderer = None
-        self._option = None
+        self._renderer: mujoco.Renderer | None = None
+        self._option: mujoco.MjvOption | None = None
         self._drawn_group = np.array([g in geomgroups for g in range(6)])
         # Planes have no bounding sphere (geom_rbound 0): never left out.
         self._cullable = np.asarray(model.geom_type) != int(mujoco.mjtGeom.mjGEOM_PLANE)
 
-    def _ensure(self):
+    def _ensure(self) -> mujoco.Renderer:
         if self._renderer is not None:
             return self._renderer
         import mujoco
@@ -155,7 +161,7 @@ class SceneRenderer:
         """Geoms MuJoCo would draw: in a drawn group (clamped to 0-5, as MuJoCo does), alpha above 0."""
         return np.flatnonzero(self._drawn_mask())
 
-    def visible_geoms(self, data, camera: int) -> np.ndarray:
+    def visible_geoms(self, data: mujoco.MjData, camera: int) -> np.ndarray:
         """The drawn geoms whose bounding sphere meets ``camera``'s view frustum (for ``camera`` >= 0).
 
         The sphere is centred on the geom's frame (``data.geom_xpos``: the positions the frame
@@ -171,7 +177,7 @@ class SceneRenderer:
         # mode="clip": MuJoCo draws a geom of group < 0 or > 5 as one of group 0 or 5.
         return np.take(self._drawn_group, m.geom_group, mode="clip") & (m.geom_rgba[:, 3] > 0)
 
-    def _outside_frustum(self, drawn: np.ndarray, data, camera: int) -> np.ndarray:
+    def _outside_frustum(self, drawn: np.ndarray, data: mujoco.MjData, camera: int) -> np.ndarray:
         """Indices of the drawn geoms whose bounding sphere lies wholly outside the frustum.
 
         Whole-model arrays, no per-geom indexing: this runs every frame, and at a few
@@ -196,7 +202,7 @@ class SceneRenderer:
         outside = (np.maximum(np.maximum(side_x, side_y), near - depth) > radius) & drawn & self._cullable
         return np.flatnonzero(outside)
 
-    def _update_scene(self, renderer, data, camera: int) -> None:
+    def _update_scene(self, renderer: mujoco.Renderer, data: mujoco.MjData, camera: int) -> None:
         """MuJoCo's scene for this frame, without the geoms outside the frustum.
 
         They are left out by zeroing their alpha in the model (MuJoCo adds no geom of alpha 0)
@@ -214,13 +220,13 @@ class SceneRenderer:
         finally:
             m.geom_rgba[left_out, 3] = alpha
 
-    def rgb(self, data, camera: int) -> np.ndarray:
+    def rgb(self, data: mujoco.MjData, camera: int) -> np.ndarray:
         """A fresh uint8 (H, W, 3) image."""
         r = self._ensure()
         self._update_scene(r, data, camera)
         return r.render().copy()
 
-    def segmentation(self, data, camera: int) -> np.ndarray:
+    def segmentation(self, data: mujoco.MjData, camera: int) -> np.ndarray:
         """Geom id per pixel (int32 (H, W)), -1 where no geom is seen.
 
         MuJoCo's segmentation render (every geom drawn unlit in a colour that encodes its index
@@ -249,7 +255,7 @@ class SceneRenderer:
         code = code[..., 0] | (code[..., 1] << 8) | (code[..., 2] << 16)
         return lookup[code]
 
-    def depth(self, data, camera: int) -> np.ndarray:
+    def depth(self, data: mujoco.MjData, camera: int) -> np.ndarray:
         """Distance from the camera plane in metres (float32 (H, W))."""
         r = self._ensure()
         r.enable_depth_rendering()

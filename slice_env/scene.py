@@ -320,7 +320,7 @@ def _add_primitive_arm_visuals(arm: kinova.JacoArm) -> None:
         others = [half[i] for i in range(3) if i != axis]
         if half[axis] > 1.5 * max(others):
             # Capsule along the box's longest axis: rotate local z onto that axis.
-            rot = np.zeros(9)
+            rot: np.ndarray = np.zeros(9)  # flat for mju_quat2Mat, then (3, 3)
             mujoco.mju_quat2Mat(rot, quat)
             rot = rot.reshape(3, 3)
             direction = rot[:, axis] * (half[axis] - float(np.mean(others)))

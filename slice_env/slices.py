@@ -138,7 +138,7 @@ class SlicePool:
         face = min(scene.CUT_FACE_THICKNESS_M, 0.25 * thickness)
         outer_face = face if geometry.outer_is_cut else 0.0
         skin0, skin1 = u0 + face, u1 - outer_face
-        parts: list[tuple[float, float, float, tuple]] = []  # (radius, u_a, u_b, rgba)
+        parts: list[tuple[float, float, float, tuple[float, ...]]] = []  # (radius, u_a, u_b, rgba)
         parts.append((float(shape.radius_at(u0)), u0, skin0, shape.flesh_rgba))
         edges = np.linspace(skin0, skin1, scene.SLICE_SKIN_SEGMENTS + 1)
         skin_radii = shape.radius_at(0.5 * (edges[:-1] + edges[1:]))

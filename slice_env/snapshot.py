@@ -88,6 +88,12 @@ def runtime_bvh_nodes(model: mujoco.MjModel, bodies: Iterable[int]) -> np.ndarra
     )
 
 
+def _hand_back(spare: list[mujoco.MjData], data: mujoco.MjData) -> None:
+    """A dropped snapshot's ``MjData``, back to ``spare`` unless it holds enough already."""
+    if len(spare) < _MAX_SPARE_DATA:
+        spare.append(data)
+
+
 def take_snapshot(
     model: mujoco.MjModel,
     data: mujoco.MjData,
@@ -107,7 +113,7 @@ def take_snapshot(
     fields = {name: getattr(m, name).copy() for name in RUNTIME_MODEL_FIELDS if name != "bvh_aabb"}
     fields["bvh_aabb"] = m.bvh_aabb[bvh_nodes]
     snap = PhysicsSnapshot(snap_data, fields, {owner: _copy_state(attrs) for owner, attrs in state.items()})
-    weakref.finalize(snap, lambda: len(spare) < _MAX_SPARE_DATA and spare.append(snap_data))
+    weakref.finalize(snap, _hand_back, spare, snap_data)
     return snap
 
 

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -166,6 +166,10 @@ class RewardConfig:
             raise ValueError(f"stop_penalty must be finite, got {self.stop_penalty!r}")
 
 
+@overload
+def slice_reward(actual_m: float, target_m: float, closeness_log_std: float = ...) -> float: ...
+@overload
+def slice_reward(actual_m: np.ndarray, target_m: float, closeness_log_std: float = ...) -> float | np.ndarray: ...
 def slice_reward(
     actual_m: float | np.ndarray, target_m: float, closeness_log_std: float = DEFAULT_CLOSENESS_LOG_STD
 ) -> float | np.ndarray:
