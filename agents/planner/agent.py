@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import time
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -189,12 +190,12 @@ class LatentCEMAgent:
         return float(self.forward.action_offset)
 
     @torch.no_grad()
-    def perceive(self, obs: dict[str, Any]) -> TensorDict:
+    def perceive(self, obs: Mapping[str, Any]) -> TensorDict:
         """The perception module's outputs for one raw observation."""
         pixels = torch.as_tensor(np.asarray(obs["pixels"]))
         return self.perception(TensorDict({"pixels": pixels}, batch_size=[]))
 
-    def act(self, obs: dict[str, Any]) -> np.ndarray:
+    def act(self, obs: Mapping[str, Any]) -> np.ndarray:
         """The command for a raw observation (image to action: perception, adaptation, planning)."""
         t0 = time.perf_counter()
         seen = self.perceive(obs)
@@ -313,7 +314,7 @@ class LatentCEMAgent:
         return LatentCEMPolicy(self)
 
 
-class LatentCEMPolicy(TensorDictModuleBase):
+class LatentCEMPolicy(TensorDictModuleBase):  # type: ignore[misc]  # tensordict has no py.typed: its classes are Any
     """``LatentCEMAgent`` as a TorchRL policy module (e.g. ``GymEnv(...).rollout(n, policy)``).
 
     in_keys: ``"pixels"`` uint8 ``[H, W, 3]``, ``"target"`` float ``[5]``; out_keys: ``"action"`` ``[1]``

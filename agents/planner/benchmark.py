@@ -131,6 +131,7 @@ class LatentCEMBenchmarkAgent:
         t0 = time.perf_counter()
         self._progress = progress
         self._device = device = torch.device(device)
+        loop_record: dict[str, Any] | None  # the model-based loop's record, when it runs
         if self.checkpoint is not None:
             models = self.models if self.models is not None else load_planner_models(self.checkpoint, device=device)
             record = models.forward.dataset

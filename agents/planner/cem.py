@@ -13,7 +13,7 @@ from agents.planner.config import PlannerConfig
 from agents.planner.world_model import FusedWorldModel, LatentSlicingEnv
 
 
-class LatentCEMPlanner(CEMPlanner):
+class LatentCEMPlanner(CEMPlanner):  # type: ignore[misc]  # torchrl has no type information: its classes are Any
     """TorchRL's ``CEMPlanner`` with what this task needs and it lacks.
 
     A warm start from the previous plan shifted by one step, a minimum standard deviation, a first

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 
 from agents.configs import require_ints
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, manifest_rows, record_episode
@@ -55,8 +56,8 @@ from agents.training import train_embedding
 from agents.training.forward import train_forward
 from agents.training.length import train_length
 from agents.training.sequences import SequenceCache
-from slice_env import NUM_SLICE_POOL
 from slice_env.records import write_json_atomic
+from slice_env.scene import NUM_SLICE_POOL
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
 
 LOOP_TAG = 0x100B
@@ -149,7 +150,8 @@ def round_budgets(left: int, loop: LoopConfig) -> list[int]:
     """The env steps each round may use: ``round_env_steps`` times ``round_growth`` to the power of
     the round's index less one, while the ``left`` budget lasts, the last round what remains, no
     round without room for one whole episode."""
-    shares, left = [], int(left)
+    shares: list[int] = []
+    left = int(left)
     while len(shares) < loop.rounds and left >= LONGEST_EPISODE:
         share = int(round(loop.round_env_steps * loop.round_growth ** len(shares)))
         shares.append(min(share, left))
@@ -173,7 +175,7 @@ def collect_round(
     seed: int,
     round_index: int,
     on_episode: Callable[[int], None] | None = None,
-) -> tuple[list[Any], dict[str, Any]]:
+) -> tuple[list[tuple[TensorDict, dict[str, Any]]], dict[str, Any]]:
     """Episodes of the planner with exploration noise, within ``budget`` env steps (``on_episode``
     hears the round's env steps so far after each episode).
 
@@ -185,7 +187,8 @@ def collect_round(
     noise_rng = np.random.default_rng(root.spawn(1)[0])
     env_seeds = root.generate_state(max(1, budget), dtype=np.uint32)
     env = make_env(collect)
-    episodes, steps, plan_time = [], 0, 0.0
+    episodes: list[tuple[TensorDict, dict[str, Any]]] = []
+    steps, plan_time = 0, 0.0
     agent.perception.check_env(env)
     try:
         while budget - steps >= LONGEST_EPISODE:

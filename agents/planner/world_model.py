@@ -59,7 +59,14 @@ class _ImaginedStep(nn.Module):
         super().__init__()
         self.forward_model = forward
 
-    def forward(self, held, action, cuttable, variance, vegetable):
+    def forward(
+        self,
+        held: torch.Tensor,
+        action: torch.Tensor,
+        cuttable: torch.Tensor,
+        variance: torch.Tensor,
+        vegetable: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         phi = self.forward_model.phi
         corrected = action + self.forward_model.action_offset
         next_held, slice_embedding, end_logits = phi(held, corrected)
@@ -82,14 +89,22 @@ class _Reward(nn.Module):
         super().__init__()
         self.reward = reward
 
-    def forward(self, slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival):
+    def forward(
+        self,
+        slice_embedding: torch.Tensor,
+        end_logits: torch.Tensor,
+        target_thickness_m: torch.Tensor,
+        nominal_length_m: torch.Tensor,
+        target_class: torch.Tensor,
+        survival: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         reward, done, survival = self.reward(
             slice_embedding, end_logits, target_thickness_m, nominal_length_m, target_class, survival
         )
         return reward, done, done.clone(), survival
 
 
-class LatentSlicingEnv(ModelBasedEnvBase):
+class LatentSlicingEnv(ModelBasedEnvBase):  # type: ignore[misc]  # torchrl has no type information: its classes are Any
     """The slicing task imagined in the embedding space (a TorchRL model-based env, empty batch size).
 
     Observation (= state) keys: ``"held_embedding"`` ``[D]``, ``"target_thickness_m"`` ``[1]``,
