@@ -27,8 +27,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
+
+import slice_env  # noqa: F401  (registers the envs)
 from agents.devices import DeviceError, resolve_device
-from agents.registry import check_settings, get_spec, is_outside
+from agents.registry import check_settings, get_spec, is_outside, make_agent
 from benchmarks.harness.executors import make_executor
 from benchmarks.harness.progress import ProgressSettings, RunProgress
 from benchmarks.harness.spec import (
@@ -61,10 +64,6 @@ def validate_config(config: RunConfig) -> None:
         BenchmarkConfigError: with what is wrong and what to pass instead.
         agents.registry.UnknownAgentError: an agent, or an agent's settings, naming one that is not registered.
     """
-    import gymnasium as gym
-
-    import slice_env  # noqa: F401  (registers the envs)
-
     names: dict[str, str] = {}
     for entry in (*config.agents, *config.overrides):
         try:
@@ -194,8 +193,6 @@ def serve_on_the_way(pending: Sequence[JobSpec]) -> list[JobSpec]:
     """The pending jobs with, per (agent, env, seed, settings), the smaller budgets that the largest
     budget's training serves folded into it (``JobSpec.on_the_way``): an agent serves them when it
     says its trainings are the same up to the smaller budget (``same_training``, SB3's agents)."""
-    from agents.registry import make_agent
-
     groups: dict[str, list[JobSpec]] = {}
     for job in pending:
         key = json.dumps(

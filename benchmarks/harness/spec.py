@@ -39,9 +39,11 @@ from agents.registry import (
     get_spec,
     installed_agents,
     is_outside,
+    make_agent,
     placeholder_spec,
 )
 from benchmarks.provenance import utc_now
+from slice_env import ENV_VERSION
 from slice_env.records import to_jsonable
 
 JOB_FORMAT = "slice-bench-job"
@@ -240,8 +242,6 @@ class JobSpec:
 
     def identity(self) -> dict[str, Any]:
         """What decides the job's result (hashed into :meth:`fingerprint`)."""
-        from slice_env import ENV_VERSION  # slice_env loads MuJoCo: only when a job is identified
-
         identity = {
             "agent": self.agent,
             "env_id": self.env_id,
@@ -386,8 +386,6 @@ SETTINGS_NOT_IDENTITY = ("stable_baselines3", "policy_parameters", "effective")
 
 def agent_settings(agent: str, env_id: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """The agent's ``hyperparameters()`` as built from ``overrides`` (without :data:`SETTINGS_NOT_IDENTITY`)."""
-    from agents.registry import make_agent
-
     built = make_agent(agent, env_id, overrides)
     try:
         values = built.hyperparameters()
