@@ -220,7 +220,7 @@ def read_checkpoint(path: str | Path, kind: str, allow_version_mismatch: bool = 
             f"{path}: a {payload.get('kind')!r} checkpoint where a {kind!r} one was expected; "
             f"use CKPT_DIR/{kind}/{BEST_NAME}"
         )
-    upgrade = EXACT_UPGRADES.get((kind, payload.get("format_version")))
+    upgrade = EXACT_UPGRADES.get((kind, payload.get("format_version")))  # type: ignore[arg-type]  # no or another format_version: no upgrade
     if upgrade is not None:
         payload = upgrade(path, payload)
     expected = CHECKPOINT_VERSIONS.get(kind)

@@ -406,6 +406,8 @@ class OrdinalSliceHead(nn.Module):
     (``argmax``, ``softmax``, ``cross_entropy`` treat it like any other).
     """
 
+    log_boundaries: torch.Tensor  # buffer
+
     def __init__(self, embedding_dim: int) -> None:
         super().__init__()
         self.linear = nn.Linear(embedding_dim, 2)

@@ -112,6 +112,9 @@ class ForwardModel(nn.Module):
             actual thickness less its command (buffers, saved; ``set_cut_error`` fits them).
     """
 
+    cut_offset_m: torch.Tensor  # buffers
+    cut_std_m: torch.Tensor
+
     def __init__(self, config: ForwardConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or ForwardConfig()

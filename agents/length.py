@@ -110,6 +110,9 @@ class LengthNet(nn.Module):
         std_scale: ``[2]`` the validation-fitted factor of the raw std per vegetable (a buffer, saved).
     """
 
+    std_scale: torch.Tensor  # buffers
+    nominal_m: torch.Tensor
+
     def __init__(self, config: LengthConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or LengthConfig()

@@ -15,8 +15,8 @@ import numpy as np
 from agents.registry import TrainReport
 from slice_env import task
 from slice_env.env import PRIVILEGED_STATE_FIELDS
+from slice_env.labels import VegetableType
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, nominal_thickness_m, slice_reward
-from slice_env.vegetables import VegetableType
 
 _IS_TOMATO = PRIVILEGED_STATE_FIELDS.index("is_tomato")
 _REMAINING = PRIVILEGED_STATE_FIELDS.index("remaining_length_m")

@@ -289,6 +289,7 @@ def split_reference(text: str) -> tuple[str | None, str]:
     Raises:
         ValueError: not ``module:attribute``, or a NAME that is not a valid agent name (:data:`AGENT_NAME`).
     """
+    name: str | None
     name, sep, target = text.partition("=")
     if not sep:
         name, target = None, text

@@ -142,7 +142,7 @@ def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
             f"{algo}: device is not a hyperparameter: where an agent trains is the run's device setting "
             "(agents.devices), the same for every agent of a run"
         )
-    accepted = set(inspect.signature(_algo_class(algo).__init__).parameters) - {"self", "env", "seed", "device"}
+    accepted = set(inspect.signature(_algo_class(algo).__init__).parameters) - {"self", "env", "seed", "device"}  # type: ignore[misc]  # the class's own __init__ signature
     unknown = sorted(set(params) - accepted - AGENT_KEYS)
     if unknown:
         raise HyperparameterError(
@@ -181,7 +181,7 @@ def _check_policy_kwargs(algo: str, params: Mapping[str, Any]) -> None:
             f"{algo}: use_sde is an argument of SB3's {algo.upper()} itself: set it at the top level "
             "(use_sde: true), not in policy_kwargs"
         )
-    policy_class = _algo_class(algo).policy_aliases["MultiInputPolicy"]
+    policy_class = _algo_class(algo).policy_aliases["MultiInputPolicy"]  # type: ignore[attr-defined]  # every SB3 algorithm class has policy_aliases
     signature = inspect.signature(policy_class.__init__).parameters
     if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.values()):
         accepted = set(signature) - _SET_BY_ALGORITHM
@@ -288,7 +288,7 @@ class PixelsResize(gym.ObservationWrapper):
         self.observation_space = spaces.Dict(
             {
                 **space.spaces,
-                "pixels": spaces.Box(0, 255, (self.size, self.size, space["pixels"].shape[2]), np.uint8),
+                "pixels": spaces.Box(0, 255, (self.size, self.size, space["pixels"].shape[2]), np.uint8),  # type: ignore[index, arg-type]  # a Box: its shape is set; gymnasium types Box dtypes as floating only
             }
         )
 
@@ -312,7 +312,7 @@ def agent_view(env: gym.Env, image_size: int, action_space: str = DEFAULT_ACTION
     if action_space != "linear":
         raise HyperparameterError(f"action_space must be one of {sorted(ACTION_SPACES)}, got {action_space!r}")
     shape = env.action_space.shape
-    return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))
+    return gym.wrappers.RescaleAction(env, np.full(shape, -1.0, np.float32), np.full(shape, 1.0, np.float32))  # type: ignore[arg-type]  # a Box: its shape is set
 
 
 def _stop_at_budget(budget: int, n_envs: int) -> Any:

@@ -211,11 +211,11 @@ class TrainingDiagnostics(BaseCallback):
                 rows = buffer.buffer_size if buffer.full else buffer.pos
                 if rows == 0:
                     return None, None
-                obs = {k: v[:rows].reshape(-1, *v.shape[2:]) for k, v in buffer.observations.items()}
+                obs = {k: v[:rows].reshape(-1, *v.shape[2:]) for k, v in buffer.observations.items()}  # type: ignore[attr-defined]  # a Dict space: DictRolloutBuffer holds a dict
                 actions = buffer.actions[:rows].reshape(-1, buffer.actions.shape[-1])
             pick = _evenly_spaced(len(actions), self._max_observations)
             return {k: v[pick] for k, v in obs.items()}, actions[pick]
-        buffer = model.replay_buffer
+        buffer = model.replay_buffer  # type: ignore[attr-defined]  # not on-policy: an off-policy algorithm
         rows = buffer.buffer_size if buffer.full else buffer.pos
         if rows == 0:
             return None, None
@@ -232,15 +232,15 @@ class TrainingDiagnostics(BaseCallback):
         with torch.no_grad(), torch.random.fork_rng(devices=devices):
             obs_tensor, _ = policy.obs_to_tensor(obs)
             if kind == "deterministic":
-                mode = policy.actor(obs_tensor)
+                mode = policy.actor(obs_tensor)  # type: ignore[operator]  # SB3 types the policy as nn.Module
                 mean, std, own = mode.mean(), mode.std(unbiased=False), None
             else:
                 if isinstance(model, OnPolicyAlgorithm):
-                    dist = policy.get_distribution(obs_tensor)
+                    dist = policy.get_distribution(obs_tensor)  # type: ignore[operator]  # policy.actor: a module (nn.Module attribute)
                     log_std = getattr(policy, "log_std", None)
                 else:
-                    mean_actions, log_std, kwargs = policy.actor.get_action_dist_params(obs_tensor)
-                    dist = policy.actor.action_dist.proba_distribution(mean_actions, log_std, **kwargs)
+                    mean_actions, log_std, kwargs = policy.actor.get_action_dist_params(obs_tensor)  # type: ignore[union-attr, operator]  # an off-policy actor (nn.Module attribute)
+                    dist = policy.actor.action_dist.proba_distribution(mean_actions, log_std, **kwargs)  # type: ignore[union-attr, operator]  # an off-policy actor (nn.Module attribute)
                 mode = dist.mode()
                 if kind == "gaussian":
                     mu, sigma = dist.distribution.mean, dist.distribution.stddev

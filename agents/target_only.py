@@ -35,8 +35,8 @@ import numpy as np
 
 from agents.progress import Progress
 from agents.registry import EnvFactory, TrainReport
+from slice_env.labels import VegetableType
 from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M, NUM_SLICE_CLASSES, TARGET_CLASSES
-from slice_env.vegetables import VegetableType
 
 DEFAULT_CANDIDATES = 24
 _SCAN_LIMIT = 10_000  # resets spent looking for one more episode of a class before giving up on it
@@ -179,7 +179,7 @@ class TargetOnlyAgent:
                     break  # no class has another episode to give
         finally:
             env.close()
-        table = {}
+        table: dict[int, dict[str, Any]] = {}
         for klass in classes:
             tried = [i for i, r in enumerate(returns[klass]) if r]
             if not tried:

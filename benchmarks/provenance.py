@@ -101,6 +101,7 @@ def machine_info(include_gl: bool = True) -> dict[str, Any]:
     Returns:
         CPU counts, platform, Python and, optionally, the GL renderer.
     """
+    usable: int | None
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux

@@ -230,7 +230,8 @@ class CollectConfig:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown CollectConfig fields {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # JSON values
+        return cls(**fields)
 
     def fingerprint(self) -> str:
         """sha256 of the canonical JSON of the config (identifies shards of the same collection)."""

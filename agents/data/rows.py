@@ -80,9 +80,9 @@ _NP_DTYPES = {
 
 def _rows_to_tensordict(cols, boxes_before, boxes_after) -> TensorDict:
     n = len(cols["demo"])
-    td = {}
+    td: dict[str, Any] = {}
     for key in _ROW_KEYS:
-        arr = np.asarray(np.stack([np.asarray(v) for v in cols[key]]), dtype=_NP_DTYPES[_DTYPES[key]])
+        arr: np.ndarray = np.asarray(np.stack([np.asarray(v) for v in cols[key]]), dtype=_NP_DTYPES[_DTYPES[key]])
         td[key] = torch.from_numpy(np.ascontiguousarray(arr))
     for name, boxes in (("boxes_before", boxes_before), ("boxes_after", boxes_after)):
         td[name] = TensorDict(

@@ -321,7 +321,8 @@ def rollout_loss(
         counts["slice"] += int(has_target.sum())
         if observed_read is not None:
             seen = valid & seq.has_slice[:, t]
-            total["read"] = total["read"] + ((read(slice_pred) - observed_read[:, t]) ** 2)[seen].sum()
+            # read is set where observed_read is (mypy does not narrow it inside this closure)
+            total["read"] = total["read"] + ((read(slice_pred) - observed_read[:, t]) ** 2)[seen].sum()  # type: ignore[misc]
             counts["read"] += int(seen.sum())
         if not learns_end:
             return
@@ -332,7 +333,8 @@ def rollout_loss(
         counts["end"] += int(valid.sum())
 
     rollouts(phi, seq, horizon, tf_prob, rng, held_all, step)
-    return RolloutLoss(**total, **{f"n_{k}": v for k, v in counts.items()})
+    # mypy checks each ** dict against every field: the tensors (total) and the counts (n_*) fit theirs
+    return RolloutLoss(**total, **{f"n_{k}": v for k, v in counts.items()})  # type: ignore[arg-type]
 
 
 def end_accuracy(phi: ForwardModel, seq: ForwardSequences, held: torch.Tensor | None = None) -> dict[str, float | None]:
@@ -400,7 +402,7 @@ def _aux_loss(
     return embedding_loss(out, kind, label, vegetable, log_t, config)
 
 
-class ForwardStage(TrainingStage):
+class ForwardStage(TrainingStage[ForwardBundle]):
     """phi's part of the training loop (see ``agents.training.loop``)."""
 
     name = "forward"

@@ -33,7 +33,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 import torch
@@ -125,7 +125,11 @@ class Randomness:
     augment: np.random.Generator
 
 
-class TrainingStage(ABC):
+ModelT = TypeVar("ModelT", bound=torch.nn.Module)
+"""The model a stage trains (``TrainingStage[ForwardBundle]``: phi and the fine-tuned psi)."""
+
+
+class TrainingStage(ABC, Generic[ModelT]):
     """One stage's part of the loop; ``run_stage`` calls these in order.
 
     Attributes:
@@ -143,15 +147,15 @@ class TrainingStage(ABC):
     device: torch.device = torch.device("cpu")
 
     @abstractmethod
-    def build_model(self) -> torch.nn.Module:
+    def build_model(self) -> ModelT:
         """The freshly initialised model (called after ``torch.manual_seed(config.seed)``)."""
 
-    def prepare(self, model: torch.nn.Module) -> None:
+    def prepare(self, model: ModelT) -> None:
         """Sets what the stage computes from its data rather than learns (called once the weights are
         in place: fresh, warm-started or resumed). Nothing by default."""
         del model
 
-    def build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
+    def build_optimizer(self, model: ModelT) -> torch.optim.Optimizer:
         """Adam on all parameters (stages may train only some). ``foreach``: the multi-tensor
         update, which is faster and which CPU builds of torch do not pick by default."""
         return torch.optim.Adam(
@@ -159,13 +163,11 @@ class TrainingStage(ABC):
         )
 
     @abstractmethod
-    def train_epoch(
-        self, model: torch.nn.Module, optimizer: torch.optim.Optimizer, epoch: int, rng: Randomness
-    ) -> EpochStats:
+    def train_epoch(self, model: ModelT, optimizer: torch.optim.Optimizer, epoch: int, rng: Randomness) -> EpochStats:
         """One pass over the training data (the model is in train mode; ``epoch`` is 0-based)."""
 
     @abstractmethod
-    def validate(self, model: torch.nn.Module, train_loss: float) -> Validation:
+    def validate(self, model: ModelT, train_loss: float) -> Validation:
         """Scores the model on the validation split (``train_loss`` stands in where there is none)."""
 
     def initial_best(self) -> list[float]:

@@ -98,7 +98,7 @@ def evaluate(
 
         models = load_perception_models(checkpoint, device=device)  # checks that the length net read this detector
         t0 = time.perf_counter()
-        results["cuttable_length"] = length_scores(models.length, length_images(images, detector, models.length.config))
+        results["cuttable_length"] = length_scores(models.length, length_images(images, detector, models.length.config))  # type: ignore[arg-type, union-attr]  # length/best.pt exists, so models.length is loaded
         throughput["length_images_per_s"] = n_images / (time.perf_counter() - t0)
 
     train_rows = dataset.split("train")

@@ -108,8 +108,8 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
                     "n_slice": int(sl.sum()),
                     "held_mse": mean(cat["held_err"], h),
                     "slice_mse": mean(cat["slice_err"], sl),
-                    "held_mse_relative": None if not bool(h.any()) else mean(cat["held_err"], h) / var_held,
-                    "slice_mse_relative": None if not bool(sl.any()) else mean(cat["slice_err"], sl) / var_slice,
+                    "held_mse_relative": None if not bool(h.any()) else mean(cat["held_err"], h) / var_held,  # type: ignore[operator]  # mean(...) is a float where h.any()
+                    "slice_mse_relative": None if not bool(sl.any()) else mean(cat["slice_err"], sl) / var_slice,  # type: ignore[operator]  # mean(...) is a float where sl.any()
                 }
             )
             heads.append(

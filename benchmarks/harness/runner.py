@@ -300,7 +300,7 @@ def run_benchmark(
 
     for job in unbuildable:
         error = failure(job, problems[job.agent], "building the agent")
-        record = failed_record(job, problems[job.agent], "", traceback_text=error["traceback"])
+        record: dict[str, Any] = failed_record(job, problems[job.agent], "", traceback_text=error["traceback"])
         on_result({**record, "error": error})
     exec_start = time.perf_counter()
     try:
@@ -314,7 +314,7 @@ def run_benchmark(
     exec_wall = time.perf_counter() - exec_start
     outcome = RunOutcome(run_id=run_id, jobs=jobs, skipped=skipped, ran=ran, failed=failed, run_record={})
     summed = float(sum(job_walls))
-    record: dict[str, Any] = {
+    record = {
         "run_id": run_id,
         "config": config.to_dict(),
         "started_utc": started,

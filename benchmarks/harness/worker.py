@@ -204,7 +204,7 @@ def run_job(
         else:
             agent = build()
         if spec.cache_dir is not None and shared is not None:
-            agent.use_cache(spec.cache_dir)
+            agent.use_cache(spec.cache_dir)  # type: ignore[union-attr]  # agents with shared training (not in the protocol) have use_cache
         budget = spec.budget if trains else 0
         kwargs: dict[str, Any] = {}
         if spec.on_the_way:

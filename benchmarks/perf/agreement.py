@@ -45,8 +45,8 @@ def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> 
     per-cut noise draws), and both fidelities get the same command sequence: the vegetable's
     target-class nominal thicknesses, cycled. Samples are the steps that made a slice.
     """
+    from slice_env.labels import VegetableType
     from slice_env.task import TARGET_CLASSES, nominal_thickness_m
-    from slice_env.vegetables import VegetableType
 
     commands = {
         name: tuple(nominal_thickness_m(kind, k) for k in TARGET_CLASSES[kind])
@@ -80,7 +80,7 @@ def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> 
 
     per_fidelity: dict[str, Any] = {}
     for fidelity, got in samples.items():
-        entry = _error_stats(list(got.values()))
+        entry: dict[str, Any] = _error_stats(list(got.values()))
         entry["episodes_finished"] = episode_ends[fidelity]
         entry["by_vegetable"] = {veg: _error_stats([e for (_, v, _), e in got.items() if v == veg]) for veg in commands}
         per_fidelity[fidelity] = entry

@@ -124,7 +124,7 @@ def planner_latency(
     results = []
     rendered: list[dict[str, np.ndarray]] | None = None
     for name in settings:
-        agent = LatentCEMAgent.from_checkpoint(checkpoint, PlannerConfig(**PLANNER_SETTINGS[name]))
+        agent = LatentCEMAgent.from_checkpoint(checkpoint, PlannerConfig(**PLANNER_SETTINGS[name]))  # type: ignore[arg-type]  # ** of a dict: mypy checks every field
         size = agent.perception.image_size or 128
         if rendered is None:
             rendered = live_observations(size, observations, seed)

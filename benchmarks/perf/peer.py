@@ -19,7 +19,7 @@ def measure_peer(size: int, steps: int, warmup: int, seed: int) -> dict[str, Any
     env = gym.make(PEER_ENV_ID, render_mode="rgb_array", width=size, height=size)
     try:
         env.reset(seed=seed)
-        frame = env.render()
+        frame: np.ndarray | None = env.render()  # type: ignore[assignment]  # render_mode="rgb_array": an image
         if frame is None or tuple(frame.shape) != (size, size, 3):
             raise RuntimeError(
                 f"{PEER_ENV_ID} rendered {None if frame is None else frame.shape}, not ({size}, {size}, 3)"

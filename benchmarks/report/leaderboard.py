@@ -305,11 +305,11 @@ def assemble(
         against = parse_paired_against(paired_against)
     except BenchmarkConfigError as err:
         raise LeaderboardError(str(err)) from None
-    rows = [dict(r) for r in rows]
-    refs = _references(rows)
-    refs_per_vegetable = _references_per_vegetable(rows)
+    copied = [dict(r) for r in rows]  # each gets its normalized_score
+    refs = _references(copied)
+    refs_per_vegetable = _references_per_vegetable(copied)
     groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
-    for r in rows:
+    for r in copied:
         ref = refs.get(r["env_id"])
         r["normalized_score"] = (
             stats.normalized_score(r["metrics"]["mean_return"], ref["random"], ref["oracle"]) if ref else None
@@ -569,7 +569,7 @@ def sample_efficiency(entries: Sequence[Mapping[str, Any]], reps: int = 2000, se
             base = min((e for e in in_env if e["agent"] == agent), key=lambda e: e["budget"])
             needs = []
             for name in sorted({e["agent"] for e in model_free}):
-                paired = []
+                paired: list[dict[str, Any]] = []
                 for e in sorted((e for e in model_free if e["agent"] == name), key=lambda e: e["budget"]):
                     diff = paired_difference(e, base, reps, seed)
                     paired.append(

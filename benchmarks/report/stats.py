@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as _scipy_stats
 
-Scores = Mapping[str, Sequence[float]] | Sequence[Sequence[float]]
+Scores = Mapping[str, Sequence[float] | np.ndarray] | Sequence[Sequence[float] | np.ndarray]
 """Runs per task: ``{task: [run scores]}`` or a list of per-task lists (tasks may differ in run count)."""
 
 

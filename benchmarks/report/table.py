@@ -165,7 +165,7 @@ def vegetable_rows(board: Mapping[str, Any], env_id: str) -> list[dict[str, str]
             if header:
                 paired = e.get("paired_difference")
                 split = (paired or {}).get("per_vegetable", {}).get(vegetable)
-                row[header] = paired_cell(split and {**split, "against": paired["against"]}, e)
+                row[header] = paired_cell(split and {**split, "against": paired["against"]}, e)  # type: ignore[index]  # split is set only from paired
             row[f"{vegetable} on-class"] = _fmt(figures["on_class_rate"]["mean"])
             row[f"{vegetable} |err| mm"] = _fmt(figures["mean_abs_error_mm"]["mean"])
         rows.append(row)

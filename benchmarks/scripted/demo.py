@@ -92,8 +92,8 @@ def run_episode(
         The episode's summary and the scene frame: after slice ``SCENE_AFTER_CUT``, else after
         the episode's last slice, else its last frame.
     """
-    from slice_env.task import CLASS_NAMES, nominal_thickness_m
-    from slice_env.vegetables import VegetableType
+    from slice_env.labels import CLASS_NAMES, VegetableType
+    from slice_env.task import nominal_thickness_m
 
     frame_dir.mkdir(parents=True, exist_ok=True)
     for stale in frame_dir.glob("frame_*.png"):
@@ -183,11 +183,11 @@ def run_demo(
     env = gym.make("SliceVegetable-v0", fidelity=fidelity, image_size=image_size, arm_visual=arm_visual)
     scene_renderer = None
     try:
-        render_scene = None
+        render_scene: Callable[[], np.ndarray] | None = None
         if image_size != SCENE_IMAGE_SIZE:
             # scene.png is always 256x256: draw it with a second renderer of the env's own scene,
             # same camera and geom groups as the observation.
-            physics = env.unwrapped.physics
+            physics = env.unwrapped.physics  # type: ignore[attr-defined]  # a SliceVegetableEnv
             arm_group = scene.GROUP_ARM_MESH if arm_visual == "mesh" else scene.GROUP_ARM_PRIMITIVE
             scene_renderer = SceneRenderer(
                 physics.model, SCENE_IMAGE_SIZE, SCENE_IMAGE_SIZE, (scene.GROUP_SCENE, arm_group)

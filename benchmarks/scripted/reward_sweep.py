@@ -14,23 +14,28 @@ sweep several times faster.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from agents.references import ConstantRatioPolicy
 from slice_env import ExecutionErrorConfig, SliceVegetableEnv
+from slice_env.labels import CLASS_NAMES, VEGETABLE_NAMES, VegetableType
 from slice_env.task import (
     ACTION_HIGH_M,
     ACTION_LOW_M,
-    CLASS_NAMES,
     TARGET_CLASSES,
     RewardConfig,
     nominal_thickness_m,
 )
-from slice_env.vegetables import VEGETABLE_NAMES, VegetableType
 
 SWEEP_RATIOS: tuple[float, ...] = (0.2, 0.35, 0.5, 0.75, 1.0, 1.25, 1.5)
-SWEEP_ENV_KWARGS = {"image_size": 16, "arm_visual": "primitive", "segmentation_boxes": False, "privileged_state": True}
+SWEEP_ENV_KWARGS: dict[str, Any] = {
+    "image_size": 16,
+    "arm_visual": "primitive",
+    "segmentation_boxes": False,
+    "privileged_state": True,
+}
 
 
 @dataclass(frozen=True)
