@@ -10,9 +10,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-from agents.registry import TrainReport
+from agents.registry import EnvFactory, TrainReport
 from slice_env import task
 from slice_env.env import PRIVILEGED_STATE_FIELDS
 from slice_env.labels import VegetableType
@@ -247,7 +248,7 @@ class OraclePolicy:
         self.last_tries: list[tuple[float, float]] = []
         """The last decision's tries: ``(command, simulated actual thickness)`` (NaN without a slice)."""
 
-    def bind(self, env: Any) -> None:
+    def bind(self, env: gym.Env) -> None:
         """Attaches the env whose simulator the oracle plans on (the one it acts in).
 
         Raises:
@@ -387,11 +388,11 @@ class ReferenceAgent:
             config = {"ratio": self.policy.ratio}
         return {"policy": self.name, "class": type(self.policy).__name__, **config}
 
-    def train(self, make_env: Any, budget_env_steps: int, seed: int) -> Any:
+    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
         del make_env, budget_env_steps, seed
         return TrainReport(env_steps=0, wall_time_s=0.0)
 
-    def wrap_eval_env(self, env: Any) -> Any:
+    def wrap_eval_env(self, env: gym.Env) -> gym.Env:
         if isinstance(self.policy, OraclePolicy):
             self.policy.bind(env)
         return env

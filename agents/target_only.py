@@ -31,6 +31,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agents.progress import Progress
@@ -58,7 +59,7 @@ def coarse_to_fine(n: int) -> list[int]:
     return order + [i for i in range(n) if i not in seen]
 
 
-def target_classes_of(env: Any) -> tuple[int, ...]:
+def target_classes_of(env: gym.Env) -> tuple[int, ...]:
     """The classes a slicing env can ask for: ``slice_env.task.TARGET_CLASSES`` of its vegetables.
 
     Read from the env's ``vegetable`` argument (``mixed``, ``cucumber`` or ``tomato``: its
@@ -205,7 +206,7 @@ class TargetOnlyAgent:
         return TrainReport(env_steps=used, wall_time_s=time.perf_counter() - start, details=details)
 
     @staticmethod
-    def _episode(env: Any, episode_seed: int, thickness_m: float, steps_left: int) -> tuple[float, int, bool]:
+    def _episode(env: gym.Env, episode_seed: int, thickness_m: float, steps_left: int) -> tuple[float, int, bool]:
         """One episode of a constant command: ``(return, env steps, whether it ended within steps_left)``."""
         env.reset(seed=episode_seed)
         action = np.array([thickness_m], dtype=np.float32)
@@ -218,7 +219,7 @@ class TargetOnlyAgent:
                 return total, steps, True
         return total, steps, False
 
-    def wrap_eval_env(self, env: Any) -> Any:
+    def wrap_eval_env(self, env: gym.Env) -> gym.Env:
         """The raw env: the agent commands metres."""
         return env
 

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -24,8 +26,9 @@ from agents.planner.agent import LatentCEMAgent
 from agents.planner.config import PlannerConfig
 from agents.planner.loop import LOOP_RECORD, LoopConfig, planner_of_rounds, run_loop
 from agents.progress import Progress
-from agents.registry import TrainReport
+from agents.registry import EnvFactory, TrainReport
 from agents.shared_training import cache_key, once_under_lock
+from slice_env import SliceVegetableEnv
 from slice_env.records import write_json_atomic
 
 PIPELINE_RECORD = "pipeline.json"
@@ -118,7 +121,7 @@ class LatentCEMBenchmarkAgent:
 
     def train(
         self,
-        make_env: Any,
+        make_env: EnvFactory,
         budget_env_steps: int,
         seed: int,
         progress: Progress | None = None,
@@ -164,7 +167,8 @@ class LatentCEMBenchmarkAgent:
             return TrainReport(env_steps=env_steps, wall_time_s=wall, details=details)
         probe = make_env()
         try:
-            image_size, camera = int(probe.unwrapped.image_size), str(probe.unwrapped.camera)
+            sliced = cast(SliceVegetableEnv, probe.unwrapped)  # the benchmark's envs are SliceVegetable ones
+            image_size, camera = int(sliced.image_size), str(sliced.camera)
         finally:
             probe.close()
         round0_budget = budget_env_steps if self.loop.rounds == 0 else int(self.loop.round0_share * budget_env_steps)
@@ -243,7 +247,7 @@ class LatentCEMBenchmarkAgent:
         record, reused = once_under_lock(folder, LOOP_RECORD, lambda: run(folder), progress=progress)
         return Path(record["ckpt"]), record, reused
 
-    def wrap_eval_env(self, env: Any) -> Any:
+    def wrap_eval_env(self, env: gym.Env) -> gym.Env:
         assert self.agent is not None, "train() first"
         self.agent.perception.check_env(env)
         return env
@@ -252,7 +256,7 @@ class LatentCEMBenchmarkAgent:
         assert self.agent is not None, "train() first"
         self.agent.reset(seed)
 
-    def act(self, obs: Any) -> np.ndarray:
+    def act(self, obs: Mapping[str, Any]) -> np.ndarray:
         assert self.agent is not None, "train() first"
         return self.agent.act(obs)
 

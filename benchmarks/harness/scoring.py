@@ -29,8 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+
 from agents.progress import Progress
-from agents.registry import AGENT_METHODS, AGENT_NAME, TrainReport, agent_names, module_fingerprint
+from agents.registry import AGENT_METHODS, AGENT_NAME, EnvFactory, TrainReport, agent_names, module_fingerprint
 from benchmarks.harness.presets import STANDARD
 from benchmarks.harness.progress import ProgressSettings, RunProgress
 from benchmarks.harness.runner import result_line
@@ -94,7 +96,7 @@ class PolicyAgent:
         own = self.policy.hyperparameters() if is_agent(self.policy) else {}
         return {**own, "scored_policy": qualified_name(self.policy), "wrap_env": qualified_name(self.wrap_env)}
 
-    def train(self, make_env: Any, budget_env_steps: int, seed: int) -> TrainReport:
+    def train(self, make_env: EnvFactory, budget_env_steps: int, seed: int) -> TrainReport:
         """Nothing is trained: a ``BenchmarkAgent`` gets a budget of 0; the report states the user's budget."""
         if is_agent(self.policy):
             report = self.policy.train(make_env, 0, seed)
@@ -106,7 +108,7 @@ class PolicyAgent:
         details = {"trained_by_harness": False, "budget_stated_by_user": self.budget}
         return TrainReport(env_steps=min(self.budget, int(budget_env_steps)), wall_time_s=0.0, details=details)
 
-    def wrap_eval_env(self, env: Any) -> Any:
+    def wrap_eval_env(self, env: gym.Env) -> gym.Env:
         view = self.wrap_env(env) if self.wrap_env is not None else env
         return self.policy.wrap_eval_env(view) if is_agent(self.policy) else view
 
@@ -135,8 +137,6 @@ class ScoreOutcome:
 
 
 def _check(name: str, budget: int, env_id: str, seeds: int, first_seed: int, eval_episodes: int, kind: str) -> None:
-    import gymnasium as gym
-
     import slice_env  # noqa: F401  (registers the envs)
 
     if not AGENT_NAME.fullmatch(name):
