@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -360,7 +360,9 @@ class ThicknessEmbeddingNet(nn.Module):
                 f"crops must be uint8 [B, S, S, {self.in_channels}] ({channels}), got {crops.dtype} "
                 f"{tuple(crops.shape)}; cut them with CropBoxes(kind, model.config)"
             )
-        device = self.geometry[0].weight.device
+        device = cast(
+            torch.Tensor, self.geometry[0].weight
+        ).device  # a Linear's weight (nn.Module attributes type as Tensor | Module)
         x = crops.to(device).permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
         x = self.final_conv(self.trunk(x)).flatten(1)
         # Widths/heights are a few hundredths of the image: scale them to O(1) for the first layer.

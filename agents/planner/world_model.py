@@ -196,7 +196,9 @@ def latent_state(
     the device of ``held_embedding``."""
     kind = VegetableType(int(vegetable))
     d = held_embedding.shape[-1] if dim is None else dim
-    on = {"device": held_embedding.device}
+    on: dict[str, Any] = {
+        "device": held_embedding.device
+    }  # typed loosely: mypy checks a ** dict against every parameter
     return TensorDict(
         {
             "held_embedding": held_embedding.reshape(d).float(),
