@@ -132,7 +132,7 @@ def machine_info(include_gl: bool = True) -> dict[str, Any]:
 
 def utc_now() -> str:
     """The current time, ISO 8601 in UTC, to the second."""
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
 def provenance(include_gl: bool = True) -> dict[str, Any]:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import os
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -247,7 +247,7 @@ def collect_dataset(
     config = config or CollectConfig()
     out_dir = Path(out_dir)
     t_start = time.perf_counter()
-    started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    started_utc = datetime.now(UTC).isoformat(timespec="seconds")
     partial = open_build(out_dir, config, resume=resume, overwrite=overwrite)
     if partial is None:
         return out_dir  # nothing left to collect
@@ -292,7 +292,7 @@ def collect_dataset(
         out_dir,
         {
             "started_utc": started_utc,
-            "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
             "wall_time_s": round(time.perf_counter() - t_start, 3),
             "collect_time_s": round(collect_wall, 3),
             "demos_collected": config.n_demos - len(resumed),
