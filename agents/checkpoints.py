@@ -41,6 +41,7 @@ from typing import Any, TypeVar
 import torch
 from torch import nn
 
+from agents.configs import from_dict
 from agents.data import manifest_fingerprint
 from agents.detection import DetectorConfig, SegmentationNet
 from agents.devices import device_record
@@ -356,7 +357,7 @@ class Checkpoint:
         Missing fields keep their defaults.
         """
         try:
-            return cls(**dict(self.config.get("model") or {}))
+            return from_dict(cls, dict(self.config.get("model") or {}))
         except (TypeError, ValueError) as err:
             raise CheckpointError(
                 f"{self.path}: its model config is not a valid {cls.__name__} ({err}); it was written by other "
@@ -409,7 +410,7 @@ def forward_models_from(
                 f"{checkpoint.path}: a fine-tuned psi without its config; {retrain_hint('forward')} --overwrite"
             )
         try:
-            embedding = EmbeddingModel(EmbeddingConfig(**stored))
+            embedding = EmbeddingModel(EmbeddingConfig.from_dict(stored))
         except (TypeError, ValueError) as err:
             raise CheckpointError(
                 f"{checkpoint.path}: its fine-tuned psi's config is not a valid EmbeddingConfig ({err}); "

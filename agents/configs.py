@@ -1,6 +1,9 @@
-"""Nested frozen config dataclasses: replace fields by dotted name, with errors that list the fields.
+"""Nested frozen config dataclasses: built from dicts and with fields replaced by dotted name, with
+errors that list the fields.
 
-Used by every command that takes ``--set ROOT.FIELD=VALUE`` (``benchmarks.overrides`` parses the
+``from_dict`` (and the ``FromDict`` mixin that gives a config class its ``from_dict``) rebuilds a
+config from a mapping (a ``to_dict`` result, a JSON file, a checkpoint's stored config) and refuses a
+field the config does not have. ``apply_overrides`` is used by every command that takes ``--set ROOT.FIELD=VALUE`` (``benchmarks.overrides`` parses the
 command line; this module applies the values) and by agents whose settings arrive as nested
 mappings (the benchmark's ``latent_cem``). A value must have its field's type: an ``int`` field
 takes an integer, a ``float`` field a number, a ``bool`` field ``True``/``False``, a ``str`` field
@@ -17,11 +20,98 @@ import textwrap
 import types
 import typing
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Self, TypeVar
+
+ConfigT = TypeVar("ConfigT")
 
 
 class ConfigError(ValueError):
     """A setting names an unknown field, or its value is refused by the config's checks."""
+
+
+def _unknown_field(cls: type, name: str, known: list[str], where: str = "") -> ConfigError:
+    """The error for a field ``cls`` does not have: its new name (``RENAMED_FIELDS``), why it went
+    (``REMOVED_FIELDS``), or the fields it has."""
+    renamed = getattr(cls, "RENAMED_FIELDS", {}).get(name)
+    if renamed is not None:
+        return ConfigError(f"{cls.__name__} has no field {name!r} any more{where}: it is called {renamed!r} now")
+    removed = getattr(cls, "REMOVED_FIELDS", {}).get(name)
+    if removed is not None:
+        return ConfigError(f"{cls.__name__} has no field {name!r} any more{where}: {removed}")
+    return ConfigError(f"{cls.__name__} has no field {name!r}{where}; fields: {', '.join(known)}")
+
+
+def _nested_config_type(cls: type, f: dataclasses.Field[Any]) -> type | None:
+    """The config dataclass a field holds (its annotation, else its default's type), or None."""
+    kind = _field_type_of(cls, f.name)
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
+        return kind
+    if f.default_factory is not dataclasses.MISSING:
+        default = f.default_factory()
+        if dataclasses.is_dataclass(default):
+            return type(default)
+    return None
+
+
+def from_dict(cls: type[ConfigT], d: Mapping[str, Any], prefix: str = "") -> ConfigT:
+    """A config dataclass rebuilt from a mapping of its fields; missing fields keep their defaults.
+
+    The inverse of a config's ``to_dict`` (a JSON round trip included): a nested config given as a
+    mapping is rebuilt the same way, and a list becomes a tuple where the field is a tuple.
+
+    Args:
+        cls: the config dataclass.
+        d: field name -> value.
+        prefix: the dotted path of ``d`` in an enclosing config (for the messages).
+
+    Raises:
+        ConfigError: a field ``cls`` does not have, named with the fields it has (a field under an
+            old name in ``cls.RENAMED_FIELDS`` names the new one; one in ``cls.REMOVED_FIELDS`` says
+            why it went), or a value the config's checks refuse.
+    """
+    where = f" (in {prefix.rstrip('.')!r})" if prefix else ""
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"{cls.__name__}{where}: a config is a mapping of its fields, got {d!r}")
+    known = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = [name for name in d if name not in known]
+    gone = {**getattr(cls, "RENAMED_FIELDS", {}), **getattr(cls, "REMOVED_FIELDS", {})}
+    old = [name for name in unknown if name in gone]
+    if old or len(unknown) == 1:
+        raise _unknown_field(cls, (old or unknown)[0], known, where)
+    if unknown:
+        names = ", ".join(repr(name) for name in unknown)
+        raise ConfigError(f"{cls.__name__} has no fields {names}{where}; fields: {', '.join(known)}")
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if f.name not in d:
+            continue
+        value = d[f.name]
+        nested = _nested_config_type(cls, f) if isinstance(value, Mapping) else None
+        if nested is not None:
+            value = from_dict(nested, value, f"{prefix}{f.name}.")
+        elif isinstance(value, list) and _is_tuple_field(cls, f):
+            value = tuple(value)
+        values[f.name] = value
+    try:
+        return cls(**values)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{cls.__name__}{where}: {err}") from err
+
+
+class FromDict:
+    """Mixin of a config dataclass: its ``from_dict`` is :func:`from_dict` (unknown fields refused)."""
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        """The config of a ``to_dict`` result (or of a partial mapping: missing fields keep their defaults).
+
+        Raises:
+            ConfigError: a field this config does not have (named, with the ones it has; an old
+                name names the new one or why it went), or a value its checks refuse.
+        """
+        return from_dict(cls, d)
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -157,25 +247,28 @@ def _accepts(annotation: Any, value: Any) -> tuple[bool, Any]:
     return True, value  # a mapping, a class of the project, ...: the config's own checks decide
 
 
-def _field_type(config: Any, name: str) -> Any:
+def _field_type_of(cls: type, name: str) -> Any:
     try:
-        return typing.get_type_hints(type(config))[name]
+        return typing.get_type_hints(cls)[name]
     except Exception:  # an annotation that does not resolve: no type check, the config's checks decide
         return Any
+
+
+def _field_type(config: Any, name: str) -> Any:
+    return _field_type_of(type(config), name)
+
+
+def _is_tuple_field(cls: type, f: dataclasses.Field[Any]) -> bool:
+    kind = _field_type_of(cls, f.name)
+    options = typing.get_args(kind) if typing.get_origin(kind) in (typing.Union, types.UnionType) else (kind,)
+    return any(o is tuple or typing.get_origin(o) is tuple for o in options) or isinstance(f.default, tuple)
 
 
 def _set(config: Any, path: list[str], value: Any, full: str) -> Any:
     known = {f.name for f in dataclasses.fields(config)}
     head = path[0]
-    renamed = getattr(type(config), "RENAMED_FIELDS", {}).get(head)
-    if head not in known and renamed is not None:
-        raise ConfigError(
-            f"{type(config).__name__} has no field {head!r} any more (in {full!r}): it is called {renamed!r} now"
-        )
     if head not in known:
-        raise ConfigError(
-            f"{type(config).__name__} has no field {head!r} (in {full!r}); fields: {', '.join(field_names(config))}"
-        )
+        raise _unknown_field(type(config), head, field_names(config), f" (in {full!r})")
     current = getattr(config, head)
     if len(path) > 1:
         if not dataclasses.is_dataclass(current):

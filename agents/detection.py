@@ -45,6 +45,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.configs import FromDict
 from agents.modules import DirectTensorDictModule
 from slice_env.labels import BOX_KINDS, FIRST_SLICE_LABEL, LABEL_HELD_PIECE, LABEL_KNIFE, LABEL_TONGS
 
@@ -59,7 +60,7 @@ IOU_MATCH_THRESHOLD = 0.5
 
 
 @dataclass(frozen=True)
-class DetectorConfig:
+class DetectorConfig(FromDict):
     """Architecture of the segmentation net and the box-extraction rules."""
 
     channels: tuple[int, ...] = (8, 16, 32, 64, 96)
@@ -102,7 +103,7 @@ class DetectorConfig:
         return 2 ** (len(self.channels) - 1)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict; ``DetectorConfig(**d)`` inverts it."""
+        """JSON-ready dict; ``from_dict`` inverts it."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 

@@ -47,6 +47,7 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
+from agents.configs import FromDict
 from agents.detection import DETECTOR_CLASSES
 from agents.modules import DirectTensorDictModule
 from slice_env.labels import NOMINAL_LENGTH_M, VEGETABLES, VegetableType
@@ -74,7 +75,7 @@ def nominal_length_m(vegetable: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class EmbeddingConfig:
+class EmbeddingConfig(FromDict):
     """Architecture of psi and its heads, and how boxes are cropped."""
 
     crop_size: int = 64
@@ -158,7 +159,7 @@ class EmbeddingConfig:
         return 3 if self.object_channel == "none" else 4
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict; ``EmbeddingConfig(**d)`` inverts it."""
+        """JSON-ready dict; ``from_dict`` inverts it."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 

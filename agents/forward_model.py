@@ -41,6 +41,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn, special
 
+from agents.configs import FromDict
 from agents.embedding import OrdinalSliceHead
 from slice_env.labels import VegetableType
 from slice_env.scene import NUM_SLICE_POOL
@@ -65,7 +66,7 @@ def thickness_to_action(thickness_m: torch.Tensor | float) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class ForwardConfig:
+class ForwardConfig(FromDict):
     """Architecture of phi."""
 
     embedding_dim: int = 128
@@ -91,7 +92,7 @@ class ForwardConfig:
             raise ValueError(f"end_model must be one of {self.END_MODELS}, got {self.end_model!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict; ``ForwardConfig(**d)`` inverts it."""
+        """JSON-ready dict; ``from_dict`` inverts it."""
         return asdict(self)
 
 

@@ -36,6 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.configs import FromDict
 from agents.detection import DETECTOR_CLASSES
 from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 
@@ -48,7 +49,7 @@ _NOMINAL = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(V
 
 
 @dataclass(frozen=True)
-class LengthConfig:
+class LengthConfig(FromDict):
     """Architecture of the cuttable-length net."""
 
     inputs: tuple[str, ...] = LENGTH_INPUTS
@@ -88,7 +89,7 @@ class LengthConfig:
         return [DETECTOR_CLASSES.index(name) for name in self.inputs]
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict; ``LengthConfig(**d)`` inverts it."""
+        """JSON-ready dict; ``from_dict`` inverts it."""
         d = asdict(self)
         d["inputs"], d["channels"] = list(self.inputs), list(self.channels)
         return d

@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from agents.checkpoints import read_stage
-from agents.configs import apply_overrides
+from agents.configs import FromDict, apply_overrides
 from agents.data import CollectConfig, collect_dataset, load_dataset, manifest_rows, read_manifest
 from agents.progress import Progress
 from agents.training import DetectorTrainConfig, EmbeddingTrainConfig, StageResult, train_detector, train_embedding
@@ -34,7 +34,7 @@ from agents.training.length import LengthTrainConfig, train_length
 
 
 @dataclass(frozen=True)
-class PipelineConfig:
+class PipelineConfig(FromDict):
     """The configs of the five steps."""
 
     collect: CollectConfig = field(default_factory=CollectConfig)

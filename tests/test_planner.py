@@ -243,7 +243,7 @@ def test_a_setting_the_planner_does_not_have_is_named(removed: str, tmp_path) ->
     from agents.planner import make_benchmark_agent
 
     saved = {**PlannerConfig(candidates=64, elites=8).to_dict(), removed: 1.0}
-    with pytest.raises(ConfigError, match=rf"PlannerConfig has no setting \['{removed}'\]; its settings: horizon, "):
+    with pytest.raises(ConfigError, match=rf"PlannerConfig has no field '{removed}'; fields: horizon, "):
         PlannerConfig.from_dict(saved)
     path = tmp_path / "agent.json"
     path.write_text(

@@ -12,12 +12,12 @@ import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from agents.configs import FromDict
 from slice_env.task import ACTION_HIGH_M as _ACTION_HIGH_M
 from slice_env.task import ACTION_LOW_M as _ACTION_LOW_M
 
@@ -26,7 +26,7 @@ _SPLIT_TAG = 0x5B1175  # entropy word that separates the split draw from the dem
 
 
 @dataclass(frozen=True)
-class CollectConfig:
+class CollectConfig(FromDict):
     """How the slicing dataset is collected (defaults: the paper's dataset, III.C)."""
 
     n_cucumber_demos: int = 100
@@ -223,15 +223,6 @@ class CollectConfig:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists); ``from_dict`` inverts it."""
         return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> CollectConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown CollectConfig fields {sorted(unknown)}; known: {sorted(known)}")
-        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # JSON values
-        return cls(**fields)
 
     def fingerprint(self) -> str:
         """sha256 of the canonical JSON of the config (identifies shards of the same collection)."""

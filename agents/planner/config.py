@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
-from agents.configs import ConfigError, require_ints
+from agents.configs import FromDict, require_ints
 from agents.forward_model import LatentReward
 
 ADAPTATION_PRIOR_STD = 0.05
@@ -17,7 +16,7 @@ adaptation's ``"thickness"`` signal."""
 
 
 @dataclass(frozen=True)
-class PlannerConfig:
+class PlannerConfig(FromDict):
     """The latent CEM planner's and the adaptation's settings."""
 
     horizon: int = 5
@@ -107,20 +106,3 @@ class PlannerConfig:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``from_dict`` inverts it."""
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> PlannerConfig:
-        """The config of a ``to_dict`` result (missing fields keep their defaults).
-
-        Raises:
-            agents.configs.ConfigError: a field this config does not have (one that was removed,
-                or a typo), naming the fields it has; or a value its checks refuse.
-        """
-        known = [f.name for f in fields(cls)]
-        unknown = sorted(set(d) - set(known))
-        if unknown:
-            raise ConfigError(f"PlannerConfig has no setting {unknown}; its settings: {', '.join(known)}")
-        try:
-            return cls(**dict(d))
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"PlannerConfig: {err}") from err

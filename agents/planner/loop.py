@@ -46,7 +46,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from agents.configs import require_ints
+from agents.configs import FromDict, require_ints
 from agents.data import CollectConfig, append_episodes, load_dataset, make_env, manifest_rows, record_episode
 from agents.pipeline import PipelineResult
 from agents.planner.agent import LatentCEMAgent
@@ -69,7 +69,7 @@ LONGEST_EPISODE = NUM_SLICE_POOL
 
 
 @dataclass(frozen=True)
-class LoopConfig:
+class LoopConfig(FromDict):
     """The model-based loop's settings (``latent_cem``'s ``loop.*``)."""
 
     rounds: int = 0

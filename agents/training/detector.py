@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 
+from agents.configs import FromDict, from_dict
 from agents.detection import (
     IGNORE_INDEX,
     NUM_DETECTOR_CLASSES,
@@ -52,7 +53,7 @@ DETECTOR_SCORED_KINDS = ("held_piece", "new_slice")
 
 # ---------------------------------------------------------------------------------------- config
 @dataclass(frozen=True)
-class DetectorTrainConfig:
+class DetectorTrainConfig(FromDict):
     """How the detector's segmentation net is trained."""
 
     epochs: int = 40
@@ -91,7 +92,7 @@ class DetectorTrainConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.model, Mapping):
-            object.__setattr__(self, "model", DetectorConfig(**self.model))
+            object.__setattr__(self, "model", from_dict(DetectorConfig, self.model, "model."))
         check_common_config(self)
         if not 0.0 <= self.color_jitter < 1.0:
             raise ValueError(f"color_jitter must be in [0, 1), got {self.color_jitter!r}")
@@ -105,11 +106,6 @@ class DetectorTrainConfig:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["model"] = self.model.to_dict()
         return d
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> DetectorTrainConfig:
-        """The config of a ``to_dict`` result (or of a partial dict: missing fields keep their defaults)."""
-        return cls(**dict(d))
 
 
 # ---------------------------------------------------------------------------------------- data and loss

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 
 from agents.checkpoints import BEST_NAME, load_detector, model_fingerprint
+from agents.configs import FromDict, from_dict
 from agents.detection import HELD_PIECE, NEW_SLICE, SINGLE_BOX_KINDS, BoxDetector, SegmentationNet
 from agents.embedding import (
     LOG_CLASS_BOUNDARIES,
@@ -62,7 +63,7 @@ HELD_PIECE_SAMPLE, SLICE_SAMPLE = 0, 1
 
 # ---------------------------------------------------------------------------------------- config
 @dataclass(frozen=True)
-class EmbeddingTrainConfig:
+class EmbeddingTrainConfig(FromDict):
     """How the thickness embedding network psi and its heads are trained."""
 
     epochs: int = 60
@@ -112,7 +113,7 @@ class EmbeddingTrainConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.model, Mapping):
-            object.__setattr__(self, "model", EmbeddingConfig(**self.model))
+            object.__setattr__(self, "model", from_dict(EmbeddingConfig, self.model, "model."))
         check_common_config(self)
         if not 0.0 <= self.color_jitter < 1.0:
             raise ValueError(f"color_jitter must be in [0, 1), got {self.color_jitter!r}")
@@ -132,11 +133,6 @@ class EmbeddingTrainConfig:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["model"] = self.model.to_dict()
         return d
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> EmbeddingTrainConfig:
-        """The config of a ``to_dict`` result (or of a partial dict: missing fields keep their defaults)."""
-        return cls(**dict(d))
 
 
 # ---------------------------------------------------------------------------------------- samples

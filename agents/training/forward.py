@@ -61,6 +61,7 @@ from agents.checkpoints import (
     model_fingerprint,
     read_stage,
 )
+from agents.configs import FromDict, from_dict
 from agents.detection import SegmentationNet
 from agents.embedding import EmbeddingModel
 from agents.forward_model import ForwardConfig, ForwardModel
@@ -84,7 +85,7 @@ from agents.training.sequences import ForwardSequences, SequenceCache, forward_s
 
 
 @dataclass(frozen=True)
-class ForwardTrainConfig:
+class ForwardTrainConfig(FromDict):
     """How the forward model phi is trained."""
 
     epochs: int = 40
@@ -139,7 +140,7 @@ class ForwardTrainConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.model, Mapping):
-            object.__setattr__(self, "model", ForwardConfig(**self.model))
+            object.__setattr__(self, "model", from_dict(ForwardConfig, self.model, "model."))
         check_common_config(self)
         if self.boxes not in BOX_SOURCES:
             raise ValueError(f"boxes must be one of {BOX_SOURCES}, got {self.boxes!r}")
@@ -164,21 +165,6 @@ class ForwardTrainConfig:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["model"] = self.model.to_dict()
         return d
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> ForwardTrainConfig:
-        """The config of a ``to_dict`` result (or of a partial dict: missing fields keep their defaults).
-
-        Raises:
-            ValueError: a field under its old name (``RENAMED_FIELDS``), naming the new one.
-        """
-        for old, new in cls.RENAMED_FIELDS.items():
-            if old in d:
-                raise ValueError(f"{cls.__name__} has no field {old!r} any more: it is called {new!r} now")
-        for old, why in cls.REMOVED_FIELDS.items():
-            if old in d:
-                raise ValueError(f"{cls.__name__} has no field {old!r} any more: {why}")
-        return cls(**dict(d))
 
 
 FULL_SEQUENCE = 10**6

@@ -28,6 +28,7 @@ import torch
 from tensordict import TensorDictBase
 
 from agents.checkpoints import BEST_NAME, load_detector, model_fingerprint
+from agents.configs import FromDict, from_dict
 from agents.detection import BoxDetector, SegmentationNet, segmentation_targets
 from agents.length import LengthConfig, LengthNet, fit_std_scale, gaussian_nll, length_error_summary
 from agents.progress import Progress
@@ -49,7 +50,7 @@ from slice_env.labels import VEGETABLES, VegetableType
 
 
 @dataclass(frozen=True)
-class LengthTrainConfig:
+class LengthTrainConfig(FromDict):
     """How the cuttable-length net is trained."""
 
     epochs: int = 150
@@ -79,7 +80,7 @@ class LengthTrainConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.model, Mapping):
-            object.__setattr__(self, "model", LengthConfig(**self.model))
+            object.__setattr__(self, "model", from_dict(LengthConfig, self.model, "model."))
         check_common_config(self)
         if self.probabilities not in BOX_SOURCES:
             raise ValueError(f"probabilities must be one of {BOX_SOURCES}, got {self.probabilities!r}")
@@ -91,11 +92,6 @@ class LengthTrainConfig:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["model"] = self.model.to_dict()
         return d
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> LengthTrainConfig:
-        """The config of a ``to_dict`` result (missing fields keep their defaults)."""
-        return cls(**dict(d))
 
 
 @dataclass
