@@ -19,13 +19,14 @@ informational, no loader reads it; files written before it existed lack it). ``l
 ``embedding_model_config`` when it fine-tuned psi). Inference loads ``best.pt``.
 
 Writes are atomic (``save_checkpoint``). Reads check everything (``read_checkpoint``) and raise
-``CheckpointError`` naming the file, the problem and the command that writes a good one. The
-loaders read each file once and build the models from it: ``read_stage`` (one stage's ``best.pt``
-as a ``Checkpoint``), ``load_detector``, ``load_embedding_model``, ``load_forward_model``, and for
-the pieces that need several stages ``load_perception_models`` and ``load_planner_models``, which
-also refuse a stage that was trained on another model than the one beside it now. A file loads
-onto the CPU first (``map_location``: one written on a GPU loads on a machine without one), and
-each loader moves its models to its ``device`` argument (the CPU by default).
+``CheckpointError`` naming the file and the problem, with the stage whose training writes a good one
+(its ``stage``; the command line words the command). The loaders read each file once and build
+the models from it: ``read_stage`` (one stage's ``best.pt`` as a ``Checkpoint``), ``load_detector``,
+``load_embedding_model``, ``load_forward_model``, and for the pieces that need several stages
+``load_perception_models`` and ``load_planner_models``, which also refuse a stage that was trained
+on another model than the one beside it now. A file loads onto the CPU first (``map_location``: one
+written on a GPU loads on a machine without one), and each loader moves its models to its
+``device`` argument (the CPU by default).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from agents.data import manifest_fingerprint
 from agents.detection import DetectorConfig, SegmentationNet
 from agents.devices import device_record
 from agents.embedding import EmbeddingConfig, EmbeddingModel
+from agents.errors import FixableError
 from agents.forward_model import ForwardConfig, ForwardModel
 from agents.length import LengthConfig, LengthNet
 from slice_env.atomic import atomic_write
@@ -55,31 +57,24 @@ CHECKPOINT_FORMAT = "slice-bench/checkpoint"
 CHECKPOINT_VERSIONS: dict[str, int] = {"detector": 1, "embedding": 2, "length": 1, "forward": 3}
 """The format version of each stage's checkpoints. It goes up with every change to what a stage's
 file holds: its model's layers (the state dict), its config's fields, or its entries; a file of
-another version is refused with the retrain command, unless ``EXACT_UPGRADES`` reads it as the same model. Embedding version 2: no
-``remaining_length_head``. Forward version 2: phi without the ``end_out`` layer,
+another version is refused (the stage must be trained again), unless ``EXACT_UPGRADES`` reads it as
+the same model. Embedding version 2: no ``remaining_length_head``. Forward version 2: phi without the ``end_out`` layer,
 ``teacher_forcing_fraction``, a fine-tuned psi stored as ``embedding_model``. Forward version 3:
 phi's end model reads the cuttable length off the length stage (``end_model="estimate"``, no
 ``cuttable_out`` head) and holds the cuts' execution error (``cut_offset_m``, ``cut_std_m``)."""
 LAST_NAME, BEST_NAME, LOG_NAME = "last.pt", "best.pt", "log.csv"
-RETRAIN_HINTS: dict[str, str] = {
-    "detector": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage detector`",
-    "embedding": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage embedding`",
-    "length": "retrain it with `slice-bench train-embedding --data DIR --out CKPT_DIR --stage length`",
-    "forward": "retrain it with `slice-bench train-forward --data DIR --checkpoint CKPT_DIR`",
-}
-"""The command that writes each stage's checkpoints, for error messages."""
-
 ConfigT = TypeVar("ConfigT")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(FixableError, ValueError):
     """A checkpoint cannot be used: missing, corrupt, truncated, foreign, of another version or
-    config, or trained on other models than the ones beside it."""
+    config, or trained on other models than the ones beside it.
 
-
-def retrain_hint(kind: str) -> str:
-    """How to (re)write a stage's checkpoint."""
-    return RETRAIN_HINTS.get(kind, "retrain it")
+    Its ``stage`` is the stage whose training writes a good one, ``path`` the file (or stage
+    folder), ``overwritable`` says that training the stage again over what is there fixes it;
+    a refused resume has ``resumable`` and the differing settings in ``conflicts`` (see
+    ``agents.errors.FixableError``).
+    """
 
 
 # ---------------------------------------------------------------------------------------- fingerprints
@@ -130,7 +125,10 @@ def check_upstream(path: Any, stored: Mapping[str, str] | None, current: Mapping
         names = " and ".join(changed)
         raise CheckpointError(
             f"{path}: this {kind} stage was trained on another {names} than the one in its CKPT_DIR now (it was "
-            f"retrained since): train the {kind} stage again with --overwrite"
+            f"retrained since): the {kind} stage must be trained again",
+            path=path,
+            stage=kind,
+            overwritable=True,
         )
 
 
@@ -200,21 +198,25 @@ def read_checkpoint(path: str | Path, kind: str, allow_version_mismatch: bool = 
             project, of another stage, or of another format or project version.
     """
     path = Path(path)
-    hint = retrain_hint(kind)
     if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file; {hint}, or give the right --checkpoint")
+        raise CheckpointError(f"{path}: no such checkpoint file", path=path, stage=kind)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - zip, pickle and EOF errors all mean the same here
         raise CheckpointError(
             f"{path}: unreadable, the file is corrupt or truncated ({type(err).__name__}: {err}); "
-            f"delete it and {hint} (with --resume a corrupt last.pt cannot be continued)"
+            "a corrupt last.pt cannot be resumed either",
+            path=path,
+            stage=kind,
+            overwritable=True,
         ) from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(
             f"{path}: not a slice-bench checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r}); "
-            f"point to a CKPT_DIR written by slice-bench's training commands, or {hint}"
+            "point to a CKPT_DIR written by slice-bench's training",
+            path=path,
+            stage=kind,
         )
     if payload.get("kind") != kind:
         raise CheckpointError(
@@ -228,18 +230,26 @@ def read_checkpoint(path: str | Path, kind: str, allow_version_mismatch: bool = 
     if payload.get("format_version") != expected:
         raise CheckpointError(
             f"{path}: a {kind} checkpoint of format version {payload.get('format_version')!r}, this code reads "
-            f"version {expected} (the stage's model or file changed since it was written); {hint} with this "
-            "version of slice-bench"
+            f"version {expected} (the stage's model or file changed since it was written): the stage must be "
+            "trained again with this version of slice-bench",
+            path=path,
+            stage=kind,
+            overwritable=True,
         )
     for key in ("config", "versions", "epoch", "model_state"):
         if key not in payload:
-            raise CheckpointError(f"{path}: incomplete checkpoint, no {key!r}; {hint}")
+            raise CheckpointError(
+                f"{path}: incomplete checkpoint, no {key!r}", path=path, stage=kind, overwritable=True
+            )
     ours = package_versions(("slice-bench",))["slice-bench"]
     theirs = payload["versions"].get("slice-bench") if isinstance(payload["versions"], dict) else None
     if theirs != ours and not allow_version_mismatch:
         raise CheckpointError(
-            f"{path}: written by slice-bench {theirs!r}, this is {ours!r}; {hint}, "
-            "or load with allow_version_mismatch=True if the model code did not change"
+            f"{path}: written by slice-bench {theirs!r}, this is {ours!r} (allow_version_mismatch=True loads it "
+            "if the model code did not change)",
+            path=path,
+            stage=kind,
+            overwritable=True,
         )
     return payload
 
@@ -250,7 +260,10 @@ def _embedding_v1_to_v2(path: Path, payload: dict[str, Any]) -> dict[str, Any]:
     if model.pop("remaining_length_head", False):
         raise CheckpointError(
             f"{path}: an embedding checkpoint of format version 1 with remaining_length_head=true, a head that "
-            f"version 2 no longer has; {retrain_hint('embedding')} with this version of slice-bench"
+            "version 2 no longer has: the stage must be trained again with this version of slice-bench",
+            path=path,
+            stage="embedding",
+            overwritable=True,
         )
     warnings.warn(
         f"{path}: an embedding checkpoint of format version 1, read as version 2 (the same model: version 2 "
@@ -286,7 +299,10 @@ def config_from_payload(payload: Mapping[str, Any], cls: type[ConfigT], path: Pa
         return cls.from_dict(payload["config"])  # type: ignore[attr-defined]
     except (TypeError, ValueError) as err:
         raise CheckpointError(
-            f"{path}: its config is not a valid {cls.__name__} ({err}); it was written by other code: retrain"
+            f"{path}: its config is not a valid {cls.__name__} ({err}); it was written by other code",
+            path=path,
+            stage=payload.get("kind"),
+            overwritable=True,
         ) from err
 
 
@@ -302,13 +318,17 @@ def config_diff(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = ""
     return diffs
 
 
-def load_state(module: nn.Module, state: Mapping[str, Any], path: Path) -> None:
-    """``load_state_dict(strict=True)``, with a ``CheckpointError`` when the weights do not fit."""
+def load_state(module: nn.Module, state: Mapping[str, Any], path: Path, stage: str | None = None) -> None:
+    """``load_state_dict(strict=True)``, with a ``CheckpointError`` when the weights do not fit
+    (naming ``stage``, the checkpoint's, as the one to train again)."""
     try:
         module.load_state_dict(state, strict=True)
     except (RuntimeError, KeyError, TypeError) as err:
         raise CheckpointError(
-            f"{path}: the stored weights do not fit the stored config (mismatched checkpoint: {err}); retrain"
+            f"{path}: the stored weights do not fit the stored config (mismatched checkpoint: {err})",
+            path=path,
+            stage=stage,
+            overwritable=True,
         ) from err
 
 
@@ -360,8 +380,10 @@ class Checkpoint:
             return from_dict(cls, dict(self.config.get("model") or {}))
         except (TypeError, ValueError) as err:
             raise CheckpointError(
-                f"{self.path}: its model config is not a valid {cls.__name__} ({err}); it was written by other "
-                f"code: {retrain_hint(self.kind)}"
+                f"{self.path}: its model config is not a valid {cls.__name__} ({err}); it was written by other code",
+                path=self.path,
+                stage=self.kind,
+                overwritable=True,
             ) from err
 
 
@@ -387,14 +409,14 @@ class ForwardBundle(nn.Module):
 def detector_from(checkpoint: Checkpoint, device: torch.device | str = "cpu") -> SegmentationNet:
     """The detector net (eval mode, on ``device``) of a detector checkpoint."""
     net = SegmentationNet(checkpoint.model_config(DetectorConfig))
-    load_state(net, checkpoint.payload["model_state"], checkpoint.path)
+    load_state(net, checkpoint.payload["model_state"], checkpoint.path, checkpoint.kind)
     return net.to(device).eval()
 
 
 def embedding_model_from(checkpoint: Checkpoint, device: torch.device | str = "cpu") -> EmbeddingModel:
     """psi and its heads (eval mode, on ``device``) of an embedding checkpoint."""
     model = EmbeddingModel(checkpoint.model_config(EmbeddingConfig))
-    load_state(model, checkpoint.payload["model_state"], checkpoint.path)
+    load_state(model, checkpoint.payload["model_state"], checkpoint.path, checkpoint.kind)
     return model.to(device).eval()
 
 
@@ -407,17 +429,22 @@ def forward_models_from(
         stored = checkpoint.payload.get("embedding_model_config")
         if not isinstance(stored, Mapping):
             raise CheckpointError(
-                f"{checkpoint.path}: a fine-tuned psi without its config; {retrain_hint('forward')} --overwrite"
+                f"{checkpoint.path}: a fine-tuned psi without its config",
+                path=checkpoint.path,
+                stage="forward",
+                overwritable=True,
             )
         try:
             embedding = EmbeddingModel(EmbeddingConfig.from_dict(stored))
         except (TypeError, ValueError) as err:
             raise CheckpointError(
-                f"{checkpoint.path}: its fine-tuned psi's config is not a valid EmbeddingConfig ({err}); "
-                f"{retrain_hint('forward')}"
+                f"{checkpoint.path}: its fine-tuned psi's config is not a valid EmbeddingConfig ({err})",
+                path=checkpoint.path,
+                stage="forward",
+                overwritable=True,
             ) from err
     bundle = ForwardBundle(ForwardModel(checkpoint.model_config(ForwardConfig)), embedding)
-    load_state(bundle, checkpoint.payload["model_state"], checkpoint.path)
+    load_state(bundle, checkpoint.payload["model_state"], checkpoint.path, checkpoint.kind)
     bundle.to(device)
     return bundle.forward_model.eval(), None if embedding is None else embedding.eval()
 
@@ -432,7 +459,7 @@ def load_detector(
 def length_net_from(checkpoint: Checkpoint, device: torch.device | str = "cpu") -> LengthNet:
     """The cuttable-length net (eval mode, on ``device``, its calibration included) of a length checkpoint."""
     net = LengthNet(checkpoint.model_config(LengthConfig))
-    load_state(net, checkpoint.payload["model_state"], checkpoint.path)
+    load_state(net, checkpoint.payload["model_state"], checkpoint.path, checkpoint.kind)
     return net.to(device).eval()
 
 
@@ -545,7 +572,9 @@ def load_planner_models(
     if perception.length is None:
         raise CheckpointError(
             f"{Path(checkpoint_dir) / 'length'}: no cuttable-length net, which the planner reads the end of the "
-            f"piece with; {retrain_hint('length')}"
+            "piece with",
+            path=Path(checkpoint_dir) / "length",
+            stage="length",
         )
     current = {"embedding": model_fingerprint(perception.embedding_model.state_dict())}
     if "detector" in forward.upstream:

@@ -149,16 +149,21 @@ def test_killed_collection_leaves_partial_and_resume_is_exact(base_dir, tmp_path
     partial = partial_path(out)
     assert not out.exists() and partial.is_dir()
     assert sorted(p.name for p in (partial / "shards").iterdir()) == ["demo_00000", "demo_00001"]
-    with pytest.raises(IncompleteDatasetError, match="--resume"):
+    # The errors say what fixes them (the command line words them as --resume, --overwrite).
+    with pytest.raises(IncompleteDatasetError, match="incomplete collection") as err:
         load_dataset(out)
-    with pytest.raises(IncompleteDatasetError, match="--resume"):
+    assert (err.value.stage, err.value.path, err.value.resumable) == ("collect", out, True)
+    with pytest.raises(IncompleteDatasetError, match="incomplete") as err:
         load_dataset(partial)
+    assert (err.value.path, err.value.resumable) == (out, True)
     # Not resuming must not silently throw the finished demonstrations away ...
-    with pytest.raises(IncompleteDatasetError, match="--resume"):
+    with pytest.raises(IncompleteDatasetError, match="an interrupted collection exists") as err:
         collect_dataset(out, TINY, progress=False)
+    assert (err.value.path, err.value.resumable, err.value.overwritable) == (out, True, True)
     # ... and resuming with another configuration is refused.
-    with pytest.raises(DatasetError, match="image_size"):
+    with pytest.raises(DatasetError, match="image_size") as err:
         collect_dataset(out, dataclasses.replace(TINY, image_size=32), resume=True, progress=False)
+    assert err.value.conflicts == ("image_size",) and err.value.overwritable
 
     (partial / "shards" / ".demo_00002.tmp").mkdir()  # a shard torn mid-write
     assert collect_dataset(out, TINY, resume=True, progress=False) == out
@@ -187,8 +192,9 @@ def test_kill_between_manifest_and_rename_resumes(tmp_path, monkeypatch):
 
 
 def test_existing_dataset_not_overwritten_without_flag(base_dir):
-    with pytest.raises(DatasetError, match="--overwrite"):
+    with pytest.raises(DatasetError, match="a dataset already exists") as err:
         collect_dataset(base_dir, TINY, progress=False)
+    assert (err.value.path, err.value.overwritable, err.value.resumable) == (base_dir, True, False)
     # resume on a complete dataset of the same config is a no-op
     assert collect_dataset(base_dir, TINY, resume=True, progress=False) == base_dir
 
@@ -470,8 +476,10 @@ def record_target(env) -> int:
 
 # ------------------------------------------------------------------------------ errors
 def test_missing_directory(tmp_path):
-    with pytest.raises(DatasetError, match="slice-bench collect"):
+    with pytest.raises(DatasetError, match="no dataset at") as err:
         load_dataset(tmp_path / "nothing")
+    assert (err.value.stage, err.value.path) == ("collect", tmp_path / "nothing")
+    assert not (err.value.resumable or err.value.overwritable)
 
 
 def test_read_manifest(base_dir, ds, tmp_path):
@@ -492,8 +500,9 @@ def test_read_manifest(base_dir, ds, tmp_path):
 
 def test_directory_with_shards_but_no_manifest(tmp_path):
     (tmp_path / "ds" / "shards" / "demo_00000").mkdir(parents=True)
-    with pytest.raises(IncompleteDatasetError, match="--resume"):
+    with pytest.raises(IncompleteDatasetError, match="shards but no manifest") as err:
         load_dataset(tmp_path / "ds")
+    assert err.value.resumable
 
 
 def test_foreign_manifest(tmp_path):
@@ -514,8 +523,9 @@ def test_tampered_data_file_is_corrupt(base_dir, tmp_path):
     raw = bytearray(target.read_bytes())
     raw[0] ^= 0xFF
     target.write_bytes(bytes(raw))
-    with pytest.raises(CorruptDatasetError, match=r"corrupt.*commanded_thickness_m\.memmap.*--overwrite"):
+    with pytest.raises(CorruptDatasetError, match=r"corrupt.*commanded_thickness_m\.memmap") as err:
         load_dataset(copy)
+    assert (err.value.path, err.value.overwritable) == (copy, True)
 
 
 def test_version_mismatch(base_dir, tmp_path):

@@ -200,5 +200,6 @@ def test_detector_training_is_deterministic_and_resumes_exactly(dataset, tmp_pat
     assert resumed.epochs_trained == 1 and resumed.epochs_total == 2
     assert all(torch.equal(a[k], c[k]) for k in a), "an interrupted and resumed run differs from a straight one"
     assert (tmp_path / "c" / "detector" / "log.csv").read_text().count("\n") == 3
-    with pytest.raises(TrainingError, match="--resume"):
+    with pytest.raises(TrainingError, match="already holds a training run") as err:
         train_detector(dataset, tmp_path / "a", config, progress=False)
+    assert (err.value.stage, err.value.resumable, err.value.overwritable) == ("detector", True, True)

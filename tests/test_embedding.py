@@ -341,8 +341,10 @@ def test_training_is_deterministic_and_resume_continues_exactly(dataset, tmp_pat
     assert (tmp_path / "c" / "embedding" / "log.csv").read_text().count("\n") == 4
     # A finished run resumes to nothing; without --resume or --overwrite it is refused.
     assert train_embedding(dataset, tmp_path / "a", _config(), resume=True, progress=False).epochs_trained == 0
-    with pytest.raises(TrainingError, match="--resume"):
+    with pytest.raises(TrainingError, match="already holds a training run") as err:
         train_embedding(dataset, tmp_path / "a", _config(), progress=False)
+    assert (err.value.path, err.value.stage) == (tmp_path / "a" / "embedding", "embedding")
+    assert err.value.resumable and err.value.overwritable
 
 
 # ---------------------------------------------------------------------------------------- bad checkpoints
@@ -351,8 +353,9 @@ def test_clear_errors_on_bad_checkpoints(dataset, trained, tmp_path) -> None:
     best = out / "embedding" / "best.pt"
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(best.read_bytes()[:1000])
-    with pytest.raises(CheckpointError, match=r"truncated\.pt: unreadable, the file is corrupt or truncated.*retrain"):
+    with pytest.raises(CheckpointError, match=r"truncated\.pt: unreadable, the file is corrupt or truncated") as err:
         load_embedding_model(truncated)
+    assert (err.value.path, err.value.stage, err.value.overwritable) == (truncated, "embedding", True)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint at all")
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
@@ -505,5 +508,6 @@ def test_a_version_1_checkpoint_without_the_removed_head_reads_as_the_same_model
     with_head = tmp_path / "v1_head.pt"
     v1_model["remaining_length_head"] = True
     save_checkpoint(with_head, {**payload, "format_version": 1, "config": {**v1_config, "model": v1_model}})
-    with pytest.raises(CheckpointError, match="remaining_length_head=true.*retrain it"):
+    with pytest.raises(CheckpointError, match="remaining_length_head=true.*must be trained again") as err:
         load_embedding_model(with_head)
+    assert err.value.stage == "embedding"

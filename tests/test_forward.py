@@ -167,7 +167,7 @@ def test_the_terminal_value_is_the_best_split_of_what_is_left() -> None:
 def test_a_phi_checkpoint_with_end_out_is_refused_by_its_format(old: str, tmp_path) -> None:
     """A phi saved with an end layer the estimate's end model does not have (every phi of format
     version 2 had its ``cuttable_out``) is refused by the checkpoint's format check, with the
-    retrain command, not by the state dict's mismatch."""
+    stage to train again, not by the state dict's mismatch."""
     from agents.checkpoints import CheckpointError, checkpoint_payload, load_forward_model, save_checkpoint
 
     phi = ForwardModel(ForwardConfig(embedding_dim=16, hidden=32))
@@ -184,7 +184,7 @@ def test_a_phi_checkpoint_with_end_out_is_refused_by_its_format(old: str, tmp_pa
     path = save_checkpoint(tmp_path / "best.pt", payload)
     with pytest.raises(CheckpointError, match=expected) as err:
         load_forward_model(path)
-    assert "do not fit" not in str(err.value) and "slice-bench train-forward" in str(err.value)
+    assert "do not fit" not in str(err.value) and err.value.stage == "forward"
     # The same weights under the current format version reach the state dict, which names the mismatch.
     save_checkpoint(path, checkpoint_payload("forward", config, {}, {}, 1, state))
     with pytest.raises(CheckpointError, match=r"(?s)do not fit the stored config.*end_out"):
@@ -428,7 +428,7 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     veg = rows["vegetable"][made]
     for kind in (0, 1):
         assert float(phi.cut_offset_m[kind]) == pytest.approx(float(error[veg == kind].mean()), abs=1e-7)
-    # A checkpoint of an older format is refused, with its version, this code's and the retrain command.
+    # A checkpoint of an older format is refused, with its version, this code's and the stage to train again.
     version = CHECKPOINT_VERSIONS["forward"]
     payload = read_checkpoint(ckpt / "forward" / "best.pt", "forward")
     assert payload["format_version"] == version
@@ -437,9 +437,10 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     with pytest.raises(
         CheckpointError,
         match=rf"older\.pt: a forward checkpoint of format version {version - 1}, this code reads version "
-        rf"{version} .*slice-bench train-forward --data DIR --checkpoint CKPT_DIR",
-    ):
+        rf"{version} .*must be trained again",
+    ) as err:
         load_forward_model(older)
+    assert (err.value.stage, err.value.overwritable) == ("forward", True)
     with pytest.raises(CheckpointError, match=f"format version {version - 1}"):
         load_forward_model(older, allow_version_mismatch=True)  # that is about the package version only
     # Resume gives the uninterrupted run's weights.
@@ -461,8 +462,9 @@ def test_forward_stage_trains_resumes_and_loads(tmp_path) -> None:
     with pytest.raises(TrainingError, match="not the dataset psi .* was trained on"):
         train_forward(other_ds, ckpt, cfg, progress=False)
     train_embedding(ds, ckpt, EmbeddingTrainConfig(epochs=3, model=SMALL), overwrite=True, progress=False)
-    with pytest.raises(CheckpointError, match="trained on another embedding.*--overwrite"):
+    with pytest.raises(CheckpointError, match="trained on another embedding.*trained again") as err:
         train_forward(ds, ckpt, dataclasses.replace(cfg, epochs=5), resume=True, progress=False)
+    assert (err.value.stage, err.value.overwritable) == ("forward", True)
     # Every demonstration is used, the short ones too.
     seq = forward_sequences(ds.split("train"), EmbeddingModel(SMALL).eval(), None, "simulator")
     assert len(seq) == len(ds.split_demos("train")) and int(seq.mask.sum()) == int(ds.split("train").batch_size[0])

@@ -274,13 +274,14 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     train_detector(ds, tmp_path, DetectorTrainConfig(epochs=2, batch_size=8, model=net), progress=False)
     train_embedding(ds, tmp_path, EmbeddingTrainConfig(epochs=2, model=SMALL), progress=False)
     train_forward(ds, tmp_path, ForwardTrainConfig(epochs=2, model=ForwardConfig(hidden=16)), progress=False)
-    # The planner reads the end of the piece with the length net: without one, the retrain command.
+    # The planner reads the end of the piece with the length net: without one, the stage to train.
     from agents.checkpoints import CheckpointError
     from agents.length import LengthConfig
     from agents.training.length import LengthTrainConfig, train_length
 
-    with pytest.raises(CheckpointError, match="no cuttable-length net.*--stage length"):
+    with pytest.raises(CheckpointError, match="no cuttable-length net") as err:
         LatentCEMAgent.from_checkpoint(tmp_path)
+    assert err.value.stage == "length"
     small_length = LengthConfig(channels=(4, 8, 8), keypoints=4, hidden=16)
     train_length(ds, tmp_path, LengthTrainConfig(epochs=2, model=small_length), progress=False)
     agent = LatentCEMAgent.from_checkpoint(

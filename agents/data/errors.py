@@ -2,9 +2,25 @@
 
 from __future__ import annotations
 
+from typing import Any
 
-class DatasetError(ValueError):
-    """A dataset directory cannot be used (missing, incomplete, foreign, corrupt, wrong version) or written."""
+from agents.errors import FixableError
+
+
+class DatasetError(FixableError, ValueError):
+    """A dataset directory cannot be used (missing, incomplete, foreign, corrupt, wrong version) or written.
+
+    Its fields (``agents.errors.FixableError``): ``stage`` is ``"collect"``, the step that makes a
+    dataset; ``path`` the dataset directory ``DIR`` it is about (also where ``DIR.partial`` is
+    meant), what collecting writes; ``resumable``: an interrupted collection of it can be continued
+    (``collect_dataset(..., resume=True)``); ``overwritable``: collecting it again, discarding what
+    is there (``overwrite=True``), fixes it; ``conflicts``: the ``CollectConfig`` fields that differ
+    from those of the interrupted collection.
+    """
+
+    def __init__(self, message: str, **fields: Any) -> None:
+        fields.setdefault("stage", "collect")
+        super().__init__(message, **fields)
 
 
 class IncompleteDatasetError(DatasetError):

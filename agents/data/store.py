@@ -195,13 +195,18 @@ def _check_partial_config(partial: Path, config: CollectConfig) -> None:
         if _looks_partial(partial) or not any(partial.iterdir()):
             return
         raise DatasetError(
-            f"{partial} exists but is not a slicing-dataset build directory; remove it or choose another --out"
+            f"{partial} exists but is not a slicing-dataset build directory; it will not be deleted",
+            path=_out_of(partial),
         )
     try:
         meta = _read_json(meta_path)
         theirs = CollectConfig.from_dict(meta["config"])
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise DatasetError(f"{meta_path} is unreadable ({err}); rerun with --overwrite to start again") from err
+        raise DatasetError(
+            f"{meta_path} is unreadable ({err}): the interrupted collection cannot be resumed",
+            path=_out_of(partial),
+            overwritable=True,
+        ) from err
     if theirs != config:
         diff = {
             f.name: (getattr(theirs, f.name), getattr(config, f.name))
@@ -210,13 +215,18 @@ def _check_partial_config(partial: Path, config: CollectConfig) -> None:
         }
         described = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in diff.items())
         raise DatasetError(
-            f"cannot resume {partial}: it was started with another configuration ({described}); "
-            "resume with the same options, or pass --overwrite to discard it"
+            f"cannot resume {partial}: it was started with another configuration ({described})",
+            path=_out_of(partial),
+            resumable=True,
+            overwritable=True,
+            conflicts=diff,
         )
     if meta.get("env_version") != _env_version():
         raise DatasetVersionError(
             f"cannot resume {partial}: its shards were collected with env version {meta.get('env_version')}, "
-            f"this is {_env_version()}; pass --overwrite to start again"
+            f"this is {_env_version()}",
+            path=_out_of(partial),
+            overwritable=True,
         )
 
 
@@ -255,12 +265,10 @@ def open_build(out_dir: Path, config: CollectConfig, *, resume: bool, overwrite:
 
     if out_dir.exists():
         if not out_dir.is_dir():
-            raise DatasetError(f"{out_dir} exists and is not a directory; choose another --out")
+            raise DatasetError(f"{out_dir} exists and is not a directory", path=out_dir)
         ours = _is_our_manifest(out_dir)
         if not ours and any(out_dir.iterdir()):
-            raise DatasetError(
-                f"{out_dir} exists and is not a slicing dataset; it will not be deleted: choose another --out or remove it"
-            )
+            raise DatasetError(f"{out_dir} exists and is not a slicing dataset; it will not be deleted", path=out_dir)
         if ours and not overwrite:
             if resume:
                 try:
@@ -269,10 +277,7 @@ def open_build(out_dir: Path, config: CollectConfig, *, resume: bool, overwrite:
                     existing = None
                 if existing == config:
                     return None
-            raise DatasetError(
-                f"a dataset already exists at {out_dir}; pass --overwrite (overwrite=True) to replace it, "
-                "or choose another --out"
-            )
+            raise DatasetError(f"a dataset already exists at {out_dir}", path=out_dir, overwritable=True)
 
     if partial.exists():
         if not partial.is_dir():
@@ -282,11 +287,18 @@ def open_build(out_dir: Path, config: CollectConfig, *, resume: bool, overwrite:
             try:
                 data, manifest = open_dataset(partial, allow_partial=True)
             except DatasetError as err:
-                raise DatasetError(f"cannot resume {partial}: {err}; pass --overwrite to start again") from err
-            if CollectConfig.from_dict(manifest["config"]) != config:
+                raise DatasetError(f"cannot resume {partial}: {err}", path=out_dir, overwritable=True) from err
+            theirs = CollectConfig.from_dict(manifest["config"])
+            if theirs != config:
+                differ = [
+                    f.name for f in dataclasses.fields(config) if getattr(theirs, f.name) != getattr(config, f.name)
+                ]
                 raise DatasetError(
-                    f"cannot resume {partial}: it was built with another configuration; "
-                    "resume with the same options, or pass --overwrite to discard it"
+                    f"cannot resume {partial}: it was built with another configuration ({', '.join(differ)} differ)",
+                    path=out_dir,
+                    resumable=True,
+                    overwritable=True,
+                    conflicts=differ,
                 )
             del data
             _publish(partial, out_dir)
@@ -296,13 +308,15 @@ def open_build(out_dir: Path, config: CollectConfig, *, resume: bool, overwrite:
         elif overwrite:
             if not (_looks_partial(partial) or _is_our_manifest(partial) or not any(partial.iterdir())):
                 raise DatasetError(
-                    f"{partial} is not a slicing-dataset build directory; it will not be deleted: remove it"
+                    f"{partial} is not a slicing-dataset build directory; it will not be deleted", path=out_dir
                 )
             shutil.rmtree(partial)
         else:
             raise IncompleteDatasetError(
-                f"an interrupted collection exists at {partial}; pass --resume (resume=True) to continue it, "
-                "or --overwrite (overwrite=True) to discard it and start again"
+                f"an interrupted collection exists at {partial}",
+                path=out_dir,
+                resumable=True,
+                overwritable=True,
             )
     partial.mkdir(parents=True, exist_ok=True)
     (partial / _SHARDS).mkdir(exist_ok=True)
@@ -599,34 +613,33 @@ def open_dataset(
     """
     path = Path(path)
     _restore_interrupted_publish(path)
-    cmd_hint = f"`slice-bench collect --out {_out_of(path)}`"
+    out = _out_of(path)  # the collection's output: what collecting again (or resuming) writes
     if path.name.endswith(PARTIAL_SUFFIX) and not allow_partial:
         raise IncompleteDatasetError(
-            f"{path} is an incomplete (interrupted) collection, not a dataset: rerun collect with --resume "
-            f"({cmd_hint} --resume) and load {_out_of(path)}"
+            f"{path} is an incomplete (interrupted) collection, not a dataset: once the collection is resumed, "
+            f"load {out}",
+            path=out,
+            resumable=True,
         )
     if not path.exists():
         partial = partial_path(path)
         if partial.exists():
             raise IncompleteDatasetError(
-                f"no dataset at {path}, but an incomplete collection at {partial}: rerun collect with --resume "
-                f"({cmd_hint} --resume)"
+                f"no dataset at {path}, but an incomplete collection at {partial}", path=out, resumable=True
             )
-        raise DatasetError(f"no dataset at {path} (the directory does not exist): collect one with {cmd_hint}")
+        raise DatasetError(f"no dataset at {path} (the directory does not exist)", path=out)
     if not path.is_dir():
         raise NotADatasetError(f"{path} is not a directory, so not a slicing dataset; give the dataset directory")
     manifest_path = path / MANIFEST_NAME
     if not manifest_path.is_file():
         if _looks_partial(path):
-            raise IncompleteDatasetError(
-                f"{path} is incomplete (shards but no manifest): rerun collect with --resume ({cmd_hint} --resume)"
-            )
-        raise NotADatasetError(f"{path} has no {MANIFEST_NAME}: not a slicing dataset; collect one with {cmd_hint}")
+            raise IncompleteDatasetError(f"{path} is incomplete (shards but no manifest)", path=out, resumable=True)
+        raise NotADatasetError(f"{path} has no {MANIFEST_NAME}: not a slicing dataset", path=out)
     try:
         manifest = _read_json(manifest_path)
     except (OSError, ValueError) as err:
         raise CorruptDatasetError(
-            f"{manifest_path} is unreadable ({err}): corrupt; recollect with {cmd_hint} --overwrite"
+            f"{manifest_path} is unreadable ({err}): corrupt", path=out, overwritable=True
         ) from err
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
@@ -634,20 +647,24 @@ def open_dataset(
     if manifest.get("format_version") != FORMAT_VERSION:
         raise DatasetVersionError(
             f"{path}: format version mismatch (dataset {manifest.get('format_version')!r}, this code reads "
-            f"{FORMAT_VERSION}); recollect with {cmd_hint} --overwrite"
+            f"{FORMAT_VERSION})",
+            path=out,
+            overwritable=True,
         )
     if manifest.get("complete") is not True:
-        raise IncompleteDatasetError(f"{path} is marked incomplete: rerun collect with --resume ({cmd_hint} --resume)")
+        raise IncompleteDatasetError(f"{path} is marked incomplete", path=out, resumable=True)
     if check_env_version and manifest.get("env_version") not in _compatible_env_versions():
         raise DatasetVersionError(
             f"{path}: env version mismatch (collected with slice_env {manifest.get('env_version')!r}, installed "
-            f"{_env_version()!r}, whose observations match {list(_compatible_env_versions())}); recollect with "
-            f"{cmd_hint} --overwrite, or load with check_env_version=False"
+            f"{_env_version()!r}, whose observations match {list(_compatible_env_versions())}; "
+            "check_env_version=False loads it anyway)",
+            path=out,
+            overwritable=True,
         )
     data_dir = path / manifest.get("data_dir", DATA_DIR_NAME)
     if not data_dir.is_dir():
         raise CorruptDatasetError(
-            f"{path}: corrupt, the data directory {data_dir} is missing; recollect with {cmd_hint} --overwrite"
+            f"{path}: corrupt, the data directory {data_dir} is missing", path=out, overwritable=True
         )
     if verify:
         expected = manifest.get("content_hash", {})
@@ -658,22 +675,27 @@ def open_dataset(
                 rel for rel in set(want) | set(got) if want.get(rel, {}).get("sha256") != got.get(rel, {}).get("sha256")
             )
             raise CorruptDatasetError(
-                f"{path}: corrupt, the data files do not match the manifest's sha256 (differing: {', '.join(bad) or 'none listed'}); "
-                f"recollect with {cmd_hint} --overwrite"
+                f"{path}: corrupt, the data files do not match the manifest's sha256 (differing: {', '.join(bad) or 'none listed'})",
+                path=out,
+                overwritable=True,
             )
     try:
         data = _load_memmap(data_dir)
     except Exception as err:  # noqa: BLE001 - tensordict raises many kinds
         raise CorruptDatasetError(
-            f"{path}: corrupt, cannot load {data_dir} ({err}); recollect with {cmd_hint} --overwrite"
+            f"{path}: corrupt, cannot load {data_dir} ({err})", path=out, overwritable=True
         ) from err
     n_rows = manifest.get("counts", {}).get("total", {}).get("rows")
     missing = ALL_ROW_KEYS - set(data.keys(include_nested=True))
     if missing:
-        raise CorruptDatasetError(f"{path}: corrupt, keys missing from {data_dir}: {sorted(map(str, missing))}")
+        raise CorruptDatasetError(
+            f"{path}: corrupt, keys missing from {data_dir}: {sorted(map(str, missing))}", path=out, overwritable=True
+        )
     if int(data.batch_size[0]) != n_rows:
         raise CorruptDatasetError(
-            f"{path}: corrupt, {data.batch_size[0]} rows on disk but the manifest counts {n_rows}"
+            f"{path}: corrupt, {data.batch_size[0]} rows on disk but the manifest counts {n_rows}",
+            path=out,
+            overwritable=True,
         )
     data.lock_()
     return data, manifest

@@ -546,8 +546,9 @@ def train_embedding(
     if config.boxes == "detector" and detector is None:
         if not (out_dir / "detector" / BEST_NAME).is_file():
             raise TrainingError(
-                f"--boxes detector needs a trained detector in {out_dir / 'detector'}; train it first "
-                "(`slice-bench train-embedding --stage detector ...`, or --stage all)"
+                f"boxes='detector' needs a trained detector in {out_dir / 'detector'}: train it first",
+                path=out_dir / "detector",
+                stage="detector",
             )
         detector = load_detector(out_dir, device=device)
     stage = EmbeddingStage(dataset, config, detector if config.boxes == "detector" else None)

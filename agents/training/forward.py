@@ -447,7 +447,9 @@ class ForwardStage(TrainingStage[ForwardBundle]):
         if config.read_loss_weight > 0 and model.thickness_estimator() is None:
             raise TrainingError(
                 "forward.read_loss_weight > 0 needs a thickness estimate of the embedding model (the ordinal "
-                "slice head or a thickness head); set forward.read_loss_weight=0"
+                "slice head or a thickness head); set forward.read_loss_weight=0",
+                stage="forward",
+                setting="forward.read_loss_weight",
             )
 
     def upstream(self) -> dict[str, str]:
@@ -595,7 +597,7 @@ def train_forward(
     if embedding.dataset.get("fingerprint") not in known:
         raise TrainingError(
             f"{getattr(dataset, 'path', 'the dataset')} is not the dataset psi in {checkpoint_dir} was trained on, "
-            "nor grown from it: train phi on that one (--data), so that it learns from the same env steps and an "
+            "nor grown from it: train phi on that one, so that it learns from the same env steps and an "
             "independent collection stays unseen"
         )
     model = embedding_model_from(embedding, device)

@@ -269,7 +269,9 @@ def train_length(
         if not (out_dir / "detector" / BEST_NAME).is_file():
             raise TrainingError(
                 f"the length stage reads the detector's probabilities, and {out_dir / 'detector'} holds no trained "
-                "detector: train it first (`slice-bench train-embedding --stage detector ...`, or --stage all)"
+                "detector: train it first",
+                path=out_dir / "detector",
+                stage="detector",
             )
         detector = load_detector(out_dir, device=device)
     stage = LengthStage(dataset, config, detector)

@@ -53,6 +53,7 @@ from agents.checkpoints import (
     read_checkpoint,
     save_checkpoint,
 )
+from agents.errors import FixableError
 from agents.progress import Progress, callback_of
 
 LR_FLOOR = 0.05
@@ -62,9 +63,11 @@ LR_FLOOR = 0.05
 RESUMABLE_CHANGES = frozenset({"epochs"})
 
 
-class TrainingError(RuntimeError):
+class TrainingError(FixableError, RuntimeError):
     """A training run cannot start (existing run without resume/overwrite, missing detector, empty
-    split) or cannot go on (the loss became NaN or infinite)."""
+    split) or cannot go on (the loss became NaN or infinite); its fields (``agents.errors.FixableError``)
+    say what would fix it: the ``stage`` concerned, ``resumable``/``overwritable`` for a ``path``
+    that holds a run, the ``setting`` to change."""
 
 
 @dataclass(frozen=True)
@@ -207,8 +210,10 @@ def check_finite(loss: torch.Tensor, stage: str, epoch: int) -> None:
     if not torch.isfinite(loss):
         raise TrainingError(
             f"the {stage} loss became {loss.item()} in epoch {epoch + 1}; the run diverged. Checkpoints "
-            f"of finished epochs, if any, are kept: lower the {stage} config's lr (`--set {stage}.lr=...`) "
-            "and train again with --overwrite"
+            f"of finished epochs, if any, are kept: lower the {stage} config's lr and train again",
+            stage=stage,
+            setting=f"{stage}.lr",
+            overwritable=True,
         )
 
 
@@ -276,8 +281,11 @@ def _prepare_stage_dir(stage_dir: Path, resume: bool, overwrite: bool) -> Path |
     if last.exists() and not resume:
         if not overwrite:
             raise TrainingError(
-                f"{stage_dir} already holds a training run ({LAST_NAME}); pass --resume to continue it, "
-                "--overwrite to start again, or write to another checkpoint folder"
+                f"{stage_dir} already holds a training run ({LAST_NAME})",
+                path=stage_dir,
+                stage=stage_dir.name,
+                resumable=True,
+                overwritable=True,
             )
         for name in (LAST_NAME, BEST_NAME, LOG_NAME):
             (stage_dir / name).unlink(missing_ok=True)
@@ -293,24 +301,40 @@ def _resume_payload(last: Path, stage: TrainingStage, fingerprint: str) -> dict[
     ]
     if diffs:
         raise CheckpointError(
-            f"{last}: cannot resume, the run was started with another configuration ({'; '.join(diffs)}); "
-            "resume with the same options, or start a new run with --overwrite or in another checkpoint folder"
+            f"{last}: cannot resume, the run was started with another configuration ({'; '.join(diffs)})",
+            path=last,
+            stage=stage.name,
+            resumable=True,
+            overwritable=True,
+            conflicts=[f"{stage.name}.{d.split(':', 1)[0]}" for d in diffs],
         )
     if payload.get("dataset", {}).get("fingerprint") != fingerprint:
         raise CheckpointError(
             f"{last}: cannot resume, the run was trained on another dataset "
-            f"({payload.get('dataset', {}).get('path')!r}, fingerprint {str(payload.get('dataset', {}).get('fingerprint'))[:12]}...); "
-            "resume with the same --data, or start a new run with --overwrite or in another checkpoint folder"
+            f"({payload.get('dataset', {}).get('path')!r}, fingerprint {str(payload.get('dataset', {}).get('fingerprint'))[:12]}...)",
+            path=last,
+            stage=stage.name,
+            resumable=True,
+            overwritable=True,
+            conflicts=["data"],
         )
     for key in ("optimizer_state", "rng_state", "best"):
         if key not in payload:
             raise CheckpointError(
-                f"{last}: not resumable, no {key!r} (a best.pt is not a last.pt?); start again with --overwrite"
+                f"{last}: not resumable, no {key!r} (a best.pt is not a last.pt?)",
+                path=last,
+                stage=stage.name,
+                overwritable=True,
             )
     if int(payload["epoch"]) > stage.config.epochs:
         raise CheckpointError(
             f"{last}: cannot resume to {stage.config.epochs} epochs, the run has {payload['epoch']} already: "
-            f"give at least {payload['epoch']} epochs, or start again with --overwrite"
+            f"resuming it takes at least {payload['epoch']} epochs",
+            path=last,
+            stage=stage.name,
+            setting=f"{stage.name}.epochs",
+            resumable=True,
+            overwritable=True,
         )
     check_upstream(last, payload.get("upstream"), stage.upstream(), stage.name)
     return payload
@@ -398,7 +422,7 @@ def run_stage(
         torch.manual_seed(config.seed)
         model = stage.build_model()
         if init_from is not None:
-            load_state(model, read_checkpoint(init_from, stage.name)["model_state"], Path(init_from))
+            load_state(model, read_checkpoint(init_from, stage.name)["model_state"], Path(init_from), stage.name)
         model.to(device)
         optimizer = stage.build_optimizer(model)
         rng = Randomness(torch.Generator().manual_seed(config.seed), np.random.default_rng(config.seed))
@@ -406,7 +430,7 @@ def run_stage(
         best: dict[str, Any] = {"score": stage.initial_best(), "epoch": 0, "metrics": {}}
         if last is not None:
             payload = _resume_payload(last, stage, fingerprint)
-            load_state(model, payload["model_state"], last)
+            load_state(model, payload["model_state"], last, stage.name)
             optimizer.load_state_dict(payload["optimizer_state"])
             _set_rng_state(payload["rng_state"], rng, device)
             start_epoch, best = int(payload["epoch"]), dict(payload["best"])

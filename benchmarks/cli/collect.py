@@ -73,6 +73,7 @@ def collect_config(args: argparse.Namespace) -> CollectConfig:
 
 def run(args: argparse.Namespace) -> int:
     from agents.data import DatasetError, collect_dataset, load_dataset, partial_path
+    from benchmarks.cli.advice import failure
     from benchmarks.overrides import ConfigError
 
     try:
@@ -86,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         )
         ds = load_dataset(path)
     except DatasetError as err:
-        print(f"slice-bench collect: {err}", file=sys.stderr)
+        print(failure("collect", err), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.checkpoints import CheckpointError, dataset_fingerprint
     from agents.data import DatasetError, load_dataset
     from agents.devices import device_record
+    from benchmarks.cli.advice import failure
     from benchmarks.figures.embedding import evaluate
     from benchmarks.figures.embedding_plots import plot_confusions, plot_pca
     from benchmarks.provenance import peak_memory_mib, provenance
@@ -86,13 +87,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         dataset = load_dataset(args.data)
     except DatasetError as err:
-        print(f"slice-bench eval-embedding: {err}", file=sys.stderr)
+        print(failure("eval-embedding", err), file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:
         results, plot = evaluate(dataset, args.checkpoint, args.split, device)
     except (CheckpointError, ValueError) as err:
-        print(f"slice-bench eval-embedding: {err}", file=sys.stderr)
+        print(failure("eval-embedding", err), file=sys.stderr)
         return 2
     fingerprint = dataset_fingerprint(dataset)
     results.update(

@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.data import DatasetError, load_dataset
     from agents.devices import device_record
     from agents.planner import PlannerConfig
+    from benchmarks.cli.advice import failure
     from benchmarks.cli.flags import device_of
     from benchmarks.figures.forward import evaluate_forward
     from benchmarks.figures.forward_plots import plot_horizon, plot_pca, plot_trajectories
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         dataset = load_dataset(args.data)
         results, seq, pred, record = evaluate_forward(dataset, args.checkpoint, args.split, device)
     except (DatasetError, CheckpointError) as err:
-        print(f"slice-bench eval-forward: {err}", file=sys.stderr)
+        print(failure("eval-forward", err), file=sys.stderr)
         return 2
     planning, latency = planning_figures(
         args.checkpoint,

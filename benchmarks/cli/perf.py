@@ -115,12 +115,13 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run_perception(args: argparse.Namespace) -> int:
     from agents.checkpoints import CheckpointError
+    from benchmarks.cli.advice import failure
     from benchmarks.perf.latent import perception_latency
 
     try:
         payload = perception_latency(args.checkpoint, args.observations, args.repeats, args.threads, args.seed)
     except CheckpointError as err:
-        print(f"slice-bench perf perception: {err}", file=sys.stderr)
+        print(failure("perf perception", err), file=sys.stderr)
         return 2
     path = write_json_atomic(args.out, payload)
     print(f"perception latency per observation ({payload['image_size']} px, {payload['observations']} observations):")
@@ -132,6 +133,7 @@ def _run_perception(args: argparse.Namespace) -> int:
 
 def _run_planner(args: argparse.Namespace) -> int:
     from agents.checkpoints import CheckpointError
+    from benchmarks.cli.advice import failure
     from benchmarks.perf.latent import planner_latency
 
     try:
@@ -139,7 +141,7 @@ def _run_planner(args: argparse.Namespace) -> int:
             args.checkpoint, list(args.variants), args.observations, args.repeats, args.threads, args.seed
         )
     except CheckpointError as err:
-        print(f"slice-bench perf planner: {err}", file=sys.stderr)
+        print(failure("perf planner", err), file=sys.stderr)
         return 2
     path = write_json_atomic(args.out, payload)
     print("latent CEM decision latency (image to action):")

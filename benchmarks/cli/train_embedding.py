@@ -129,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         train_embedding,
     )
     from agents.training.length import train_length
+    from benchmarks.cli.advice import failure
     from benchmarks.overrides import ConfigError
     from benchmarks.provenance import peak_memory_mib, provenance
     from slice_env.records import write_json_atomic
@@ -146,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         dataset = load_dataset(args.data)
     except DatasetError as err:
-        print(f"slice-bench train-embedding: {err}", file=sys.stderr)
+        print(failure("train-embedding", err), file=sys.stderr)
         return 2
 
     t0 = time.perf_counter()
@@ -165,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         if args.stage in ("all", "length"):
             stages["length"] = train_length(dataset, args.out, len_cfg, **how).to_dict()
     except (CheckpointError, TrainingError) as err:
-        print(f"slice-bench train-embedding: {err}", file=sys.stderr)
+        print(failure("train-embedding", err), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(

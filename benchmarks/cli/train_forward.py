@@ -43,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.devices import device_record
     from agents.training import TrainingError
     from agents.training.forward import ForwardTrainConfig, train_forward
+    from benchmarks.cli.advice import failure
     from benchmarks.cli.flags import device_of
     from benchmarks.overrides import ConfigError, resolve_configs
     from benchmarks.provenance import peak_memory_mib, provenance
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         dataset = load_dataset(args.data)
     except DatasetError as err:
-        print(f"slice-bench train-forward: {err}", file=sys.stderr)
+        print(failure("train-forward", err), file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:
@@ -76,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
             device=device,
         )
     except (CheckpointError, TrainingError) as err:
-        print(f"slice-bench train-forward: {err}", file=sys.stderr)
+        print(failure("train-forward", err), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(
