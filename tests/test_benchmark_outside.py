@@ -215,8 +215,9 @@ def test_bad_input_to_score_policy(agents_module: Path, capsys: pytest.CaptureFi
     tiny = {"seeds": 1, "eval_episodes": 1, "report": False}
     with pytest.raises(BenchmarkConfigError, match="registered agent's name"):
         score_policy(lambda obs: np.array([0.01], np.float32), "ppo", 100, "scored", **tiny)
-    with pytest.raises(BenchmarkConfigError, match="--budget must be"):
+    with pytest.raises(BenchmarkConfigError, match="budget must be") as err:
         score_policy(lambda obs: np.array([0.01], np.float32), "mine", -1, "scored", **tiny)
+    assert err.value.setting == "budget"
     with pytest.raises(TypeError, match="a callable observation -> action or a BenchmarkAgent"):
         score_policy(3, "mine", 100, "scored", **tiny)
     outcome = score_policy(lambda obs: np.array([np.nan], np.float32), "nan_policy", 100, "scored", **tiny)

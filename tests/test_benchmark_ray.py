@@ -130,9 +130,9 @@ def test_without_ray_the_executor_says_how_to_install_it(
     args = ["run", "--agents", "random", "--seeds", "1", "--executor", "ray", "--out", str(tmp_path)]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "--executor ray needs Ray" in err and "pip install -e '.[ray]'" in err
+    assert "the ray executor needs Ray" in err and "pip install -e '.[ray]'" in err and "set --executor" in err
     assert main(["run", "--agents", "random", "--address", "auto", "--out", str(tmp_path)]) == 2
-    assert "--address is for --executor ray" in capsys.readouterr().err
+    assert "an address ('auto') is for the ray executor, not 'local'; set --executor" in capsys.readouterr().err
 
 
 def test_an_address_where_no_cluster_answers_is_refused_at_once(

@@ -209,8 +209,9 @@ def test_a_failing_job_is_recorded_and_the_others_go_on(tmp_path: Path, monkeypa
     again = run_benchmark(RunConfig(**base))
     assert sorted(again.ran) == sorted(outcome.failed) and len(again.skipped) == 2 and not again.failed
     # Another configuration into the same folder is refused, not mixed in.
-    with pytest.raises(ResultConflictError, match="different configuration.*another --out"):
+    with pytest.raises(ResultConflictError, match="different configuration") as err:
         run_benchmark(RunConfig(**{**base, "eval_episodes": 3}))
+    assert str(err.value.path) == str(base["out"]) and not (err.value.resumable or err.value.overwritable)
 
 
 def test_a_corrupt_job_record_is_named_and_only_its_job_reruns(

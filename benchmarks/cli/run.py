@@ -162,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
     # instead of leaving them running their jobs to the end.
     signal.signal(signal.SIGTERM, _terminated)
     from agents.registry import UnknownAgentError
+    from benchmarks.cli.advice import failure
     from benchmarks.harness.executors import ExecutorUnavailable
     from benchmarks.harness.progress import ProgressSettings
     from benchmarks.harness.runner import (
@@ -237,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
         ExecutorUnavailable,
         LeaderboardError,
     ) as err:
-        print(f"slice-bench run: {err}", file=sys.stderr)
+        print(failure("run", err), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(

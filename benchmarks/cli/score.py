@@ -65,6 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Scores the policy; 0 if every seed was scored, 1 if some failed, 2 for a bad command line."""
+    from benchmarks.cli.advice import failure
     from benchmarks.cli.run import import_path_with_cwd, say
     from benchmarks.harness.progress import ProgressSettings
     from benchmarks.harness.scoring import load_target, policy_from, score_policy
@@ -95,6 +96,6 @@ def run(args: argparse.Namespace) -> int:
             report=not args.no_report,
         )
     except (BenchmarkConfigError, LeaderboardError, TypeError) as err:
-        print(f"slice-bench score: {err}", file=sys.stderr)
+        print(failure("score", err), file=sys.stderr)
         return 2
     return 1 if outcome.failed else 0

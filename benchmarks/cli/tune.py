@@ -31,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from agents.sb3 import ALGOS, HyperparameterError
+    from benchmarks.cli.advice import failure
     from benchmarks.cli.flags import given_overrides
     from benchmarks.harness.tuning import (
         TuneConfig,
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         fixed = resolved[config.algo]
         study = run_study(config, fixed, log=lambda line: print(line, flush=True))
     except (ConfigError, TuningError, HyperparameterError, ValueError) as err:
-        print(f"slice-bench tune: {err}", file=sys.stderr)
+        print(failure("tune", err), file=sys.stderr)
         return 2
     summary = summarize(study, config, fixed)
     print(format_summary(summary))

@@ -37,6 +37,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
+from agents.errors import FixableError
 from agents.registry import accepts_keyword
 from benchmarks.harness.spec import JobSpec, RunConfig, failed_record
 from benchmarks.harness.worker import THREAD_VARIABLES, execute_job
@@ -62,13 +63,14 @@ class ProgressSink(Protocol):
 
 
 RAY_INSTALL_HINT = (
-    "--executor ray needs Ray, an optional extra: install it with "
-    "`.venv/bin/pip install -e '.[ray]'` (or `pip install 'ray>=2.40,<3'`), or use --executor local"
+    "the ray executor needs Ray, an optional extra: install it with "
+    "`.venv/bin/pip install -e '.[ray]'` (or `pip install 'ray>=2.40,<3'`), or use the local executor"
 )
 
 
-class ExecutorUnavailable(RuntimeError):
-    """The executor cannot run here (e.g. Ray is not installed); the message says how to fix it."""
+class ExecutorUnavailable(FixableError, RuntimeError):
+    """The executor cannot run here (e.g. Ray is not installed); the message says how to fix it, and
+    ``setting`` names the ``RunConfig`` field concerned (``agents.errors.FixableError``)."""
 
 
 RAY_CONNECT_TIMEOUT_S = 5.0
@@ -213,15 +215,18 @@ def check_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> Non
     host_port = address.split("://", 1)[-1]
     host, sep, port = host_port.rpartition(":")
     if not sep or not host or not port.isdigit():
-        raise ExecutorUnavailable(f"--address {address!r}: write HOST:PORT (e.g. 10.0.0.5:6379) or auto")
+        raise ExecutorUnavailable(
+            f"address {address!r}: write HOST:PORT (e.g. 10.0.0.5:6379) or auto", setting="address"
+        )
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
             pass
     except OSError as err:
         raise ExecutorUnavailable(
             f"no Ray cluster answers at {address} ({type(err).__name__}: {err}): start one there "
-            f"(`ray start --head --port={port}` on {host}), correct --address, or leave --address out to run "
-            "on a local Ray instance"
+            f"(`ray start --head --port={port}` on {host}), correct the address, or give none to run on a local "
+            "Ray instance",
+            setting="address",
         ) from None
 
 
@@ -239,7 +244,7 @@ class RayExecutor:
         try:
             import ray  # noqa: F401
         except ImportError as err:
-            raise ExecutorUnavailable(RAY_INSTALL_HINT) from err
+            raise ExecutorUnavailable(RAY_INSTALL_HINT, setting="executor") from err
         if address:
             check_address(address)
         self.address = address
@@ -293,11 +298,12 @@ class RayExecutor:
                 raise ExecutorUnavailable(
                     f"could not start on {where}: {type(err).__name__}: {err}"
                     + (
-                        "; check --address and that the cluster is up (`ray status` on its head node); "
+                        "; check the address and that the cluster is up (`ray status` on its head node); "
                         f"{RAY_CONNECT_TRIES_VARIABLE}={os.environ.get(RAY_CONNECT_TRIES_VARIABLE)} tries"
                         if self.address
                         else ""
-                    )
+                    ),
+                    setting="address" if self.address else "executor",
                 ) from err
             self._cluster = {
                 "init_s": time.perf_counter() - start,

@@ -60,8 +60,7 @@ PRESETS: dict[str, RunConfig | None] = {"quick": QUICK, "standard": STANDARD, "p
 """``paper`` is not a run of agents x seeds: ``slice-bench run --preset paper`` runs the paper's
 pipeline and figures (``benchmarks.cli.paper``) instead."""
 PAPER_NOT_A_RUN = (
-    "the paper preset runs the paper's pipeline (benchmarks.cli.paper), not a RunConfig: "
-    "use `slice-bench run --preset paper [--out DIR]`"
+    "the paper preset runs the paper's pipeline and figures (benchmarks.cli.paper.run_paper), not a RunConfig"
 )
 
 
@@ -82,5 +81,5 @@ def preset_config(preset: str | None) -> RunConfig:
         raise BenchmarkConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
     config = PRESETS[preset]
     if config is None:
-        raise PresetNotARunError(PAPER_NOT_A_RUN)
+        raise PresetNotARunError(PAPER_NOT_A_RUN, setting="preset")
     return config

@@ -31,6 +31,7 @@ import gymnasium as gym
 
 import slice_env  # noqa: F401  (registers the envs)
 from agents.devices import DeviceError, resolve_device
+from agents.errors import FixableError
 from agents.registry import check_settings, get_spec, is_outside, make_agent
 from benchmarks.harness.executors import make_executor
 from benchmarks.harness.progress import ProgressSettings, RunProgress
@@ -53,15 +54,16 @@ from benchmarks.harness.worker import failure, job_provenance
 from benchmarks.provenance import utc_now
 
 
-class ResultConflictError(RuntimeError):
-    """``OUT`` holds results of the same job made with a different configuration."""
+class ResultConflictError(FixableError, RuntimeError):
+    """``OUT`` holds results of the same job made with a different configuration: its ``path`` is the
+    jobs folder, which is not overwritten (``agents.errors.FixableError``)."""
 
 
 def validate_config(config: RunConfig) -> None:
     """Checks a configuration before any job starts, each agent's settings on each env included.
 
     Raises:
-        BenchmarkConfigError: with what is wrong and what to pass instead.
+        BenchmarkConfigError: with what is wrong, and the ``setting`` (a ``RunConfig`` field) to change.
         agents.registry.UnknownAgentError: an agent, or an agent's settings, naming one that is not registered.
     """
     names: dict[str, str] = {}
@@ -72,40 +74,51 @@ def validate_config(config: RunConfig) -> None:
             raise BenchmarkConfigError(str(err)) from err
         if entry in config.agents and names.setdefault(spec.name, entry) != entry:
             raise BenchmarkConfigError(
-                f"--agents {names[spec.name]!r} and {entry!r} both name an agent {spec.name!r}: "
-                "name one of them (NAME=module:attribute)"
+                f"agents {names[spec.name]!r} and {entry!r} both name an agent {spec.name!r}: "
+                "name one of them (NAME=module:attribute)",
+                setting="agents",
             )
     get_spec(parse_paired_against(config.paired_against)[0])  # the paired differences' reference
     if not config.envs:
-        raise BenchmarkConfigError("no env ids: pass --envs SliceVegetable-v0 (or SliceCucumber-v0, SliceTomato-v0)")
+        raise BenchmarkConfigError(
+            "no env ids: give SliceVegetable-v0 (or SliceCucumber-v0, SliceTomato-v0)", setting="envs"
+        )
     known_envs = sorted(k for k in gym.registry if k.startswith("Slice"))
     for env_id in config.envs:
         if env_id not in gym.registry:
-            raise BenchmarkConfigError(f"unknown env id {env_id!r}; the slicing envs are {', '.join(known_envs)}")
+            raise BenchmarkConfigError(
+                f"unknown env id {env_id!r}; the slicing envs are {', '.join(known_envs)}", setting="envs"
+            )
     trains = any(agent_spec(a)[0].trains for a in run_agents(config))
     if trains and not config.budgets:
-        raise BenchmarkConfigError("no budgets: pass --budgets N ... (training env steps)")
+        raise BenchmarkConfigError("no budgets (training env steps) for the agents that train", setting="budgets")
     if any((not isinstance(b, int)) or b < 1 for b in config.budgets):
-        raise BenchmarkConfigError(f"budgets must be positive integers (env steps), got {config.budgets}")
+        raise BenchmarkConfigError(
+            f"budgets must be positive integers (env steps), got {config.budgets}", setting="budgets"
+        )
     if len(set(config.budgets)) != len(config.budgets):
-        raise BenchmarkConfigError(f"budgets repeat: {config.budgets}")
+        raise BenchmarkConfigError(f"budgets repeat: {config.budgets}", setting="budgets")
     for name, extra in parse_extra_budgets(config.extra_budgets).items():
         if not agent_spec(name)[0].trains:
-            raise BenchmarkConfigError(f"--extra-budgets {name}=...: {name} is a reference policy, it has no budget")
+            raise BenchmarkConfigError(
+                f"extra_budgets {name}=...: {name} is a reference policy, it has no budget", setting="extra_budgets"
+            )
         if len(set(extra)) != len(extra):
-            raise BenchmarkConfigError(f"--extra-budgets repeats a budget of {name}: {extra}")
-    if config.seeds < 1 or config.first_seed < 0:
-        raise BenchmarkConfigError(f"need --seeds >= 1 and --first-seed >= 0, got {config.seeds}, {config.first_seed}")
-    if config.eval_episodes < 1:
-        raise BenchmarkConfigError(f"--eval-episodes must be >= 1, got {config.eval_episodes}")
+            raise BenchmarkConfigError(f"extra_budgets repeats a budget of {name}: {extra}", setting="extra_budgets")
+    for name, low in (("seeds", 1), ("first_seed", 0), ("eval_episodes", 1), ("bootstrap_reps", 1)):
+        if getattr(config, name) < low:
+            raise BenchmarkConfigError(f"{name} must be >= {low}, got {getattr(config, name)}", setting=name)
     if config.executor not in EXECUTORS:
-        raise BenchmarkConfigError(f"--executor must be one of {', '.join(EXECUTORS)}, got {config.executor!r}")
+        raise BenchmarkConfigError(
+            f"executor must be one of {', '.join(EXECUTORS)}, got {config.executor!r}", setting="executor"
+        )
     if config.address and config.executor != "ray":
-        raise BenchmarkConfigError("--address is for --executor ray")
-    if config.workers < 0 or config.threads_per_worker < 0:
-        raise BenchmarkConfigError("--workers and --threads-per-worker must be >= 0 (0: automatic)")
-    if config.bootstrap_reps < 1:
-        raise BenchmarkConfigError("--bootstrap-reps must be >= 1")
+        raise BenchmarkConfigError(
+            f"an address ({config.address!r}) is for the ray executor, not {config.executor!r}", setting="executor"
+        )
+    for name in ("workers", "threads_per_worker"):
+        if getattr(config, name) < 0:
+            raise BenchmarkConfigError(f"{name} must be >= 0 (0: automatic), got {getattr(config, name)}", setting=name)
     if config.executor != "ray":  # the jobs run on this machine: its devices decide (Ray's: each worker's)
         try:
             resolve_device(config.device)
@@ -184,7 +197,8 @@ def plan_jobs(config: RunConfig, store: ResultStore) -> tuple[list[JobSpec], lis
         shown = ", ".join(conflicts[:5]) + (" ..." if len(conflicts) > 5 else "")
         raise ResultConflictError(
             f"{store.jobs_dir} already holds {len(conflicts)} result(s) of these jobs made with a different "
-            f"configuration ({shown}); use another --out, or delete those files to rerun them"
+            f"configuration ({shown}), which a run does not overwrite",
+            path=config.out,
         )
     return jobs, pending, skipped
 

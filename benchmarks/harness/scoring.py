@@ -103,7 +103,7 @@ class PolicyAgent:
             if report.env_steps:
                 raise BudgetExceededError(
                     f"a scored policy trains nothing, and its train() used {report.env_steps} env steps: train it "
-                    "outside, or run it with `slice-bench run --agents module:factory`"
+                    "outside, or run its factory as an agent of the benchmark, which trains it (docs/your_agent.md)"
                 )
         details = {"trained_by_harness": False, "budget_stated_by_user": self.budget}
         return TrainReport(env_steps=min(self.budget, int(budget_env_steps)), wall_time_s=0.0, details=details)
@@ -140,20 +140,29 @@ def _check(name: str, budget: int, env_id: str, seeds: int, first_seed: int, eva
     import slice_env  # noqa: F401  (registers the envs)
 
     if not AGENT_NAME.fullmatch(name):
-        raise BenchmarkConfigError(f"--name {name!r}: letters, digits, '_', '.' and '-' only (it names the job files)")
+        raise BenchmarkConfigError(
+            f"name {name!r}: letters, digits, '_', '.' and '-' only (it names the job files)", setting="name"
+        )
     if name in agent_names():
-        raise BenchmarkConfigError(f"--name {name!r} is a registered agent's name: give your policy its own")
+        raise BenchmarkConfigError(
+            f"name {name!r} is a registered agent's name: give your policy its own", setting="name"
+        )
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
-        raise BenchmarkConfigError(f"--budget must be the env steps the policy was trained with (>= 0), got {budget!r}")
+        raise BenchmarkConfigError(
+            f"budget must be the env steps the policy was trained with (>= 0), got {budget!r}", setting="budget"
+        )
     if env_id not in gym.registry or not env_id.startswith("Slice"):
         known = ", ".join(sorted(k for k in gym.registry if k.startswith("Slice")))
-        raise BenchmarkConfigError(f"unknown env id {env_id!r}; the slicing envs are {known}")
-    if seeds < 1 or first_seed < 0 or eval_episodes < 1:
-        raise BenchmarkConfigError(
-            f"need --seeds >= 1, --first-seed >= 0, --eval-episodes >= 1, got {seeds}, {first_seed}, {eval_episodes}"
-        )
+        raise BenchmarkConfigError(f"unknown env id {env_id!r}; the slicing envs are {known}", setting="env_id")
+    for setting, value, low in (
+        ("seeds", seeds, 1),
+        ("first_seed", first_seed, 0),
+        ("eval_episodes", eval_episodes, 1),
+    ):
+        if value < low:
+            raise BenchmarkConfigError(f"{setting} must be >= {low}, got {value}", setting=setting)
     if kind not in KINDS:
-        raise BenchmarkConfigError(f"--kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        raise BenchmarkConfigError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}", setting="kind")
 
 
 def score_policy(
@@ -349,15 +358,19 @@ def policy_from(factory: Any, text: str) -> Any:
         return factory
     if not callable(factory):
         raise BenchmarkConfigError(
-            f"--policy {text!r} is a {type(factory).__name__}: name a factory that makes the policy"
+            f"policy factory {text!r} is a {type(factory).__name__}: name a factory that makes the policy",
+            setting="policy",
         )
     try:
         policy = factory()
     except Exception as err:  # the user's code: say what it raised
-        raise BenchmarkConfigError(f"--policy {text!r}: calling it raised {type(err).__name__}: {err}") from err
+        raise BenchmarkConfigError(
+            f"policy factory {text!r}: calling it raised {type(err).__name__}: {err}", setting="policy"
+        ) from err
     if not (is_agent(policy) or callable(policy)):
         raise BenchmarkConfigError(
-            f"--policy {text!r} made a {type(policy).__name__}: it must make a callable observation -> action "
-            "or a BenchmarkAgent"
+            f"policy factory {text!r} made a {type(policy).__name__}: it must make a callable observation -> action "
+            "or a BenchmarkAgent",
+            setting="policy",
         )
     return policy

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from agents.devices import DeviceError, check_device_setting
+from agents.errors import FixableError
 from agents.registry import (
     ORIGIN_IDENTITY,
     AgentLoadError,
@@ -55,8 +56,9 @@ EVAL_SEED_ROOT = 0xE7A1_5EED
 EXECUTORS = ("local", "ray", "inline")
 
 
-class BenchmarkConfigError(ValueError):
-    """A run configuration that cannot be run; the message names the problem and the fix."""
+class BenchmarkConfigError(FixableError, ValueError):
+    """A run configuration that cannot be run; the message names the problem, ``setting`` the
+    ``RunConfig`` field (or ``score_policy`` parameter) to change (``agents.errors.FixableError``)."""
 
 
 class BudgetExceededError(RuntimeError):
@@ -166,7 +168,8 @@ def parse_paired_against(text: str) -> tuple[str, int | None]:
     agent, sep, budget = str(text).strip().partition("@")
     if not agent or any(c.isspace() for c in agent) or (sep and not (budget.isascii() and budget.isdigit())):
         raise BenchmarkConfigError(
-            f"--paired-against takes AGENT or AGENT@BUDGET (naive, latent_cem@2000), got {text!r}"
+            f"paired_against takes AGENT or AGENT@BUDGET (naive, latent_cem@2000), got {text!r}",
+            setting="paired_against",
         )
     return agent, int(budget) if sep else None
 
@@ -358,11 +361,13 @@ def parse_extra_budgets(entries: Iterable[str]) -> dict[str, tuple[int, ...]]:
         budget = budget.strip()
         if not sep or not (budget.isascii() and budget.isdigit()) or int(budget) < 1:
             raise BenchmarkConfigError(
-                f"--extra-budgets takes AGENT=BUDGET entries with a positive integer budget (ppo=100000), got {entry!r}"
+                f"extra_budgets takes AGENT=BUDGET entries with a positive integer budget (ppo=100000), got {entry!r}",
+                setting="extra_budgets",
             )
         if agent.strip() not in agent_names() and agent.strip() not in installed_agents():
             raise BenchmarkConfigError(
-                f"--extra-budgets names {agent.strip()!r}, not a registered agent; agents: {', '.join(agent_names())}"
+                f"extra_budgets names {agent.strip()!r}, not a registered agent; agents: {', '.join(agent_names())}",
+                setting="extra_budgets",
             )
         out.setdefault(agent.strip(), []).append(int(budget))
     return {agent: tuple(budgets) for agent, budgets in out.items()}

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from agents.configs import merge
+from agents.errors import FixableError
 from benchmarks.harness.evaluation import evaluate
 from benchmarks.harness.presets import STANDARD
 from benchmarks.harness.spec import env_kwargs_for
@@ -53,8 +54,9 @@ MAX_CONSECUTIVE_FAILURES = 3
 """A study stops after this many failed trials in a row (a bug, not a bad draw: the errors are in the summary)."""
 
 
-class TuningError(ValueError):
-    """A tuning configuration or study folder that cannot be used; the message names the problem and the fix."""
+class TuningError(FixableError, ValueError):
+    """A tuning configuration or study folder that cannot be used; the message names the problem, its
+    fields (``agents.errors.FixableError``) the ``TuneConfig`` field or the study folder concerned."""
 
 
 @dataclass(frozen=True)
@@ -91,10 +93,12 @@ class TuneConfig:
         from agents.sb3 import ALGOS
 
         if self.algo not in ALGOS:
-            raise TuningError(f"unknown algorithm {self.algo!r}; slice-bench tune takes {', '.join(ALGOS)}")
+            raise TuningError(
+                f"unknown algorithm {self.algo!r}; TuneConfig.algo takes {', '.join(ALGOS)}", setting="algo"
+            )
         for name, low in (("budget", 1), ("trials", 1), ("evaluations", 1), ("eval_episodes", 1), ("threads", 1)):
             if int(getattr(self, name)) < low:
-                raise TuningError(f"TuneConfig.{name} must be >= {low}, got {getattr(self, name)!r}")
+                raise TuningError(f"TuneConfig.{name} must be >= {low}, got {getattr(self, name)!r}", setting=name)
         if self.startup_trials < 0 or self.timeout_min < 0:
             raise TuningError("TuneConfig.startup_trials and timeout_min must be >= 0")
 
@@ -361,8 +365,9 @@ def open_study(config: TuneConfig, fixed: Mapping[str, Any]) -> Any:
         study.set_user_attr("identity", identity)
     elif recorded != _fingerprint(identity):
         raise TuningError(
-            f"{folder} holds a study of another configuration (recorded: {study.user_attrs.get('identity')}); give "
-            "another --out, or the same settings to resume it"
+            f"{folder} holds a study of another configuration (recorded: {study.user_attrs.get('identity')})",
+            path=folder,
+            resumable=True,
         )
     for stale in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         # The process that ran it died: the trial is failed, and its values are tried again first.
