@@ -17,6 +17,7 @@ from agents.data import DatasetError
 from agents.training.loop import TrainingError, _prepare_stage_dir
 from benchmarks.cli import COMMANDS, main
 from benchmarks.cli.advice import advice, failure, flag
+from benchmarks.harness.spec import BenchmarkConfigError, RunConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARY = ("agents", "benchmarks/harness", "benchmarks/report")
@@ -97,7 +98,7 @@ def test_every_setting_an_error_names_is_a_flag_of_its_command() -> None:
         for node in ast.walk(ast.parse((ROOT / module).read_text())):
             if isinstance(node, ast.keyword) and node.arg == "setting" and isinstance(node.value, ast.Constant):
                 named.add((command, node.value.value))
-    assert ("score", "env_id") in named and ("run", "executor") in named
+    assert ("score", "env_id") in named and ("run", "device") in named
     for command, setting in sorted(named):
         assert flag(setting, command) in command_flags(command), (command, setting)
     assert flag("embedding.lr", "train-embedding") == "`--set embedding.lr=...`"
@@ -210,4 +211,7 @@ def test_a_run_into_a_folder_of_other_results_gets_another_out(tmp_path, capsys)
     # A setting the library refuses is named by its flag.
     assert main(["run", "--agents", "random", "--seeds", "0", "--out", str(tmp_path)]) == 2
     assert "slice-bench run: seeds must be >= 1, got 0; set --seeds" in capsys.readouterr().err
+    with pytest.raises(BenchmarkConfigError, match="device 'tpu': expected one of") as err:
+        RunConfig(device="tpu")
+    assert failure("run", err.value).endswith("; set --device")
     assert json.loads(next((tmp_path / "jobs").glob("*.json")).read_text())["status"] == "ok"

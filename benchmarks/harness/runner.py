@@ -123,7 +123,7 @@ def validate_config(config: RunConfig) -> None:
         try:
             resolve_device(config.device)
         except DeviceError as err:
-            raise BenchmarkConfigError(str(err)) from err
+            raise BenchmarkConfigError(str(err), setting="device") from err
     for name in run_agents(config):
         if is_outside(name):
             continue  # checked by outside_problems: a broken outside agent fails its own jobs only

@@ -151,7 +151,7 @@ class RunConfig:
         try:
             object.__setattr__(self, "device", check_device_setting(self.device))
         except DeviceError as err:
-            raise BenchmarkConfigError(str(err)) from err
+            raise BenchmarkConfigError(str(err), setting="device") from err
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
