@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 from agents.errors import FixableError
 
@@ -18,13 +18,18 @@ class DatasetError(FixableError, ValueError):
     from those of the interrupted collection.
     """
 
+    defaults: ClassVar[dict[str, Any]] = {"stage": "collect"}
+    """The fields a class of dataset errors has unless told otherwise."""
+
     def __init__(self, message: str, **fields: Any) -> None:
-        fields.setdefault("stage", "collect")
-        super().__init__(message, **fields)
+        super().__init__(message, **{**self.defaults, **fields})
 
 
 class IncompleteDatasetError(DatasetError):
-    """The collection was interrupted: only ``DIR.partial`` (shards, no manifest) exists."""
+    """The collection was interrupted: only ``DIR.partial`` (shards, no manifest) exists; a resume
+    continues it (``resumable``)."""
+
+    defaults = {**DatasetError.defaults, "resumable": True}
 
 
 class NotADatasetError(DatasetError):
@@ -32,8 +37,14 @@ class NotADatasetError(DatasetError):
 
 
 class CorruptDatasetError(DatasetError):
-    """The data files do not match the manifest's content hash."""
+    """The data files do not match the manifest's content hash; collecting it again over it fixes
+    it (``overwritable``)."""
+
+    defaults = {**DatasetError.defaults, "overwritable": True}
 
 
 class DatasetVersionError(DatasetError):
-    """The dataset was written by another format version or environment version."""
+    """The dataset was written by another format version or environment version; collecting it
+    again over it fixes it (``overwritable``)."""
+
+    defaults = {**DatasetError.defaults, "overwritable": True}

@@ -226,7 +226,6 @@ def _check_partial_config(partial: Path, config: CollectConfig) -> None:
             f"cannot resume {partial}: its shards were collected with env version {meta.get('env_version')}, "
             f"this is {_env_version()}",
             path=_out_of(partial),
-            overwritable=True,
         )
 
 
@@ -315,7 +314,6 @@ def open_build(out_dir: Path, config: CollectConfig, *, resume: bool, overwrite:
             raise IncompleteDatasetError(
                 f"an interrupted collection exists at {partial}",
                 path=out_dir,
-                resumable=True,
                 overwritable=True,
             )
     partial.mkdir(parents=True, exist_ok=True)
@@ -619,28 +617,23 @@ def open_dataset(
             f"{path} is an incomplete (interrupted) collection, not a dataset: once the collection is resumed, "
             f"load {out}",
             path=out,
-            resumable=True,
         )
     if not path.exists():
         partial = partial_path(path)
         if partial.exists():
-            raise IncompleteDatasetError(
-                f"no dataset at {path}, but an incomplete collection at {partial}", path=out, resumable=True
-            )
+            raise IncompleteDatasetError(f"no dataset at {path}, but an incomplete collection at {partial}", path=out)
         raise DatasetError(f"no dataset at {path} (the directory does not exist)", path=out)
     if not path.is_dir():
         raise NotADatasetError(f"{path} is not a directory, so not a slicing dataset; give the dataset directory")
     manifest_path = path / MANIFEST_NAME
     if not manifest_path.is_file():
         if _looks_partial(path):
-            raise IncompleteDatasetError(f"{path} is incomplete (shards but no manifest)", path=out, resumable=True)
+            raise IncompleteDatasetError(f"{path} is incomplete (shards but no manifest)", path=out)
         raise NotADatasetError(f"{path} has no {MANIFEST_NAME}: not a slicing dataset", path=out)
     try:
         manifest = _read_json(manifest_path)
     except (OSError, ValueError) as err:
-        raise CorruptDatasetError(
-            f"{manifest_path} is unreadable ({err}): corrupt", path=out, overwritable=True
-        ) from err
+        raise CorruptDatasetError(f"{manifest_path} is unreadable ({err}): corrupt", path=out) from err
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise NotADatasetError(f"{manifest_path} is not a slicing dataset (format {found!r}, expected {FORMAT_NAME!r})")
@@ -652,7 +645,7 @@ def open_dataset(
             overwritable=True,
         )
     if manifest.get("complete") is not True:
-        raise IncompleteDatasetError(f"{path} is marked incomplete", path=out, resumable=True)
+        raise IncompleteDatasetError(f"{path} is marked incomplete", path=out)
     if check_env_version and manifest.get("env_version") not in _compatible_env_versions():
         raise DatasetVersionError(
             f"{path}: env version mismatch (collected with slice_env {manifest.get('env_version')!r}, installed "
@@ -663,9 +656,7 @@ def open_dataset(
         )
     data_dir = path / manifest.get("data_dir", DATA_DIR_NAME)
     if not data_dir.is_dir():
-        raise CorruptDatasetError(
-            f"{path}: corrupt, the data directory {data_dir} is missing", path=out, overwritable=True
-        )
+        raise CorruptDatasetError(f"{path}: corrupt, the data directory {data_dir} is missing", path=out)
     if verify:
         expected = manifest.get("content_hash", {})
         actual = content_hash(data_dir)
@@ -682,9 +673,7 @@ def open_dataset(
     try:
         data = _load_memmap(data_dir)
     except Exception as err:  # noqa: BLE001 - tensordict raises many kinds
-        raise CorruptDatasetError(
-            f"{path}: corrupt, cannot load {data_dir} ({err})", path=out, overwritable=True
-        ) from err
+        raise CorruptDatasetError(f"{path}: corrupt, cannot load {data_dir} ({err})", path=out) from err
     n_rows = manifest.get("counts", {}).get("total", {}).get("rows")
     missing = ALL_ROW_KEYS - set(data.keys(include_nested=True))
     if missing:
@@ -695,7 +684,6 @@ def open_dataset(
         raise CorruptDatasetError(
             f"{path}: corrupt, {data.batch_size[0]} rows on disk but the manifest counts {n_rows}",
             path=out,
-            overwritable=True,
         )
     data.lock_()
     return data, manifest
