@@ -46,6 +46,7 @@ partial rollout is collected but not learned from.
 from __future__ import annotations
 
 import copy
+import inspect
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -54,8 +55,14 @@ from typing import Any
 import cv2
 import gymnasium as gym
 import numpy as np
+import stable_baselines3 as sb3
 import torch
+import yaml
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents.progress import Progress
 from agents.registry import EnvFactory, TrainReport
@@ -107,8 +114,6 @@ def load_hyperparams(algo: str, env_id: str, overrides: Mapping[str, Any] | None
     Raises:
         HyperparameterError: unknown algorithm, env id missing from the file, or a key SB3 does not know.
     """
-    import yaml
-
     if algo not in ALGOS:
         raise HyperparameterError(f"unknown SB3 algorithm {algo!r}; known: {', '.join(ALGOS)}")
     path = hyperparams_path(algo)
@@ -129,14 +134,10 @@ def load_hyperparams(algo: str, env_id: str, overrides: Mapping[str, Any] | None
 
 
 def _algo_class(algo: str) -> type:
-    import stable_baselines3 as sb3
-
     return {"ppo": sb3.PPO, "a2c": sb3.A2C, "sac": sb3.SAC, "td3": sb3.TD3, "ddpg": sb3.DDPG}[algo]
 
 
 def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
-    import inspect
-
     if "device" in params:
         raise HyperparameterError(
             f"{algo}: device is not a hyperparameter: where an agent trains is the run's device setting "
@@ -171,8 +172,6 @@ def _check_keys(algo: str, params: Mapping[str, Any]) -> None:
 
 def _check_policy_kwargs(algo: str, params: Mapping[str, Any]) -> None:
     """``policy_kwargs`` keys against the SB3 policy's constructor, and gSDE's squashing against ``use_sde``."""
-    import inspect
-
     policy_kwargs = params.get("policy_kwargs") or {}
     if not isinstance(policy_kwargs, Mapping):
         raise HyperparameterError(f"{algo}: policy_kwargs must be a mapping, got {policy_kwargs!r}")
@@ -231,9 +230,6 @@ def sb3_kwargs(algo: str, params: Mapping[str, Any], budget_env_steps: int) -> t
         ``(kwargs, effective)``: the constructor's keyword arguments (``policy`` included), and the
         JSON-ready values actually used where they differ from the file (recorded with results).
     """
-    import torch
-    from stable_baselines3.common.noise import NormalActionNoise
-
     kwargs = {k: v for k, v in params.items() if k not in AGENT_KEYS}
     kwargs["policy"] = "MultiInputPolicy"
     effective: dict[str, Any] = {}
@@ -317,7 +313,6 @@ def agent_view(env: gym.Env, image_size: int, action_space: str = DEFAULT_ACTION
 
 def _stop_at_budget(budget: int, n_envs: int) -> Any:
     """An SB3 callback that stops ``learn`` before the next vector step would pass the budget."""
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class StopAtBudget(BaseCallback):
         def _on_step(self) -> bool:
@@ -329,7 +324,6 @@ def _stop_at_budget(budget: int, n_envs: int) -> Any:
 def _report_progress(progress: Progress, budget: int) -> Any:
     """An SB3 callback that tells ``progress`` the env steps so far against the budget, at every vector step
     (``agents.progress``; the harness throttles what it sends on)."""
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class ReportProgress(BaseCallback):
         def _on_step(self) -> bool:
@@ -343,7 +337,6 @@ def _at_smaller_budgets(budgets: Sequence[int], n_envs: int, reached: Callable[[
     """An SB3 callback that calls ``reached(b)`` for each budget ``b`` at the step where a training of
     budget ``b`` alone stops (:func:`_stop_at_budget`'s test): the policy is then the one that training
     ends with. ``reached`` returning False ends this training there."""
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class AtSmallerBudgets(BaseCallback):
         def __init__(self) -> None:
@@ -387,8 +380,6 @@ class SB3Agent:
         served on the way, :meth:`same_training`: the same but for the replay buffer's capacity,
         which it never filled); default: this training's.
         """
-        import stable_baselines3
-
         out: dict[str, Any] = {
             "algo": self.algo,
             "file": f"agents/hyperparams/{self.algo}.yml",
@@ -403,7 +394,7 @@ class SB3Agent:
                 "resize": "cv2.INTER_AREA",
                 "action": ACTION_SPACES[self.action_space],
             },
-            "stable_baselines3": stable_baselines3.__version__,
+            "stable_baselines3": sb3.__version__,
         }
         if self.model is not None:
             out["policy_parameters"] = int(sum(p.numel() for p in self.model.policy.parameters()))
@@ -445,10 +436,6 @@ class SB3Agent:
         is where the policy trains and acts; it is not a hyperparameter (the YAML files and
         overrides cannot set it): the benchmark's worker resolves ``RunConfig.device`` to it.
         """
-        from stable_baselines3.common.callbacks import CallbackList
-        from stable_baselines3.common.monitor import Monitor
-        from stable_baselines3.common.vec_env import DummyVecEnv
-
         start = time.perf_counter()
         kwargs, self._effective = sb3_kwargs(self.algo, self.params, budget_env_steps)
         self._train_envs = DummyVecEnv(

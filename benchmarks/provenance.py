@@ -75,6 +75,7 @@ def _gl_renderer() -> dict[str, str | None]:
     """The OpenGL implementation MuJoCo renders with (e.g. llvmpipe = software rendering)."""
     info: dict[str, str | None] = {"backend": os.environ.get("MUJOCO_GL")}
     try:
+        # lazy, inside the try: a missing or broken GL stack only loses this piece of provenance
         import mujoco
         from OpenGL import GL
 

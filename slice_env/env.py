@@ -481,7 +481,7 @@ class SliceVegetableEnv(gym.Env):
         )
         if self.render_mode == "rgb_array":
             return frame
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # lazy: matplotlib is heavy and only render_mode="human" needs it
 
         if self._human_figure is None:
             plt.ion()

@@ -123,7 +123,7 @@ class SceneRenderer:
     def __init__(
         self, model: mujoco.MjModel, width: int, height: int, geomgroups: tuple[int, ...], cull: bool = True
     ) -> None:
-        import mujoco
+        import mujoco  # lazy: mujoco must load after select_gl_backend sets MUJOCO_GL (slice_env/__init__.py)
 
         self._model = model
         self._cull = cull
@@ -138,7 +138,7 @@ class SceneRenderer:
     def _ensure(self) -> mujoco.Renderer:
         if self._renderer is not None:
             return self._renderer
-        import mujoco
+        import mujoco  # lazy: mujoco must load after select_gl_backend sets MUJOCO_GL (slice_env/__init__.py)
 
         try:
             self._renderer = mujoco.Renderer(self._model, height=self._height, width=self._width)
@@ -233,7 +233,7 @@ class SceneRenderer:
         in the scene plus one, 0 for none), read as an RGB frame and decoded here: the same ids
         as ``mujoco.Renderer``'s segmentation mode for a quarter of its Python cost.
         """
-        import mujoco
+        import mujoco  # lazy: mujoco must load after select_gl_backend sets MUJOCO_GL (slice_env/__init__.py)
 
         r = self._ensure()
         self._update_scene(r, data, camera)

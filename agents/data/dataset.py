@@ -58,7 +58,7 @@ class SlicingDataset:
 
     def to_replay_buffer(self, split: str | None = None, batch_size: int = 32, sampler=None):
         """A torchrl ``TensorDictReplayBuffer`` (``LazyTensorStorage``) holding the rows of ``split`` (all if None)."""
-        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer  # lazy: torchrl takes ~1 s to import
 
         rows = self.data if split is None else self.split(split)
         n = int(rows.batch_size[0])

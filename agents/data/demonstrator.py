@@ -35,6 +35,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 from tensordict import TensorDict
+from tqdm.auto import tqdm
 
 from agents.data.config import CollectConfig, demo_seeds
 from agents.data.rows import CutRows
@@ -253,8 +254,6 @@ def collect_dataset(
         return out_dir  # nothing left to collect
     done, shard_times = finished_shards(partial, config)
     resumed = sorted(done)
-
-    from tqdm.auto import tqdm
 
     env = None
     n_new_rows = 0

@@ -37,6 +37,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from agents.checkpoints import (
     BEST_NAME,
@@ -406,8 +407,6 @@ def run_stage(
         TrainingError: a run exists and neither ``resume`` nor ``overwrite`` is set, or the loss diverged.
         CheckpointError: ``last.pt`` cannot be resumed (another config or dataset, or corrupt).
     """
-    from tqdm.auto import tqdm
-
     config = stage.config
     stage_dir = Path(out_dir) / stage.name
     last = _prepare_stage_dir(stage_dir, resume, overwrite)

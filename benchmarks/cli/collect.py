@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from agents.data import CollectConfig
+from agents.data import CollectConfig, DatasetError, collect_dataset, load_dataset, partial_path
+from benchmarks.cli.advice import failure
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
 
 EXAMPLE = "collect.n_tomato_demos=20"
 # named flag (its dest) -> the CollectConfig field it sets
@@ -28,9 +28,6 @@ SHORTCUTS = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from agents.data import CollectConfig
-    from benchmarks.overrides import add_override_arguments
-
     d = CollectConfig()
     parser.add_argument("--out", default="data/slicing", help="dataset directory to create (default: %(default)s)")
     parser.add_argument(
@@ -64,18 +61,11 @@ def collect_config(args: argparse.Namespace) -> CollectConfig:
     Raises:
         agents.configs.ConfigError: an unknown field or a refused value.
     """
-    from agents.data import CollectConfig
-    from benchmarks.overrides import resolve_configs
-
     named = {field: getattr(args, dest) for dest, field in SHORTCUTS.items() if getattr(args, dest) is not None}
     return resolve_configs({"collect": CollectConfig()}, args, named, example=EXAMPLE)["collect"]
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.data import DatasetError, collect_dataset, load_dataset, partial_path
-    from benchmarks.cli.advice import failure
-    from benchmarks.overrides import ConfigError
-
     try:
         config = collect_config(args)
     except (ValueError, ConfigError) as err:

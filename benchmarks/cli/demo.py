@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 
 from benchmarks.cli.flags import int_in
-from benchmarks.scripted.demo import VEGETABLE_ARGS
+from benchmarks.scripted.demo import VEGETABLE_ARGS, run_demo
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,8 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Runs the demo and prints a line per episode."""
-    from benchmarks.scripted.demo import run_demo
-
     payload, path = run_demo(args.out, args.vegetable, args.seed, args.fidelity, args.image_size, args.arm_visual)
     episodes, out = payload["episodes"], args.out
     print(f"slice-bench demo: {args.fidelity} fidelity, {args.image_size} px, {args.arm_visual} arms, seed {args.seed}")

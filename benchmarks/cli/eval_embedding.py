@@ -44,9 +44,19 @@ import time
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from agents.checkpoints import CheckpointError, dataset_fingerprint
+from agents.data import DatasetError, load_dataset
+from agents.devices import device_record
 from agents.training.evaluation import BOX_SOURCES
+from benchmarks.cli.advice import failure
 from benchmarks.cli.flags import add_device_argument, device_of
+from benchmarks.figures.embedding import evaluate
+from benchmarks.figures.embedding_plots import plot_confusions, plot_pca
+from benchmarks.provenance import peak_memory_mib, provenance
 from slice_env.labels import VEGETABLES
+from slice_env.records import write_json_atomic
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,17 +79,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from agents.checkpoints import CheckpointError, dataset_fingerprint
-    from agents.data import DatasetError, load_dataset
-    from agents.devices import device_record
-    from benchmarks.cli.advice import failure
-    from benchmarks.figures.embedding import evaluate
-    from benchmarks.figures.embedding_plots import plot_confusions, plot_pca
-    from benchmarks.provenance import peak_memory_mib, provenance
-    from slice_env.records import write_json_atomic
-
     torch.set_num_threads(args.threads)
     device = device_of(args, "eval-embedding")
     if device is None:

@@ -35,15 +35,23 @@ import time
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from agents.devices import device_record
+from benchmarks.cli.advice import failure
+from benchmarks.cli.flags import add_device_argument, device_of
+from benchmarks.figures.forward import evaluate_forward
+from benchmarks.figures.forward_plots import plot_horizon, plot_pca, plot_trajectories
+from benchmarks.figures.planning import POLICIES, planning_figures
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
+from benchmarks.provenance import provenance
+from slice_env.records import write_json_atomic
+
 EXAMPLE = "planner.candidates=64"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench eval-forward``."""
-    from benchmarks.cli.flags import add_device_argument
-    from benchmarks.figures.planning import POLICIES
-    from benchmarks.overrides import add_override_arguments
-
     parser.add_argument("--data", type=Path, required=True, help="dataset directory")
     parser.add_argument("--checkpoint", type=Path, required=True, help="CKPT_DIR with detector/, embedding/, forward/")
     parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
@@ -65,20 +73,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
+    # lazy: these load tensordict (seconds); keeps --help fast
     from agents.checkpoints import CheckpointError, dataset_fingerprint
     from agents.data import DatasetError, load_dataset
-    from agents.devices import device_record
     from agents.planner import PlannerConfig
-    from benchmarks.cli.advice import failure
-    from benchmarks.cli.flags import device_of
-    from benchmarks.figures.forward import evaluate_forward
-    from benchmarks.figures.forward_plots import plot_horizon, plot_pca, plot_trajectories
-    from benchmarks.figures.planning import planning_figures
-    from benchmarks.overrides import ConfigError, resolve_configs
-    from benchmarks.provenance import provenance
-    from slice_env.records import write_json_atomic
 
     torch.set_num_threads(args.threads)
     device = device_of(args, "eval-forward")

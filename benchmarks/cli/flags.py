@@ -46,7 +46,7 @@ def add_device_argument(parser: argparse.ArgumentParser) -> None:
 
 def device_of(args: argparse.Namespace, command: str) -> Any:
     """``--device`` resolved (``agents.devices.resolve_device``), or ``None`` after printing why it cannot be."""
-    from agents.devices import DeviceError, resolve_device
+    from agents.devices import DeviceError, resolve_device  # lazy: agents.devices loads torch
 
     try:
         return resolve_device(args.device)

@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen action; 2 (and the reason on stderr) for an invalid or unreadable leaderboard."""
+    # lazy: the report loads torch and scipy, slice_env loads mujoco (seconds); keeps --help fast
     from benchmarks.report import html, leaderboard, merge, plots, table
     from slice_env.atomic import atomic_write
 

@@ -12,7 +12,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from benchmarks.cli.advice import failure
 from benchmarks.cli.flags import int_in
+from benchmarks.perf.env_suite import EnvPerfSettings, format_table, measure_env
+from benchmarks.perf.latent import PLANNER_SETTINGS, perception_latency, planner_latency
 from slice_env.records import write_json_atomic
 
 
@@ -62,8 +65,6 @@ def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_env(args: argparse.Namespace) -> int:
-    from benchmarks.perf.env_suite import EnvPerfSettings, format_table, measure_env
-
     settings = EnvPerfSettings.make(
         steps=args.steps,
         full_steps=args.full_steps,
@@ -97,8 +98,6 @@ def _add_perception_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
-    from benchmarks.perf.latent import PLANNER_SETTINGS
-
     parser.add_argument("--checkpoint", type=Path, required=True, help="CKPT_DIR with detector/, embedding/, forward/")
     parser.add_argument(
         "--out", type=Path, default=Path("perf_planner.json"), help="result file (default: perf_planner.json)"
@@ -114,9 +113,7 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_perception(args: argparse.Namespace) -> int:
-    from agents.checkpoints import CheckpointError
-    from benchmarks.cli.advice import failure
-    from benchmarks.perf.latent import perception_latency
+    from agents.checkpoints import CheckpointError  # lazy: agents.checkpoints loads torch; keeps --help fast
 
     try:
         payload = perception_latency(args.checkpoint, args.observations, args.repeats, args.threads, args.seed)
@@ -132,9 +129,7 @@ def _run_perception(args: argparse.Namespace) -> int:
 
 
 def _run_planner(args: argparse.Namespace) -> int:
-    from agents.checkpoints import CheckpointError
-    from benchmarks.cli.advice import failure
-    from benchmarks.perf.latent import planner_latency
+    from agents.checkpoints import CheckpointError  # lazy: agents.checkpoints loads torch; keeps --help fast
 
     try:
         payload = planner_latency(

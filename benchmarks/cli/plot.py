@@ -15,7 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Writes the PNGs and prints their paths; 2 for an invalid leaderboard."""
-    from benchmarks.report import leaderboard, plots
+    from benchmarks.report import leaderboard, plots  # lazy: they load torch and scipy (seconds); keeps --help fast
 
     try:
         board = leaderboard.load(args.file)

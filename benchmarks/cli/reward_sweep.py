@@ -12,14 +12,16 @@ import argparse
 import sys
 from dataclasses import asdict
 
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
+from benchmarks.provenance import provenance
+from benchmarks.scripted.reward_sweep import SWEEP_ENV_KWARGS, SWEEP_RATIOS, by_vegetable, format_tables, sweep
+from slice_env.records import write_json_atomic
+from slice_env.task import DEFAULT_CLOSENESS_LOG_STD, RewardConfig
+
 EXAMPLE = "reward.closeness_log_std=0.3"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from benchmarks.overrides import add_override_arguments
-    from benchmarks.scripted.reward_sweep import SWEEP_RATIOS
-    from slice_env.task import DEFAULT_CLOSENESS_LOG_STD
-
     parser.add_argument("--episodes", type=int, default=20, help="episodes per (vegetable, class, ratio) (20)")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed (0)")
     parser.add_argument("--ratios", type=float, nargs="+", default=list(SWEEP_RATIOS), help="thickness ratios")
@@ -35,12 +37,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from benchmarks.overrides import ConfigError, resolve_configs
-    from benchmarks.provenance import provenance
-    from benchmarks.scripted.reward_sweep import SWEEP_ENV_KWARGS, by_vegetable, format_tables, sweep
-    from slice_env.records import write_json_atomic
-    from slice_env.task import RewardConfig
-
     named = {} if args.closeness_log_std is None else {"reward.closeness_log_std": args.closeness_log_std}
     try:
         reward = resolve_configs({"reward": RewardConfig()}, args, named, example=EXAMPLE)["reward"]

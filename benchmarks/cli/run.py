@@ -27,11 +27,27 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import signal
 import sys
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from benchmarks.harness.spec import RunConfig
+from agents.registry import ENTRY_POINT_GROUP, UnknownAgentError, agent_names, get_spec, installed_agents
+from benchmarks.cli.advice import failure
+from benchmarks.cli.flags import add_dataclass_arguments, given_overrides
+from benchmarks.harness.executors import ExecutorUnavailable
+from benchmarks.harness.presets import PRESETS, preset_config
+from benchmarks.harness.progress import PROGRESS_MODES, ProgressSettings
+from benchmarks.harness.runner import (
+    ResultConflictError,
+    outside_problems,
+    plan_jobs,
+    run_benchmark,
+    validate_config,
+)
+from benchmarks.harness.spec import EXECUTORS, BenchmarkConfigError, RunConfig
+from benchmarks.harness.store import CorruptRecordError, ResultStore
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
+from benchmarks.report import table
 
 EXAMPLE = "ppo.n_steps=64"
 
@@ -39,13 +55,6 @@ EXAMPLE = "ppo.n_steps=64"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench run``: ``--preset``, ``--list-agents``, ``--dry-run``, one flag per
     ``RunConfig`` field, ``--config`` and ``--set``."""
-    from agents.registry import agent_names, installed_agents
-    from benchmarks.cli.flags import add_dataclass_arguments
-    from benchmarks.harness.presets import PRESETS
-    from benchmarks.harness.progress import PROGRESS_MODES
-    from benchmarks.harness.spec import EXECUTORS, RunConfig
-    from benchmarks.overrides import add_override_arguments
-
     parser.add_argument(
         "--preset",
         choices=tuple(PRESETS),
@@ -97,8 +106,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _list_agents() -> int:
     """Prints the registry: name (``†`` when it reads more than the observation), kind, whether it
     trains, description, and what a privileged agent reads; then the installed agents (entry points)."""
-    from agents.registry import ENTRY_POINT_GROUP, agent_names, get_spec, installed_agents
-
     for name in agent_names():
         spec = get_spec(name)
         budget = "trains within the budget" if spec.trains else "nothing to train (budget 0)"
@@ -117,8 +124,6 @@ def _list_agents() -> int:
 def import_path_with_cwd() -> None:
     """Puts the current folder at the end of the import path (as ``python -m`` does, at its start), so that
     ``--agents my_agent:make_agent`` finds ``./my_agent.py``; the pool's workers inherit the path."""
-    import os
-
     if os.getcwd() not in sys.path and "" not in sys.path:
         sys.path.append(os.getcwd())
 
@@ -134,12 +139,6 @@ def resolve_run_config(args: argparse.Namespace) -> RunConfig:
         benchmarks.harness.spec.BenchmarkConfigError: an unknown preset.
         benchmarks.overrides.ConfigError: an unknown root or field, or a refused value.
     """
-    from agents.registry import agent_names, installed_agents
-    from benchmarks.cli.flags import given_overrides
-    from benchmarks.harness.presets import preset_config
-    from benchmarks.harness.spec import RunConfig
-    from benchmarks.overrides import ConfigError, resolve_configs
-
     base = preset_config(args.preset)
     named = {f"run.{k}": v for k, v in given_overrides(args, RunConfig).items() if k not in ("preset", "overrides")}
     names = (*agent_names(), *installed_agents())
@@ -156,26 +155,11 @@ def resolve_run_config(args: argparse.Namespace) -> RunConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Runs (or resumes) the benchmark; 0 if every job succeeded, 1 if some failed, 2 for a bad command line."""
-    import signal
-
     # SIGTERM (a scheduler, `kill`) ends the run as Ctrl-C does: the executor stops its workers
     # instead of leaving them running their jobs to the end.
     signal.signal(signal.SIGTERM, _terminated)
-    from agents.registry import UnknownAgentError
-    from benchmarks.cli.advice import failure
-    from benchmarks.harness.executors import ExecutorUnavailable
-    from benchmarks.harness.progress import ProgressSettings
-    from benchmarks.harness.runner import (
-        ResultConflictError,
-        outside_problems,
-        plan_jobs,
-        run_benchmark,
-        validate_config,
-    )
-    from benchmarks.harness.spec import BenchmarkConfigError
-    from benchmarks.harness.store import CorruptRecordError, ResultStore
-    from benchmarks.overrides import ConfigError
-    from benchmarks.report import leaderboard, table
+    # lazy: the leaderboard and its publishing load scipy and the report (about a second); keeps --help fast
+    from benchmarks.report import leaderboard
     from benchmarks.report.leaderboard import LeaderboardError
     from benchmarks.report.publish import publish_run
 
@@ -183,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     if args.list_agents:
         return _list_agents()
     if args.preset == "paper":
-        from benchmarks.cli.paper import run_paper
+        from benchmarks.cli.paper import run_paper  # lazy: it loads every training command (torch, tensordict)
 
         given = [
             flag

@@ -16,12 +16,15 @@ from __future__ import annotations
 import argparse
 import sys
 
+from benchmarks.cli.advice import failure
+from benchmarks.cli.flags import int_in
+from benchmarks.cli.run import import_path_with_cwd, say
+from benchmarks.harness.progress import PROGRESS_MODES, ProgressSettings
+from benchmarks.harness.spec import BenchmarkConfigError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The policy, its name and stated budget, the output folder, the episodes, the progress display."""
-    from benchmarks.cli.flags import int_in
-    from benchmarks.harness.progress import PROGRESS_MODES
-
     parser.add_argument(
         "--policy",
         required=True,
@@ -65,11 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Scores the policy; 0 if every seed was scored, 1 if some failed, 2 for a bad command line."""
-    from benchmarks.cli.advice import failure
-    from benchmarks.cli.run import import_path_with_cwd, say
-    from benchmarks.harness.progress import ProgressSettings
+    # lazy: scoring and the leaderboard load scipy and the report (about a second); keeps --help fast
     from benchmarks.harness.scoring import load_target, policy_from, score_policy
-    from benchmarks.harness.spec import BenchmarkConfigError
     from benchmarks.report.leaderboard import LeaderboardError
 
     import_path_with_cwd()

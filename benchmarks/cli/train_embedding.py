@@ -28,7 +28,24 @@ import time
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from agents.checkpoints import CheckpointError, dataset_fingerprint
+from agents.data import DatasetError, load_dataset
+from agents.devices import device_record
+from agents.training import (
+    DetectorTrainConfig,
+    EmbeddingTrainConfig,
+    TrainingError,
+    train_detector,
+    train_embedding,
+)
+from agents.training.length import LengthTrainConfig, train_length
+from benchmarks.cli.advice import failure
 from benchmarks.cli.flags import add_device_argument, device_of, int_in
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
+from benchmarks.provenance import peak_memory_mib, provenance
+from slice_env.records import write_json_atomic
 
 # named flag (its dest) -> the config fields it sets
 SHORTCUTS: dict[str, tuple[str, ...]] = {
@@ -46,9 +63,6 @@ EXAMPLE = "embedding.model.crop_size=96"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench train-embedding``."""
-    from agents.training import DetectorTrainConfig, EmbeddingTrainConfig
-    from benchmarks.overrides import add_override_arguments
-
     det, emb = DetectorTrainConfig(), EmbeddingTrainConfig()
     parser.add_argument("--data", type=Path, required=True, help="dataset directory (from `slice-bench collect`)")
     parser.add_argument("--out", type=Path, required=True, help="checkpoint directory CKPT_DIR")
@@ -103,10 +117,6 @@ def train_configs(args: argparse.Namespace) -> dict[str, Any]:
     Raises:
         agents.configs.ConfigError: an unknown field or a refused value.
     """
-    from agents.training import DetectorTrainConfig, EmbeddingTrainConfig
-    from agents.training.length import LengthTrainConfig
-    from benchmarks.overrides import resolve_configs
-
     named = {
         field: getattr(args, dest)
         for dest, fields in SHORTCUTS.items()
@@ -118,22 +128,6 @@ def train_configs(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from agents.checkpoints import CheckpointError, dataset_fingerprint
-    from agents.data import DatasetError, load_dataset
-    from agents.devices import device_record
-    from agents.training import (
-        TrainingError,
-        train_detector,
-        train_embedding,
-    )
-    from agents.training.length import train_length
-    from benchmarks.cli.advice import failure
-    from benchmarks.overrides import ConfigError
-    from benchmarks.provenance import peak_memory_mib, provenance
-    from slice_env.records import write_json_atomic
-
     torch.set_num_threads(args.threads)
     device = device_of(args, "train-embedding")
     if device is None:

@@ -17,12 +17,15 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.cli.advice import failure
+from benchmarks.cli.flags import add_device_argument, device_of
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
+from benchmarks.provenance import peak_memory_mib, provenance
+from slice_env.records import write_json_atomic
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``slice-bench train-forward``."""
-    from benchmarks.cli.flags import add_device_argument
-    from benchmarks.overrides import add_override_arguments
-
     parser.add_argument("--data", type=Path, required=True, help="dataset directory (the one psi was trained on)")
     parser.add_argument("--checkpoint", type=Path, required=True, help="CKPT_DIR with detector/ and embedding/")
     parser.add_argument("--epochs", type=int, default=None, help="forward-model epochs (default: the config's, 40)")
@@ -36,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: torch and the agents' training modules take seconds to load; keeps --help fast
     import torch
 
     from agents.checkpoints import CheckpointError, dataset_fingerprint, read_checkpoint
@@ -43,11 +47,6 @@ def run(args: argparse.Namespace) -> int:
     from agents.devices import device_record
     from agents.training import TrainingError
     from agents.training.forward import ForwardTrainConfig, train_forward
-    from benchmarks.cli.advice import failure
-    from benchmarks.cli.flags import device_of
-    from benchmarks.overrides import ConfigError, resolve_configs
-    from benchmarks.provenance import peak_memory_mib, provenance
-    from slice_env.records import write_json_atomic
 
     torch.set_num_threads(args.threads)
     device = device_of(args, "train-forward")

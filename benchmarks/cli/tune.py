@@ -16,33 +16,28 @@ from __future__ import annotations
 import argparse
 import sys
 
+from agents.sb3 import ALGOS, HyperparameterError
+from benchmarks.cli.advice import failure
+from benchmarks.cli.flags import add_dataclass_arguments, given_overrides
+from benchmarks.harness.tuning import (
+    TuneConfig,
+    TuningError,
+    finished_trials,
+    format_summary,
+    run_study,
+    summarize,
+)
+from benchmarks.overrides import ConfigError, add_override_arguments, resolve_configs
+
 EXAMPLE = "ppo.n_epochs=4"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from agents.sb3 import ALGOS
-    from benchmarks.cli.flags import add_dataclass_arguments
-    from benchmarks.harness.tuning import TuneConfig
-    from benchmarks.overrides import add_override_arguments
-
     add_dataclass_arguments(parser, TuneConfig, choices={"algo": ALGOS})
     add_override_arguments(parser, roots=("tune", *ALGOS), example=EXAMPLE)
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.sb3 import ALGOS, HyperparameterError
-    from benchmarks.cli.advice import failure
-    from benchmarks.cli.flags import given_overrides
-    from benchmarks.harness.tuning import (
-        TuneConfig,
-        TuningError,
-        finished_trials,
-        format_summary,
-        run_study,
-        summarize,
-    )
-    from benchmarks.overrides import ConfigError, resolve_configs
-
     named = {f"tune.{k}": v for k, v in given_overrides(args, TuneConfig).items()}
     try:
         resolved = resolve_configs(

@@ -11,7 +11,25 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agents.training.evaluation import BOX_SOURCES
+import torch
+
+from agents.checkpoints import (
+    dataset_fingerprint,
+    embedding_model_from,
+    load_detector,
+    load_perception_models,
+    read_stage,
+)
+from agents.embedding import make_embedding_pipeline
+from agents.training.evaluation import (
+    BOX_SOURCES,
+    box_source,
+    classification_scores,
+    detector_scores,
+    evaluation_images,
+    predict,
+)
+from agents.training.length import length_images, length_scores
 from slice_env.labels import VEGETABLES
 
 TARGETS = {
@@ -42,18 +60,6 @@ def evaluate(
     Returns:
         ``(results, plot_data)``.
     """
-    import torch
-
-    from agents.checkpoints import dataset_fingerprint, embedding_model_from, load_detector, read_stage
-    from agents.embedding import make_embedding_pipeline
-    from agents.training.evaluation import (
-        box_source,
-        classification_scores,
-        detector_scores,
-        evaluation_images,
-        predict,
-    )
-
     detector = load_detector(checkpoint, device=device)
     embedding = read_stage(checkpoint, "embedding")
     model = embedding_model_from(embedding, device)
@@ -93,9 +99,6 @@ def evaluate(
             plot["test_vegetable"] = images["vegetable"].numpy()[newest]
     results["throughput"] = throughput
     if (Path(checkpoint) / "length" / "best.pt").is_file():
-        from agents.checkpoints import load_perception_models
-        from agents.training.length import length_images, length_scores
-
         models = load_perception_models(checkpoint, device=device)  # checks that the length net read this detector
         t0 = time.perf_counter()
         results["cuttable_length"] = length_scores(models.length, length_images(images, detector, models.length.config))  # type: ignore[arg-type, union-attr]  # length/best.pt exists, so models.length is loaded

@@ -13,6 +13,7 @@ from slice_env.labels import CLASS_NAMES, VEGETABLES
 
 def plot_confusions(results: dict[str, Any], path: Path) -> None:
     """Slice-class confusion matrices, rows vegetables, columns box sources (paper Fig. 5)."""
+    # lazy: matplotlib is a heavy import, and its backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
@@ -48,6 +49,7 @@ def plot_confusions(results: dict[str, Any], path: Path) -> None:
 
 def plot_pca(plot: dict[str, Any], path: Path) -> None:
     """PCA of the newest slices' embeddings per vegetable, coloured by class (paper Fig. 6)."""
+    # lazy: matplotlib is a heavy import, and its backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")

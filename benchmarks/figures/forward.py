@@ -25,6 +25,7 @@ def collect_predictions(phi: Any, seq: Any, horizon: int = MAX_HORIZON) -> dict[
         from the observed z° before it); ``from_first`` ``[N, horizon, D]`` held-piece predictions
         rolled from each demonstration's first image.
     """
+    # lazy: torch and the agents' training modules are heavy; this module is otherwise light
     import torch
 
     from agents.training.forward import rollouts
@@ -50,7 +51,7 @@ def collect_predictions(phi: Any, seq: Any, horizon: int = MAX_HORIZON) -> dict[
 
 def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, Any]:
     """Errors and head accuracies of the k-step predictions, per horizon and vegetable."""
-    import torch
+    import torch  # lazy: torch is heavy; this module is otherwise light
 
     held_true, slice_true = seq.held[:, 1:], seq.slice
     mask, has_slice, found = seq.mask, seq.has_slice, seq.held_found[:, 1:]
@@ -130,7 +131,7 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
 def observed_head_accuracy(model: Any, seq: Any) -> list[dict[str, Any]]:
     """The heads on psi's own embeddings of the observed images (no prediction), per vegetable:
     what a fine-tuned psi (``forward.finetune_embedding``) keeps of the classification."""
-    import torch
+    import torch  # lazy: torch is heavy; this module is otherwise light
 
     slice_ok = seq.has_slice & (seq.slice_class >= 0)
     held_ok = seq.mask & seq.held_found[:, 1:] & (seq.remaining_class >= 0)
@@ -174,6 +175,7 @@ def evaluate_forward(
     Raises:
         agents.checkpoints.CheckpointError: a missing or unreadable checkpoint.
     """
+    # lazy: the agents' training modules load torch and tensordict; this module is otherwise light
     from agents.checkpoints import forward_models_from, load_detector, load_embedding_model, read_stage
     from agents.training.forward import ForwardTrainConfig
     from agents.training.sequences import forward_sequences

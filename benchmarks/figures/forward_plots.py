@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from slice_env.labels import VEGETABLES
+from slice_env.labels import CLASS_NAMES, REMAINING_CLASS_NAMES, VEGETABLES
 
 
 def _pca_basis(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -18,12 +18,11 @@ def _pca_basis(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_pca(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
     """Computed vs one-step-predicted embeddings (paper Fig. 7), per kind, coloured by class."""
+    # lazy: matplotlib is a heavy import, and its backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from slice_env.labels import CLASS_NAMES, REMAINING_CLASS_NAMES
 
     mask, has_slice = (seq.mask & seq.held_found[:, 1:]).numpy(), seq.has_slice.numpy()
     pred = {key: np.asarray(pred[key]) for key in ("one_step_held", "one_step_slice")}
@@ -67,6 +66,7 @@ def plot_pca(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
 
 def plot_horizon(figures: dict[str, Any], path: Path) -> None:
     """Prediction error and head accuracies against the horizon, per vegetable."""
+    # lazy: matplotlib is a heavy import, and its backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,6 +106,7 @@ def plot_horizon(figures: dict[str, Any], path: Path) -> None:
 
 def plot_trajectories(seq: Any, pred: dict[str, np.ndarray], path: Path) -> None:
     """One demonstration per vegetable: the held piece's predicted path (from the first image) vs observed."""
+    # lazy: matplotlib is a heavy import, and its backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")

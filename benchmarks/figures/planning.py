@@ -8,6 +8,7 @@ episode seed.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ import numpy as np
 from agents.registry import get_spec, make_agent, score_references
 from benchmarks.harness.evaluation import evaluate
 from benchmarks.harness.spec import eval_episode_seeds
+from slice_env import SliceVegetableEnv
 from slice_env.labels import VEGETABLES
 
 POLICIES = ("latent_cem", "latent_cem_adaptive", "random", "naive", "oracle")
@@ -71,11 +73,9 @@ def planning_figures(
     normalised by the floor and ceiling references of the registry, when both ran. ``device``: where
     the latent planners compute (a ``torch.device`` or its string).
     """
-    import dataclasses
-
+    # lazy: these load tensordict (seconds); `slice-bench eval-forward --help` imports this module
     from agents.checkpoints import load_planner_models
     from agents.planner import LatentCEMBenchmarkAgent
-    from slice_env import SliceVegetableEnv
 
     references = score_references()
     floor, ceiling = references.get("floor"), references.get("ceiling")

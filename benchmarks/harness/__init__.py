@@ -8,8 +8,8 @@ from typing import Any
 
 
 def __getattr__(name: str) -> Any:
-    # ``benchmarks.harness.score_policy`` without importing the runner and the executors with every
-    # ``benchmarks.harness.spec`` import (PEP 562).
+    # lazy (PEP 562): ``benchmarks.harness.score_policy`` without importing the runner and the executors
+    # with every ``benchmarks.harness.spec`` import.
     if name in ("score_policy", "standard_env_kwargs", "PolicyAgent"):
         from benchmarks.harness import scoring
 

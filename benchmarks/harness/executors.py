@@ -242,7 +242,7 @@ class RayExecutor:
 
     def __init__(self, address: str | None, workers: int, threads: int) -> None:
         try:
-            import ray  # noqa: F401
+            import ray  # noqa: F401  # lazy: ray is an optional extra
         except ImportError as err:
             raise ExecutorUnavailable(RAY_INSTALL_HINT, setting="executor") from err
         if address:
@@ -254,7 +254,7 @@ class RayExecutor:
 
     def describe(self) -> dict[str, Any]:
         """What ran the jobs: Ray's version, the address, the cluster's CPUs and nodes."""
-        import ray
+        import ray  # lazy: ray is an optional extra
 
         return {
             "name": "ray",
@@ -268,7 +268,7 @@ class RayExecutor:
     def run(self, jobs: Sequence[JobSpec], on_result: OnResult, progress: ProgressSink | None = None) -> None:
         """Submits every job as a task and hands back records as tasks finish; ``progress`` (if given)
         gets the tasks' progress events through a Ray queue (an actor that takes no CPU)."""
-        import ray
+        import ray  # lazy: ray is an optional extra
 
         if not jobs:
             return
@@ -312,7 +312,7 @@ class RayExecutor:
             }
         channel = None
         if progress is not None:
-            from ray.util.queue import Queue
+            from ray.util.queue import Queue  # lazy: ray is an optional extra
 
             channel = Queue(actor_options={"num_cpus": 0})
         task = ray.remote(num_cpus=1, max_retries=0)(_ray_job)

@@ -24,6 +24,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from tqdm.auto import tqdm
+
 from agents.progress import ENV_STEPS
 from benchmarks.harness.spec import JobSpec
 
@@ -195,8 +197,6 @@ class RunProgress:
         self._bar: Any = None
         self._free_positions = list(range(1, max(1, self.workers) + 1))
         if self.mode == "bar":
-            from tqdm.auto import tqdm
-
             self._tqdm = tqdm
             # A terminal that reports no width (a pseudo-terminal nobody sized) would get empty bars.
             self._width = {"dynamic_ncols": True} if all(_size(self.stream)) else FALLBACK_SIZE

@@ -20,6 +20,7 @@ policy must not be taken for the old one). It runs in this process, one seed aft
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import os
 import platform
 import sys
@@ -30,7 +31,9 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import torch
 
+import slice_env  # noqa: F401  (registers the envs)
 from agents.progress import Progress
 from agents.registry import AGENT_METHODS, AGENT_NAME, EnvFactory, TrainReport, agent_names, module_fingerprint
 from benchmarks.harness.presets import STANDARD
@@ -45,6 +48,7 @@ from benchmarks.harness.spec import (
 from benchmarks.harness.store import ResultStore
 from benchmarks.harness.worker import job_provenance, run_job
 from benchmarks.provenance import utc_now
+from benchmarks.report.publish import publish
 
 EVAL_COST_S_PER_EPISODE = 0.08
 """Rough seconds per evaluation episode (the progress display's estimate only)."""
@@ -137,8 +141,6 @@ class ScoreOutcome:
 
 
 def _check(name: str, budget: int, env_id: str, seeds: int, first_seed: int, eval_episodes: int, kind: str) -> None:
-    import slice_env  # noqa: F401  (registers the envs)
-
     if not AGENT_NAME.fullmatch(name):
         raise BenchmarkConfigError(
             f"name {name!r}: letters, digits, '_', '.' and '-' only (it names the job files)", setting="name"
@@ -211,8 +213,6 @@ def score_policy(
         BenchmarkConfigError: an invalid name, budget, env or episode count.
         TypeError: ``policy`` is neither a callable nor a ``BenchmarkAgent``.
     """
-    from benchmarks.report.publish import publish
-
     _check(name, budget, env_id, seeds, first_seed, eval_episodes, kind)
     say = log or (lambda _line: None)
     made_by = factory or qualified_name(policy)
@@ -230,8 +230,6 @@ def score_policy(
         "trained_by_harness": False,
         "budget_stated_by_user": int(budget),
     }
-    import torch
-
     settings = PolicyAgent(policy, wrap_env, budget).hyperparameters()
     base = JobSpec(
         agent=name,
@@ -331,8 +329,6 @@ def load_target(text: str, what: str) -> Any:
     Raises:
         BenchmarkConfigError: not ``module:attribute``, or it does not import (the message says why).
     """
-    import importlib
-
     module_name, sep, attribute = text.partition(":")
     if not sep or not module_name or not attribute:
         raise BenchmarkConfigError(f"{what} {text!r}: write module:attribute (e.g. my_policy:make_policy)")

@@ -36,14 +36,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+import yaml
 
 from agents.configs import merge
 from agents.errors import FixableError
 from benchmarks.harness.evaluation import evaluate
 from benchmarks.harness.presets import STANDARD
 from benchmarks.harness.spec import env_kwargs_for
+from benchmarks.harness.worker import set_threads
 from benchmarks.provenance import git_commit, machine_info, utc_now
+from slice_env import ENV_VERSION  # importing slice_env registers the envs
 from slice_env.records import package_versions, to_jsonable, write_json_atomic
 
 TUNE_TRAIN_SEED_ROOT = 0x7E57_5EED
@@ -90,7 +94,7 @@ class TuneConfig:
     """The study folder (journal.log, summary.json, best.yml); empty: results/tuning/<algo>."""
 
     def __post_init__(self) -> None:
-        from agents.sb3 import ALGOS
+        from agents.sb3 import ALGOS  # lazy: agents.sb3 loads stable_baselines3
 
         if self.algo not in ALGOS:
             raise TuningError(
@@ -231,7 +235,7 @@ def trial_settings(algo: str, params: Mapping[str, Any], fixed: Mapping[str, Any
 
     The study's ``fixed`` settings are merged last, so they hold whatever the space proposes.
     """
-    import optuna
+    import optuna  # lazy: optuna is a heavy import
 
     return merge(SEARCH_SPACES[algo](optuna.trial.FixedTrial(dict(params))), dict(fixed or {}))
 
@@ -257,10 +261,7 @@ def run_trial(
         ``pruned``, ``train_wall_time_s``, ``train_env_steps`` and ``diagnostics`` (the end of
         training's point of ``agents.sb3_diagnostics``).
     """
-    import gymnasium as gym
-
-    import slice_env  # noqa: F401  (registers the envs)
-    from agents.sb3 import SB3Agent
+    from agents.sb3 import SB3Agent  # lazy: agents.sb3 loads stable_baselines3
 
     make_env = functools.partial(gym.make, config.env_id, **env_kwargs())
     seeds = tuning_eval_seeds(config.eval_episodes)
@@ -316,8 +317,6 @@ def _evaluation_row(metrics: Mapping[str, Any], steps: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------- a study
 def study_identity(config: TuneConfig, fixed: Mapping[str, Any]) -> dict[str, Any]:
     """What makes two invocations the same study (``trials`` and ``timeout_min`` may change between them)."""
-    from slice_env import ENV_VERSION
-
     identity = dataclasses.asdict(config)
     for key in ("trials", "timeout_min", "out", "threads", "recheck"):
         identity.pop(key)
@@ -338,6 +337,7 @@ def _fingerprint(identity: Mapping[str, Any]) -> str:
 
 def open_study(config: TuneConfig, fixed: Mapping[str, Any]) -> Any:
     """Creates or resumes the study in ``config.folder`` (refuses one of another configuration)."""
+    # lazy: optuna is a heavy import
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -378,7 +378,7 @@ def open_study(config: TuneConfig, fixed: Mapping[str, Any]) -> Any:
 
 def finished_trials(study: Any) -> list[Any]:
     """The study's complete and pruned trials."""
-    from optuna.trial import TrialState
+    from optuna.trial import TrialState  # lazy: optuna is a heavy import
 
     return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
 
@@ -395,9 +395,8 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
         The ``optuna.Study``.
     """
     fixed = dict(fixed or {})
-    from benchmarks.harness.worker import set_threads
-
     set_threads(config.threads)  # before torch is imported by the trials
+    # lazy: optuna is a heavy import, and agents.sb3 loads stable_baselines3
     import optuna
 
     from agents.sb3 import load_hyperparams
@@ -471,7 +470,7 @@ def _constant(trial: Any) -> bool:
 def recheck(study: Any, config: TuneConfig, log: Callable[[str], None] = print) -> None:
     """Trains the ``config.recheck`` best complete trials (not constant ones, :func:`_constant`) again
     on tuning seed 1 (kept in the study's attributes, so a rerun does not repeat them)."""
-    from optuna.trial import TrialState
+    from optuna.trial import TrialState  # lazy: optuna is a heavy import
 
     complete = sorted(study.get_trials(states=(TrialState.COMPLETE,)), key=lambda t: -t.value)
     complete = [t for t in complete if not _constant(t)] or complete
@@ -501,7 +500,7 @@ def recheck(study: Any, config: TuneConfig, log: Callable[[str], None] = print) 
 # -------------------------------------------------------------------------------- the record
 def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[str, Any]:
     """The study as JSON-ready data: configuration, seeds, every trial, the best one, the machine time."""
-    from optuna.trial import TrialState
+    from optuna.trial import TrialState  # lazy: optuna is a heavy import
 
     trials = []
     for t in study.get_trials(deepcopy=False):
@@ -575,8 +574,6 @@ def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[
 
 def best_yaml(summary: Mapping[str, Any]) -> str:
     """The best trial's hyperparameters as an rl-baselines3-zoo entry (merge them into agents/hyperparams/<algo>.yml)."""
-    import yaml
-
     best = summary["best"]
     config = summary["config"]
     again = (

@@ -24,6 +24,12 @@ import traceback
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import gymnasium as gym
+import torch
+
+import slice_env
+from agents.devices import device_record, resolve_device
+from agents.registry import accepts_keyword, get_spec, make_agent
 from benchmarks.harness.evaluation import evaluate
 from benchmarks.harness.progress import JobProgress, Send
 from benchmarks.harness.spec import (
@@ -45,8 +51,6 @@ def set_threads(threads: int) -> None:
     """Torch's and the BLAS libraries' thread counts for this process."""
     for var in THREAD_VARIABLES:
         os.environ[var] = str(threads)
-    import torch  # torch reads the variables above when it loads: import it after setting them
-
     torch.set_num_threads(int(threads))
 
 
@@ -83,8 +87,6 @@ def _evaluated(
 ) -> dict[str, Any]:
     """``record`` with the agent's evaluation on the job's episodes and what its training reported
     (``on_the_way``: a smaller budget that a longer training served; its settings as of that budget)."""
-    import slice_env
-
     env = make_env()
     try:
         evaluation = evaluate(agent, env, eval_episode_seeds(spec.seed, spec.eval_episodes), progress=progress)
@@ -128,8 +130,6 @@ def device_provenance(setting: str, device: Any, passed: bool) -> dict[str, Any]
     """A job's ``provenance["device"]``: the setting, the device it resolved to
     (``agents.devices.device_record``) and whether the agent took it (its ``train`` has a ``device``
     keyword; the others run where they choose, the CPU for the registered references)."""
-    from agents.devices import device_record
-
     return {"setting": setting, **device_record(device), "passed_to_agent": passed}
 
 
@@ -184,12 +184,6 @@ def run_job(
         reporter("setup")
         if threads:
             set_threads(spec.threads)
-        import gymnasium as gym  # after set_threads: these load torch
-
-        import slice_env  # noqa: F401  (registers the envs)
-        from agents.devices import resolve_device
-        from agents.registry import accepts_keyword, get_spec, make_agent
-
         stage = "resolving the device"
         device = resolve_device(spec.device)
         stage = "building the agent"

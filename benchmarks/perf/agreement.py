@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.perf.common import FIDELITIES, make_env
+from slice_env.labels import VegetableType
+from slice_env.task import TARGET_CLASSES, nominal_thickness_m
 
 AGREEMENT_MAX_MEAN_DIFF_MM = 0.5
 """Acceptance: the fidelities' mean errors within this many mm."""
@@ -45,9 +47,6 @@ def measure_execution_error(episodes: int, seed: int, max_steps: int | None) -> 
     per-cut noise draws), and both fidelities get the same command sequence: the vegetable's
     target-class nominal thicknesses, cycled. Samples are the steps that made a slice.
     """
-    from slice_env.labels import VegetableType
-    from slice_env.task import TARGET_CLASSES, nominal_thickness_m
-
     commands = {
         name: tuple(nominal_thickness_m(kind, k) for k in TARGET_CLASSES[kind])
         for name, kind in (("cucumber", VegetableType.CUCUMBER), ("tomato", VegetableType.TOMATO))

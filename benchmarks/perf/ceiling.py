@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.perf.common import SNAPSHOT_AFTER_CUTS, command_policy, load_average, make_env, per_second
+from slice_env import scene
+from slice_env.rendering import SceneRenderer
 
 CEILING_METHOD = " ".join(__doc__.split("How the ceiling is counted: ", 1)[1].split())
 """How the ceiling is counted, recorded with the results."""
@@ -39,7 +41,7 @@ def count_mj_steps() -> Iterator[list[int]]:
     Yields:
         A one-element list holding the running count.
     """
-    import mujoco
+    import mujoco  # lazy: mujoco must load after slice_env sets MUJOCO_GL; a top-level import would run first
 
     original = mujoco.mj_step
     counter = [0]
@@ -57,7 +59,7 @@ def count_mj_steps() -> Iterator[list[int]]:
 
 def copy_scene(model: Any, data: Any) -> tuple[Any, Any]:
     """A copy of the model and of the whole ``MjData`` (``mj_getState`` drops sleeping state)."""
-    import mujoco
+    import mujoco  # lazy: mujoco must load after slice_env sets MUJOCO_GL; a top-level import would run first
 
     model_copy = copy.deepcopy(model)
     data_copy = mujoco.MjData(model_copy)
@@ -146,10 +148,7 @@ def measure_ceiling(
         physics_steps: ``mj_step`` calls per iteration (one env step's worth).
         iterations: timed iterations.
     """
-    import mujoco
-
-    from slice_env import scene
-    from slice_env.rendering import SceneRenderer
+    import mujoco  # lazy: mujoco must load after slice_env sets MUJOCO_GL; a top-level import would run first
 
     load_start = load_average()
     model, data = copy_scene(*snapshot)

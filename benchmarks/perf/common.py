@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import slice_env  # noqa: F401  (registers the env and picks the GL backend)
 from slice_env.task import THIN_SLICE_COMMANDS_M
 
 ENV_ID = "SliceVegetable-v0"
@@ -48,8 +49,6 @@ def config_name(fidelity: str, size: int, arm_visual: str, boxes: bool = False) 
 
 def make_env(fidelity: str, size: int, arm_visual: str, **env_kwargs: Any) -> Any:
     """``SliceVegetable-v0`` in one configuration."""
-    import slice_env  # noqa: F401  (registers the env and picks the GL backend)
-
     return gym.make(ENV_ID, fidelity=fidelity, image_size=size, arm_visual=arm_visual, **env_kwargs)
 
 

@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import slice_env  # noqa: F401  (registers the envs)
 from benchmarks.perf.ceiling import measure_ceiling
 from benchmarks.perf.common import (
     ENV_ID,
@@ -165,8 +166,6 @@ def measure_vector(
     Workers are started with ``spawn``: each builds its own scene and GL context from scratch,
     as on a cluster, whatever this process has rendered before.
     """
-    import slice_env  # noqa: F401
-
     t0 = time.perf_counter()
     envs = gym.make_vec(
         ENV_ID,

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import slice_env
 from benchmarks.perf.agreement import measure_execution_error
 from benchmarks.perf.ceiling import CEILING_METHOD, measure_ceiling, probe_physics_steps
 from benchmarks.perf.common import (
@@ -258,8 +259,6 @@ def format_table(result: dict[str, Any]) -> str:
 
 def measure_env(settings: EnvPerfSettings) -> dict[str, Any]:
     """Every measurement of ``perf env``, in order, as one result (``SCHEMA``), with provenance."""
-    import slice_env
-
     wall0 = time.perf_counter()
     # Provenance first: its GL probe creates (and frees) a context before any measurement.
     header = provenance()

@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.provenance import provenance
+from slice_env import SliceVegetableEnv
+from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
 
 PLANNER_SETTINGS: dict[str, dict[str, int | bool]] = {
     "default": {"horizon": 5, "candidates": 256, "elites": 32, "iterations": 10},
@@ -31,9 +33,6 @@ PLANNER_SETTINGS: dict[str, dict[str, int | bool]] = {
 
 def live_observations(image_size: int, count: int, seed: int) -> list[dict[str, np.ndarray]]:
     """``count`` side-camera observations from seeded episodes, alternating vegetables."""
-    from slice_env import SliceVegetableEnv
-    from slice_env.task import ACTION_HIGH_M, ACTION_LOW_M
-
     env = SliceVegetableEnv(image_size=image_size, segmentation_boxes=False)
     rng = np.random.default_rng(seed)
     observations: list[dict[str, np.ndarray]] = []
@@ -58,7 +57,7 @@ def live_observations(image_size: int, count: int, seed: int) -> list[dict[str, 
 
 def measure(call: Any, inputs: list[Any], repeats: int, threads: int) -> dict[str, Any]:
     """Latency of ``call(x)`` per input (ms) with ``threads`` torch threads: median, p90, mean, count."""
-    import torch
+    import torch  # lazy: keeps torch out of `slice-bench perf --help`, which imports this module
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -92,6 +91,7 @@ def perception_latency(
     Raises:
         agents.checkpoints.CheckpointError: ``checkpoint`` holds no detector and psi.
     """
+    # lazy: torch, tensordict and the agents' models are heavy; `slice-bench perf --help` imports this module
     import torch
     from tensordict import TensorDict
 
@@ -119,7 +119,7 @@ def planner_latency(
     Raises:
         agents.checkpoints.CheckpointError: ``checkpoint`` holds no detector, psi and phi.
     """
-    from agents.planner import LatentCEMAgent, PlannerConfig
+    from agents.planner import LatentCEMAgent, PlannerConfig  # lazy: agents.planner loads torch
 
     results = []
     rendered: list[dict[str, np.ndarray]] | None = None

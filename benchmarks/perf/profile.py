@@ -10,6 +10,8 @@ from collections.abc import Callable
 from typing import Any
 
 from benchmarks.perf.common import command_policy, config_name, cycle_action, load_average, make_env
+from slice_env import cutting, physics, rendering, resting
+from slice_env import env as env_module
 
 PROFILE_CONFIG = ("fast", 64, "primitive")
 PROFILE_TOP = 15
@@ -81,10 +83,7 @@ def measure_profile(
     (``RestingSlices._check_rest`` and ``_thaw_touched``); the Python loop around them is in
     ``other``.
     """
-    import mujoco
-
-    from slice_env import cutting, physics, rendering, resting
-    from slice_env import env as env_module
+    import mujoco  # lazy: mujoco must load after slice_env sets MUJOCO_GL; a top-level import would run first
 
     fidelity, size, arm_visual = config
     parts = (

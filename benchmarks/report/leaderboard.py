@@ -40,6 +40,8 @@ from itertools import combinations
 from pathlib import Path
 from typing import Any
 
+import jsonschema
+
 from agents.registry import UnknownAgentError, get_spec, score_references
 from benchmarks.harness.spec import BenchmarkConfigError, JobSpec, parse_paired_against
 from benchmarks.provenance import utc_now
@@ -87,8 +89,6 @@ def validate(board: Mapping[str, Any]) -> None:
     Raises:
         LeaderboardError: naming the first offending place and what the schema wanted there.
     """
-    import jsonschema
-
     validator = jsonschema.Draft202012Validator(schema())
     errors = sorted(validator.iter_errors(to_jsonable(board)), key=lambda e: list(e.absolute_path))
     if errors:

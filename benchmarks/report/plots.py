@@ -29,7 +29,7 @@ from benchmarks.report import stats
 
 def _save(fig: Any, path: Path) -> Path:
     """Writes the figure atomically (a reader never sees half a PNG) and closes it."""
-    from slice_env.atomic import atomic_write
+    from slice_env.atomic import atomic_write  # lazy: the slice_env package loads mujoco and dm_control
 
     atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)
     _pyplot().close(fig)
@@ -37,6 +37,7 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def _pyplot() -> Any:
+    # lazy: matplotlib is a heavy import, and its backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")

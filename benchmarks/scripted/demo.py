@@ -16,10 +16,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import cv2
+import gymnasium as gym
 import numpy as np
 
+import slice_env
 from benchmarks.provenance import provenance
+from slice_env import scene
+from slice_env.labels import CLASS_NAMES, VegetableType
 from slice_env.records import write_json_atomic
+from slice_env.rendering import SceneRenderer
+from slice_env.scene import NUM_SLICE_POOL
+from slice_env.task import nominal_thickness_m
 
 VEGETABLE_ARGS = ("cucumber", "tomato", "both")
 SCENE_IMAGE_SIZE = 256
@@ -41,8 +49,6 @@ def termination_reason(
         ``"stop"``, ``"no_room"``, ``"physics_error"``, ``"time_limit"``, ``"slice_pool_exhausted"``
         or ``"running"`` (neither flag set).
     """
-    from slice_env.scene import NUM_SLICE_POOL
-
     if terminated:
         return "stop" if info.get("stop") else "no_room"
     if truncated:
@@ -68,8 +74,6 @@ def error_stats_mm(errors_m: list[float]) -> dict[str, float | int | None]:
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
-    import cv2
-
     # cv2 writes BGR; the env's pixels are RGB.
     if not cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {path}")
@@ -92,9 +96,6 @@ def run_episode(
         The episode's summary and the scene frame: after slice ``SCENE_AFTER_CUT``, else after
         the episode's last slice, else its last frame.
     """
-    from slice_env.labels import CLASS_NAMES, VegetableType
-    from slice_env.task import nominal_thickness_m
-
     frame_dir.mkdir(parents=True, exist_ok=True)
     for stale in frame_dir.glob("frame_*.png"):
         stale.unlink()  # a previous, longer episode's frames would pass for this one's
@@ -170,12 +171,6 @@ def run_demo(
     out: str | Path, vegetables: str, seed: int, fidelity: str, image_size: int, arm_visual: str
 ) -> tuple[dict[str, Any], Path]:
     """Cuts ``vegetables`` (``cucumber``, ``tomato`` or ``both``, one after the other) once each; returns the summary and its path."""
-    import gymnasium as gym
-
-    import slice_env
-    from slice_env import scene
-    from slice_env.rendering import SceneRenderer
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     chosen = ("cucumber", "tomato") if vegetables == "both" else (vegetables,)
