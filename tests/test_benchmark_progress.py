@@ -125,7 +125,8 @@ def test_progress_goes_to_a_log_file_as_lines(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr[-3000:]
     text = log.read_text()
     heads = [line for line in text.splitlines() if line.startswith("progress: ")]
-    assert len(heads) >= 3 and re.match(r"progress: \d/2 jobs done, \d running, \d+s elapsed, ETA ", heads[-1])
+    # elapsed as 42s, or 1m02s on a loaded machine
+    assert len(heads) >= 3 and re.match(r"progress: \d/2 jobs done, \d running, (\d+m)?\d+s elapsed, ETA ", heads[-1])
     assert re.search(r"^  ppo__SliceVegetable-v0__b64__s0: train \d+/64 env steps \(\d+ %\)", text, re.M), text
     assert re.search(r"^  \w+__SliceVegetable-v0__b\d+__s0: (setup|evaluate \d/3 episodes)", text, re.M), text
     assert "[2/2] " in text and "\r" not in text  # plain lines, no terminal control
