@@ -378,8 +378,8 @@ def test_sample_efficiency_names_the_first_budget_not_below_by_the_paired_differ
     board = {"sample_efficiency": [row, {**none, "env_id": "F"}]}
     low, high = expected["ci95"]
     assert sample_efficiency_lines(board, "E") == [
-        "Sample efficiency: ppo is first not below latent_cem at 2000 env steps at 20000 env steps (10 times as "
-        f"many): its paired difference in mean return there, episode by episode, is {expected['mean_return']:+.2f} "
+        "Sample efficiency: against latent_cem at 2000 env steps, ppo is first not below it at 20000 env steps (10 "
+        f"times as many): its paired difference in mean return there, episode by episode, is {expected['mean_return']:+.2f} "
         f"[{low:+.2f}, {high:+.2f}] (95 % CI)."
     ]
     (line,) = sample_efficiency_lines(board, "F")

@@ -210,8 +210,8 @@ def _efficiency_line(row: Mapping[str, Any]) -> str:
     best = next(n for n in row["model_free"] if n["agent"] == row["best"])
     at = next(p for p in best["paired"] if p["budget"] == row["budget_needed"])
     return (
-        f"Sample efficiency: {row['best']} is first not below {base} at {row['budget_needed']} env steps "
-        f"({row['ratio']:g} times as many): its paired difference in mean return there, episode by episode, is "
+        f"Sample efficiency: against {base}, {row['best']} is first not below it at {row['budget_needed']} env "
+        f"steps ({row['ratio']:g} times as many): its paired difference in mean return there, episode by episode, is "
         f"{_paired_figure(at)} (95 % CI)."
     )
 
