@@ -81,7 +81,8 @@ _PROGRESS_QUEUE: Any = None
 
 
 def _init_worker(threads: int, progress_queue: Any = None) -> None:
-    # Before torch is imported in this fresh (spawned) process: its thread pools read these once.
+    # torch is already loaded here (unpickling this function imports the harness); each job sets its
+    # thread count with torch.set_num_threads (worker.set_threads). The variables reach what reads them later.
     for var in THREAD_VARIABLES:
         os.environ[var] = str(threads)
     global _PROGRESS_QUEUE

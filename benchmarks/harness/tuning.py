@@ -395,7 +395,7 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
         The ``optuna.Study``.
     """
     fixed = dict(fixed or {})
-    set_threads(config.threads)  # before torch is imported by the trials
+    set_threads(config.threads)  # torch.set_num_threads and the BLAS variables, for every trial of this process
     # lazy: optuna is a heavy import, and agents.sb3 loads stable_baselines3
     import optuna
 
