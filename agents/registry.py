@@ -609,29 +609,41 @@ for _algo, _cost, _description in (
     )
 # The paper's method: it collects its dataset within the budget (each cut one env step) and trains
 # the detector, psi and phi on it before planning (agents.planner, agents.pipeline).
-for _name, _adaptive, _description in (
+LOOP_ON: Mapping[str, Any] = {"rounds": 5, "round_growth": 2.0}
+"""``latent_cem_loop``'s loop: round 0 on half the budget, then up to 5 rounds of act-record-refit,
+each twice the env steps of the one before (``agents.planner.loop.LoopConfig``)."""
+for _name, _kwargs, _default, _description in (
     (
         "latent_cem",
-        False,
+        {},
+        True,
         "latent CEM planner over the learned forward model (paper V), trained on a dataset it collects",
     ),
     (
         "latent_cem_adaptive",
-        True,
+        {"adaptation": True},
+        False,  # docs/experiments.md: the adaptive planner stays below the plain one
         "latent_cem with online adaptation of the forward model during each episode (paper IV.B); an "
         "ablation, not in the default set: every adaptation tried scored below the plain planner",
+    ),
+    (
+        "latent_cem_loop",
+        {"loop": LOOP_ON},
+        False,  # the loop's default is latent_cem's; this runs the other side of the comparison, by name
+        "latent_cem with the model-based loop on (round 0 on half the budget, then rounds that act, record "
+        "and refit phi); an ablation run beside latent_cem, paired by episode, to decide the loop's default",
     ),
 ):
     register(
         AgentSpec(
             name=_name,
             factory="agents.planner.benchmark:make_benchmark_agent",
-            kwargs={"adaptation": _adaptive},
+            kwargs={**_kwargs, "name": _name},
             description=_description,
             kind="model-based",
             trains=True,
             cost_hint_s_per_step=1.0,
-            shared_training="latent_pipeline",  # both variants plan with the models of one pipeline
-            default=not _adaptive,  # docs/experiments.md: the adaptive planner stays below the plain one
+            shared_training="latent_pipeline",  # the variants plan with the models of one pipeline where they can
+            default=_default,
         )
     )

@@ -68,13 +68,13 @@ def test_registry_rules() -> None:
     assert jobs[0].agent == "oracle"  # the longest job starts first
     # The default set (a run without --agents) leaves the ablations out; they run by name.
     assert registry.default_agent_names() == tuple(
-        n for n in names if n not in ("latent_cem_adaptive", "oracle_clairvoyant")
+        n for n in names if n not in ("latent_cem_adaptive", "latent_cem_loop", "oracle_clairvoyant")
     )  # the clairvoyant oracle is a reference of what foresight buys, run by name
     assert registry.get_spec("oracle_clairvoyant").score_reference is None
-    assert "ablation" in registry.get_spec("latent_cem_adaptive").description
+    assert all("ablation" in registry.get_spec(n).description for n in ("latent_cem_adaptive", "latent_cem_loop"))
     assert {j.agent for j in expand_jobs(RunConfig(seeds=1))} == set(registry.default_agent_names())
     shared = {n: registry.get_spec(n).shared_training for n in names}
-    assert {n for n, group in shared.items() if group} == {"latent_cem", "latent_cem_adaptive"}
+    assert {n for n, group in shared.items() if group} == {"latent_cem", "latent_cem_adaptive", "latent_cem_loop"}
     with pytest.raises(ValueError, match="unknown hyperparameter"):
         registry.check_settings("ppo", "SliceVegetable-v0", {"n_stepz": 3})
     registry.check_settings("ppo", "SliceVegetable-v0", {"n_steps": 3})  # builds the agent, trains nothing

@@ -50,6 +50,8 @@ SB3_TINY = {
     "ppo": {"image_size": 36, "n_steps": 8},
     "latent_cem": _LATENT_TINY,
     "latent_cem_adaptive": _LATENT_TINY,
+    # round 0 on 33 of the 48 steps: the smallest collection (31 steps), the one the other two train
+    "latent_cem_loop": {**_LATENT_TINY, "loop": {"round0_share": 0.7, "refit_epochs": 1}},
 }
 
 
@@ -105,14 +107,14 @@ def test_smoke_run_of_every_agent(tmp_path: Path) -> None:
             assert 1 <= len(diagnostics["points"]["env_steps"]) <= 100 and diagnostics["points"]["env_steps"][-1] == 48
         if trains:
             assert seed["metrics"]["train_steps_per_s"] > 0
-    # The two latent agents plan with the same models (same data and settings): one trained them
-    # into OUT/cache, the other reused them and says so.
+    # The latent agents plan with the same models (same data and settings; the loop's round 0 too): one
+    # trained them into OUT/cache, the others reused them and say so.
     latent = [
         json.loads((tmp_path / "jobs" / f"{a}__SliceVegetable-v0__b48__s0.json").read_text())["train"]
-        for a in ("latent_cem", "latent_cem_adaptive")
+        for a in ("latent_cem", "latent_cem_adaptive", "latent_cem_loop")
     ]
-    assert sorted(t["pipeline_cache"]["reused"] for t in latent) == [False, True]
-    assert latent[0]["workdir"] == latent[1]["workdir"] and latent[0]["stages"] == latent[1]["stages"]
+    assert sorted(t["pipeline_cache"]["reused"] for t in latent) == [False, True, True]
+    assert all(t["workdir"] == latent[0]["workdir"] and t["stages"] == latent[0]["stages"] for t in latent)
     assert Path(latent[0]["workdir"]).parent == (tmp_path / "cache" / "latent_pipeline").resolve()
     if HAS_SNAPSHOT:
         assert agents["random"]["seeds"][0]["normalized_score"] == 0.0
@@ -267,7 +269,7 @@ def test_presets_hold_typed_settings() -> None:
     assert QUICK.overrides["ppo"] == {"n_steps": 32}
     latent = QUICK.overrides["latent_cem"]
     assert latent["forward"]["boxes"] == "simulator" and latent["candidates"] == 64
-    assert QUICK.overrides["latent_cem_adaptive"] == latent
+    assert QUICK.overrides["latent_cem_adaptive"] == QUICK.overrides["latent_cem_loop"] == latent
     with pytest.raises(ValueError, match="must map agent names to mappings"):
         RunConfig(overrides=("ppo.n_steps=32",))
 

@@ -420,3 +420,24 @@ def test_benchmark_agent_settings_are_the_same_for_every_seed() -> None:
         agent._trained = {"pipeline": config.to_dict()}
         records.append(agent.hyperparameters())
     assert records[0] == records[1] and records[0]["pipeline"]["detector"]["epochs"] == 2
+
+
+def test_the_loop_ablation_is_latent_cem_with_the_loop_on() -> None:
+    """``latent_cem_loop`` (registered, outside the default set) is latent_cem with ``LOOP_ON`` under its
+    own name, so a run holds both and pairs them by episode; ``--set latent_cem_loop.loop.*`` goes on top."""
+    from agents.planner.loop import LoopConfig
+    from agents.registry import LOOP_ON, default_agent_names, make_agent
+
+    plain = make_agent("latent_cem", "SliceVegetable-v0", {}).hyperparameters()
+    looped = make_agent("latent_cem_loop", "SliceVegetable-v0", {}).hyperparameters()
+    assert "latent_cem_loop" not in default_agent_names() and "latent_cem" in default_agent_names()
+    assert looped["agent"] == "latent_cem_loop" and plain["agent"] == "latent_cem"
+    assert plain["loop"] == LoopConfig().to_dict() and plain["loop"]["rounds"] == 0
+    assert looped["loop"] == {**plain["loop"], **LOOP_ON} and looped["loop"]["rounds"] > 0
+    assert {k: v for k, v in looped.items() if k not in ("agent", "loop")} == {
+        k: v for k, v in plain.items() if k not in ("agent", "loop")
+    }
+    refit = make_agent("latent_cem_loop", "SliceVegetable-v0", {"loop": {"psi_refit_every": 2}}).hyperparameters()
+    assert refit["loop"] == {**looped["loop"], "psi_refit_every": 2}
+    with pytest.raises(ValueError, match=r"latent_cem_loop has no setting \['horizonn'\]"):
+        make_agent("latent_cem_loop", "SliceVegetable-v0", {"horizonn": 3})

@@ -320,8 +320,14 @@ def _dataset_rows(path: str | None) -> int | None:
     return None if manifest is None else manifest_rows(manifest)
 
 
-def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: bool = False) -> LatentCEMBenchmarkAgent:
-    """Registry factory of ``latent_cem`` and ``latent_cem_adaptive`` (``agents.registry``).
+def make_benchmark_agent(
+    env_id: str,
+    overrides: dict[str, Any],
+    adaptation: bool = False,
+    loop: Mapping[str, Any] | None = None,
+    name: str | None = None,
+) -> LatentCEMBenchmarkAgent:
+    """Registry factory of ``latent_cem``, ``latent_cem_adaptive`` and ``latent_cem_loop`` (``agents.registry``).
 
     Args:
         env_id: the env it trains and is evaluated on.
@@ -329,23 +335,25 @@ def make_benchmark_agent(env_id: str, overrides: dict[str, Any], adaptation: boo
             nested ``collect`` / ``detector`` / ``embedding`` / ``length`` / ``forward`` settings of the pipeline,
             and any ``PlannerConfig`` field.
         adaptation: the online adaptation on (``latent_cem_adaptive``).
+        loop: the loop's settings before ``overrides["loop"]`` (``latent_cem_loop``'s; default: ``LoopConfig()``'s).
+        name: the registry name it records (default: ``latent_cem_adaptive`` with adaptation, else ``latent_cem``).
 
     Raises:
         ValueError: an unknown setting.
     """
+    name = name or ("latent_cem_adaptive" if adaptation else "latent_cem")
     settings = dict(overrides)
     checkpoint = settings.pop("checkpoint", None)
     workdir = settings.pop("workdir", None)
     pipeline = {k: settings.pop(k) for k in PIPELINE_STAGES if k in settings}
-    loop = apply_overrides(LoopConfig(), dict(settings.pop("loop", {}) or {}))
+    loop_config = apply_overrides(LoopConfig(), {**(loop or {}), **dict(settings.pop("loop", {}) or {})})
     known = set(PlannerConfig.__dataclass_fields__)
     unknown = set(settings) - known
     if unknown:
         raise ValueError(
-            f"latent_cem has no setting {sorted(unknown)}; its settings: checkpoint, workdir, collect.*, detector.*, "
+            f"{name} has no setting {sorted(unknown)}; its settings: checkpoint, workdir, collect.*, detector.*, "
             f"embedding.*, length.*, forward.*, loop.*, {', '.join(sorted(known))}"
         )
     config = PlannerConfig(**{"adaptation": adaptation, **settings})
     apply_overrides(PipelineConfig(), pipeline)  # an unknown or invalid pipeline setting fails now, not in train()
-    name = "latent_cem_adaptive" if adaptation else "latent_cem"
-    return LatentCEMBenchmarkAgent(config, pipeline, checkpoint, workdir, env_id, name, loop=loop)
+    return LatentCEMBenchmarkAgent(config, pipeline, checkpoint, workdir, env_id, name, loop=loop_config)

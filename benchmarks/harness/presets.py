@@ -42,7 +42,10 @@ QUICK = RunConfig(
     seeds=2,
     eval_episodes=20,
     out="runs/quick",
-    overrides={"ppo": {"n_steps": 32}, "latent_cem": _QUICK_LATENT, "latent_cem_adaptive": _QUICK_LATENT},
+    overrides={
+        "ppo": {"n_steps": 32},
+        **{a: _QUICK_LATENT for a in ("latent_cem", "latent_cem_adaptive", "latent_cem_loop")},
+    },
     preset="quick",
     scale="smoke",
 )
