@@ -191,3 +191,23 @@ def test_each_checkpoint_file_is_read_once(checkpoint, tmp_path, monkeypatch) ->
     train_embedding(dataset, root, EmbeddingTrainConfig(epochs=1, model=SMALL), overwrite=True, progress=False)
     with pytest.raises(CheckpointError, match="trained on another embedding than the one in its CKPT_DIR now"):
         load_planner_models(root)
+
+
+def test_perf_perception_times_on_the_device_it_is_given(checkpoint, tmp_path, capsys) -> None:
+    """``slice-bench perf perception --device``: the file records where it timed; a device the machine
+    lacks is refused before anything is timed, naming the flag."""
+    from benchmarks.cli import main
+
+    _, ckpt = checkpoint
+    out = tmp_path / "perf.json"
+    args = ["perf", "perception", "--checkpoint", str(ckpt), "--observations", "3", "--repeats", "1"]
+    assert main([*args, "--threads", "1", "--device", "cpu", "--out", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["device"] == {"device": "cpu"} and payload["observations"] == 3
+    (row,) = payload["latency"]
+    assert row["threads"] == 1 and row["calls"] == 3 and 0 < row["median_ms"] <= row["p90_ms"]
+    if not torch.cuda.is_available():
+        missing = tmp_path / "cuda.json"
+        capsys.readouterr()
+        assert main([*args, "--device", "cuda", "--out", str(missing)]) == 2
+        assert capsys.readouterr().err.startswith("slice-bench perf perception: --device: ") and not missing.exists()

@@ -97,7 +97,8 @@ def test_a_study_is_seeded_resumable_and_refuses_another_configuration(tmp_path:
         return json.loads((folder / "summary.json").read_text())
 
     first = study(tmp_path / "a", 3)
-    again = study(tmp_path / "b", 3)
+    again = study(tmp_path / "b", 3, device="cpu")  # on a CPU-only machine auto is the CPU: the same study
+    assert again["device"] == {"device": "cpu"} and again["identity"] == first["identity"]
     assert first["counts"]["complete"] + first["counts"]["pruned"] == 3
     assert [t["params"] for t in first["trials"]] == [t["params"] for t in again["trials"]]
     assert [t["intermediate"] for t in first["trials"]] == [t["intermediate"] for t in again["trials"]]
@@ -159,3 +160,14 @@ def test_a_constant_policy_is_never_the_best_trial() -> None:
         study.tell(trial, value)
     best = summarize(study, TuneConfig(algo="a2c"), {})["best"]
     assert best["value"] == 3.0  # the constant trial scored higher, and is degenerate
+
+
+def test_a_device_the_machine_lacks_is_refused_by_name() -> None:
+    import torch
+
+    with pytest.raises(TuningError, match="cud") as err:
+        TuneConfig(device="cuda:7" if torch.cuda.is_available() else "cuda")
+    assert err.value.setting == "device"
+    with pytest.raises(TuningError) as bad:
+        TuneConfig(device="gpu")
+    assert bad.value.setting == "device"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from benchmarks.cli.advice import failure
-from benchmarks.cli.flags import int_in
+from benchmarks.cli.flags import add_device_argument, device_of, int_in
 from benchmarks.perf.env_suite import EnvPerfSettings, format_table, measure_env
 from benchmarks.perf.latent import PLANNER_SETTINGS, perception_latency, planner_latency
 from slice_env.records import write_json_atomic
@@ -87,6 +87,7 @@ def _add_latency_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=4, help="timed passes over them per thread count (default: 4)")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts (default: 1 2)")
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    add_device_argument(parser)
 
 
 def _add_perception_arguments(parser: argparse.ArgumentParser) -> None:
@@ -115,13 +116,19 @@ def _add_planner_arguments(parser: argparse.ArgumentParser) -> None:
 def _run_perception(args: argparse.Namespace) -> int:
     from agents.checkpoints import CheckpointError  # lazy: agents.checkpoints loads torch; keeps --help fast
 
+    device = device_of(args, "perf perception")
+    if device is None:
+        return 2
     try:
-        payload = perception_latency(args.checkpoint, args.observations, args.repeats, args.threads, args.seed)
+        payload = perception_latency(args.checkpoint, args.observations, args.repeats, args.threads, args.seed, device)
     except CheckpointError as err:
         print(failure("perf perception", err), file=sys.stderr)
         return 2
     path = write_json_atomic(args.out, payload)
-    print(f"perception latency per observation ({payload['image_size']} px, {payload['observations']} observations):")
+    print(
+        f"perception latency per observation ({payload['image_size']} px, {payload['observations']} observations, "
+        f"{payload['device']['device']}):"
+    )
     for r in payload["latency"]:
         print(f"  {r['threads']} thread(s): median {r['median_ms']:.1f} ms, p90 {r['p90_ms']:.1f} ms")
     print(f"results: {path}")
@@ -131,15 +138,18 @@ def _run_perception(args: argparse.Namespace) -> int:
 def _run_planner(args: argparse.Namespace) -> int:
     from agents.checkpoints import CheckpointError  # lazy: agents.checkpoints loads torch; keeps --help fast
 
+    device = device_of(args, "perf planner")
+    if device is None:
+        return 2
     try:
         payload = planner_latency(
-            args.checkpoint, list(args.variants), args.observations, args.repeats, args.threads, args.seed
+            args.checkpoint, list(args.variants), args.observations, args.repeats, args.threads, args.seed, device
         )
     except CheckpointError as err:
         print(failure("perf planner", err), file=sys.stderr)
         return 2
     path = write_json_atomic(args.out, payload)
-    print("latent CEM decision latency (image to action):")
+    print(f"latent CEM decision latency (image to action, {payload['device']['device']}):")
     for r in payload["latency"]:
         print(
             f"  {r['setting']:<9} H={r['horizon']:<2} N={r['candidates']:<4} top {r['elites']:<3} x{r['iterations']}, "

@@ -41,6 +41,7 @@ import numpy as np
 import yaml
 
 from agents.configs import merge
+from agents.devices import DeviceError, device_record, resolve_device
 from agents.errors import FixableError
 from benchmarks.harness.evaluation import evaluate
 from benchmarks.harness.presets import STANDARD
@@ -85,6 +86,9 @@ class TuneConfig:
     """Trials drawn at random before TPE models the results; the pruner waits for as many."""
     threads: int = 1
     """Torch/BLAS threads of the trials (1: two studies can share a 2-core machine)."""
+    device: str = "auto"
+    """Where the trials' networks train (``agents.devices.resolve_device``: auto, cpu, cuda[:N]); like
+    ``threads``, not part of the study's identity, and recorded in the summary."""
     recheck: int = 0
     """After the trials: train the best this many complete trials again on another tuning seed; the
     best is then the highest mean over both seeds (the one seed's luck otherwise picks the winner)."""
@@ -105,6 +109,10 @@ class TuneConfig:
                 raise TuningError(f"TuneConfig.{name} must be >= {low}, got {getattr(self, name)!r}", setting=name)
         if self.startup_trials < 0 or self.timeout_min < 0:
             raise TuningError("TuneConfig.startup_trials and timeout_min must be >= 0")
+        try:
+            resolve_device(self.device)
+        except DeviceError as err:
+            raise TuningError(str(err), setting="device") from err
 
     @property
     def folder(self) -> Path:
@@ -286,6 +294,7 @@ def run_trial(
             tuning_train_seed(seed_index),
             on_the_way=config.checkpoints()[:-1],
             at_budget=on_the_way,
+            device=resolve_device(config.device),
         )
         if not pruned:
             evaluations.append(_evaluation_row(evaluate(agent, env, seeds)["metrics"], train.env_steps))
@@ -318,7 +327,7 @@ def _evaluation_row(metrics: Mapping[str, Any], steps: int) -> dict[str, Any]:
 def study_identity(config: TuneConfig, fixed: Mapping[str, Any]) -> dict[str, Any]:
     """What makes two invocations the same study (``trials`` and ``timeout_min`` may change between them)."""
     identity = dataclasses.asdict(config)
-    for key in ("trials", "timeout_min", "out", "threads", "recheck"):
+    for key in ("trials", "timeout_min", "out", "threads", "recheck", "device"):
         identity.pop(key)
     return to_jsonable(
         {
@@ -538,6 +547,7 @@ def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[
             "format_version": SUMMARY_FORMAT_VERSION,
             "written_utc": utc_now(),
             "config": dataclasses.asdict(config),
+            "device": device_record(resolve_device(config.device)),
             "identity": study_identity(config, fixed),
             "objective": "mean return of the last evaluation (at the budget) over the tuning episodes",
             "sampler": {"name": "TPESampler", "seed": config.sampler_seed, "n_startup_trials": config.startup_trials},

@@ -55,21 +55,29 @@ def live_observations(image_size: int, count: int, seed: int) -> list[dict[str, 
     return observations
 
 
-def measure(call: Any, inputs: list[Any], repeats: int, threads: int) -> dict[str, Any]:
-    """Latency of ``call(x)`` per input (ms) with ``threads`` torch threads: median, p90, mean, count."""
+def measure(call: Any, inputs: list[Any], repeats: int, threads: int, device: Any = None) -> dict[str, Any]:
+    """Latency of ``call(x)`` per input (ms) with ``threads`` torch threads: median, p90, mean, count.
+    On a CUDA ``device`` each call is timed to the end of its kernels (``torch.cuda.synchronize``)."""
     import torch  # lazy: keeps torch out of `slice-bench perf --help`, which imports this module
+
+    cuda = device is not None and torch.device(device).type == "cuda"
+
+    def timed(x: Any) -> None:
+        call(x)
+        if cuda:
+            torch.cuda.synchronize(device)
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         with torch.no_grad():
             for x in inputs[:4]:  # warm-up: first calls allocate
-                call(x)
+                timed(x)
             times = []
             for _ in range(repeats):
                 for x in inputs:
                     t0 = time.perf_counter()
-                    call(x)
+                    timed(x)
                     times.append((time.perf_counter() - t0) * 1e3)
     finally:
         torch.set_num_threads(previous)
@@ -84,20 +92,24 @@ def measure(call: Any, inputs: list[Any], repeats: int, threads: int) -> dict[st
 
 
 def perception_latency(
-    checkpoint: str | Path, observations: int, repeats: int, threads: list[int], seed: int
+    checkpoint: str | Path, observations: int, repeats: int, threads: list[int], seed: int, device: Any = "cpu"
 ) -> dict[str, Any]:
-    """Perception's latency per live observation, per torch thread count, with provenance.
+    """Perception's latency per live observation, per torch thread count, on ``device``
+    (``agents.devices.resolve_device``'s settings), with provenance.
 
     Raises:
         agents.checkpoints.CheckpointError: ``checkpoint`` holds no detector and psi.
+        agents.devices.DeviceError: a device this machine does not have.
     """
     # lazy: torch, tensordict and the agents' models are heavy; `slice-bench perf --help` imports this module
     import torch
     from tensordict import TensorDict
 
+    from agents.devices import device_record, resolve_device
     from agents.perception import load_perception
 
-    perception = load_perception(checkpoint)
+    where = resolve_device(device)
+    perception = load_perception(checkpoint, device=where)
     size = perception.image_size or 128
     rendered = live_observations(size, observations, seed)
     inputs = [TensorDict({"pixels": torch.from_numpy(o["pixels"])}, batch_size=[]) for o in rendered]
@@ -106,35 +118,50 @@ def perception_latency(
         "checkpoint": str(checkpoint),
         "image_size": size,
         "observations": len(rendered),
-        "latency": [measure(lambda td: perception(td.clone()), inputs, repeats, t) for t in threads],
+        "device": device_record(where),
+        "latency": [measure(lambda td: perception(td.clone()), inputs, repeats, t, where) for t in threads],
         "provenance": provenance(include_gl=False),
     }
 
 
 def planner_latency(
-    checkpoint: str | Path, settings: list[str], observations: int, repeats: int, threads: list[int], seed: int
+    checkpoint: str | Path,
+    settings: list[str],
+    observations: int,
+    repeats: int,
+    threads: list[int],
+    seed: int,
+    device: Any = "cpu",
 ) -> dict[str, Any]:
-    """The latent CEM agent's image-to-action time per decision, per setting (``PLANNER_SETTINGS``) and thread count.
+    """The latent CEM agent's image-to-action time per decision, per setting (``PLANNER_SETTINGS``) and
+    thread count, on ``device`` (``agents.devices.resolve_device``'s settings).
 
     Raises:
         agents.checkpoints.CheckpointError: ``checkpoint`` holds no detector, psi and phi.
+        agents.devices.DeviceError: a device this machine does not have.
     """
+    from agents.devices import device_record, resolve_device  # lazy: agents.devices loads torch
     from agents.planner import LatentCEMAgent, PlannerConfig  # lazy: agents.planner loads torch
+
+    where = resolve_device(device)
 
     results = []
     rendered: list[dict[str, np.ndarray]] | None = None
     for name in settings:
-        agent = LatentCEMAgent.from_checkpoint(checkpoint, PlannerConfig(**PLANNER_SETTINGS[name]))  # type: ignore[arg-type]  # ** of a dict: mypy checks every field
+        agent = LatentCEMAgent.from_checkpoint(checkpoint, PlannerConfig(**PLANNER_SETTINGS[name]), device=where)  # type: ignore[arg-type]  # ** of a dict: mypy checks every field
         size = agent.perception.image_size or 128
         if rendered is None:
             rendered = live_observations(size, observations, seed)
         agent.reset(seed)
         for count in threads:
-            results.append({"setting": name, **PLANNER_SETTINGS[name], **measure(agent.act, rendered, repeats, count)})
+            results.append(
+                {"setting": name, **PLANNER_SETTINGS[name], **measure(agent.act, rendered, repeats, count, where)}
+            )
     return {
         "target": "planner",
         "checkpoint": str(checkpoint),
         "observations": len(rendered or []),
+        "device": device_record(where),
         "latency": results,
         "provenance": provenance(include_gl=False),
     }
