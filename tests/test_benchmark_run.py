@@ -269,7 +269,11 @@ def test_presets_hold_typed_settings() -> None:
     assert QUICK.overrides["ppo"] == {"n_steps": 32}
     latent = QUICK.overrides["latent_cem"]
     assert latent["forward"]["boxes"] == "simulator" and latent["candidates"] == 64
-    assert QUICK.overrides["latent_cem_adaptive"] == QUICK.overrides["latent_cem_loop"] == latent
+    assert QUICK.overrides["latent_cem_adaptive"] == latent
+    assert QUICK.overrides["latent_cem_loop"] == {
+        **latent,
+        "loop": {"candidates": 32, "iterations": 2, "refit_epochs": 3},
+    }
     with pytest.raises(ValueError, match="must map agent names to mappings"):
         RunConfig(overrides=("ppo.n_steps=32",))
 

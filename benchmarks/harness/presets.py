@@ -44,7 +44,10 @@ QUICK = RunConfig(
     out="runs/quick",
     overrides={
         "ppo": {"n_steps": 32},
-        **{a: _QUICK_LATENT for a in ("latent_cem", "latent_cem_adaptive", "latent_cem_loop")},
+        "latent_cem": _QUICK_LATENT,
+        "latent_cem_adaptive": _QUICK_LATENT,
+        # the loop's rounds at smoke scale: a cheaper CEM while collecting, a few epochs a refit
+        "latent_cem_loop": {**_QUICK_LATENT, "loop": {"candidates": 32, "iterations": 2, "refit_epochs": 3}},
     },
     preset="quick",
     scale="smoke",
