@@ -50,7 +50,8 @@ SB3_TINY = {
     "ppo": {"image_size": 36, "n_steps": 8},
     "latent_cem": _LATENT_TINY,
     "latent_cem_adaptive": _LATENT_TINY,
-    # round 0 on 33 of the 48 steps: the smallest collection (31 steps), the one the other two train
+    # round 0 on 33 of the 48 steps: the smallest collection (31 steps), the one the other two train;
+    # the 15 left hold no loop round (an episode may take 24): the rounds are tests/test_planner_loop.py's
     "latent_cem_loop": {**_LATENT_TINY, "loop": {"round0_share": 0.7, "refit_epochs": 1}},
 }
 

@@ -392,6 +392,13 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
         assert all(planning[p]["eval_episodes"] == 1 for p in planning)
         assert planning["random"]["normalised_score"] == 0.0 and planning["oracle"]["normalised_score"] == 1.0
     assert result["decision_latency_ms"]["latent_cem"]["decisions"] > 0
+    # perf planner on the same checkpoint: the decision latency, recorded with the device it ran on.
+    perf = tmp_path / "perf_planner.json"
+    argv = ["perf", "planner", "--checkpoint", str(tmp_path), "--variants", "default", "--observations", "2"]
+    assert main([*argv, "--repeats", "1", "--threads", "1", "--device", "cpu", "--out", str(perf)]) == 0
+    timing = json.loads(perf.read_text())
+    assert timing["device"] == {"device": "cpu"} and timing["observations"] == 2
+    assert [(r["setting"], r["threads"], r["calls"]) for r in timing["latency"]] == [("default", 1, 2)]
 
 
 def test_collection_sizing_counts_the_agents_collection_settings() -> None:

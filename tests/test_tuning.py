@@ -7,6 +7,7 @@ from pathlib import Path
 
 import optuna
 import pytest
+import torch
 import yaml
 
 from agents.sb3 import ALGOS, load_hyperparams, sb3_kwargs
@@ -97,8 +98,9 @@ def test_a_study_is_seeded_resumable_and_refuses_another_configuration(tmp_path:
         return json.loads((folder / "summary.json").read_text())
 
     first = study(tmp_path / "a", 3)
-    again = study(tmp_path / "b", 3, device="cpu")  # on a CPU-only machine auto is the CPU: the same study
-    assert again["device"] == {"device": "cpu"} and again["identity"] == first["identity"]
+    # The device is no part of the study (as the threads are not); on a CPU-only machine auto is the CPU.
+    again = study(tmp_path / "b", 3, device="auto" if torch.cuda.is_available() else "cpu")
+    assert again["identity"] == first["identity"] and again["device"] == first["device"]
     assert first["counts"]["complete"] + first["counts"]["pruned"] == 3
     assert [t["params"] for t in first["trials"]] == [t["params"] for t in again["trials"]]
     assert [t["intermediate"] for t in first["trials"]] == [t["intermediate"] for t in again["trials"]]
@@ -163,11 +165,24 @@ def test_a_constant_policy_is_never_the_best_trial() -> None:
 
 
 def test_a_device_the_machine_lacks_is_refused_by_name() -> None:
-    import torch
-
     with pytest.raises(TuningError, match="cud") as err:
-        TuneConfig(device="cuda:7" if torch.cuda.is_available() else "cuda")
+        TuneConfig(device=f"cuda:{torch.cuda.device_count()}" if torch.cuda.is_available() else "cuda")
     assert err.value.setting == "device"
     with pytest.raises(TuningError) as bad:
         TuneConfig(device="gpu")
     assert bad.value.setting == "device"
+
+
+def test_a_trial_trains_on_the_study_s_device(monkeypatch: pytest.MonkeyPatch) -> None:
+    from agents.sb3 import SB3Agent
+
+    seen = []
+    original = SB3Agent.train
+
+    def spy(self: SB3Agent, *args: object, **kwargs: object) -> object:
+        seen.append(kwargs.get("device"))
+        return original(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(SB3Agent, "train", spy)
+    result = run_trial(TuneConfig(algo="ppo", budget=16, evaluations=1, eval_episodes=1, device="cpu"), TINY)
+    assert seen == [torch.device("cpu")] and result["train_env_steps"] == 16

@@ -1,4 +1,4 @@
-"""The latent CEM agent behind the benchmark's agent interface: ``latent_cem`` and ``latent_cem_adaptive``.
+"""The latent CEM agent behind the benchmark's agent interface: ``latent_cem``, ``latent_cem_adaptive``, ``latent_cem_loop``.
 
 ``LatentCEMBenchmarkAgent`` trains the paper's pipeline within the job's budget of env steps (the
 collection sized to it), optionally in a folder that the jobs of one pipeline configuration share
@@ -91,7 +91,8 @@ class LatentCEMBenchmarkAgent:
     def use_cache(self, folder: str | Path) -> None:
         """Trains into (or reuses) ``folder/latent_pipeline/<key>``, where ``key`` hashes the pipeline's
         configuration, the env's version and the torch thread count: ``latent_cem`` and
-        ``latent_cem_adaptive`` plan with the same models, and budgets that buy the same
+        ``latent_cem_adaptive`` plan with the same models (``latent_cem_loop``'s round 0 too, where
+        its share of the budget buys the same collection), and budgets that buy the same
         collection share them too. Jobs of one key take turns on a file lock; what a job reuses
         is what it would have trained (the same seed, the same data), and its record says it was
         reused. A key of a GPU training also holds the device's type (a CPU key is as it was without

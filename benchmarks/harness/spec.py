@@ -216,7 +216,7 @@ class JobSpec:
     ``RunConfig.device``)."""
     cache_dir: str | None = None
     """A folder where agents keep what jobs of equal settings share, e.g. ``latent_cem``'s trained
-    models, which its two variants and both budgets of a seed learn from the same data (an execution
+    models, which its variants and the budgets of a seed learn from the same data (an execution
     detail: not part of the fingerprint; ``run`` sets ``OUT/cache``)."""
     shared_training: str | None = None
     """The agent's training group (``agents.registry.AgentSpec.shared_training``): jobs of one group,
