@@ -260,12 +260,14 @@ class LatentReward(nn.Module):
 
     Args:
         model: the trained psi and heads (``agents.embedding.EmbeddingModel``).
-        objective: ``"reward"`` or ``"class_logprob"``.
+        objective: ``"reward"``, ``"class_logprob"`` or ``"cut_reward"`` (the reward formula on the
+            thickness phi's cut model expects from the command, ``ForwardModel.expected_cut_m``,
+            instead of the one read off ẑˢ: the caller passes it as the read, ``log(cut / l)``).
         stop_penalty: the env's STOP reward.
         closeness_log_std: the env's reward width.
     """
 
-    OBJECTIVES: tuple[str, ...] = ("reward", "class_logprob")
+    OBJECTIVES: tuple[str, ...] = ("reward", "class_logprob", "cut_reward")
 
     def __init__(
         self,
@@ -280,7 +282,7 @@ class LatentReward(nn.Module):
         self.ordinal = isinstance(model.slice_head, OrdinalSliceHead)
         if self.ordinal:
             reader = model.slice_head.linear
-        elif objective == "reward":
+        elif objective in ("reward", "cut_reward"):
             if model.thickness_head is None:
                 raise ValueError(
                     "objective 'reward' needs a thickness estimate: a model with the ordinal slice head or a thickness head"
@@ -313,7 +315,7 @@ class LatentReward(nn.Module):
         # (vectorised, elementwise), which differ in the last bit: keep them so, or every plan's
         # last bits change.
         p_stop, p_last = torch.sigmoid(end_logits[:, 0].contiguous()), torch.sigmoid(end_logits[:, 1])
-        if self.objective == "reward":
+        if self.objective in ("reward", "cut_reward"):
             log_ratio = read[:, 0] + torch.log(nominal_length_m.reshape(-1) / target_thickness_m.reshape(-1))
             slice_term = torch.exp(log_ratio.clamp(max=0.0)) * torch.exp(
                 -(log_ratio**2) / (2.0 * self.closeness_log_std**2)

@@ -448,3 +448,28 @@ def test_the_loop_ablation_is_latent_cem_with_the_loop_on() -> None:
     assert refit["loop"] == {**looped["loop"], "psi_refit_every": 2}
     with pytest.raises(ValueError, match=r"latent_cem_loop has no setting \['horizonn'\]"):
         make_agent("latent_cem_loop", "SliceVegetable-v0", {"horizonn": 3})
+
+
+def test_the_cut_reward_scores_the_cut_model_s_thickness() -> None:
+    """``objective="cut_reward"``: each imagined cut earns the env's reward formula on the thickness
+    phi's cut model expects (command + the measured offset), whatever ẑˢ reads; only the fused
+    rollout computes it, and the torchrl one is refused by name."""
+    from agents.planner.world_model import FusedWorldModel
+    from slice_env.task import slice_reward
+
+    torch.manual_seed(4)
+    phi = ForwardModel(ForwardConfig(embedding_dim=DIM, hidden=16)).eval()  # the estimate's end model
+    with torch.no_grad():
+        phi.cut_offset_m.copy_(torch.tensor([-0.001, -0.0008]))
+    model = EmbeddingModel(SMALL)
+    fused = FusedWorldModel(CorrectedForward(phi), LatentReward(model, objective="cut_reward"))
+    target = nominal_thickness_m(VegetableType.CUCUMBER, 2)
+    state = latent_state(torch.randn(DIM), VegetableType.CUCUMBER, 2, 0.5, 0.001)  # no end in sight
+    actions = torch.linspace(-0.9, 0.9, 7).view(7, 1, 1)
+    cut = action_to_thickness_m(actions[:, 0, 0]) - 0.001
+    expected = torch.as_tensor(slice_reward(cut.double().numpy(), target), dtype=torch.float32)
+    assert torch.allclose(fused(state, actions), expected, atol=1e-5)
+    read = FusedWorldModel(CorrectedForward(phi), LatentReward(model))(state, actions)
+    assert not torch.allclose(read, expected, atol=1e-3)  # an untrained psi reads something else
+    with pytest.raises(ValueError, match="fused rollout only"):
+        PlannerConfig(objective="cut_reward", rollout="torchrl")

@@ -41,7 +41,10 @@ class PlannerConfig(FromDict):
     """``"reward"``: the env's reward formula on the thickness read off each predicted slice;
     ``"class_logprob"``: the target class's probability under the slice head. It stays as the
     one objective that needs no thickness estimate (a psi with the linear slice head and no
-    thickness head)."""
+    thickness head). ``"cut_reward"``: the env's reward formula on the thickness phi's cut model
+    expects from the command (``ForwardModel.expected_cut_m``, learned from the collection's cuts)
+    in place of the read of ẑˢ, so that the plan's cuts and the value beyond it are scored alike
+    (with the estimate's end model ẑ then decides nothing in the plan; fused rollout only)."""
     stop_penalty: float = -1.0
     """Reward of a predicted STOP (the env's ``RewardConfig.stop_penalty``)."""
     discount: float = 0.95
@@ -96,6 +99,8 @@ class PlannerConfig(FromDict):
             raise ValueError(f"rollout must be 'fused' or 'torchrl', got {self.rollout!r}")
         if self.objective not in LatentReward.OBJECTIVES:
             raise ValueError(f"objective must be one of {LatentReward.OBJECTIVES}, got {self.objective!r}")
+        if self.objective == "cut_reward" and self.rollout != "fused":
+            raise ValueError("objective 'cut_reward' is computed by the fused rollout only: set rollout='fused'")
         if self.adaptation_signal not in ("embedding", "thickness"):
             raise ValueError(f"adaptation_signal must be 'embedding' or 'thickness', got {self.adaptation_signal!r}")
         if not 0.0 < self.discount <= 1.0:

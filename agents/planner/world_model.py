@@ -33,7 +33,7 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 from agents.forward_model import ForwardModel, LatentReward
 from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 from slice_env.scene import NUM_SLICE_POOL
-from slice_env.task import nominal_thickness_m
+from slice_env.task import ACTION_LOW_M, nominal_thickness_m
 
 
 class CorrectedForward(nn.Module):
@@ -295,7 +295,12 @@ class FusedWorldModel(nn.Module):
         if phi.end_out is None:
             ends = [phi.end_logits_of(before, variance, step_major, vegetable)]
         request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
-        reward, go_on, done = self.reward.step(torch.cat(reads), torch.cat(ends), *request)
+        read = torch.cat(reads)
+        if self.reward.objective == "cut_reward":  # the cut model's thickness, as the read's log relative thickness
+            nominal = request[1].reshape(-1).to(cut.dtype)
+            expected = cut.T.reshape(n * h).clamp_min(ACTION_LOW_M)
+            read = torch.cat([torch.log(expected / nominal).view(-1, 1).to(read.dtype), read[:, 1:]], dim=1)
+        reward, go_on, done = self.reward.step(read, torch.cat(ends), *request)
         reward, go_on, done = reward.view(h, n).T, go_on.view(h, n).T, done.view(h, n).T.long()
         # Survival before each step (1, then the running product), as the env's "survival" state.
         survival = torch.cat([state["survival"].expand(n, 1), go_on[:, :-1]], dim=1).cumprod(dim=1)
