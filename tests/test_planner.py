@@ -385,6 +385,7 @@ def test_agent_runs_a_whole_episode_from_images(tmp_path) -> None:
     result = json.loads((out / "forward_eval.json").read_text())
     assert result["demonstrations"] == ds.config.n_demos and result["planner"]["candidates"] == 32
     assert {r["horizon"] for r in result["prediction_error_by_horizon"]} <= {1, 2, 3, 4, 5}
+    assert all("slice_read_bias_mm" in h for h in result["heads_by_horizon"])  # psi reads a thickness
     assert {r["vegetable"] for r in result["observed_heads"]} == {"all", "cucumber", "tomato"}
     for vegetable in ("cucumber", "tomato"):
         planning = result["planning"][vegetable]
@@ -473,3 +474,48 @@ def test_the_cut_reward_scores_the_cut_model_s_thickness() -> None:
     assert not torch.allclose(read, expected, atol=1e-3)  # an untrained psi reads something else
     with pytest.raises(ValueError, match="fused rollout only"):
         PlannerConfig(objective="cut_reward", rollout="torchrl")
+
+
+def test_eval_forward_reads_the_thickness_off_predicted_and_observed_slices() -> None:
+    """heads_by_horizon's read figures: the thickness psi's reader gives a predicted slice against the
+    slice's actual thickness (mm), and the same off the observed slice: a prediction equal to the
+    observation has psi's own error, per vegetable too."""
+    from types import SimpleNamespace
+
+    from benchmarks.figures.forward import prediction_figures
+
+    model = EmbeddingModel(SMALL)
+    reader = LatentReward(model).reader
+    n, length = 4, 1
+    torch.manual_seed(5)
+    observed = torch.randn(n, length, DIM)
+    actual_mm = torch.tensor([10.0, 20.0, 12.0, 30.0])
+    vegetable = torch.tensor([0, 0, 1, 1])
+    nominal_mm = torch.tensor([NOMINAL_LENGTH_M[VegetableType(int(v))] * 1000.0 for v in vegetable])
+    seq = SimpleNamespace(
+        held=torch.randn(n, length + 1, DIM),
+        slice=observed,
+        mask=torch.ones(n, length, dtype=torch.bool),
+        has_slice=torch.ones(n, length, dtype=torch.bool),
+        held_found=torch.ones(n, length + 1, dtype=torch.bool),
+        slice_class=torch.zeros(n, length, dtype=torch.long),
+        remaining_class=torch.zeros(n, length, dtype=torch.long),
+        stop=torch.zeros(n, length, dtype=torch.bool),
+        last=torch.zeros(n, length, dtype=torch.bool),
+        vegetable=vegetable,
+        log_relative_thickness=torch.log(actual_mm / nominal_mm).view(n, length),
+    )
+    with torch.no_grad():
+        read_mm = torch.exp(reader(observed[:, 0])[:, 0]) * nominal_mm
+    idx, t, ends = torch.arange(n), 0, torch.zeros(n, 2)
+    same = prediction_figures(model, seq, {"by_horizon": {0: [(idx, t, seq.held[:, 1], observed[:, 0], ends)]}})
+    (row,) = [h for h in same["heads_by_horizon"] if h["vegetable"] == "all"]
+    error = (read_mm - actual_mm).double()
+    assert row["n_reads"] == n
+    assert row["slice_read_bias_mm"] == pytest.approx(float(error.mean()), abs=1e-3)
+    assert row["observed_read_bias_mm"] == pytest.approx(float(error.mean()), abs=1e-3)
+    assert row["slice_read_abs_error_mm"] == pytest.approx(float(error.abs().mean()), abs=1e-3)
+    (cucumber,) = [h for h in same["heads_by_horizon"] if h["vegetable"] == "cucumber"]
+    assert cucumber["n_reads"] == 2 and cucumber["slice_read_bias_mm"] == pytest.approx(
+        float(error[:2].mean()), abs=1e-3
+    )

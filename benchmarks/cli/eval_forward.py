@@ -11,6 +11,9 @@ Reads a dataset (``--data``; the test split, or ``--split all`` of an independen
     computes from the observed images (and divided by the embeddings' variance), with counts;
   - ``heads_by_horizon``: the embedding model's heads applied to the predicted embeddings: slice-
     class and held-piece-class accuracy, STOP and last-slice accuracy, per horizon and vegetable;
+    with a psi that reads a thickness, the mean signed and absolute error (mm) of the thickness read
+    off the predicted slice (what the planner's reward scores) and the signed error of the read off
+    the observed slice, against the slice's actual thickness;
   - ``planning``: per policy (``latent_cem``, ``latent_cem_adaptive``, ``random``, ``naive``,
     ``oracle``) and vegetable, on the same ``--episodes`` seeded episodes: mean return, normalised
     score ``(R - random) / (oracle - random)``, on-class slice rate, mean ``|actual - target|`` (mm),
@@ -142,6 +145,13 @@ def _print_summary(results: dict[str, Any], path: Path) -> None:
             f" | heads on predictions: slice class {f(h['slice_class_accuracy'])} held class "
             f"{f(h['remaining_class_accuracy'])} STOP {f(h['stop_accuracy'])}"
         )
+    for h in results["heads_by_horizon"]:
+        if h["vegetable"] != "all" and "slice_read_bias_mm" in h:
+            print(
+                f"  {h['vegetable']:<9} horizon {h['horizon']}: thickness read off the predicted slice "
+                f"{f(h['slice_read_bias_mm'], '+.2f')} mm on average (|error| {f(h['slice_read_abs_error_mm'], '.2f')}),"
+                f" off the observed one {f(h['observed_read_bias_mm'], '+.2f')} ({h['n_reads']} slices)"
+            )
     for vegetable, table in results["planning"].items():
         for name, m in table.items():
             if name == "adaptation_gain_mm_by_step":

@@ -50,8 +50,20 @@ def collect_predictions(phi: Any, seq: Any, horizon: int = MAX_HORIZON) -> dict[
 
 
 def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, Any]:
-    """Errors and head accuracies of the k-step predictions, per horizon and vegetable."""
+    """Errors and head accuracies of the k-step predictions, per horizon and vegetable; with a psi
+    that reads a thickness (the planner's reward reader), the thickness read off each predicted slice
+    against the slice's actual one, and off the observed slice (psi's own error): the planner scores
+    its imagined cuts with the first."""
     import torch  # lazy: torch is heavy; this module is otherwise light
+
+    from agents.forward_model import LatentReward  # lazy: loads torch
+    from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
+
+    try:
+        reader = LatentReward(model).reader
+    except ValueError:  # a psi without a thickness estimate: no reads
+        reader = None
+    nominal = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(VEGETABLES))])
 
     held_true, slice_true = seq.held[:, 1:], seq.slice
     mask, has_slice, found = seq.mask, seq.has_slice, seq.held_found[:, 1:]
@@ -75,6 +87,8 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
                 "last",
                 "not_stop",
                 "cls_ok",
+                "read_err",
+                "observed_read_err",
             )
         }
         for idx, t, next_held, slice_pred, end_logits in parts:
@@ -93,6 +107,14 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
             rows["stop"].append((end_logits[:, 0] > 0) == seq.stop[idx, t])
             rows["last"].append((end_logits[:, 1] > 0) == seq.last[idx, t])
             rows["not_stop"].append(~seq.stop[idx, t])
+            if reader is not None:
+                length_mm = nominal[seq.vegetable[idx]] * 1000.0
+                actual = torch.exp(seq.log_relative_thickness[idx, t]) * length_mm  # NaN without a slice
+                with torch.no_grad():
+                    read = torch.exp(reader(slice_pred)[:, 0]) * length_mm
+                    observed = torch.exp(reader(slice_true[idx, t])[:, 0]) * length_mm
+                rows["read_err"].append(read - actual)
+                rows["observed_read_err"].append(observed - actual)
         cat = {key: torch.cat(v) for key, v in rows.items() if v}
         for name, sel in (("all", None), *((v, i) for i, v in enumerate(VEGETABLES))):
             keep = torch.ones_like(cat["veg"], dtype=torch.bool) if sel is None else cat["veg"] == sel
@@ -100,6 +122,16 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
 
             def mean(x: Any, m: Any) -> float | None:
                 return float(x[m].float().mean()) if bool(m.any()) else None
+
+            reads = {}
+            if "read_err" in cat:
+                r = sl & torch.isfinite(cat["read_err"])
+                reads = {
+                    "slice_read_bias_mm": mean(cat["read_err"], r),
+                    "slice_read_abs_error_mm": mean(cat["read_err"].abs(), r),
+                    "observed_read_bias_mm": mean(cat["observed_read_err"], r),
+                    "n_reads": int(r.sum()),
+                }
 
             errors.append(
                 {
@@ -123,6 +155,7 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
                     "stop_accuracy": mean(cat["stop"], keep),
                     "last_accuracy": mean(cat["last"], keep & cat["not_stop"]),
                     "n_steps": int(keep.sum()),
+                    **reads,
                 }
             )
     return {"prediction_error_by_horizon": errors, "heads_by_horizon": heads}
