@@ -285,7 +285,7 @@ class LatentReward(nn.Module):
         elif objective in ("reward", "cut_reward"):
             if model.thickness_head is None:
                 raise ValueError(
-                    "objective 'reward' needs a thickness estimate: a model with the ordinal slice head or a thickness head"
+                    f"objective {objective!r} needs a thickness estimate: a model with the ordinal slice head or a thickness head"
                 )
             reader = model.thickness_head
         else:
