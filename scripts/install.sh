@@ -4,8 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Headless OpenGL for MuJoCo's renderer: Mesa's EGL (software llvmpipe) and OSMesa as fallback.
-GL_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+# Headless OpenGL for MuJoCo's renderer: Mesa's EGL (software llvmpipe) and OSMesa as fallback;
+# libopengl0 is GLVND's libOpenGL.so.0, the GL library PyOpenGL loads beside EGL (none of the
+# others depends on it: a bare machine would lack it).
+GL_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 libopengl0"
 missing=""
 for pkg in $GL_PACKAGES; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
@@ -35,6 +37,10 @@ fi
 
 PYTHON="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then
+  if ! "$PYTHON" -c "import sys; sys.exit(sys.version_info < (3, 11))" 2>/dev/null; then
+    echo "slice-bench needs Python >= 3.11; $PYTHON is $("$PYTHON" --version 2>&1 | head -n 1) -- set PYTHON=python3.11 (or newer)" >&2
+    exit 1
+  fi
   # Debian's own python3 ships venv without ensurepip (package python3-venv).
   if ! "$PYTHON" -c "import ensurepip" 2>/dev/null; then
     if [ "$(id -u)" = "0" ]; then

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 
 INSTALL_HINT = (
     "install the Mesa GL libraries (Debian/Ubuntu, as root: "
-    "`apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6`) "
+    "`apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 libopengl0`) "
     "or set MUJOCO_GL=egl|osmesa|glfw before importing mujoco"
 )
 

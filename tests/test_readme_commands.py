@@ -43,7 +43,7 @@ def test_ci_runs_the_readme_test_command() -> None:
     script = ROOT / "scripts" / "install.sh"
     subprocess.run(["bash", "-n", str(script)], check=True)
     text = script.read_text()
-    for package in ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libosmesa6", "torch==2.13.0"):
+    for package in ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libosmesa6", "libopengl0", "torch==2.13.0"):
         assert package in text
 
 
