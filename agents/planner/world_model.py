@@ -297,9 +297,9 @@ class FusedWorldModel(nn.Module):
         request = [state[key].expand(n * h, 1) for key in ("target_thickness_m", "nominal_length_m", "target_class")]
         read = torch.cat(reads)
         if self.reward.objective == "cut_reward":  # the cut model's thickness, as the read's log relative thickness
-            nominal = request[1].reshape(-1).to(cut.dtype)
-            expected = cut.T.reshape(n * h).clamp_min(ACTION_LOW_M)
-            read = torch.cat([torch.log(expected / nominal).view(-1, 1).to(read.dtype), read[:, 1:]], dim=1)
+            nominal = state["nominal_length_m"].reshape(()).to(cut.dtype)
+            expected = cut.T.reshape(n * h, 1).clamp_min(ACTION_LOW_M)
+            read = torch.cat([torch.log(expected / nominal).to(read.dtype), read[:, 1:]], dim=1)
         reward, go_on, done = self.reward.step(read, torch.cat(ends), *request)
         reward, go_on, done = reward.view(h, n).T, go_on.view(h, n).T, done.view(h, n).T.long()
         # Survival before each step (1, then the running product), as the env's "survival" state.

@@ -60,10 +60,10 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
     from slice_env.labels import NOMINAL_LENGTH_M, VegetableType
 
     try:
-        reader = LatentReward(model).reader
+        reward: LatentReward | None = LatentReward(model)
     except ValueError:  # a psi without a thickness estimate: no reads
-        reader = None
-    nominal = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(VEGETABLES))])
+        reward = None
+    nominal_m = torch.tensor([NOMINAL_LENGTH_M[VegetableType(i)] for i in range(len(VEGETABLES))])
 
     held_true, slice_true = seq.held[:, 1:], seq.slice
     mask, has_slice, found = seq.mask, seq.has_slice, seq.held_found[:, 1:]
@@ -107,14 +107,14 @@ def prediction_figures(model: Any, seq: Any, pred: dict[str, Any]) -> dict[str, 
             rows["stop"].append((end_logits[:, 0] > 0) == seq.stop[idx, t])
             rows["last"].append((end_logits[:, 1] > 0) == seq.last[idx, t])
             rows["not_stop"].append(~seq.stop[idx, t])
-            if reader is not None:
-                length_mm = nominal[seq.vegetable[idx]] * 1000.0
-                actual = torch.exp(seq.log_relative_thickness[idx, t]) * length_mm  # NaN without a slice
+            if reward is not None:
+                length_m = nominal_m[seq.vegetable[idx]]
+                actual = torch.exp(seq.log_relative_thickness[idx, t]) * length_m  # NaN without a slice
                 with torch.no_grad():
-                    read = torch.exp(reader(slice_pred)[:, 0]) * length_mm
-                    observed = torch.exp(reader(slice_true[idx, t])[:, 0]) * length_mm
-                rows["read_err"].append(read - actual)
-                rows["observed_read_err"].append(observed - actual)
+                    read = reward.slice_thickness_m(slice_pred, length_m)
+                    observed = reward.slice_thickness_m(slice_true[idx, t], length_m)
+                rows["read_err"].append((read - actual) * 1000.0)
+                rows["observed_read_err"].append((observed - actual) * 1000.0)
         cat = {key: torch.cat(v) for key, v in rows.items() if v}
         for name, sel in (("all", None), *((v, i) for i, v in enumerate(VEGETABLES))):
             keep = torch.ones_like(cat["veg"], dtype=torch.bool) if sel is None else cat["veg"] == sel
