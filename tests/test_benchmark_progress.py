@@ -114,26 +114,27 @@ def _same_results(a: dict, b: dict) -> None:
 
 
 def test_progress_goes_to_a_log_file_as_lines(tmp_path: Path) -> None:
-    # random and a tiny PPO on two pool workers, stdout into a file: a block of lines each second.
-    args = ["--agents", "random", "ppo", "--budgets", "64", "--seeds", "1", "--eval-episodes", "3"]
+    # random and a tiny PPO on two pool workers, stdout into a file: a block of lines every half second
+    # (PPO trains for 256 steps, a few blocks long: at 64 its training could fall between two blocks).
+    args = ["--agents", "random", "ppo", "--budgets", "256", "--seeds", "1", "--eval-episodes", "3"]
     args += ["--image-size", "48", "--arm-visual", "primitive", "--set", "ppo.image_size=36", "--set", "ppo.n_steps=16"]
-    args += ["--workers", "2", "--threads-per-worker", "1", "--no-report"]
+    args += ["--workers", "2", "--threads-per-worker", "1", "--no-report", "--progress-every", "0.5"]
     log = tmp_path / "run.log"
     with log.open("w") as out:
-        cmd = [sys.executable, "-m", "benchmarks", "run", *args, "--progress-every", "1", "--out", str(tmp_path / "a")]
+        cmd = [sys.executable, "-m", "benchmarks", "run", *args, "--out", str(tmp_path / "a")]
         result = subprocess.run(cmd, cwd=ROOT, stdout=out, stderr=subprocess.PIPE, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     text = log.read_text()
     heads = [line for line in text.splitlines() if line.startswith("progress: ")]
     # elapsed as 42s, or 1m02s on a loaded machine
     assert len(heads) >= 3 and re.match(r"progress: \d/2 jobs done, \d running, (\d+m)?\d+s elapsed, ETA ", heads[-1])
-    assert re.search(r"^  ppo__SliceVegetable-v0__b64__s0: train \d+/64 env steps \(\d+ %\)", text, re.M), text
+    assert re.search(r"^  ppo__SliceVegetable-v0__b256__s0: train \d+/256 env steps \(\d+ %\)", text, re.M), text
     assert re.search(r"^  \w+__SliceVegetable-v0__b\d+__s0: (setup|evaluate \d/3 episodes)", text, re.M), text
     assert "[2/2] " in text and "\r" not in text  # plain lines, no terminal control
     # The records are those of a run without progress (inline, in this process: the same thread count).
     config = RunConfig(
         agents=("random", "ppo"),
-        budgets=(64,),
+        budgets=(256,),
         seeds=1,
         eval_episodes=3,
         image_size=48,
