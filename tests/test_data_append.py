@@ -69,6 +69,7 @@ def test_append_grows_the_dataset_and_keeps_the_manifest_consistent(dataset_dir,
     n_demos, n_rows = len(before.manifest["demos"]), len(before)
     old_rows = before.data.to_tensordict()
     fingerprint = dataset_fingerprint(before)
+    assert before.appended_demos() == [] and int(before.split("appended").batch_size[0]) == 0
     del before
     append_episodes(dataset_dir, episodes[:2], {"round": 1})
     grown = load_dataset(dataset_dir)  # verifies the content hash
@@ -92,6 +93,12 @@ def test_append_grows_the_dataset_and_keeps_the_manifest_consistent(dataset_dir,
     again = load_dataset(dataset_dir)
     assert len(again.manifest["appended"]) == 2 and again.manifest["lineage"][0] == fingerprint
     assert again.manifest["lineage"][1] == dataset_fingerprint(grown)
+    # The "appended" split: exactly the rows of both appends (the agent's own episodes), in order.
+    assert again.appended_demos() == [n_demos, n_demos + 1, n_demos + 2]
+    appended = again.split("appended")
+    assert int(appended.batch_size[0]) == sum(r["rows"] for _, r in episodes) == len(again) - n_rows
+    assert torch.equal(appended["pixels_before"], again.data["pixels_before"][n_rows:])
+    assert grown.appended_demos() == [n_demos, n_demos + 1]
 
 
 def test_the_same_appends_give_the_same_bytes(dataset_dir, episodes, tmp_path) -> None:

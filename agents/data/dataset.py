@@ -48,12 +48,22 @@ class SlicingDataset:
     def split_mask(self, name: str) -> torch.Tensor:
         if name == "all":
             return torch.ones(len(self), dtype=torch.bool)
+        if name == "appended":
+            ids = torch.tensor(self.appended_demos(), dtype=torch.int64)
+            return torch.isin(self.data["demo"], ids)
         ids = torch.tensor(self.split_demos(name), dtype=torch.int64)
         return torch.isin(self.data["demo"], ids)
 
+    def appended_demos(self) -> list[int]:
+        """The demonstrations appended after the collection (``agents.data.append_episodes``: the model-based loop's
+        rounds, the agent's own episodes), in order."""
+        return [d for block in self.manifest.get("appended", []) for d in range(*block["demos"])]
+
     def split(self, name: str) -> TensorDict:
-        """Rows of the demonstrations in split ``name`` ("train", "validation", "test", or "all"
-        rows: for a collection made with another seed, which a model never saw), in memory."""
+        """Rows of the demonstrations in split ``name`` ("train", "validation", "test"; "all" rows:
+        for a collection made with another seed, which a model never saw; "appended": the rows the
+        model-based loop's rounds added, the agent's own states, which its round-0 models never
+        saw), in memory."""
         return self.data[self.split_mask(name)]
 
     def to_replay_buffer(self, split: str | None = None, batch_size: int = 32, sampler=None):

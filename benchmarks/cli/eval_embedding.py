@@ -68,10 +68,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
     parser.add_argument(
         "--split",
-        choices=("train", "validation", "test", "all"),
+        choices=("train", "validation", "test", "all", "appended"),
         default="test",
         help="split to evaluate (default: test); 'all' takes every row, meant for a dataset collected with "
-        "another seed, which the model never saw (the JSON records whether it is the training dataset)",
+        "another seed, which the model never saw (the JSON records whether it is the training dataset); "
+        "'appended': the rows a model-based loop's rounds added to its dataset (the agent's own states)",
     )
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: %(default)s)")
     add_device_argument(parser)

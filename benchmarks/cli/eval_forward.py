@@ -60,9 +60,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory for the JSON and the figures")
     parser.add_argument(
         "--split",
-        choices=("train", "validation", "test", "all"),
+        choices=("train", "validation", "test", "all", "appended"),
         default="test",
-        help="split to evaluate (default: test)",
+        help="split to evaluate (default: test); 'appended': the rows a model-based loop's rounds added (the "
+        "agent's own states)",
     )
     parser.add_argument("--episodes", type=int, default=50, help="planning episodes per vegetable (default: 50)")
     parser.add_argument("--seed", type=int, default=0, help="seed index of the planning episodes (default: 0)")
