@@ -101,6 +101,8 @@ def test_a_study_is_seeded_resumable_and_refuses_another_configuration(tmp_path:
     # The device is no part of the study (as the threads are not); on a CPU-only machine auto is the CPU.
     again = study(tmp_path / "b", 3, device="auto" if torch.cuda.is_available() else "cpu")
     assert again["identity"] == first["identity"] and again["device"] == first["device"]
+    # Each trial records the device it trained on (a study resumed elsewhere keeps the earlier ones').
+    assert all(t["device"] == first["device"] for t in first["trials"])
     assert first["counts"]["complete"] + first["counts"]["pruned"] == 3
     assert [t["params"] for t in first["trials"]] == [t["params"] for t in again["trials"]]
     assert [t["intermediate"] for t in first["trials"]] == [t["intermediate"] for t in again["trials"]]
@@ -125,6 +127,7 @@ def test_a_study_is_seeded_resumable_and_refuses_another_configuration(tmp_path:
     top = max((t for t in extended["trials"] if t["state"] == "complete"), key=lambda t: t["value"])
     assert check["trial"] == top["number"] == rechecked["best"]["number"]
     assert rechecked["best"]["mean_over_seeds"] == pytest.approx((top["value"] + check["value"]) / 2)
+    assert check["device"] == first["device"]
     assert "recheck" in (tmp_path / "a" / "best.yml").read_text().splitlines()[0]
 
 

@@ -423,6 +423,7 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
             return not trial.should_prune()
 
         t0 = time.perf_counter()
+        trial.set_user_attr("device", device_record(resolve_device(config.device)))  # a resumed study may move
         try:
             result = run_trial(config, settings, report)
         except Exception as err:
@@ -500,6 +501,7 @@ def recheck(study: Any, config: TuneConfig, log: Callable[[str], None] = print) 
                     "value": last["mean_return"],
                     "evaluations": result["evaluations"],
                     "wall_time_s": time.perf_counter() - t0,
+                    "device": device_record(resolve_device(config.device)),
                 }
             ),
         )
@@ -525,6 +527,7 @@ def summarize(study: Any, config: TuneConfig, fixed: Mapping[str, Any]) -> dict[
                 "error": t.user_attrs.get("error"),
                 "train_env_steps": t.user_attrs.get("train_env_steps"),
                 "wall_time_s": t.user_attrs.get("wall_time_s"),
+                "device": t.user_attrs.get("device"),
                 "started_utc": t.datetime_start.isoformat() if t.datetime_start else None,
                 "completed_utc": t.datetime_complete.isoformat() if t.datetime_complete else None,
             }
