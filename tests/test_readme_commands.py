@@ -45,6 +45,11 @@ def test_ci_runs_the_readme_test_command() -> None:
     text = script.read_text()
     for package in ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libosmesa6", "libopengl0", "torch==2.13.0"):
         assert package in text
+    # The rendering error's fix names the very packages the script installs (the two lists cannot drift).
+    from slice_env.rendering import INSTALL_HINT
+
+    gl_packages = re.search(r'^GL_PACKAGES="([^"]+)"$', text, re.M)
+    assert gl_packages is not None and f"apt-get install -y {gl_packages.group(1)}`" in INSTALL_HINT
 
 
 def test_main_command_runs_from_a_clean_clone(tmp_path: Path) -> None:

@@ -48,11 +48,8 @@ class SlicingDataset:
     def split_mask(self, name: str) -> torch.Tensor:
         if name == "all":
             return torch.ones(len(self), dtype=torch.bool)
-        if name == "appended":
-            ids = torch.tensor(self.appended_demos(), dtype=torch.int64)
-            return torch.isin(self.data["demo"], ids)
-        ids = torch.tensor(self.split_demos(name), dtype=torch.int64)
-        return torch.isin(self.data["demo"], ids)
+        ids = self.appended_demos() if name == "appended" else self.split_demos(name)
+        return torch.isin(self.data["demo"], torch.tensor(ids, dtype=torch.int64))
 
     def appended_demos(self) -> list[int]:
         """The demonstrations appended after the collection (``agents.data.append_episodes``: the model-based loop's

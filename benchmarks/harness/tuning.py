@@ -414,6 +414,7 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(config, fixed)
     started = time.monotonic()
+    device = device_record(resolve_device(config.device))
 
     def objective(trial: Any) -> float:
         settings = merge(SEARCH_SPACES[config.algo](trial), fixed)
@@ -423,7 +424,7 @@ def run_study(config: TuneConfig, fixed: Mapping[str, Any] | None = None, log: C
             return not trial.should_prune()
 
         t0 = time.perf_counter()
-        trial.set_user_attr("device", device_record(resolve_device(config.device)))  # a resumed study may move
+        trial.set_user_attr("device", device)  # a study resumed elsewhere keeps each trial's own
         try:
             result = run_trial(config, settings, report)
         except Exception as err:
